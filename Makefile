@@ -1,0 +1,48 @@
+# svo-infer: `make demo` runs the main job on bundled sample data; `make test` runs the tests.
+# Every target creates .venv and installs into it when missing.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export PYTHONHASHSEED := 0
+export OMP_NUM_THREADS ?= 2
+export MPLBACKEND := Agg
+
+.PHONY: venv demo test test-full bench lint format sample clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev]"
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/svo-infer data inspect svo_infer/sample_data/merge/ngsim_merge.txt
+	$(BIN)/svo-infer data inspect svo_infer/sample_data/highd/01_tracks.csv
+	$(BIN)/svo-infer track svo_infer/sample_data/merge/ngsim_merge.txt --vehicles 2,1 --method hmc --out demo_out/merge
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+test-full: $(STAMP)
+	SVO_SLOW=full $(BIN)/python -m pytest -q tests
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.md
+
+sample: $(STAMP)
+	$(BIN)/python scripts/make_sample_data.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check svo_infer diffusion tests examples benchmarks scripts
+	$(BIN)/ruff format --check svo_infer diffusion tests examples benchmarks scripts
+
+format: $(STAMP)
+	$(BIN)/ruff format svo_infer diffusion tests examples benchmarks scripts
+	$(BIN)/ruff check --fix svo_infer diffusion tests examples benchmarks scripts
+
+clean:
+	rm -rf $(VENV) demo_out .pytest_cache

@@ -1,0 +1,1 @@
+"""SVO- and ego-plan-conditioned DDPM trajectory predictor."""

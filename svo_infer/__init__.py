@@ -1,0 +1,1 @@
+"""svo-infer: Bayesian IRL estimation of Social Value Orientation."""
