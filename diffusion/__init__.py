@@ -1,1 +1,78 @@
-"""SVO- and ego-plan-conditioned DDPM trajectory predictor."""
+"""SVO- and ego-plan-conditioned DDPM trajectory predictor (SocialTraj, Sec. III-D).
+
+Consumes prediction clips (:class:`svo_infer.data.containers.Clips`) and per-clip posterior
+draws of the SVO angle α from ``svo_infer``; ``svo_infer`` never imports this package.
+
+Modules: :mod:`~diffusion.schedule` (cosine schedule, DDPM/DDIM samplers),
+:mod:`~diffusion.features` (agent-centric normalisation), :mod:`~diffusion.model`
+(temporal U-Net with AdaLN), :mod:`~diffusion.train` (training, curriculum, checkpoints),
+:mod:`~diffusion.predict` (K α draws × M samples, uncertainty split),
+:mod:`~diffusion.evaluate` (metrics, baselines, ablations, tables, figure),
+:mod:`~diffusion.toy` (a toy SVO-dependent clip generator), :mod:`~diffusion.cli`.
+"""
+
+from . import cli
+from .evaluate import (
+    Evaluation,
+    best_of_k,
+    constant_acceleration,
+    constant_velocity,
+    evaluate,
+    min_ade,
+    min_fde,
+    plot_predictions,
+    rmse_at,
+    trajectory_metrics,
+    write_report,
+)
+from .features import Features, as_alpha_draws, decode_future, encode, fit_stats
+from .model import DiffusionConfig, TemporalUNet
+from .predict import Prediction, Predictor, predict, uncertainty_split
+from .schedule import DDIMSampler, DDPMSampler, NoiseSchedule, cosine_alpha_bar
+from .toy import make_toy_clips, toy_posterior_draws
+from .train import (
+    TrainConfig,
+    TrainResult,
+    curriculum_steps,
+    load_checkpoint,
+    save_checkpoint,
+    train,
+)
+
+__all__ = [
+    "NoiseSchedule",
+    "cosine_alpha_bar",
+    "DDPMSampler",
+    "DDIMSampler",
+    "Features",
+    "fit_stats",
+    "encode",
+    "decode_future",
+    "as_alpha_draws",
+    "DiffusionConfig",
+    "TemporalUNet",
+    "TrainConfig",
+    "TrainResult",
+    "train",
+    "curriculum_steps",
+    "save_checkpoint",
+    "load_checkpoint",
+    "Predictor",
+    "Prediction",
+    "predict",
+    "uncertainty_split",
+    "Evaluation",
+    "evaluate",
+    "write_report",
+    "plot_predictions",
+    "min_ade",
+    "min_fde",
+    "best_of_k",
+    "rmse_at",
+    "trajectory_metrics",
+    "constant_velocity",
+    "constant_acceleration",
+    "make_toy_clips",
+    "toy_posterior_draws",
+    "cli",
+]

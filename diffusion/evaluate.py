@@ -1,0 +1,327 @@
+"""Metrics, baselines, the paper's ablations, and the tables and figure (paper Sec. IV).
+
+Metrics (positions in metres, over K samples per clip, averaged over clips):
+
+* ``minADE_K`` = mean_i min_k 1/Tf Σ_t ‖ŷ_ikt − y_it‖ and ``minFDE_K`` = mean_i min_k ‖ŷ_ikT − y_iT‖
+  (the minimum for FDE is taken separately, as is usual).
+* ``RMSE@h s`` = sqrt(mean_i ‖ŷ_i(h) − y_i(h)‖²) at the frame h / dt after the prediction
+  origin, for h = 1…5 s, as in the NGSIM/HighD literature (CS-LSTM, PiP). **Which ŷ**: by
+  default the best-of-K trajectory by ADE (``rmse_on="best"``), the same selection the paper's
+  min-metrics use; ``rmse_on="mean"`` uses the mean of the K samples instead. The tables say
+  which one they hold.
+
+Baselines: constant velocity and constant acceleration from the target's last history
+state (deterministic: their minADE is their ADE).
+
+Ablations (paper Table VI): vanilla DDPM (no SVO, no plan; a separately trained model), fixed
+α ∈ {0°, 45°, 90°} (the full model with α fixed), without the EV plan (a separately trained
+model), and the full model with fewer steps (120 of 200: ``round(0.6 S)`` of the S steps
+used) — all with the same sampler.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .features import cv_extrapolation
+from .predict import Prediction, Predictor, predict
+
+__all__ = [
+    "min_ade",
+    "min_fde",
+    "best_of_k",
+    "rmse_at",
+    "trajectory_metrics",
+    "constant_velocity",
+    "constant_acceleration",
+    "Evaluation",
+    "evaluate",
+    "write_report",
+    "plot_predictions",
+    "HORIZONS",
+]
+
+HORIZONS = (1, 2, 3, 4, 5)  # [s]
+
+
+def _as_k(pred):
+    pred = torch.as_tensor(pred, dtype=torch.float64)
+    return pred[:, None] if pred.dim() == 3 else pred
+
+
+def min_ade(pred, gt) -> float:
+    """minADE_K [m]: pred (N, K, Tf, 2) or (N, Tf, 2), gt (N, Tf, 2)."""
+    pred = _as_k(pred)
+    return float((pred - gt[:, None]).norm(dim=-1).mean(-1).min(1).values.mean())
+
+
+def min_fde(pred, gt) -> float:
+    """minFDE_K [m]."""
+    pred = _as_k(pred)
+    return float((pred[:, :, -1] - gt[:, None, -1]).norm(dim=-1).min(1).values.mean())
+
+
+def best_of_k(pred, gt) -> torch.Tensor:
+    """The sample with the smallest ADE per clip, (N, Tf, 2)."""
+    pred = _as_k(pred)
+    i = (pred - gt[:, None]).norm(dim=-1).mean(-1).argmin(1)
+    return pred[torch.arange(pred.shape[0]), i]
+
+
+def rmse_at(pred, gt, dt: float = 0.2, horizons=HORIZONS) -> dict:
+    """RMSE [m] at each horizon [s] of one prediction per clip, pred (N, Tf, 2)."""
+    out = {}
+    for h in horizons:
+        j = int(round(h / dt)) - 1
+        if j >= gt.shape[1]:
+            continue
+        out[h] = float(((pred[:, j] - gt[:, j]) ** 2).sum(-1).mean().sqrt())
+    return out
+
+
+def trajectory_metrics(pred, gt, dt: float = 0.2, rmse_on: str = "best") -> dict:
+    """minADE, minFDE and RMSE@1–5 s of pred (N, K, Tf, 2) against gt (N, Tf, 2)."""
+    pred = _as_k(pred)
+    if rmse_on == "best":
+        single = best_of_k(pred, gt)
+    elif rmse_on == "mean":
+        single = pred.mean(1)
+    else:
+        raise ValueError(f"rmse_on must be 'best' or 'mean', found {rmse_on!r}")
+    out = {"minADE": min_ade(pred, gt), "minFDE": min_fde(pred, gt)}
+    for h, v in rmse_at(single, gt, dt).items():
+        out[f"RMSE@{h}s"] = v
+    return out
+
+
+def constant_velocity(clips) -> torch.Tensor:
+    """Constant-velocity prediction (N, Tf, 2) [m] from the last history state."""
+    return clips.target_history[:, -1, None, :2] + cv_extrapolation(clips)
+
+
+def constant_acceleration(clips) -> torch.Tensor:
+    """Constant-acceleration prediction (N, Tf, 2) [m] from the last history state."""
+    a = clips.target_history[:, -1, 4:6]
+    t = torch.arange(1, clips.future_len + 1, dtype=a.dtype) * clips.dt
+    return constant_velocity(clips) + 0.5 * a[:, None, :] * (t**2)[None, :, None]
+
+
+@dataclass
+class Evaluation:
+    """Results of :func:`evaluate`.
+
+    Attributes
+    ----------
+    main : DataFrame
+        One row per model (baselines, ours): minADE, minFDE, RMSE@1s…5s [m].
+    ablation : DataFrame
+        One row per variant: Variant, ADE, FDE (minADE_K / minFDE_K) [m], Steps.
+    prediction : Prediction
+        The full model's prediction (for the figure).
+    settings : dict
+        K, sampler, steps, rmse_on, dataset.
+    """
+
+    main: pd.DataFrame
+    ablation: pd.DataFrame
+    prediction: Prediction
+    settings: dict
+
+
+def evaluate(
+    model: Predictor,
+    clips,
+    alpha,
+    *,
+    vanilla: Predictor | None = None,
+    no_plan: Predictor | None = None,
+    k: int = 20,
+    sampler: str = "ddpm",
+    steps: int | None = None,
+    fixed_alpha_deg=(0, 45, 90),
+    rmse_on: str = "best",
+    seed: int = 0,
+    dataset: str = "toy",
+    progress: bool = False,
+) -> Evaluation:
+    """Evaluate the full model, the baselines and the ablations on a held-out split.
+
+    Parameters
+    ----------
+    model : Predictor
+        The full model (SVO + plan + history).
+    clips : Clips
+        Held-out clips.
+    alpha : α draws per clip (see :func:`diffusion.predict.predict`).
+    vanilla, no_plan : Predictor, optional
+        Separately trained ablation models (``use_svo=False, use_plan=False`` and
+        ``use_plan=False``); their rows are left out when not given.
+    k : int, default 20
+        Samples per clip (one per α draw).
+    sampler, steps : the sampler for every variant (default DDPM with the model's T steps).
+    fixed_alpha_deg : tuple of float
+        Fixed-SVO ablations [deg].
+    rmse_on : {"best", "mean"}
+    """
+    gt = clips.target_future
+    S = steps or (model.config.steps if sampler == "ddpm" else min(50, model.config.steps))
+    reduced = max(1, int(round(0.6 * S)))
+    kw = dict(k=k, sampler=sampler, seed=seed, progress=progress)
+    rows, abl = [], []
+
+    def add_main(name, pred):
+        rows.append({"Model": name, **trajectory_metrics(pred, gt, clips.dt, rmse_on)})
+
+    def add_abl(name, pred, n_steps):
+        abl.append(
+            {"Variant": name, "ADE": min_ade(pred, gt), "FDE": min_fde(pred, gt), "Steps": n_steps}
+        )
+
+    add_main("Constant velocity", constant_velocity(clips))
+    add_main("Constant acceleration", constant_acceleration(clips))
+    if vanilla is not None:
+        pv = predict(vanilla, clips, None, steps=S, **kw).trajectories
+        add_main("Vanilla DDPM", pv)
+        add_abl("DDPM (no social/plan)", pv, S)
+    main_pred = predict(model, clips, alpha, steps=S, **kw)
+    for deg in fixed_alpha_deg:
+        p = predict(model, clips, math.radians(deg), steps=S, **kw).trajectories
+        add_abl(f"Fixed alpha={deg:g} deg", p, S)
+    if no_plan is not None:
+        p = predict(no_plan, clips, alpha, steps=S, **kw).trajectories
+        add_abl("Without EV future plan", p, S)
+    p_red = predict(model, clips, alpha, steps=reduced, **kw).trajectories
+    add_abl("SocialTraj (ours)", p_red, reduced)
+    add_abl("SocialTraj (ours)", main_pred.trajectories, S)
+    add_main("SocialTraj (ours)", main_pred.trajectories)
+    settings = {
+        "K": k,
+        "sampler": sampler,
+        "steps": S,
+        "rmse_on": rmse_on,
+        "dataset": dataset,
+        "clips": len(clips),
+    }
+    return Evaluation(pd.DataFrame(rows), pd.DataFrame(abl), main_pred, settings)
+
+
+# ---------------------------------------------------------------------- tables and figure
+def _markdown(df: pd.DataFrame, floatfmt="{:.2f}") -> str:
+    cols = list(df.columns)
+    fmt = lambda v: floatfmt.format(v) if isinstance(v, (float, np.floating)) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join([" --- "] * len(cols)) + "|"]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _write(df: pd.DataFrame, out_dir: str, stem: str, title: str, note: str) -> list:
+    md = os.path.join(out_dir, stem + ".md")
+    csv_path = os.path.join(out_dir, stem + ".csv")
+    with open(md, "w") as f:
+        f.write(f"### {title}\n\n{_markdown(df)}\n\n{note}\n")
+    df.to_csv(csv_path, index=False, quoting=csv.QUOTE_MINIMAL)
+    return [md, csv_path]
+
+
+def write_report(ev: Evaluation, out_dir, clips=None, figure_clips=3) -> list:
+    """Write the main, RMSE and ablation tables (markdown + CSV) and, when ``clips`` is
+    given, ``predictions.png``, into ``out_dir``; returns the paths written.
+
+    Layouts follow the paper: the main table (Table IV) has one row per model with minADE /
+    minFDE; the RMSE table (Table V) has one row per prediction duration and one column per
+    model; the ablation table (Table VI) has Variant, ADE, FDE, Steps.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    s = ev.settings
+    note = (
+        f"{s['dataset']}: {s['clips']} held-out clips, K = {s['K']} samples per clip, "
+        f"{s['sampler'].upper()} sampler with {s['steps']} steps; metres. RMSE uses the "
+        f"{'best-of-K (by ADE)' if s['rmse_on'] == 'best' else 'mean of the K'} prediction."
+    )
+    ds = s["dataset"]
+    main = ev.main[["Model", "minADE", "minFDE"]].rename(
+        columns={"minADE": f"{ds} minADE", "minFDE": f"{ds} minFDE"}
+    )
+    paths = _write(main, out_dir, "main_table", "Comparison with each model", note)
+    rcols = [c for c in ev.main.columns if c.startswith("RMSE@")]
+    rmse = ev.main.set_index("Model")[rcols].T
+    rmse.index = [c.split("@")[1] for c in rcols]
+    rmse = rmse.reset_index().rename(columns={"index": "Prediction duration"})
+    paths += _write(rmse, out_dir, "rmse_table", f"RMSE of each model on {ds}", note)
+    abl = ev.ablation.rename(columns={"ADE": f"{ds} ADE", "FDE": f"{ds} FDE"})
+    paths += _write(abl, out_dir, "ablation_table", "Ablation studies for core components", note)
+    if clips is not None:
+        paths.append(
+            plot_predictions(
+                clips, ev.prediction, os.path.join(out_dir, "predictions.png"), n=figure_clips
+            )
+        )
+    return paths
+
+
+def plot_predictions(clips, prediction: Prediction, path, indices=None, n: int = 3):
+    """Predicted trajectories over the road, as in the paper's qualitative figure.
+
+    One panel per clip: lane lines, every vehicle's observed history (solid), the ego's plan
+    (red), the target's predicted samples (dotted, a dot per future step, coloured by α) and
+    its ground truth (green). Returns ``path``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    if indices is None:
+        indices = list(range(min(n, len(clips))))
+    fig, axes = plt.subplots(len(indices), 1, figsize=(10, 2.6 * len(indices)), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for ax, i in zip(axes[:, 0], indices, strict=True):
+        th, tf = clips.target_history[i], clips.target_future[i]
+        eh, ef = clips.ego_history[i], clips.ego_future[i]
+        xs = torch.cat([th[:, 0], tf[:, 0], eh[:, 0], ef[:, 0]])
+        lo, hi = float(xs.min()) - 10, float(xs.max()) + 10
+        for yl in (-5.25, -1.75, 1.75, 5.25):
+            ax.axhline(yl, color="0.6", lw=0.8, ls="--" if abs(yl) < 5 else "-")
+        for kk in range(clips.neighbour_history.shape[1]):
+            m = clips.neighbour_mask[i, kk]
+            if m.any():
+                nh = clips.neighbour_history[i, kk][m]
+                ax.plot(nh[:, 0], nh[:, 1], color="0.4", lw=1.5)
+        ax.plot(eh[:, 0], eh[:, 1], color="tab:blue", lw=2, label="EV history")
+        ax.plot(ef[:, 0], ef[:, 1], color="tab:red", lw=2, label="EV plan")
+        ax.plot(th[:, 0], th[:, 1], color="tab:blue", lw=2, alpha=0.6, label="SV history")
+        traj = prediction.samples[i]  # (K, M, Tf, 2)
+        alphas = prediction.alpha[i]
+        for kk in range(traj.shape[0]):
+            a = float(alphas[kk])
+            c = cmap(0.5 if math.isnan(a) else min(max(a / (math.pi / 2), 0.0), 1.0))
+            for mm in range(traj.shape[1]):
+                ax.plot(
+                    traj[kk, mm, :, 0],
+                    traj[kk, mm, :, 1],
+                    ":",
+                    marker=".",
+                    ms=2,
+                    lw=0.6,
+                    color=c,
+                    alpha=0.7,
+                )
+        ax.plot(tf[:, 0], tf[:, 1], color="tab:green", lw=2, label="SV ground truth")
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(-6, 6)
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"clip {i}: samples coloured by α (0 → π/2)", fontsize=9)
+    axes[-1, 0].set_xlabel("x [m]")
+    axes[0, 0].legend(loc="upper left", fontsize=7, ncol=4)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return os.fspath(path)

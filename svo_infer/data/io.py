@@ -1,0 +1,106 @@
+"""Format detection (:func:`read_tracks`) and summaries (:func:`describe`) for
+``svo-infer data inspect``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .cspmat import read_csp_mat
+from .highd import HIGHD_TRACK_COLUMNS, read_highd
+from .ngsim import NGSIM_COLUMNS, read_ngsim
+from .schema import DataError
+
+__all__ = ["read_tracks", "describe", "format_description"]
+
+_NGSIM_KEYS = {"vehicle_id", "frame_id", "local_x", "local_y", "v_length", "v_width", "lane_id"}
+_HIGHD_KEYS = {"frame", "id", "x", "y", "width", "height", "xvelocity", "yvelocity"}
+
+
+def _neither(path, found):
+    return DataError(
+        f"{path} is neither NGSIM, HighD nor a conv-social-pooling .mat: found columns "
+        f"{found}; expected NGSIM ({', '.join(NGSIM_COLUMNS[:6])}, ...), HighD NN_tracks.csv "
+        f"({', '.join(HIGHD_TRACK_COLUMNS[:6])}, ...) or a .mat with 'traj' and 'tracks'"
+    )
+
+
+def read_tracks(path, **kwargs) -> pd.DataFrame:
+    """Read NGSIM (``.txt``/``.csv``), HighD (``NN_tracks.csv``) or a conv-social-pooling
+    ``.mat``, detected from the name and the columns; keyword arguments go to the reader."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".mat":
+        return read_csp_mat(path, **kwargs)
+    try:
+        if suffix == ".csv":
+            head = pd.read_csv(path, nrows=5)
+            cols = [str(c).strip().lower() for c in head.columns]
+            # most of a format's key columns present: that format's reader names what is missing
+            if len(_HIGHD_KEYS & set(cols)) >= 4 and path.name.endswith("_tracks.csv"):
+                return read_highd(path, **kwargs)
+            if len(_NGSIM_KEYS & set(cols)) >= 4:
+                return read_ngsim(path, **kwargs)
+            raise _neither(path, list(head.columns))
+        head = pd.read_csv(path, sep=r"\s+", header=None, nrows=5, comment="#")
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise DataError(
+            f"{path} is neither NGSIM, HighD nor a conv-social-pooling .mat: cannot parse ({e})"
+        ) from e
+    numeric = all(pd.api.types.is_numeric_dtype(head[c]) for c in head.columns)
+    if head.shape[1] == len(NGSIM_COLUMNS) and numeric:
+        return read_ngsim(path, **kwargs)
+    raise _neither(
+        path,
+        f"{head.shape[1]} whitespace-separated column(s)"
+        + ("" if numeric else ", not all numeric"),
+    )
+
+
+def describe(tracks: pd.DataFrame) -> dict:
+    """What a canonical table holds: per recording vehicles, rows, duration, lanes; the frame
+    rate, the format and what the loader dropped (and why)."""
+    fr = float(tracks.attrs.get("frame_rate", np.nan))
+    recs = {}
+    for name, g in tracks.groupby("recording", sort=True):
+        recs[str(name)] = {
+            "vehicles": int(g["vehicle_id"].nunique()),
+            "rows": int(len(g)),
+            "duration_s": float(g["t"].max() - g["t"].min() + 1.0 / fr) if len(g) else 0.0,
+            "lanes": sorted(int(v) for v in g["lane_id"].unique()),
+            "mean_speed_mps": float(g["speed"].mean()),
+        }
+    return {
+        "source": tracks.attrs.get("source", ""),
+        "format": tracks.attrs.get("format", ""),
+        "frame_rate_hz": fr,
+        "recordings": recs,
+        "vehicles": int(tracks.groupby(["recording", "vehicle_id"]).ngroups),
+        "rows": int(len(tracks)),
+        "dropped": dict(tracks.attrs.get("dropped", {})),
+        "filled": dict(tracks.attrs.get("filled", {})),
+    }
+
+
+def format_description(d: dict) -> str:
+    """Plain-text rendering of :func:`describe`."""
+    lines = [
+        f"{d['source']} ({d['format']}, {d['frame_rate_hz']:g} Hz)",
+        f"  {len(d['recordings'])} recording(s), {d['vehicles']} vehicle(s), {d['rows']} rows",
+    ]
+    for name, r in d["recordings"].items():
+        lines.append(
+            f"  recording {name}: {r['vehicles']} vehicles, {r['rows']} rows, {r['duration_s']:.1f} s, "
+            f"lanes {','.join(map(str, r['lanes']))}, mean speed {r['mean_speed_mps']:.1f} m/s"
+        )
+    if d["dropped"]:
+        lines.append("  rows filtered: " + "; ".join(f"{k}: {v}" for k, v in d["dropped"].items()))
+    else:
+        lines.append("  rows filtered: none")
+    if d.get("filled"):
+        lines.append("  values filled: " + "; ".join(f"{k}: {v}" for k, v in d["filled"].items()))
+    return "\n".join(lines)

@@ -1,0 +1,324 @@
+r"""MaxEnt-IRL likelihood of a window's actions with a Laplace-approximated partition function.
+
+``P(u | α) = exp(R_α(u)) / Z(α)``, ``Z(α) = ∫ exp(R_α(u')) du'``. With ``g, H`` the gradient and
+Hessian of ``R_α`` w.r.t. ``u`` (d entries), two Laplace expansions of ``log Z``:
+
+* ``laplace="demo"`` (Levine & Koltun 2012) — expand at the demonstration::
+
+      log P ≈ ½ gᵀ H⁻¹ g + ½ log|−H| − (d/2) log 2π
+
+* ``laplace="optimum"`` — expand at the optimum ``u*(α)`` (damped Newton from the demo)::
+
+      log P ≈ R_α(u) − R_α(u*) + ½ log|−H(u*)| − (d/2) log 2π
+
+Both are exact when ``R_α`` is a concave quadratic in ``u``.
+
+Because ``R_α = R_0 + cos α R_i + sin α R_g``, the per-group gradients and Hessians are computed
+once per window (:meth:`svo_infer.reward.RewardModel.derivatives`); any α is then a weighted
+sum. ``log P(u | α)`` is an analytic function of α on the support wherever ``−H(α) ≻ 0``, so it
+is represented per window by a Chebyshev interpolant (:class:`ChebyshevLogLik`, degree 48 by
+default, error estimate reported): the samplers then evaluate ``log P`` and ``d log P / dα``
+in O(degree) per window and α.
+
+Regularisation rule (smooth in α, counted): a window whose ``−H(α)`` is not positive definite
+with margin ``REG_FLOOR`` at every interpolation node is regularised at all α by a softplus
+floor on the eigenvalues of ``−H(α)``: ``λ ↦ ε + ε·softplus((λ − ε)/ε)`` with ``ε = REG_FLOOR``
+(``≈ λ`` for ``λ ≫ ε``). Such windows are listed in ``diagnostics["regularised"]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .reward import RewardDerivatives, RewardModel, _group_matrix, trig_combine
+
+__all__ = ["LaplaceLikelihood", "ChebyshevLogLik", "REG_FLOOR", "laplace_log_likelihood"]
+
+REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
+_MARGIN = 21.0  # a window is unregularised when λ_min(−H) > _MARGIN · REG_FLOOR at all nodes
+_LOG2PI = math.log(2 * math.pi)
+
+
+def _floor(lam):
+    eps = REG_FLOOR
+    return eps + eps * torch.nn.functional.softplus((lam - eps) / eps)
+
+
+def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | None = None):
+    """``gᵀA⁻¹g`` and ``log|A|`` for SPD-ish A (..., d, d), g (..., d).
+
+    ``regularise`` (bool, broadcastable to A's batch shape) selects the elements computed with
+    the softplus eigenvalue floor instead of a Cholesky factorisation.
+    Returns (quad, logdet, ok) where ok is False where the Cholesky failed (not PD with margin).
+    """
+    d = A.shape[-1]
+    eye = torch.eye(d, dtype=A.dtype)
+    L, info = torch.linalg.cholesky_ex(A - _MARGIN * REG_FLOOR * eye)
+    ok = info == 0
+    if regularise is not None:
+        ok = ok & ~regularise
+    quad = A.new_zeros(A.shape[:-2])
+    logdet = A.new_zeros(A.shape[:-2])
+    if ok.any():
+        Aok = A[ok]
+        L = torch.linalg.cholesky(Aok)
+        z = torch.linalg.solve_triangular(L, g[ok].unsqueeze(-1), upper=False)[..., 0]
+        quad[ok] = z.pow(2).sum(-1)
+        logdet[ok] = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    bad = ~ok
+    if bad.any():
+        lam, V = torch.linalg.eigh(A[bad])
+        lt = _floor(lam)
+        proj = (V.transpose(-1, -2) @ g[bad].unsqueeze(-1))[..., 0]
+        quad[bad] = (proj.pow(2) / lt).sum(-1)
+        logdet[bad] = torch.log(lt).sum(-1)
+    return quad, logdet, ok
+
+
+def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None):
+    """Demo-mode Laplace ``log P(u|α)`` for group terms at the demonstration.
+
+    Parameters
+    ----------
+    groups : tuple (value (N, 3), grad (N, 3, d), hess (N, 3, d, d)) from
+        :meth:`RewardDerivatives.groups`.
+    alpha : (P, N) angles [rad].
+    regularise : (N,) bool, windows to evaluate with the eigenvalue floor.
+
+    Returns
+    -------
+    ll : (P, N); ok : (P, N) bool, True where −H(α) was PD with margin.
+    """
+    _, grad, hess = groups
+    d = grad.shape[-1]
+    g = trig_combine(grad, alpha)  # (P, N, d)
+    A = -trig_combine(hess, alpha)  # (P, N, d, d)
+    reg = None if regularise is None else regularise.expand(alpha.shape)
+    quad, logdet, ok = _quad_logdet(A, g, reg)
+    return -0.5 * quad + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
+
+
+@torch.jit.script
+def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor):
+    """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N)."""
+    b1 = torch.zeros_like(x)
+    b2 = torch.zeros_like(x)
+    d1 = torch.zeros_like(x)
+    d2 = torch.zeros_like(x)
+    two_x = 2.0 * x
+    for k in range(c.shape[0] - 1, 0, -1):
+        b0 = two_x * b1 - b2 + c[k]
+        b2 = b1
+        b1 = b0
+        e0 = two_x * d1 - d2 + dc[k]
+        d2 = d1
+        d1 = e0
+    return x * b1 - b2 + c[0], x * d1 - d2 + dc[0]
+
+
+@dataclass
+class ChebyshevLogLik:
+    """Per-window Chebyshev interpolants of ``log P(u_n | α)`` on [low, high].
+
+    coeffs : (N, M+1) coefficients c_k of ``Σ_k c_k T_k(x)``, x = (α − mid) / half
+    dcoeffs : (N, M+1) coefficients of the x-derivative
+    error : (N,) estimated max interpolation error [nats] (size of the last coefficients)
+    """
+
+    coeffs: torch.Tensor
+    dcoeffs: torch.Tensor
+    low: float
+    high: float
+    error: torch.Tensor
+
+    @staticmethod
+    def nodes(low: float, high: float, degree: int, dtype=torch.float64) -> torch.Tensor:
+        """Chebyshev–Lobatto nodes (degree + 1,) in α [rad], from high to low."""
+        j = torch.arange(degree + 1, dtype=dtype)
+        x = torch.cos(math.pi * j / degree)
+        return 0.5 * (high + low) + 0.5 * (high - low) * x
+
+    @classmethod
+    def fit(cls, values: torch.Tensor, low: float, high: float) -> ChebyshevLogLik:
+        """Coefficients from values (N, M+1) at :meth:`nodes` (a DCT-I)."""
+        N, M1 = values.shape
+        M = M1 - 1
+        j = torch.arange(M1, dtype=values.dtype)
+        C = torch.cos(math.pi * j[:, None] * j[None, :] / M)  # (k, j)
+        w = torch.ones(M1, dtype=values.dtype)
+        w[0] = w[-1] = 0.5
+        coeffs = (2.0 / M) * (values * w) @ C.T
+        coeffs = coeffs * w  # halve c_0 and c_M so that p(x) = Σ c_k T_k(x)
+        d = torch.zeros_like(coeffs)
+        for k in range(M, 0, -1):  # c'_{k-1} = c'_{k+1} + 2k c_k
+            nxt = d[:, k + 1] if k + 1 <= M else 0.0
+            d[:, k - 1] = nxt + 2 * k * coeffs[:, k]
+        d[:, 0] = 0.5 * d[:, 0]
+        error = coeffs[:, -4:].abs().sum(-1)
+        return cls(coeffs=coeffs, dcoeffs=d, low=float(low), high=float(high), error=error)
+
+    def __len__(self):
+        return self.coeffs.shape[0]
+
+    def __getitem__(self, idx):
+        return ChebyshevLogLik(self.coeffs[idx], self.dcoeffs[idx], self.low, self.high, self.error[idx])
+
+    def _x(self, alpha):
+        half = 0.5 * (self.high - self.low)
+        return ((alpha - 0.5 * (self.high + self.low)) / half).clamp(-1.0, 1.0), half
+
+    def _basis(self, alpha):
+        half = 0.5 * (self.high - self.low)
+        x = ((alpha - 0.5 * (self.high + self.low)) / half).clamp(-1.0, 1.0)
+        M1 = self.coeffs.shape[1]
+        T = [torch.ones_like(x), x]
+        for _ in range(2, M1):
+            T.append(2 * x * T[-1] - T[-2])
+        return torch.stack(T[:M1], -1), half  # (..., N, M+1)
+
+    def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
+        """``log P`` and ``d log P / dα`` at alpha (..., N) [rad].
+
+        Without ``with_grad`` the value is differentiable by autograd (basis expansion, used by
+        Pyro's NUTS); with it, a fused Clenshaw recurrence returns value and derivative.
+        """
+        if not with_grad:
+            B, _ = self._basis(alpha)
+            return (B * self.coeffs).sum(-1)
+        x, half = self._x(alpha)
+        ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous())
+        return ll, dll / half
+
+
+class LaplaceLikelihood:
+    """``log P(u_n | α)`` for N windows under a reward model.
+
+    Parameters
+    ----------
+    windows : Windows
+    reward : RewardModel, optional (default weights)
+    laplace : "demo" | "optimum"
+    low, high : float, support of α [rad] for the interpolant
+    degree : int, Chebyshev degree of the interpolant (48)
+    step_weights : (N, T) optional per-step weights
+    derivatives : RewardDerivatives, optional, precomputed at the demonstration
+    """
+
+    def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
+                 low: float = -math.pi / 2, high: float = math.pi, degree: int = 48,
+                 step_weights=None, derivatives: RewardDerivatives | None = None,
+                 newton_steps: int = 20):
+        if laplace not in ("demo", "optimum"):
+            raise ValueError(f"laplace must be 'demo' or 'optimum', found {laplace!r}")
+        if not high > low:
+            raise ValueError(f"support must have low < high, found [{low}, {high}]")
+        self.windows = windows
+        self.reward = reward or RewardModel()
+        self.laplace = laplace
+        self.low, self.high, self.degree = float(low), float(high), int(degree)
+        self.step_weights = step_weights
+        self.newton_steps = newton_steps
+        self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
+        self.theta = self.reward.weight_vector()
+        self.groups = self.derivs.groups(self.theta)
+        self._interp: ChebyshevLogLik | None = None
+        self.regularised = torch.zeros(len(windows), dtype=torch.bool)
+        self.newton_failures = 0
+
+    @property
+    def d(self) -> int:
+        return self.derivs.grad.shape[-1]
+
+    # ----------------------------------------------------------------- direct
+    def exact(self, alpha: torch.Tensor) -> torch.Tensor:
+        """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]."""
+        squeeze = alpha.dim() == 1
+        alpha = torch.as_tensor(alpha, dtype=torch.float64)
+        alpha = alpha[None] if squeeze else alpha
+        if self.laplace == "demo":
+            ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised)
+        else:
+            ll = self._optimum(alpha)
+        return ll[0] if squeeze else ll
+
+    def _optimum(self, alpha):
+        P, N = alpha.shape
+        idx = np.tile(np.arange(N), P)
+        wins = self.windows[idx]
+        a = alpha.reshape(-1)
+        sw = None if self.step_weights is None else self.step_weights[idx]
+        u_demo = wins.flat_actions()
+        theta = self.theta
+        G = _group_matrix(theta)
+
+        def r_of(u):
+            vals = self.reward.values(wins, u, sw) @ G.T
+            return vals[:, 0] + torch.cos(a) * vals[:, 1] + torch.sin(a) * vals[:, 2]
+
+        r_demo = r_of(u_demo)
+        u = u_demo.clone()
+        reg = self.regularised[idx]
+        r_u = r_demo
+        for _ in range(self.newton_steps):
+            D = self.reward.derivatives(wins, u, sw)
+            _, gr, he = D.groups(theta)
+            g = gr[:, 0] + torch.cos(a)[:, None] * gr[:, 1] + torch.sin(a)[:, None] * gr[:, 2]
+            A = -(he[:, 0] + torch.cos(a)[:, None, None] * he[:, 1] + torch.sin(a)[:, None, None] * he[:, 2])
+            lam, V = torch.linalg.eigh(A)
+            step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / _floor(lam))[..., None]
+            step = step[..., 0]
+            t = torch.ones_like(a)
+            for _ls in range(8):  # backtracking: accept the largest step that does not lower R
+                cand = u + t[:, None] * step
+                r_c = r_of(cand)
+                better = r_c >= r_u - 1e-12
+                if better.all():
+                    break
+                t = torch.where(better, t, 0.5 * t)
+            u = u + t[:, None] * step
+            r_u = r_of(u)
+            if step.abs().max() < 1e-9:
+                break
+        D = self.reward.derivatives(wins, u, sw)
+        _, _, he = D.groups(theta)
+        A = -(he[:, 0] + torch.cos(a)[:, None, None] * he[:, 1] + torch.sin(a)[:, None, None] * he[:, 2])
+        _, logdet, _ = _quad_logdet(A, torch.zeros_like(u), reg)
+        ll = r_demo - r_u + 0.5 * logdet - 0.5 * self.d * _LOG2PI
+        return ll.reshape(P, N)
+
+    # ----------------------------------------------------------------- interpolant
+    def interpolant(self) -> ChebyshevLogLik:
+        """The per-window Chebyshev interpolant (built once, cached)."""
+        if self._interp is None:
+            nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
+            alpha = nodes[:, None].expand(-1, len(self.windows))
+            if self.laplace == "demo":
+                ll, ok = laplace_log_likelihood(self.groups, alpha)
+                bad = ~ok.all(0)
+                if bad.any():
+                    self.regularised = bad
+                    ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised)
+            else:
+                A0 = -trig_combine(self.groups[2], alpha)
+                _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
+                self.regularised = ~ok.all(0)
+                ll = self._optimum(alpha)
+            self._interp = ChebyshevLogLik.fit(ll.T.contiguous(), self.low, self.high)
+        return self._interp
+
+    def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
+        """Interpolated ``log P`` (and ``d/dα``) at alpha (..., N) [rad]."""
+        return self.interpolant()(alpha, with_grad)
+
+    def diagnostics(self) -> dict:
+        """Regularised windows and interpolation error."""
+        interp = self.interpolant()
+        return {
+            "regularised": np.flatnonzero(self.regularised.numpy()).tolist(),
+            "n_regularised": int(self.regularised.sum()),
+            "max_interp_error": float(interp.error.max()) if len(interp) else 0.0,
+        }

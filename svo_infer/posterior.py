@@ -1,0 +1,226 @@
+"""The SVO posterior: draws per window, summaries, ArviZ InferenceData, NetCDF round trip."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from functools import cached_property
+
+import arviz as az
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+__all__ = ["Posterior", "load_posterior", "RHAT_MAX", "ESS_MIN", "DiagnosticsWarning"]
+
+RHAT_MAX = 1.01  # windows above are flagged
+ESS_MIN = 100.0  # windows with bulk or tail ESS below are flagged
+
+
+class DiagnosticsWarning(UserWarning):
+    """Divergences, high R-hat or low ESS on some windows."""
+
+
+def _bfmi(energy: np.ndarray) -> np.ndarray:
+    """E-BFMI per chain and window from energies (C, S, N)."""
+    num = np.square(np.diff(energy, axis=1)).mean(axis=1)
+    den = energy.var(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return num / den
+
+
+class Posterior:
+    """Posterior draws of the SVO angle α [rad] for N windows.
+
+    Attributes
+    ----------
+    draws : (chains, draws, N) ndarray [rad]
+    meta : DataFrame, one row per window (recording, vehicle_id, start_frame, end_frame, t_end)
+    sample_stats : dict name → (chains, draws, N) ndarray (accept_prob, diverging, energy,
+        step_size, n_steps; for "grid" only what applies)
+    prior_draws : (1, draws, N) ndarray, draws from the prior
+    prior_params : dict loc, scale, low, high → (N,) ndarray
+    method : "hmc" | "nuts" | "grid"
+    exact_moments : optional (mean, sd) (N,) arrays from quadrature (grid)
+    extra : dict of per-window diagnostics arrays (e.g. regularised, interp_error)
+    """
+
+    def __init__(self, draws, meta, sample_stats=None, prior_draws=None, prior_params=None,
+                 method="hmc", exact_moments=None, extra=None, attrs=None):
+        self.draws = np.asarray(draws, dtype=np.float64)
+        if self.draws.ndim != 3:
+            raise ValueError(f"draws must be (chains, draws, N), found {self.draws.shape}")
+        self.meta = meta.reset_index(drop=True)
+        if len(self.meta) != self.draws.shape[2]:
+            raise ValueError(f"meta has {len(self.meta)} rows for {self.draws.shape[2]} windows")
+        self.sample_stats = {k: np.asarray(v) for k, v in (sample_stats or {}).items()}
+        self.prior_draws = None if prior_draws is None else np.asarray(prior_draws)
+        self.prior_params = {k: np.asarray(v, dtype=np.float64) for k, v in (prior_params or {}).items()}
+        self.method = method
+        self.exact_moments = exact_moments
+        self.extra = {k: np.asarray(v) for k, v in (extra or {}).items()}
+        self.attrs = dict(attrs or {})
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self):
+        return self.draws.shape[2]
+
+    @property
+    def num_chains(self) -> int:
+        return self.draws.shape[0]
+
+    @property
+    def num_draws(self) -> int:
+        return self.draws.shape[1]
+
+    def __getitem__(self, idx):
+        if isinstance(idx, (int, np.integer)):
+            idx = slice(int(idx) % len(self), int(idx) % len(self) + 1)
+        sel = np.arange(len(self))[idx]
+        em = None
+        if self.exact_moments is not None:
+            em = tuple(np.asarray(m)[sel] for m in self.exact_moments)
+        return Posterior(
+            self.draws[..., sel], self.meta.iloc[sel],
+            {k: v[..., sel] for k, v in self.sample_stats.items()},
+            None if self.prior_draws is None else self.prior_draws[..., sel],
+            {k: v[sel] for k, v in self.prior_params.items()},
+            self.method, em, {k: v[sel] for k, v in self.extra.items()}, self.attrs,
+        )
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Posterior mean per window (N,) [rad] (quadrature for grid, else the draws')."""
+        if self.exact_moments is not None:
+            return np.asarray(self.exact_moments[0])
+        return self.draws.mean(axis=(0, 1))
+
+    @property
+    def sd(self) -> np.ndarray:
+        """Posterior standard deviation per window (N,) [rad]."""
+        if self.exact_moments is not None:
+            return np.asarray(self.exact_moments[1])
+        return self.draws.std(axis=(0, 1), ddof=1)
+
+    def hdi(self, prob: float = 0.9) -> np.ndarray:
+        """Highest-density interval (N, 2) [rad] of the draws."""
+        if not 0 < prob < 1:
+            raise ValueError(f"hdi prob must be in (0, 1), found {prob}")
+        flat = np.sort(self.draws.reshape(-1, len(self)), axis=0)
+        n = flat.shape[0]
+        k = max(int(math.floor(prob * n)), 1)
+        widths = flat[k:] - flat[: n - k]
+        j = np.argmin(widths, axis=0)
+        cols = np.arange(len(self))
+        return np.stack([flat[j, cols], flat[j + k, cols]], -1)
+
+    # ------------------------------------------------------------------ ArviZ
+    @cached_property
+    def idata(self) -> az.InferenceData:
+        """ArviZ InferenceData: posterior, sample_stats, prior, constant_data."""
+        coords = {"window": np.arange(len(self))}
+        dims = {"alpha": ["window"]}
+        stats = {}
+        for k, v in self.sample_stats.items():
+            stats[k] = v
+            dims[k] = ["window"]
+        const = {}
+        for col in self.meta.columns:
+            vals = self.meta[col].to_numpy()
+            const[col] = vals.astype(str) if vals.dtype == object else vals
+            dims[col] = ["window"]
+        for k, v in self.prior_params.items():
+            const[f"prior_{k}"] = v
+            dims[f"prior_{k}"] = ["window"]
+        kwargs = dict(posterior={"alpha": self.draws}, coords=coords, dims=dims,
+                      constant_data=const)
+        if stats:
+            kwargs["sample_stats"] = stats
+        if self.prior_draws is not None:
+            kwargs["prior"] = {"alpha": self.prior_draws}
+        idata = az.from_dict(**kwargs)
+        idata.posterior.attrs.update({"method": self.method, **{k: str(v) for k, v in self.attrs.items()}})
+        for k, v in self.extra.items():
+            idata.constant_data[f"diag_{k}"] = xr.DataArray(v, dims=["window"])
+        if self.exact_moments is not None:
+            idata.constant_data["exact_mean"] = xr.DataArray(np.asarray(self.exact_moments[0]), dims=["window"])
+            idata.constant_data["exact_sd"] = xr.DataArray(np.asarray(self.exact_moments[1]), dims=["window"])
+        return idata
+
+    @cached_property
+    def _diagnostics(self) -> pd.DataFrame:
+        post = self.idata.posterior
+        out = pd.DataFrame(index=np.arange(len(self)))
+        if self.num_chains * self.num_draws >= 8 and self.num_draws >= 4:
+            out["r_hat"] = az.rhat(post)["alpha"].values
+            out["ess_bulk"] = az.ess(post, method="bulk")["alpha"].values
+            out["ess_tail"] = az.ess(post, method="tail")["alpha"].values
+            out["mcse_mean"] = az.mcse(post, method="mean")["alpha"].values
+        else:
+            for c in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
+                out[c] = np.nan
+        div = self.sample_stats.get("diverging")
+        out["divergences"] = 0 if div is None else div.sum(axis=(0, 1)).astype(int)
+        energy = self.sample_stats.get("energy")
+        out["bfmi_min"] = np.nan if energy is None else np.nanmin(_bfmi(energy), axis=0)
+        return out
+
+    def summary(self, hdi_prob: float = 0.9) -> pd.DataFrame:
+        """One row per window: ids, mean, sd, HDI [rad], degrees, r_hat, ess, mcse, divergences."""
+        df = self.meta.copy()
+        df["mean"] = self.mean
+        df["sd"] = self.sd
+        h = self.hdi(hdi_prob)
+        df["hdi_low"], df["hdi_high"] = h[:, 0], h[:, 1]
+        df["mean_deg"] = np.degrees(df["mean"])
+        df["hdi_low_deg"], df["hdi_high_deg"] = np.degrees(h[:, 0]), np.degrees(h[:, 1])
+        df = pd.concat([df, self._diagnostics.reset_index(drop=True)], axis=1)
+        df["method"] = self.method
+        return df
+
+    def flagged(self) -> dict:
+        """Windows failing diagnostics: {'divergences': [...], 'r_hat': [...], 'ess': [...]}."""
+        d = self._diagnostics
+        return {
+            "divergences": np.flatnonzero(d["divergences"].to_numpy() > 0).tolist(),
+            "r_hat": np.flatnonzero(d["r_hat"].to_numpy() > RHAT_MAX).tolist(),
+            "ess": np.flatnonzero(np.minimum(d["ess_bulk"], d["ess_tail"]).to_numpy() < ESS_MIN).tolist(),
+        }
+
+    def warn_if_problems(self, labels=None):
+        """Emit a DiagnosticsWarning naming the windows that fail a diagnostic."""
+        labels = labels if labels is not None else [str(i) for i in range(len(self))]
+        msgs = []
+        for what, idx in self.flagged().items():
+            if idx:
+                names = ", ".join(labels[i] for i in idx[:8]) + (" ..." if len(idx) > 8 else "")
+                rule = {"divergences": "divergent transitions", "r_hat": f"R-hat > {RHAT_MAX}",
+                        "ess": f"ESS < {ESS_MIN:g}"}[what]
+                msgs.append(f"{len(idx)} window(s) with {rule}: {names}")
+        if msgs:
+            warnings.warn("; ".join(msgs), DiagnosticsWarning, stacklevel=3)
+
+    # ------------------------------------------------------------------ I/O
+    def to_netcdf(self, path) -> None:
+        """Write the InferenceData to NetCDF (readable by ``arviz.from_netcdf``)."""
+        self.idata.to_netcdf(str(path))
+
+
+def load_posterior(path) -> Posterior:
+    """Read a posterior written by :meth:`Posterior.to_netcdf`."""
+    idata = az.from_netcdf(str(path))
+    draws = idata.posterior["alpha"].values
+    cd = idata.constant_data
+    meta_cols = [c for c in ("recording", "vehicle_id", "start_frame", "end_frame", "t_end") if c in cd]
+    meta = pd.DataFrame({c: cd[c].values for c in meta_cols})
+    stats = {}
+    if "sample_stats" in idata.groups():
+        stats = {k: idata.sample_stats[k].values for k in idata.sample_stats.data_vars}
+    prior_draws = idata.prior["alpha"].values if "prior" in idata.groups() else None
+    prior_params = {k[6:]: cd[k].values for k in cd.data_vars if k.startswith("prior_")}
+    extra = {k[5:]: cd[k].values for k in cd.data_vars if k.startswith("diag_")}
+    em = None
+    if "exact_mean" in cd:
+        em = (cd["exact_mean"].values, cd["exact_sd"].values)
+    method = idata.posterior.attrs.get("method", "hmc")
+    return Posterior(draws, meta, stats, prior_draws, prior_params, method, em, extra)
