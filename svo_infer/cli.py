@@ -1,5 +1,182 @@
-"""Command-line interface (placeholder, filled in below)."""
+"""``svo-infer`` command line: inspect data, estimate SVO, track it along episodes.
+
+Sub-commands registered by other installed packages (entry-point group
+``svo_infer.commands``, e.g. ``predict`` from the ``diffusion`` package) are added at start-up;
+``svo_infer`` itself never imports them by name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from importlib.metadata import entry_points
+from pathlib import Path
+
+__all__ = ["main", "build_parser"]
 
 
-def main(argv=None):
-    raise SystemExit("svo-infer: not yet implemented")
+def _load_tracks(path, hz=5.0):
+    from .data import read_tracks, resample
+
+    tracks = read_tracks(path)
+    if abs(float(tracks.attrs.get("frame_rate", hz)) - hz) > 1e-9:
+        tracks = resample(tracks, hz=hz)
+    return tracks
+
+
+def _frames(spec):
+    if spec is None:
+        return None
+    try:
+        a, b = spec.split(":")
+        return (int(a) if a else None, int(b) if b else None)
+    except ValueError:
+        raise SystemExit(f"svo-infer: --frames must look like A:B (frame numbers), found {spec!r}") from None
+
+
+def _reward(path):
+    if path is None:
+        return None
+    from .reward import RewardModel
+
+    return RewardModel.load(path)
+
+
+def _cmd_inspect(args):
+    from .data import describe, format_description, read_tracks
+
+    for path in args.paths:
+        tracks = read_tracks(path)
+        print(format_description(describe(tracks)))
+    return 0
+
+
+def _cmd_estimate(args):
+    from .data import windows as build_windows
+    from .inference import estimate
+    from .plots import plot_posterior
+
+    tracks = _load_tracks(args.path)
+    wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.window, stride=args.stride)
+    fr = _frames(args.frames)
+    if fr is not None:
+        keep = [True] * len(wins)
+        a, b = fr
+        keep = (wins.start_frame >= (a if a is not None else -10**18)) & (
+            wins.end_frame <= (b if b is not None else 10**18))
+        if not keep.any():
+            raise SystemExit(f"svo-infer: no window of vehicle {args.vehicle} lies within frames {args.frames} "
+                             f"(its windows span frames {wins.start_frame.min()}–{wins.end_frame.max()})")
+        wins = wins[keep.nonzero()[0]]
+    post = estimate(wins, reward=_reward(args.reward), method=args.method, num_warmup=args.num_warmup,
+                    num_samples=args.num_samples, num_chains=args.num_chains, seed=args.seed,
+                    progress=not args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = post.summary()
+    summary.to_csv(out / "summary.csv", index=False)
+    post.to_netcdf(out / "posterior.nc")
+    plot_posterior(post.idata, path=out / "posterior.png")
+    if not args.quiet:
+        cols = ["vehicle_id", "end_frame", "t_end", "mean", "sd", "hdi_low", "hdi_high", "mean_deg", "r_hat"]
+        print(summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        print(f"wrote {out / 'summary.csv'}, {out / 'posterior.nc'}, {out / 'posterior.png'}")
+    return 0
+
+
+def _cmd_track(args):
+    from .plots import plot_case_study
+    from .sequential import track
+
+    tracks = _load_tracks(args.path)
+    ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
+    table = track(tracks, ids, window=args.window, stride=args.stride, update=args.update,
+                  method=args.method, num_warmup=args.num_warmup, num_samples=args.num_samples,
+                  num_chains=args.num_chains, seed=args.seed, progress=not args.quiet,
+                  reward=_reward(args.reward))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "svo_track.csv", index=False)
+    truth = None
+    truth_path = Path(args.path).with_name("truth.csv")
+    if args.truth:
+        truth_path = Path(args.truth)
+    if truth_path.exists():
+        import pandas as pd
+
+        truth = pd.read_csv(truth_path)
+        truth = truth[truth["vehicle_id"].isin(ids)]
+    plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png",
+                    title=f"SVO along {Path(args.path).name} (update={args.update}, method={args.method})")
+    if not args.quiet:
+        for vid, g in table.groupby("vehicle_id"):
+            print(f"vehicle {vid}: {len(g)} windows, mean α from {g['mean'].iloc[0]:.2f} to "
+                  f"{g['mean'].iloc[-1]:.2f} rad (range {g['mean'].min():.2f}–{g['mean'].max():.2f})")
+        print(f"wrote {out / 'svo_track.csv'} and the figure {out / 'svo_track.png'}")
+    return 0
+
+
+def _add_sampler(p, default_samples=200):
+    p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc",
+                   help="sampler: the paper's batched HMC (default), Pyro NUTS, or exact grid")
+    p.add_argument("--num-warmup", type=int, default=200)
+    p.add_argument("--num-samples", type=int, default=default_samples)
+    p.add_argument("--num-chains", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--window", type=int, default=15, help="frames per window at 5 Hz (default 15 = 3 s)")
+    p.add_argument("--reward", default=None, help="reward weights JSON (from fit-reward); default weights")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="svo-infer", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    data = sub.add_parser("data", help="inspect data files")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    ins = dsub.add_parser("inspect", help="what a NGSIM / HighD / .mat file holds")
+    ins.add_argument("paths", nargs="+")
+    ins.set_defaults(func=_cmd_inspect)
+
+    est = sub.add_parser("estimate", help="SVO posterior of one vehicle's windows")
+    est.add_argument("path")
+    est.add_argument("--vehicle", type=int, required=True)
+    est.add_argument("--frames", default=None, help="A:B, keep windows within these frame numbers")
+    est.add_argument("--stride", type=int, default=1)
+    est.add_argument("--out", required=True)
+    _add_sampler(est)
+    est.set_defaults(func=_cmd_estimate)
+
+    tr = sub.add_parser("track", help="sequential SVO along vehicles' tracks, with the case-study figure")
+    tr.add_argument("path")
+    tr.add_argument("--vehicles", required=True, help="comma-separated ids, e.g. 45,46")
+    tr.add_argument("--update", choices=["forget", "moment", "exact"], default="forget")
+    tr.add_argument("--stride", type=int, default=1)
+    tr.add_argument("--truth", default=None, help="truth.csv (vehicle_id, t, alpha) to draw, if known")
+    tr.add_argument("--out", required=True)
+    _add_sampler(tr)
+    tr.set_defaults(func=_cmd_track)
+
+    for ep in entry_points(group="svo_infer.commands"):
+        try:
+            ep.load()(sub)
+        except Exception as exc:  # a broken plug-in must not break the core CLI
+            warnings.warn(f"svo-infer: could not load sub-command {ep.name!r}: {exc}", stacklevel=1)
+    return parser
+
+
+def main(argv=None) -> int:
+    from .data import DataError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (DataError, FileNotFoundError, ValueError) as exc:
+        print(f"svo-infer: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -150,13 +150,14 @@ class TruncatedNormal(TorchDistribution):
     has_rsample = True
 
     def __init__(self, loc, scale, low, high, validate_args=None):
-        self.loc, self.scale, self.low, self.high = broadcast_all(loc, scale, low, high)
+        # Python numbers become float64 (angles such as −π/2 must not be rounded to float32,
+        # which would widen the support past a float64 bound).
+        args = (loc, scale, low, high)
+        if all(isinstance(v, Number) for v in args):
+            args = tuple(torch.tensor(float(v), dtype=torch.float64) for v in args)
+        self.loc, self.scale, self.low, self.high = broadcast_all(*args)
         _check_parameters(self.loc, self.scale, self.low, self.high)
-        batch_shape = (
-            torch.Size()
-            if all(isinstance(v, Number) for v in (loc, scale, low, high))
-            else self.loc.size()
-        )
+        batch_shape = self.loc.size()
         super().__init__(batch_shape, validate_args=validate_args)
 
     # ------------------------------------------------------------------ structure

@@ -30,7 +30,9 @@ class IdentifiabilityWarning(UserWarning):
 
 def default_prior() -> TruncatedNormal:
     """TN(μ=0, σ=π/4) on [−π/2, π] (DESIGN.md): leaves out only the masochistic quadrant."""
-    return TruncatedNormal(0.0, math.pi / 4, -math.pi / 2, math.pi)
+    f64 = torch.float64
+    return TruncatedNormal(torch.tensor(0.0, dtype=f64), torch.tensor(math.pi / 4, dtype=f64),
+                           torch.tensor(-math.pi / 2, dtype=f64), torch.tensor(math.pi, dtype=f64))
 
 
 def _check_windows(windows):

@@ -42,3 +42,68 @@ def synthetic_windows(n=8, H=15, K=3, seed=0, dt=0.2) -> Windows:
         start_frame=np.zeros(n, dtype=np.int64), end_frame=np.full(n, H - 1, dtype=np.int64),
         t_end=np.full(n, (H - 1) * dt), dt=dt,
     )
+
+
+def _optimum_actions(reward, windows, alpha, steps=50):
+    """u*(α) per window by damped Newton on ``reward.reward`` from the demonstration.
+
+    Returns (u_star (N, d), A (N, d, d)) with A = −H(u*) = −∇²R_α(u*) (symmetrised).
+    """
+    from svo_infer.reward import trig_combine
+
+    theta = reward.weight_vector()
+    alpha = torch.as_tensor(alpha, dtype=torch.float64)
+    u = windows.flat_actions().clone()
+
+    def neg_hess_grad(u):
+        _, g, h = reward.derivatives(windows, u).groups(theta)
+        return -trig_combine(h, alpha[None])[0], trig_combine(g, alpha[None])[0]
+
+    for _ in range(steps):
+        A, g = neg_hess_grad(u)
+        lam, V = torch.linalg.eigh(A)
+        step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / lam.clamp(min=1e-3))[..., None]
+        step = step[..., 0]
+        r0 = reward.reward(windows, u, alpha)
+        t = torch.ones(len(windows), dtype=torch.float64)
+        for _ls in range(30):
+            ok = reward.reward(windows, u + t[:, None] * step, alpha) >= r0 - 1e-12
+            if ok.all():
+                break
+            t = torch.where(ok, t, 0.5 * t)
+        u = u + t[:, None] * step
+        if step.abs().max() < 1e-11:
+            break
+    A, g = neg_hess_grad(u)
+    return u, A, g
+
+
+def with_actions(windows, u) -> Windows:
+    """A copy of ``windows`` whose ego follows actions u (N, d) from the same initial state."""
+    from dataclasses import replace
+
+    s0 = windows.states[:, 0]
+    states = torch.cat([s0[:, None], rollout(s0, u, windows.dt)], 1)
+    actions, res = recover_actions(states, windows.dt)
+    return replace(windows, states=states, actions=actions, residual=res)
+
+
+def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False):
+    """Windows whose actions are drawn from the model's Laplace Gaussian at α.
+
+    For each window context of ``base`` (initial state, neighbours, sizes, desired speed):
+    u* = argmax_u R_α(u) (damped Newton), A = −H(u*), u ~ N(u*, A⁻¹); the ego's states are
+    re-rolled from the same initial state with these actions.
+    """
+    from svo_infer.reward import RewardModel
+
+    reward = reward or RewardModel()
+    alpha = torch.as_tensor(alpha, dtype=torch.float64).expand(len(base))
+    u_star, A, _ = _optimum_actions(reward, base, alpha)
+    L = torch.linalg.cholesky(A)
+    g = torch.Generator().manual_seed(int(seed))
+    z = torch.randn(len(base), A.shape[-1], 1, dtype=torch.float64, generator=g)
+    # u = u* + L^{-T} z has covariance (L L^T)^{-1} = A^{-1}
+    u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0]
+    out = with_actions(base, u)
+    return (out, u, u_star, A) if return_opt else out

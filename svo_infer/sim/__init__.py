@@ -1,0 +1,32 @@
+"""Simulator of drivers with known SVO (receding-horizon MaxEnt planning with the
+estimator's reward family ``R_α``) among IDM background traffic; seeded scenarios (a
+multi-lane highway and a merge shaped like the paper's case study) and writers of NGSIM and
+HighD files plus a truth table. See :mod:`svo_infer.sim.core` for the conventions."""
+
+from .core import HORIZON, LANE_WIDTH, Vehicle, alpha_at, lane_centre, min_gap, simulate
+from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
+from .io import FORMATS, write_scenario
+from .planner import maxent_plan, plan_windows
+from .scenarios import DEFAULT_ALPHAS, MERGE_EGO, MERGE_TARGET, highway, merge
+
+__all__ = [
+    "Vehicle",
+    "simulate",
+    "highway",
+    "merge",
+    "write_scenario",
+    "maxent_plan",
+    "plan_windows",
+    "idm_accel",
+    "alpha_at",
+    "lane_centre",
+    "min_gap",
+    "IDM_DEFAULTS",
+    "SAFETY_DEFAULTS",
+    "DEFAULT_ALPHAS",
+    "MERGE_TARGET",
+    "MERGE_EGO",
+    "LANE_WIDTH",
+    "HORIZON",
+    "FORMATS",
+]

@@ -1,0 +1,53 @@
+"""Track the SVO of the merge's two vehicles, window by window (SocialTraj, Section IV-C).
+
+The paper's case study (NGSIM I-80, ego 46 merging in front of target 45) reports the ego's
+SVO near 0 rising toward π/4 and then 3π/4, and the target's rising toward 3π/4 while it
+yields, then falling toward π/8. This script runs :func:`svo_infer.track` on the bundled
+simulated merge (known SVO, drawn dashed) or on a file given with ``--path``, writes the table
+and the case-study figure (road snapshot, SVO with credible bands, speeds).
+
+    python examples/track_merge.py --out out/merge
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+import svo_infer as svo
+from svo_infer.plots import plot_case_study
+
+SAMPLE = Path(svo.__file__).parent / "sample_data" / "merge" / "ngsim_merge.txt"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--path", default=str(SAMPLE))
+    p.add_argument("--vehicles", default="2,1", help="ego,target ids (real I-80: 46,45)")
+    p.add_argument("--update", choices=["forget", "moment", "exact"], default="forget")
+    p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc")
+    p.add_argument("--stride", type=int, default=1)
+    p.add_argument("--num-warmup", type=int, default=200)
+    p.add_argument("--num-samples", type=int, default=200)
+    p.add_argument("--out", default="out/merge")
+    args = p.parse_args(argv)
+
+    ids = [int(v) for v in args.vehicles.split(",")]
+    tracks = svo.resample(svo.read_tracks(args.path), hz=5)
+    table = svo.track(tracks, ids, update=args.update, method=args.method, stride=args.stride,
+                      num_warmup=args.num_warmup, num_samples=args.num_samples, progress=False)
+    truth_path = Path(args.path).with_name("truth.csv")
+    truth = pd.read_csv(truth_path) if truth_path.exists() else None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "svo_track.csv", index=False)
+    plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png")
+    print(table.groupby("vehicle_id")[["mean", "sd"]].describe().round(2).to_string())
+    print(f"wrote {out / 'svo_track.csv'} and {out / 'svo_track.png'}")
+    return table
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+"""Seeded scenarios: a multi-lane highway and a merge shaped like the paper's case study.
+
+Both return ``(tracks, truth)`` from :func:`svo_infer.sim.core.simulate`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .core import Vehicle, simulate
+
+__all__ = ["highway", "merge", "DEFAULT_ALPHAS", "MERGE_TARGET", "MERGE_EGO"]
+
+DEFAULT_ALPHAS = (-math.pi / 4, 0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4)
+MERGE_TARGET = 1  # the slow driver who yields, then re-accelerates
+MERGE_EGO = 2  # the fast driver who merges in front of it
+
+
+def highway(
+    n_lanes: int = 3,
+    length_s: float = 40.0,
+    n_vehicles: int = 30,
+    alphas=DEFAULT_ALPHAS,
+    n_controlled: int | None = None,
+    seed: int = 0,
+    *,
+    hz: float = 25.0,
+    noise: float = 1.0,
+    lane_speeds=None,
+    truck_share: float = 0.15,
+    recording: str = "highway",
+    **sim_kwargs,
+):
+    """A straight ``n_lanes``-lane road; MaxEnt drivers with constant α among IDM traffic.
+
+    Vehicles are spread over the lanes (round robin, in random order), placed front to back with
+    bumper gaps drawn uniformly from [30, 55] m; lane ``k``'s flow speed is ``lane_speeds[k-1]``
+    (default from 32 m/s in the left lane down by 3 m/s per lane); initial speeds are the flow
+    speed + N(0, 0.5²); desired speeds the flow speed + N(0, 1.5²), sorted
+    fastest first from the front of each lane (so platoons spread rather than compress). ``truck_share`` of the
+    right-lane vehicles are trucks (12 m × 2.5 m, IDM). ``n_controlled`` (default a third of
+    the vehicles, at least one per α) MaxEnt drivers are chosen at random among the cars and
+    take α from ``alphas`` in turn (constant over the run). No lane changes.
+    Output at ``hz`` (25 Hz, HighD's rate).
+    """
+    rng = np.random.default_rng(seed)
+    if lane_speeds is None:
+        lane_speeds = [32.0 - 3.0 * k for k in range(n_lanes)]
+    if len(lane_speeds) != n_lanes:
+        raise ValueError(f"highway: lane_speeds needs {n_lanes} entries")
+    lanes = np.resize(np.arange(1, n_lanes + 1), n_vehicles)
+    rng.shuffle(lanes)
+    alphas = [float(a) for a in alphas]
+    if n_controlled is None:
+        n_controlled = min(n_vehicles, max(len(alphas), n_vehicles // 3))
+    specs = []
+    vid = 1
+    for lane in range(1, n_lanes + 1):
+        n = int((lanes == lane).sum())
+        x = 0.0
+        # desired speeds sorted fastest first (front to back): platoons spread out slowly
+        # instead of every faster driver pressing on the slowest one
+        v_des = np.sort(lane_speeds[lane - 1] + 1.5 * rng.standard_normal(n))[::-1]
+        for m in range(n):
+            truck = lane == n_lanes and rng.random() < truck_share
+            Lv, Wv = (12.0, 2.5) if truck else (float(rng.uniform(4.2, 5.0)), 1.8)
+            v_flow = lane_speeds[lane - 1]
+            specs.append(
+                dict(
+                    vehicle_id=vid,
+                    x=x - 0.5 * Lv,
+                    vx=v_flow + 0.5 * rng.standard_normal(),
+                    lane=lane,
+                    desired_speed=float(v_des[m]) - (3.0 if truck else 0.0),
+                    length=Lv,
+                    width=Wv,
+                    truck=truck,
+                )
+            )
+            x -= Lv + rng.uniform(30.0, 55.0)
+            vid += 1
+    cars = [i for i, s in enumerate(specs) if not s["truck"]]
+    chosen = rng.choice(cars, size=min(n_controlled, len(cars)), replace=False)
+    vehicles = []
+    for i, s in enumerate(specs):
+        s = dict(s)
+        s.pop("truck")
+        if i in set(chosen.tolist()):
+            j = int(np.flatnonzero(chosen == i)[0])
+            s.update(controller="maxent", alpha=alphas[j % len(alphas)])
+        vehicles.append(Vehicle(**s))
+    return simulate(
+        vehicles,
+        length_s,
+        hz=hz,
+        seed=seed,
+        noise=noise,
+        recording=recording,
+        name="highway",
+        **sim_kwargs,
+    )
+
+
+def merge(
+    seed: int = 0,
+    *,
+    duration: float = 12.0,
+    hz: float = 10.0,
+    noise: float = 1.0,
+    target_alpha=((0.0, 3 * math.pi / 4), (6.0, math.pi / 8)),
+    ego_alpha=((0.0, 0.0), (4.0, math.pi / 4)),
+    lane_change=(2.2, 4.0),
+    ego_x0: float = -18.0,
+    target_desired: float = 14.0,
+    ego_desired: float = 9.0,
+    recording: str = "merge",
+    **sim_kwargs,
+):
+    """A merge shaped like the paper's case study (NGSIM I-80, vehicles 46/45).
+
+    Lane 2 is congested: the target (id :data:`MERGE_TARGET` = 1, ~7 m/s, desired 9 m/s) with
+    an IDM leader ~45 m ahead (id 3) and an IDM follower (id 4). The ego (id :data:`MERGE_EGO`
+    = 2, ~16 m/s, desired 14 m/s) comes up from behind in lane 3 (the merging lane) and moves
+    into lane 2 by a minimum-jerk lane change (``lane_change = (t_start, duration)`` [s],
+    default 1.4 s and 4 s) in front of the target. Lane 1 carries two IDM vehicles (ids 5, 6).
+
+    SVO (piecewise constant, known): the target yields with α = 3π/4 until t = 6 s, then
+    re-accelerates with α = π/8; the ego is individualistic (α = 0) until t = 4 s, then
+    prosocial (α = π/4). Both are MaxEnt drivers; the others IDM. Output at ``hz`` (10 Hz).
+    """
+    t0, dur = lane_change
+    vehicles = [
+        Vehicle(
+            MERGE_TARGET,
+            x=0.0,
+            vx=7.0,
+            lane=2,
+            desired_speed=target_desired,
+            controller="maxent",
+            alpha=[tuple(p) for p in target_alpha],
+        ),
+        Vehicle(
+            MERGE_EGO,
+            x=ego_x0,
+            vx=16.0,
+            lane=3,
+            desired_speed=ego_desired,
+            controller="maxent",
+            alpha=[tuple(p) for p in ego_alpha],
+            lane_changes=[(t0, dur, 2)],
+        ),
+        Vehicle(3, x=55.0, vx=8.0, lane=2, desired_speed=10.0),
+        Vehicle(4, x=-24.0, vx=7.0, lane=2, desired_speed=9.0),
+        Vehicle(5, x=20.0, vx=10.0, lane=1, desired_speed=11.0),
+        Vehicle(6, x=-12.0, vx=10.0, lane=1, desired_speed=11.0, length=12.0, width=2.5),
+    ]
+    return simulate(
+        vehicles,
+        duration,
+        hz=hz,
+        seed=seed,
+        noise=noise,
+        recording=recording,
+        name="merge",
+        **sim_kwargs,
+    )

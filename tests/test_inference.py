@@ -1,0 +1,215 @@
+"""Pyro potential, samplers vs the exact grid posterior, ArviZ output, bad input, determinism."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import arviz as az
+import matplotlib
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+from _windows import laplace_windows, synthetic_windows
+
+from svo_infer.distributions import TruncatedNormal
+from svo_infer.inference import IdentifiabilityWarning, default_prior, estimate
+from svo_infer.likelihood import LaplaceLikelihood
+from svo_infer.model import BoundedSVOPotential, SVOPotential, prior_for, svo_model
+from svo_infer.posterior import load_posterior
+from svo_infer.reward import RewardModel, default_weights
+
+matplotlib.use("Agg")
+FULL = os.environ.get("SVO_SLOW") == "full"
+INFORMATIVE = RewardModel(weights={k: 10.0 * v for k, v in default_weights().items()})
+
+
+def informative_windows(n, seed=0):
+    """n windows simulated from the model's Laplace Gaussian (10× reward weights) at α ~ prior."""
+    base = synthetic_windows(n, seed=seed)
+    alpha = default_prior().sample((n,)) if False else None
+    g = torch.Generator().manual_seed(seed)
+    alpha = -math.pi / 2 + 1.5 * math.pi * torch.rand(n, generator=g, dtype=torch.float64)
+    alpha = 0.8 * alpha + 0.1 * math.pi  # keep the truths away from the bounds
+    return laplace_windows(base, alpha, reward=INFORMATIVE, seed=seed), alpha
+
+
+def test_potential_matches_pyro():
+    from pyro.infer.mcmc.util import initialize_model
+
+    w = synthetic_windows(5, seed=2)
+    L = LaplaceLikelihood(w)
+    interp = L.interpolant()
+    prior = prior_for(TruncatedNormal(0.3, 0.9, -math.pi / 2, math.pi), len(w))
+
+    def loglik(alpha):
+        return interp(alpha, with_grad=False)
+
+    _, potential_fn, transforms, _ = initialize_model(svo_model, model_args=(loglik, prior, len(w)))
+    pot = SVOPotential(interp, prior)
+    g = torch.Generator().manual_seed(0)
+    diffs = []
+    for _ in range(6):
+        z = 3 * torch.randn(len(w), generator=g, dtype=torch.float64)
+        zz = z.clone().requires_grad_(True)
+        Up = potential_fn({"alpha": zz})
+        (gp,) = torch.autograd.grad(Up, zz)
+        U, dU = pot(z[None])
+        diffs.append(float(U.sum() - Up))
+        torch.testing.assert_close(dU[0], gp, rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(pot.alpha(z), transforms["alpha"].inv(z))
+    assert np.ptp(diffs) < 1e-9, diffs  # equal up to an additive constant
+    # the bounded potential: −log prior − log lik up to a constant, gradient by autograd
+    bp = BoundedSVOPotential(interp, prior)
+    a = (prior.low + (prior.high - prior.low) * torch.rand(len(w), generator=g, dtype=torch.float64))
+    aa = a.clone().requires_grad_(True)
+    ref = -(interp(aa, with_grad=False) + prior.log_prob(aa))
+    (gref,) = torch.autograd.grad(ref.sum(), aa)
+    U, dU = bp(a[None])
+    assert np.ptp((U[0] - ref).detach().numpy()) < 1e-9
+    torch.testing.assert_close(dU[0], gref, rtol=1e-9, atol=1e-9)
+
+
+def _compare(post, grid, label):
+    s = post.summary()
+    z = (post.mean - grid.mean) / s["mcse_mean"].to_numpy()
+    sd_rel = post.sd / grid.sd - 1
+    rhat_ok = float((s["r_hat"] <= 1.01).mean())
+    print(f"{label}: {len(post)} windows, |z| max {np.abs(z).max():.2f}, RMS z {np.sqrt((z**2).mean()):.2f}, "
+          f"max |sd/sd_grid - 1| {np.abs(sd_rel).max():.3f}, R-hat <= 1.01 on {100 * rhat_ok:.0f} %, "
+          f"divergences {int(s['divergences'].sum())}, grid sd range {grid.sd.min():.3f}–{grid.sd.max():.3f}")
+    assert np.abs(z).max() <= 4.0
+    assert np.abs(sd_rel).max() <= 0.10
+    assert int(s["divergences"].sum()) == 0
+    assert rhat_ok >= 0.95
+    return rhat_ok
+
+
+def test_hmc_matches_grid_on_informative_windows():
+    w, _ = informative_windows(40, seed=1)
+    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
+    t = time.time()
+    post = estimate(w, reward=INFORMATIVE, method="hmc", progress=False, seed=3, warn=False)
+    print(f"hmc on 40 windows x 4 chains x (200+200): {time.time() - t:.1f} s")
+    assert post.draws.shape == (4, 200, 40)
+    _compare(post, grid, "hmc vs grid")
+
+
+def _nuts_vs_grid(n):
+    w, _ = informative_windows(n, seed=2)
+    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
+    t = time.time()
+    post = estimate(w, reward=INFORMATIVE, method="nuts", progress=False, seed=1, warn=False)
+    print(f"nuts on {n} windows: {time.time() - t:.1f} s")
+    _compare(post, grid, "nuts vs grid")
+
+
+def test_nuts_matches_grid_few_windows():
+    _nuts_vs_grid(2)
+
+
+@pytest.mark.slow
+def test_nuts_matches_grid_many_windows():
+    _nuts_vs_grid(20 if FULL else 8)
+
+
+def test_grid_draws_match_quadrature():
+    w = synthetic_windows(6, seed=3)
+    post = estimate(w, method="grid", num_chains=2, num_samples=4000, progress=False, seed=5)
+    draws = post.draws.reshape(-1, len(w))
+    n = draws.shape[0]
+    se_mean = post.sd / math.sqrt(n)
+    assert np.all(np.abs(draws.mean(0) - post.mean) < 4 * se_mean)
+    assert np.all(np.abs(draws.std(0) / post.sd - 1) < 4 / math.sqrt(2 * n) + 0.01)
+    grid, dens = post.grid
+    for j in range(len(w)):
+        cdf = np.concatenate([[0], np.cumsum(0.5 * (dens[j, 1:] + dens[j, :-1]) * np.diff(grid[j]))])
+        cdf /= cdf[-1]
+        p = scipy.stats.kstest(draws[:, j], lambda x, j=j, cdf=cdf: np.interp(x, grid[j], cdf)).pvalue
+        assert p > 1e-3
+    # quadrature moments agree with an independent fine trapezoid of prior × likelihood
+    L = LaplaceLikelihood(w, low=-math.pi / 2, high=math.pi)
+    a = torch.linspace(-math.pi / 2, math.pi, 20001, dtype=torch.float64)[:, None].expand(-1, len(w))
+    lp = L.exact(a) + default_prior().log_prob(a)
+    wts = torch.exp(lp - lp.max(0).values).numpy()
+    m = np.trapezoid(wts * a.numpy(), a.numpy(), axis=0) / np.trapezoid(wts, a.numpy(), axis=0)
+    np.testing.assert_allclose(post.mean, m, atol=1e-4)
+
+
+def test_arviz_netcdf_and_slicing(tmp_path):
+    w = synthetic_windows(6, seed=4)
+    post = estimate(w, method="hmc", num_warmup=100, num_samples=100, progress=False, warn=False)
+    s = az.summary(post.idata)
+    assert len(s) == len(w)
+    for col in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
+        assert col in s.columns
+    axes = az.plot_trace(post.idata, coords={"window": [0, 1]})
+    assert np.asarray(axes).size >= 2
+    matplotlib.pyplot.close("all")
+    assert "sample_stats" in post.idata.groups() and "diverging" in post.idata.sample_stats
+    p = tmp_path / "post.nc"
+    post.to_netcdf(p)
+    back = load_posterior(p)
+    np.testing.assert_array_equal(back.draws, post.draws)
+    s1, s2 = post.summary(), back.summary()
+    for col in ("vehicle_id", "mean", "sd", "hdi_low", "hdi_high", "r_hat", "ess_bulk", "divergences"):
+        np.testing.assert_array_equal(s1[col].to_numpy(), s2[col].to_numpy())
+    az.summary(az.from_netcdf(str(p)))
+    sub = post[2:5]
+    assert len(sub) == 3
+    np.testing.assert_array_equal(sub.draws, post.draws[..., 2:5])
+    assert list(sub.summary()["vehicle_id"]) == list(w.vehicle_id[2:5])
+    np.testing.assert_allclose(sub.mean, post.mean[2:5])
+    g = estimate(w, method="grid", progress=False)[1:3]
+    np.testing.assert_allclose(g.mean, estimate(w[1:3], method="grid", progress=False).mean, atol=1e-10)
+
+
+def test_bad_input():
+    w = synthetic_windows(4, seed=0)
+    bad = synthetic_windows(4, seed=0)
+    bad.states = bad.states.clone()
+    bad.states[2, 5, 1] = float("nan")
+    with pytest.raises(ValueError, match=bad.ids()[2].replace("/", ".").replace("@", ".")):
+        estimate(bad, method="grid", progress=False)
+    with pytest.raises(ValueError):
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, 1.0, 1.0), method="grid", progress=False)
+    with pytest.raises(ValueError):
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, 2.0, 1.0), method="grid", progress=False)
+    with pytest.raises(ValueError, match="2π"):
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, -3.5, 3.5), method="grid", progress=False)
+    with pytest.raises(ValueError, match="num_chains"):
+        estimate(w, method="hmc", num_chains=0, progress=False)
+    with pytest.raises(ValueError, match="method"):
+        estimate(w, method="mala", progress=False)
+    estimate(w, prior=TruncatedNormal(0.0, 1.0, -math.pi, math.pi), method="grid", progress=False)  # = 2π ok
+
+
+def test_constant_features_warn_identifiability():
+    w = synthetic_windows(3, seed=1)
+    zero = {k: 0.0 for k in default_weights() if k != "effort"}
+    rm = RewardModel(weights=zero)
+    with pytest.warns(IdentifiabilityWarning, match="synthetic/1"):
+        post = estimate(w, reward=rm, method="grid", progress=False)
+    pr = default_prior()
+    np.testing.assert_allclose(post.mean, float(pr.mean), atol=1e-3)
+    np.testing.assert_allclose(post.sd, float(pr.stddev), rtol=1e-3)
+    # only the R_g weights zero: R_g constant but α still identified through cos α — no warning
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IdentifiabilityWarning)
+        estimate(w, reward=RewardModel(weights={"proximity": 0.0, "headway": 0.0, "lane_change": 0.0}),
+                 method="grid", progress=False)
+
+
+@pytest.mark.parametrize("method", ["hmc", "grid"])
+def test_determinism(method):
+    w = synthetic_windows(4, seed=2)
+    kw = dict(method=method, num_warmup=50, num_samples=50, progress=False, warn=False)
+    a = estimate(w, seed=11, **kw).draws
+    b = estimate(w, seed=11, **kw).draws
+    c = estimate(w, seed=12, **kw).draws
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)

@@ -1,0 +1,225 @@
+"""Laplace likelihood against closed forms, quadrature, importance sampling; interpolant; regularisation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.stats
+import torch
+from _windows import _optimum_actions, synthetic_windows
+
+from svo_infer.likelihood import LaplaceLikelihood, laplace_log_likelihood
+from svo_infer.reward import RewardModel, trig_combine
+
+LOW, HIGH = -math.pi / 2, math.pi
+
+
+def _spd(d, g, lo, hi):
+    Q, _ = torch.linalg.qr(torch.randn(d, d, generator=g, dtype=torch.float64))
+    lam = lo + (hi - lo) * torch.rand(d, generator=g, dtype=torch.float64)
+    return Q @ torch.diag(lam) @ Q.T
+
+
+def _quadratic_groups(N, d, seed=0):
+    """Group tuple of a concave quadratic reward: −H(α) = A0 + cos α A_i + sin α A_g ≻ 0 on [−π, π]."""
+    g = torch.Generator().manual_seed(seed)
+    Ai = torch.stack([_spd(d, g, 0.1, 1.0) for _ in range(N)])
+    Ag = torch.stack([_spd(d, g, 0.1, 1.0) for _ in range(N)])
+    A0 = torch.stack([_spd(d, g, 2.0, 4.0) for _ in range(N)])  # λ_min(A0) ≥ 2 > |cos|+|sin| ≤ √2
+    grad = torch.randn(N, 3, d, generator=g, dtype=torch.float64)
+    value = torch.randn(N, 3, generator=g, dtype=torch.float64)
+    hess = -torch.stack([A0, Ai, Ag], 1)
+    return value, grad, hess
+
+
+def _closed_form_logp(grad, hess, alpha):
+    """log N(u; u + A⁻¹g, A⁻¹) of the Gaussian exp(R)/∫exp(R), R(u') quadratic about the demo u."""
+    out = np.empty(alpha.shape)
+    for p in range(alpha.shape[0]):
+        for n in range(alpha.shape[1]):
+            a = float(alpha[p, n])
+            coef = np.array([1.0, math.cos(a), math.sin(a)])
+            gv = np.einsum("k,kd->d", coef, grad[n].numpy())
+            A = -np.einsum("k,kde->de", coef, hess[n].numpy())
+            cov = np.linalg.inv(A)
+            u = np.zeros(len(gv))
+            out[p, n] = scipy.stats.multivariate_normal(mean=u + cov @ gv, cov=cov).logpdf(u)
+    return out
+
+
+@pytest.mark.parametrize("d", [1, 2, 7, 28])
+def test_laplace_exact_for_concave_quadratic(d):
+    N = 5
+    groups = _quadratic_groups(N, d, seed=d)
+    alpha = torch.empty(6, N, dtype=torch.float64).uniform_(-math.pi, math.pi, generator=torch.Generator().manual_seed(1))
+    ll, ok = laplace_log_likelihood(groups, alpha)
+    assert ok.all()
+    truth = _closed_form_logp(groups[1], groups[2], alpha)
+    rel = np.abs(ll.numpy() - truth) / np.abs(truth)
+    print(f"d={d}: max relative error of demo-mode Laplace vs closed form {rel.max():.2e}")
+    assert rel.max() <= 1e-8
+
+
+@pytest.mark.parametrize("d", [1, 2])
+def test_closed_form_normaliser_by_quadrature(d):
+    """log Z of exp(R), R(u') = r + gᵀu' + ½u'ᵀHu', by brute-force quadrature = Laplace value."""
+    value, grad, hess = _quadratic_groups(1, d, seed=10 + d)
+    for a in (-1.2, 0.4, 2.9):
+        alpha = torch.tensor([[a]], dtype=torch.float64)
+        ll, _ = laplace_log_likelihood((value, grad, hess), alpha)
+        gv = trig_combine(grad, alpha)[0, 0].numpy()
+        H = trig_combine(hess, alpha)[0, 0].numpy()
+        r0 = 0.0  # R at the demo u = 0; log P(u=0) = r0 − log Z
+        mode = np.linalg.solve(-H, gv)
+        sd = np.sqrt(np.diag(np.linalg.inv(-H)))
+
+        def f(*x):
+            x = np.asarray(x[::-1])  # dblquad passes (y, x)
+            return math.exp(r0 + gv @ x + 0.5 * x @ H @ x)
+
+        lim = [(m - 12 * s, m + 12 * s) for m, s in zip(mode, sd)]
+        if d == 1:
+            Z, _ = scipy.integrate.quad(f, *lim[0], epsabs=0, epsrel=1e-12, limit=200)
+        else:
+            Z, _ = scipy.integrate.dblquad(f, *lim[0], *lim[1], epsabs=0, epsrel=1e-11)
+        logp_quad = r0 - math.log(Z)
+        assert abs(float(ll) - logp_quad) <= 1e-8 * abs(logp_quad) + 1e-10
+
+
+def _no_neighbour_windows(n=4, seed=0):
+    w = synthetic_windows(n, seed=seed)
+    w.neighbour_mask = torch.zeros_like(w.neighbour_mask)
+    g = torch.Generator().manual_seed(seed)
+    w.initial_accel = 0.5 * torch.randn(n, 2, generator=g, dtype=torch.float64)
+    return w
+
+
+def test_demo_and_optimum_agree_on_quadratic_reward():
+    """Without neighbours R_g ≡ 0 and R_0, R_i are exactly quadratic in u: both modes are exact."""
+    w = _no_neighbour_windows(4)
+    rm = RewardModel()
+    alpha = torch.linspace(LOW, HIGH, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
+    demo = LaplaceLikelihood(w, rm, laplace="demo").exact(alpha)
+    opt = LaplaceLikelihood(w, rm, laplace="optimum").exact(alpha)
+    # truth: the Gaussian with the autograd Hessian/gradient of R_α at the demo
+    u = w.flat_actions()
+    truth = np.empty(alpha.shape)
+    for p in range(alpha.shape[0]):
+        a = alpha[p]
+        gv = torch.autograd.functional.jacobian(lambda x: rm.reward(w, x, a).sum(), u)
+        H = torch.autograd.functional.hessian(lambda x: rm.reward(w, x, a).sum(), u)
+        for n in range(len(w)):
+            A = -H[n, :, n].numpy()
+            cov = np.linalg.inv(A)
+            truth[p, n] = scipy.stats.multivariate_normal(u[n].numpy() + cov @ gv[n].numpy(), cov).logpdf(u[n].numpy())
+    err_d = np.abs(demo.numpy() - truth).max()
+    err_o = np.abs(opt.numpy() - truth).max()
+    print(f"quadratic real reward: |demo - truth| {err_d:.2e}, |optimum - truth| {err_o:.2e} nats")
+    assert err_d < 1e-8 * np.abs(truth).max()
+    assert err_o < 1e-8 * np.abs(truth).max()
+
+
+def test_demo_and_optimum_close_with_far_neighbours():
+    """Neighbours 300 m away: features nearly quadratic, the two modes agree to 1e-6 nats."""
+    w = synthetic_windows(4, seed=2)
+    w.neighbours = w.neighbours.clone()
+    w.neighbours[..., 0] += torch.tensor([300.0, -300.0, 300.0], dtype=torch.float64)[None, :, None]
+    alpha = torch.linspace(LOW, HIGH, 5, dtype=torch.float64)[:, None].expand(-1, len(w))
+    demo = LaplaceLikelihood(w, laplace="demo").exact(alpha)
+    opt = LaplaceLikelihood(w, laplace="optimum").exact(alpha)
+    err = (demo - opt).abs().max().item()
+    print(f"far neighbours: max |demo - optimum| = {err:.2e} nats")
+    assert err < 1e-6
+
+
+def _is_log_z(rm, w1, alpha, n_samples, seed, nu=6.0, inflate=1.3):
+    """Importance-sampling log Z(α) for one window; proposal: multivariate t at the Laplace Gaussian."""
+    a = torch.tensor([alpha], dtype=torch.float64)
+    u_star, A, _ = _optimum_actions(rm, w1, a)
+    cov = np.linalg.inv(A[0].numpy()) * inflate**2
+    q = scipy.stats.multivariate_t(loc=u_star[0].numpy(), shape=cov, df=nu)
+    x = q.rvs(size=n_samples, random_state=np.random.default_rng(seed))
+    reps = w1[np.zeros(n_samples, dtype=np.int64)]
+    R = rm.reward(reps, torch.as_tensor(x), a.expand(n_samples)).numpy()
+    logw = R - q.logpdf(x)
+    m = logw.max()
+    wts = np.exp(logw - m)
+    log_z = m + math.log(wts.mean())
+    se = wts.std() / math.sqrt(n_samples) / wts.mean()  # delta-method s.e. of log Z
+    ess = wts.sum() ** 2 / (wts**2).sum()
+    return log_z, se, ess
+
+
+def test_log_z_against_importance_sampling():
+    """Laplace log Z(α) on the real reward vs importance sampling (30k draws) on 3 windows × 4 α."""
+    rm = RewardModel()
+    w = synthetic_windows(3, seed=5)
+    u = w.flat_actions()
+    errs_o, errs_d = [], []
+    for n in range(len(w)):
+        w1 = w[n]
+        for a in (-math.pi / 2 + 0.05, 0.0, math.pi / 2, 3 * math.pi / 4):
+            log_z, se, ess = _is_log_z(rm, w1, a, 30000, seed=17 * n + 1)
+            at = torch.tensor([[a]], dtype=torch.float64)
+            r_demo = float(rm.reward(w1, u[n : n + 1], at[0]))
+            lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum").exact(at))
+            lz_demo = r_demo - float(LaplaceLikelihood(w1, rm, laplace="demo").exact(at))
+            errs_o.append(lz_opt - log_z)
+            errs_d.append(lz_demo - log_z)
+            print(f"window {n} α={a:+.3f}: log Z IS {log_z:.4f} ± {se:.4f} (ESS {ess:.0f}); "
+                  f"Laplace optimum err {lz_opt - log_z:+.4f}, demo err {lz_demo - log_z:+.4f} nats")
+            assert se < 0.01
+    errs_o, errs_d = np.abs(errs_o), np.abs(errs_d)
+    print(f"max |log Z error|: optimum {errs_o.max():.4f}, demo {errs_d.max():.4f} nats")
+    assert errs_o.max() < 0.05
+    assert errs_d.max() < 0.15
+
+
+def test_chebyshev_interpolant_matches_exact():
+    w = synthetic_windows(4, seed=4)
+    for laplace in ("demo", "optimum"):
+        L = LaplaceLikelihood(w, laplace=laplace, degree=48)
+        interp = L.interpolant()
+        g = torch.Generator().manual_seed(3)
+        alpha = LOW + (HIGH - LOW) * torch.rand(9, len(w), generator=g, dtype=torch.float64)
+        exact = L.exact(alpha)
+        ll, dll = interp(alpha)
+        ll_plain = interp(alpha, with_grad=False)
+        err = (ll - exact).abs().max().item()
+        h = 1e-5
+        fd = (L.exact(alpha + h) - L.exact(alpha - h)) / (2 * h)
+        derr = ((dll - fd).abs() / (1 + fd.abs())).max().item()
+        print(f"{laplace}: interpolant max error {err:.2e} nats, d/dα vs FD {derr:.2e}, "
+              f"reported error {interp.error.max().item():.2e}")
+        assert err < 1e-8
+        torch.testing.assert_close(ll_plain, ll, rtol=1e-10, atol=1e-10)
+        assert derr < 1e-5
+
+
+def test_regularised_window_is_listed_and_smooth():
+    w = synthetic_windows(3, seed=6)
+    rm = RewardModel(weights={"effort": -1.0})  # −H(α) indefinite for some α
+    L = LaplaceLikelihood(w, rm)
+    diag = L.diagnostics()
+    assert diag["n_regularised"] >= 1
+    # check indefiniteness truly happens on the listed windows
+    _, _, he = rm.derivatives(w).groups(rm.weight_vector())
+    alpha = torch.linspace(LOW, HIGH, 301, dtype=torch.float64)
+    lam = torch.linalg.eigvalsh(-trig_combine(he, alpha[:, None].expand(-1, len(w)))).min(-1).values
+    indefinite = (lam <= 0).any(0)
+    assert set(np.flatnonzero(indefinite.numpy())) <= set(diag["regularised"])
+    assert indefinite.any()
+    # finite and smooth: second differences converge (a kink would make them grow like 1/h)
+    a = torch.linspace(LOW + 0.01, HIGH - 0.01, 601, dtype=torch.float64)[:, None].expand(-1, len(w))
+    ll = L.exact(a)
+    assert torch.isfinite(ll).all()
+    d2 = []
+    for h in (1e-2, 1e-3):
+        d2.append(((L.exact(a + h) - 2 * ll + L.exact(a - h)) / h**2).abs().max().item())
+    print(f"regularised windows {diag['regularised']}: max |d²ll/dα²| at h=1e-2: {d2[0]:.3g}, h=1e-3: {d2[1]:.3g}")
+    assert d2[1] < 1.5 * d2[0] + 1.0
+    ll_i, _ = L(a)
+    assert torch.isfinite(ll_i).all()

@@ -1,0 +1,224 @@
+"""Sequential updates along tracks (svo_infer.sequential): exactness, moment matching, and
+following an SVO switch with forgetting while the exact product lags."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from svo_infer.data import DataError
+from svo_infer.distributions import TruncatedNormal
+from svo_infer.inference import grid_posterior
+from svo_infer.likelihood import LaplaceLikelihood
+from svo_infer.sequential import default_track_prior, track, track_windows
+
+from _windows import synthetic_windows
+
+OLD, NEW = 3 * math.pi / 4, math.pi / 8
+K = 60  # windows per vehicle; α switches after K/2
+
+
+def _draw(base, alpha, seed, source="planner"):
+    """Windows whose actions are drawn from the model at α: by the simulator's MaxEnt planner
+    (``source="planner"``: Newton toward u*(α), then u ~ N(u*, (−H)⁻¹)) or by the test
+    helper ``laplace_windows`` (exact optimum, then the same Gaussian)."""
+    if source == "laplace":
+        from _windows import laplace_windows
+
+        return laplace_windows(base, torch.as_tensor(alpha), seed=seed)
+    from svo_infer.dynamics import rollout
+    from svo_infer.reward import RewardModel
+    from svo_infer.sim.planner import maxent_plan
+
+    g = torch.Generator().manual_seed(seed)
+    u, _, _ = maxent_plan(RewardModel(), base, torch.as_tensor(alpha), newton_steps=8,
+                          generator=g, free_lateral=True)
+    s0 = base.states[:, 0]
+    states = torch.cat([s0[:, None], rollout(s0, u, base.dt)], 1)  # the exact rollout of u
+    return replace(base, states=states, actions=u.reshape(len(base), -1, 2).clone(),
+                   residual=torch.zeros(len(base), dtype=torch.float64))
+
+
+def _series(alphas_per_vehicle, seed=1, source="planner", draw_seed=None):
+    """One sequence of windows per vehicle (ids 1, 2, ...), frames 14, 15, ..."""
+    n = sum(len(a) for a in alphas_per_vehicle)
+    alpha = np.concatenate(alphas_per_vehicle)
+    w = _draw(synthetic_windows(n=n, seed=seed), alpha, seed if draw_seed is None else draw_seed, source)
+    vid = np.concatenate([np.full(len(a), i + 1) for i, a in enumerate(alphas_per_vehicle)])
+    k = np.concatenate([np.arange(len(a)) for a in alphas_per_vehicle])
+    return replace(w, vehicle_id=vid, start_frame=k, end_frame=k + 14, t_end=(k + 14) * 0.2), alpha
+
+
+@pytest.fixture(scope="module")
+def switching():
+    a1 = np.r_[np.full(K // 2, OLD), np.full(K // 2, NEW)]
+    a2 = np.r_[np.full(K // 2, NEW), np.full(K // 2, OLD)]
+    return _series([a1, a2], seed=1, draw_seed=0)
+
+
+# --------------------------------------------------------------- (a) exact = batch
+def test_exact_grid_equals_batch_posterior():
+    w, _ = _series([np.full(6, OLD), np.full(4, NEW)], seed=3)
+    prior = default_track_prior()
+    tab = track_windows(w, update="exact", method="grid", progress=False)
+    like = LaplaceLikelihood(w, low=float(prior.low), high=float(prior.high), degree=32)
+    for v, n in ((1, 6), (2, 4)):
+        sel = np.flatnonzero(w.vehicle_id == v)
+        for k in range(n):
+            idx = sel[: k + 1]
+
+            def batch_loglik(a, with_grad=False, idx=idx):  # Σ_j log L_j, each evaluated directly
+                return like.exact(a.reshape(-1)[:, None].expand(-1, len(w)))[:, idx].sum(-1).reshape(a.shape)
+
+            p = TruncatedNormal(*(getattr(prior, c).reshape(1) for c in ("loc", "scale", "low", "high")))
+            _, _, mean, sd = grid_posterior(batch_loglik, p, 512)
+            row = tab[(tab.vehicle_id == v) & (tab.step == k)].iloc[0]
+            assert row["mean"] == pytest.approx(float(mean[0]), abs=1e-8)
+            assert row["sd"] == pytest.approx(float(sd[0]), abs=1e-8)
+
+
+# --------------------------------------------------------------- (b) moment matching
+def test_moment_prior_matches_previous_posterior():
+    w, _ = _series([np.full(5, OLD), np.full(5, NEW)], seed=4)
+    tab = track_windows(w, update="moment", method="grid", progress=False)
+    for v in (1, 2):
+        t = tab[tab.vehicle_id == v].sort_values("step")
+        for k in range(1, len(t)):
+            prev, cur = t.iloc[k - 1], t.iloc[k]
+            tn = TruncatedNormal(torch.tensor(cur.prior_loc), torch.tensor(cur.prior_scale),
+                                 torch.tensor(-math.pi / 2), torch.tensor(math.pi))
+            # to the moment fit's own tolerance (relative residual < 1e-7 of the sd / variance)
+            assert float(tn.mean) == pytest.approx(prev["mean"], abs=1e-7 * prev["sd"])
+            assert float(tn.variance) == pytest.approx(prev["sd"] ** 2, rel=1e-7)
+
+
+def test_moment_hmc_within_mcse():
+    w, _ = _series([np.full(3, OLD)], seed=5)
+    tab = track_windows(w, update="moment", method="hmc", num_warmup=100, num_samples=200,
+                        progress=False)
+    for k in range(1, 3):
+        prev, cur = tab.iloc[k - 1], tab.iloc[k]
+        tn = TruncatedNormal(torch.tensor(cur.prior_loc), torch.tensor(cur.prior_scale),
+                             torch.tensor(-math.pi / 2), torch.tensor(math.pi))
+        assert float(tn.mean) == pytest.approx(prev["mean"], abs=1e-7)  # the draws' own moments
+        assert abs(float(tn.mean) - prev["mean"]) <= 4 * prev["mcse_mean"]
+
+
+# --------------------------------------------------------------- (c) following a switch
+def _settling(inside, switch):
+    """Windows after the switch until the truth is inside the band for good (runs of ≥ 5)."""
+    after = inside[switch:]
+    for s in range(len(after)):
+        if after[s:s + 5].all():
+            return s
+    return len(after)
+
+
+def test_forget_follows_switch_and_exact_lags(switching, capsys):
+    w, truth = switching
+    sw = K // 2
+    f = track_windows(w, update="forget", method="grid", progress=False)
+    e = track_windows(w, update="exact", method="grid", progress=False)
+    report = []
+    for v in (1, 2):
+        fm, em = f[f.vehicle_id == v], e[e.vehicle_id == v]
+        tv = truth[w.vehicle_id == v]
+        inside = ((fm.hdi_low <= tv) & (tv <= fm.hdi_high)).to_numpy()
+        settle = _settling(inside, sw)
+        cover_after = inside[sw + settle:].mean()
+        cover_before = inside[5:sw].mean()
+        old, new = tv[0], tv[-1]
+        e_after = em["mean"].to_numpy()[sw:sw + 15]
+        f_after = fm["mean"].to_numpy()[sw + 15]
+        # exact: 15 windows after the switch its mean is still nearer the old α than the new
+        e_lag = int(np.argmax(np.abs(em["mean"].to_numpy()[sw:] - new) < np.abs(em["mean"].to_numpy()[sw:] - old))) \
+            if (np.abs(em["mean"].to_numpy()[sw:] - new) < np.abs(em["mean"].to_numpy()[sw:] - old)).any() else K - sw
+        f_lag = int(np.argmax(np.abs(fm["mean"].to_numpy()[sw:] - new) < np.abs(fm["mean"].to_numpy()[sw:] - old)))
+        report.append(f"vehicle {v}: settling {settle} windows, coverage after settling {cover_after:.2f}, "
+                      f"before the switch {cover_before:.2f}; mean nearer the new α after "
+                      f"{f_lag} windows (forget) vs {e_lag} (exact)")
+        assert settle <= 20, report[-1]
+        assert cover_after >= 0.8, report[-1]
+        assert cover_before >= 0.8, report[-1]
+        assert (np.abs(e_after - old) < np.abs(e_after - new)).all(), report[-1]
+        assert abs(f_after - new) < abs(f_after - old), report[-1]
+        assert e_lag >= 2 * f_lag + 5, report[-1]
+    with capsys.disabled():
+        print("\n" + "\n".join(report))
+
+
+def test_forget_hmc_matches_grid(switching):
+    w, _ = switching
+    sel = np.r_[np.arange(0, 40), np.arange(K, K + 40)]
+    g = track_windows(w[sel], update="forget", method="grid", progress=False)
+    h = track_windows(w[sel], update="forget", method="hmc", num_warmup=100, num_samples=100,
+                      progress=False)
+    z = (h["mean"] - g["mean"]) / h["mcse_mean"]
+    assert np.sqrt(np.mean(z**2)) < 2.0
+    assert (h["divergences"] == 0).all()
+    assert {"r_hat", "ess_bulk", "divergences", "update", "method"} <= set(h.columns)
+
+
+def test_inflate_and_temper_modes_differ_but_both_follow(switching):
+    w, truth = switching
+    sel = np.arange(0, K)
+    t = track_windows(w[sel], update="forget", forget_mode="inflate", method="grid", progress=False)
+    assert (t["prior_scale"].iloc[1:] > 0).all()
+    last = t["mean"].to_numpy()[-5:]
+    assert np.all(np.abs(last - NEW) < np.abs(last - OLD))
+    # λ = 1: forget/temper is exact
+    a = track_windows(w[sel[:8]], update="forget", forget=1.0, method="grid", progress=False)
+    b = track_windows(w[sel[:8]], update="exact", method="grid", progress=False)
+    np.testing.assert_allclose(a["mean"], b["mean"], atol=1e-12)
+
+
+def test_return_idata_per_step(switching):
+    w, _ = switching
+    sel = np.r_[np.arange(0, 4), np.arange(K, K + 3)]
+    tab, idatas = track_windows(w[sel], update="forget", method="grid", progress=False,
+                                num_samples=20, num_chains=2, return_idata=True)
+    assert len(idatas) == 4
+    assert idatas[0].posterior["alpha"].shape[-1] == 2 and idatas[3].posterior["alpha"].shape[-1] == 1
+    assert len(tab) == 7 and list(tab.vehicle_id) == [1, 1, 1, 1, 2, 2, 2]
+
+
+# --------------------------------------------------------------- (d) bad input + tracks
+@pytest.fixture(scope="module")
+def tracks():
+    from _tracks import make_tracks
+
+    return make_tracks(duration=6.0)
+
+
+def test_track_on_tracks_table(tracks):
+    tab = track(tracks, [1, 2], method="grid", progress=False, num_samples=50)
+    assert set(tab.vehicle_id) == {1, 2}
+    assert list(dict.fromkeys(tab.vehicle_id)) == [1, 2]
+    per = tab.groupby("vehicle_id").size()
+    assert (per == 30 - 14).all()  # 6 s at 5 Hz = 30 frames, stride 1
+    assert (np.diff(tab[tab.vehicle_id == 1]["end_frame"]) > 0).all()
+    for c in ("vehicle_id", "end_frame", "t_end", "mean", "sd", "hdi_low", "hdi_high", "mean_deg",
+              "hdi_low_deg", "hdi_high_deg", "r_hat", "ess_bulk", "divergences", "update", "method"):
+        assert c in tab.columns
+    assert (tab.hdi_low <= tab["mean"]).all() and (tab["mean"] <= tab.hdi_high).all()
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(update="bayes"), "update must be one of"),
+    (dict(forget=0.0), r"forget \(λ\) must lie in \(0, 1\]"),
+    (dict(forget=1.5), r"forget \(λ\) must lie in \(0, 1\]"),
+    (dict(forget_mode="shrink"), "forget_mode must be one of"),
+    (dict(method="vi"), "method must be one of"),
+])
+def test_bad_arguments(tracks, kw, match):
+    with pytest.raises(ValueError, match=match):
+        track(tracks, [1], progress=False, **kw)
+
+
+def test_unknown_vehicle(tracks):
+    with pytest.raises(DataError, match="unknown vehicle id 77"):
+        track(tracks, [1, 77], method="grid", progress=False)
