@@ -231,9 +231,13 @@ def _write(df: pd.DataFrame, out_dir: str, stem: str, title: str, note: str) -> 
     return [md, csv_path]
 
 
-def write_report(ev: Evaluation, out_dir, clips=None, figure_clips=3) -> list:
+def write_report(
+    ev: Evaluation, out_dir, clips=None, figure_clips=3, figure_kw: dict | None = None
+) -> list:
     """Write the main, RMSE and ablation tables (markdown + CSV) and, when ``clips`` is
-    given, ``predictions.png``, into ``out_dir``; returns the paths written.
+    given, ``predictions.png``, into ``out_dir``; returns the paths written. ``figure_clips``
+    is a count (the first clips) or a list of clip indices; ``figure_kw`` goes to
+    :func:`plot_predictions` (e.g. ``lane_width``, ``alpha_range``).
 
     Layouts follow the paper: the main table (Table IV) has one row per model with minADE /
     minFDE; the RMSE table (Table V) has one row per prediction duration and one column per
@@ -259,20 +263,44 @@ def write_report(ev: Evaluation, out_dir, clips=None, figure_clips=3) -> list:
     abl = ev.ablation.rename(columns={"ADE": f"{ds} ADE", "FDE": f"{ds} FDE"})
     paths += _write(abl, out_dir, "ablation_table", "Ablation studies for core components", note)
     if clips is not None:
+        fk = dict(figure_kw or {})
+        if isinstance(figure_clips, (int, np.integer)):
+            fk.setdefault("n", int(figure_clips))
+        else:
+            fk.setdefault("indices", list(figure_clips))
         paths.append(
-            plot_predictions(
-                clips, ev.prediction, os.path.join(out_dir, "predictions.png"), n=figure_clips
-            )
+            plot_predictions(clips, ev.prediction, os.path.join(out_dir, "predictions.png"), **fk)
         )
     return paths
 
 
-def plot_predictions(clips, prediction: Prediction, path, indices=None, n: int = 3):
+def plot_predictions(
+    clips,
+    prediction: Prediction,
+    path,
+    indices=None,
+    n: int = 3,
+    *,
+    lane_width: float | None = None,
+    alpha_range=(0.0, math.pi / 2),
+    alpha_true=None,
+    title: str | None = None,
+):
     """Predicted trajectories over the road, as in the paper's qualitative figure.
 
-    One panel per clip: lane lines, every vehicle's observed history (solid), the ego's plan
-    (red), the target's predicted samples (dotted, a dot per future step, coloured by α) and
-    its ground truth (green). Returns ``path``.
+    One row per clip. Left: the road (x relative to the target's position at the prediction
+    origin): lane lines, every vehicle's observed history (solid), the ego's plan (red), the
+    target's predicted samples (dotted, a dot per future step, coloured by α over
+    ``alpha_range`` [rad], with a colour bar) drawn over its ground truth (green). Right: the
+    longitudinal deviation from constant velocity, x − x_CV [m], against time [s] for the same
+    samples and the ground truth — where yielding (an SVO effect of a few metres over ~100 m
+    of road) is visible. Returns ``path``.
+
+    Lane lines: ``lane_width=None`` draws the toy road (3.5 m lanes centred on y = 0, ±3.5);
+    otherwise lane boundaries at ``y = −k · lane_width`` (the simulator's and the datasets'
+    convention, lane 1 leftmost with its left edge at y = 0) over the panel's range. The
+    y-range is fitted to the vehicles shown. ``alpha_true`` (N,) [rad] adds the true α to
+    each panel's title.
     """
     import matplotlib
 
@@ -281,28 +309,56 @@ def plot_predictions(clips, prediction: Prediction, path, indices=None, n: int =
 
     if indices is None:
         indices = list(range(min(n, len(clips))))
-    fig, axes = plt.subplots(len(indices), 1, figsize=(10, 2.6 * len(indices)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(indices),
+        2,
+        figsize=(13, 2.8 * len(indices)),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [2.3, 1]},
+    )
+    cv_all = constant_velocity(clips)
+    tt = torch.arange(1, clips.future_len + 1, dtype=torch.float64) * clips.dt
     cmap = plt.get_cmap("viridis")
-    for ax, i in zip(axes[:, 0], indices, strict=True):
-        th, tf = clips.target_history[i], clips.target_future[i]
-        eh, ef = clips.ego_history[i], clips.ego_future[i]
+    a_lo, a_hi = float(alpha_range[0]), float(alpha_range[1])
+    norm = matplotlib.colors.Normalize(a_lo, a_hi)
+    for row, i in enumerate(indices):
+        ax, ax2 = axes[row, 0], axes[row, 1]
+        x0 = float(clips.target_history[i, -1, 0])
+        shift = torch.tensor([x0, 0.0], dtype=torch.float64)
+        th = clips.target_history[i][:, :2] - shift
+        tf = clips.target_future[i] - shift
+        eh, ef = clips.ego_history[i][:, :2] - shift, clips.ego_future[i] - shift
+        traj = prediction.samples[i] - shift  # (K, M, Tf, 2)
+        cv = cv_all[i] - shift
         xs = torch.cat([th[:, 0], tf[:, 0], eh[:, 0], ef[:, 0]])
+        ys = torch.cat([th[:, 1], tf[:, 1], eh[:, 1], ef[:, 1], traj[..., 1].reshape(-1)])
         lo, hi = float(xs.min()) - 10, float(xs.max()) + 10
-        for yl in (-5.25, -1.75, 1.75, 5.25):
-            ax.axhline(yl, color="0.6", lw=0.8, ls="--" if abs(yl) < 5 else "-")
+        if lane_width is None:
+            lines = [(-5.25, "-"), (-1.75, "--"), (1.75, "--"), (5.25, "-")]
+            y_lo, y_hi = -6.0, 6.0
+        else:
+            y_lo = math.floor(float(ys.min()) / lane_width - 0.3) * lane_width
+            y_hi = min(0.0, math.ceil(float(ys.max()) / lane_width + 0.3) * lane_width) + 0.5
+            y_lo -= 0.5
+            ks = range(0, int(round(-y_lo / lane_width)) + 1)
+            lines = [(-k * lane_width, "-" if k == 0 else "--") for k in ks]
+        for yl, ls in lines:
+            ax.axhline(yl, color="0.6", lw=0.8, ls=ls)
         for kk in range(clips.neighbour_history.shape[1]):
             m = clips.neighbour_mask[i, kk]
             if m.any():
-                nh = clips.neighbour_history[i, kk][m]
+                nh = clips.neighbour_history[i, kk][m][:, :2] - shift
                 ax.plot(nh[:, 0], nh[:, 1], color="0.4", lw=1.5)
         ax.plot(eh[:, 0], eh[:, 1], color="tab:blue", lw=2, label="EV history")
         ax.plot(ef[:, 0], ef[:, 1], color="tab:red", lw=2, label="EV plan")
-        ax.plot(th[:, 0], th[:, 1], color="tab:blue", lw=2, alpha=0.6, label="SV history")
-        traj = prediction.samples[i]  # (K, M, Tf, 2)
+        ax.plot(th[:, 0], th[:, 1], color="tab:orange", lw=2, label="SV history")
+        ax.plot(tf[:, 0], tf[:, 1], color="tab:green", lw=3, label="SV ground truth", zorder=1)
+        ax2.axhline(0.0, color="0.6", lw=0.8, label="constant velocity")
+        ax2.plot(tt, tf[:, 0] - cv[:, 0], color="tab:green", lw=3, zorder=1, label="ground truth")
         alphas = prediction.alpha[i]
         for kk in range(traj.shape[0]):
             a = float(alphas[kk])
-            c = cmap(0.5 if math.isnan(a) else min(max(a / (math.pi / 2), 0.0), 1.0))
+            c = cmap(0.5 if math.isnan(a) else float(norm(min(max(a, a_lo), a_hi))))
             for mm in range(traj.shape[1]):
                 ax.plot(
                     traj[kk, mm, :, 0],
@@ -313,15 +369,33 @@ def plot_predictions(clips, prediction: Prediction, path, indices=None, n: int =
                     lw=0.6,
                     color=c,
                     alpha=0.7,
+                    zorder=3,
                 )
-        ax.plot(tf[:, 0], tf[:, 1], color="tab:green", lw=2, label="SV ground truth")
+                ax2.plot(
+                    tt, traj[kk, mm, :, 0] - cv[:, 0], ":", marker=".", ms=2, lw=0.6,
+                    color=c, alpha=0.7, zorder=3,
+                )
+        ax.plot([float(th[-1, 0])], [float(th[-1, 1])], "o", color="tab:orange", ms=4)
+        ax2.set_ylabel("x − x_CV [m]")
+        ax2.set_title("longitudinal deviation from constant velocity", fontsize=9)
         ax.set_xlim(lo, hi)
-        ax.set_ylim(-6, 6)
+        ax.set_ylim(y_lo, y_hi)
         ax.set_ylabel("y [m]")
-        ax.set_title(f"clip {i}: samples coloured by α (0 → π/2)", fontsize=9)
-    axes[-1, 0].set_xlabel("x [m]")
+        t = f"clip {i}: SV samples coloured by their α draw"
+        if alpha_true is not None:
+            t += f"; true α = {math.degrees(float(np.asarray(alpha_true)[i])):.0f}°"
+        ax.set_title(t, fontsize=9)
+    axes[-1, 0].set_xlabel("x − x(SV at origin) [m] (travel toward +x)")
+    axes[-1, 1].set_xlabel("time after the prediction origin [s]")
     axes[0, 0].legend(loc="upper left", fontsize=7, ncol=4)
-    fig.tight_layout()
+    axes[0, 1].legend(loc="lower left", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    sm = matplotlib.cm.ScalarMappable(norm=matplotlib.colors.Normalize(
+        math.degrees(a_lo), math.degrees(a_hi)), cmap=cmap)
+    fig.tight_layout(rect=(0, 0, 0.92, 1))
+    cax = fig.add_axes((0.935, 0.15, 0.012, 0.7))
+    fig.colorbar(sm, cax=cax, label="α draw [deg]")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return os.fspath(path)

@@ -14,6 +14,15 @@ channels 64-128-256-512); on a laptop CPU use small ones, e.g.::
 
     python examples/train_predictor.py --steps 50 --channels 16,32,32,64 \\
         --iterations 400 --n-train 500 --n-test 100 --k 10 --out predictor_out
+
+``--data sim`` trains and evaluates on simulator merge clips instead
+(:func:`diffusion.simdata.simulated_clips`: ``--n-scenes`` scenes, split 70/30 by vehicle
+with :func:`svo_infer.data.split`); the full model is trained and evaluated with each clip's
+SVO posterior draws (grid method, from :func:`svo_infer.estimate`), and a second model
+conditioned on the true α adds the rows "SocialTraj (true alpha)"::
+
+    python examples/train_predictor.py --data sim --n-scenes 400 --steps 50 \\
+        --channels 16,32,32,64 --iterations 600 --k 10 --out predictor_sim
 """
 
 from __future__ import annotations
@@ -21,7 +30,10 @@ from __future__ import annotations
 import argparse
 import os
 
+import math
+
 import numpy as np
+import pandas as pd
 import torch
 
 from diffusion import (
@@ -29,9 +41,13 @@ from diffusion import (
     TrainConfig,
     evaluate,
     make_toy_clips,
+    min_ade,
+    min_fde,
+    predict,
     save_checkpoint,
     toy_posterior_draws,
     train,
+    trajectory_metrics,
     write_report,
 )
 
@@ -40,6 +56,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    p.add_argument("--data", choices=["toy", "sim"], default="toy", help="clip source")
+    p.add_argument("--n-scenes", type=int, default=400, help="simulator scenes (--data sim)")
     p.add_argument("--n-train", type=int, default=2000, help="training clips")
     p.add_argument("--n-test", type=int, default=400, help="held-out clips")
     p.add_argument("--iterations", type=int, default=3000, help="optimiser steps per model")
@@ -58,10 +76,29 @@ def main(argv=None):
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    clips, alpha = make_toy_clips(args.n_train + args.n_test, seed=args.seed)
-    draws = toy_posterior_draws(alpha, 100, seed=args.seed + 1)
-    n = args.n_train
-    train_clips, test_clips = clips[:n], clips[n:]
+    true_tr = true_te = None
+    if args.data == "sim":
+        from diffusion.simdata import simulated_clips
+        from svo_infer.data import split
+
+        sim = simulated_clips(args.n_scenes, seed=args.seed, progress=not args.quiet)
+        tr_c, _, te_c = split(sim.clips, (0.7, 0.0, 0.3), seed=args.seed)
+        tr, te = sim[sim.index_of(tr_c)], sim[sim.index_of(te_c)]
+        train_clips, test_clips = tr.clips, te.clips
+        draws_tr, draws_te = tr.draws, te.draws
+        true_tr, true_te = tr.alpha, te.alpha
+        if not args.quiet:
+            print(
+                f"simulator: {len(sim)} clips ({len(tr)} train / {len(te)} test), "
+                f"simulated in {sim.info['sim_s']:.1f} s, posteriors in "
+                f"{sim.info['posterior_s']:.1f} s{' (cached)' if sim.info['cached'] else ''}"
+            )
+    else:
+        clips, alpha = make_toy_clips(args.n_train + args.n_test, seed=args.seed)
+        draws = toy_posterior_draws(alpha, 100, seed=args.seed + 1)
+        n = args.n_train
+        train_clips, test_clips = clips[:n], clips[n:]
+        draws_tr, draws_te = draws[:n], draws[n:]
     channels = tuple(int(c) for c in args.channels.split(","))
     curriculum = (max(1, args.steps // 2), args.steps)
     tc = TrainConfig(
@@ -73,9 +110,10 @@ def main(argv=None):
     )
     os.makedirs(args.out, exist_ok=True)
 
-    def fit(name, **flags):
+    def fit(name, alpha=None, **flags):
         cfg = DiffusionConfig(steps=args.steps, channels=channels, **flags)
-        res = train(train_clips, draws[:n] if cfg.use_svo else None, cfg, tc)
+        a = (draws_tr if alpha is None else alpha) if cfg.use_svo else None
+        res = train(train_clips, a, cfg, tc)
         save_checkpoint(os.path.join(args.out, f"{name}.pt"), res)
         if not args.quiet:
             print(f"{name}: final loss {np.mean(res.losses[-50:]):.4f}")
@@ -87,16 +125,67 @@ def main(argv=None):
     ev = evaluate(
         full,
         test_clips,
-        draws[n:],
+        draws_te,
         vanilla=vanilla,
         no_plan=no_plan,
         k=args.k,
         sampler=args.sampler,
         steps=args.sample_steps,
         seed=args.seed,
+        dataset=args.data,
         progress=not args.quiet,
     )
-    paths = write_report(ev, args.out, clips=test_clips)
+    figure_clips, figure_kw = 3, {}
+    if args.data == "sim":
+        # a model conditioned on the true alpha (the oracle SVO), same settings
+        oracle = fit("true_alpha", alpha=true_tr)
+        s = ev.settings
+        pt = predict(
+            oracle, test_clips, true_te, k=args.k, sampler=s["sampler"], steps=s["steps"],
+            seed=args.seed,
+        )
+        gt = test_clips.target_future
+        row = {"Model": "SocialTraj (true alpha)"}
+        row.update(trajectory_metrics(pt.trajectories, gt, test_clips.dt, s["rmse_on"]))
+        ev.main = pd.concat([ev.main, pd.DataFrame([row])], ignore_index=True)
+        ev.ablation = pd.concat(
+            [
+                ev.ablation,
+                pd.DataFrame(
+                    [
+                        {
+                            "Variant": "SocialTraj (true alpha)",
+                            "ADE": min_ade(pt.trajectories, gt),
+                            "FDE": min_fde(pt.trajectories, gt),
+                            "Steps": s["steps"],
+                        }
+                    ]
+                ),
+            ],
+            ignore_index=True,
+        )
+        # figure: one merged-on clip per true alpha, samples coloured over the prior support
+        merges = te.merges
+        figure_clips = []
+        for a in np.unique(true_te):
+            hit = np.flatnonzero((np.abs(true_te - a) < 1e-9) & merges)
+            if len(hit):
+                figure_clips.append(int(hit[0]))
+        figure_kw = dict(
+            lane_width=3.7, alpha_range=(-math.pi / 2, math.pi), alpha_true=true_te,
+            title="SocialTraj on simulator merges: posterior-alpha model",
+        )
+        from diffusion import plot_predictions
+
+        extra = plot_predictions(
+            test_clips, pt, os.path.join(args.out, "predictions_true_alpha.png"),
+            indices=figure_clips, lane_width=3.7, alpha_range=(0.0, 3 * math.pi / 4),
+            alpha_true=true_te, title="SocialTraj on simulator merges: true-alpha model",
+        )
+    paths = write_report(ev, args.out, clips=test_clips, figure_clips=figure_clips,
+                         figure_kw=figure_kw)
+    if args.data == "sim":
+        paths.append(extra)
     print(ev.main.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print(ev.ablation.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print("wrote:", ", ".join(paths))

@@ -12,6 +12,7 @@ posterior, with ArviZ diagnostics.
 >>> post.summary()                                                  # doctest: +SKIP
 """
 
+from .batch import estimate_dataset
 from .data import (
     Clips,
     DataError,
@@ -33,6 +34,9 @@ from .likelihood import ChebyshevLogLik, LaplaceLikelihood
 from .posterior import DiagnosticsWarning, Posterior, load_posterior
 from .reward import FEATURES, RewardModel
 from .sequential import track, track_windows
+from .attention import TemporalAttention
+from .learn import FitResult, fit_reward, marginal_log_likelihood
+from .population import PopulationFit, fit_population
 
 __version__ = "0.1.0"
 
@@ -64,4 +68,11 @@ __all__ = [
     "FEATURES",
     "track",
     "track_windows",
+    "estimate_dataset",
+    "fit_reward",
+    "FitResult",
+    "marginal_log_likelihood",
+    "TemporalAttention",
+    "fit_population",
+    "PopulationFit",
 ]

@@ -117,6 +117,100 @@ def _cmd_track(args):
     return 0
 
 
+def _cmd_batch(args):
+    import math
+
+    from .batch import SVO_CLASSES, class_shares, estimate_dataset, local_client
+
+    if args.workers and args.scheduler:
+        raise SystemExit("svo-infer: give --workers or --scheduler, not both")
+    client = None
+    if args.scheduler:
+        from dask.distributed import Client
+
+        client = Client(args.scheduler)
+    elif args.workers:
+        client = local_client(args.workers, threads_per_worker=1)
+    try:
+        table = estimate_dataset(args.paths, args.out, window=args.window, stride=args.stride,
+                                 method=args.method, chunk_size=args.chunk_size, client=client,
+                                 reward=args.reward, skip_bad=args.skip_bad, progress=not args.quiet,
+                                 seed=args.seed, num_warmup=args.num_warmup, num_samples=args.num_samples,
+                                 num_chains=args.num_chains)
+    finally:
+        if client is not None:
+            cluster = getattr(client, "cluster", None) if args.workers else None
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    out = Path(args.out)
+    n = len(table)
+    src = table.attrs.get("sources", [])
+    short = sum(int(s.get("vehicles_too_short", 0)) for s in src)
+    print(f"wrote {out / 'summary.parquet'} and {out / 'summary.csv'}: {n} windows of "
+          f"{sum(int(s.get('vehicles', 0)) for s in src)} vehicles in {len(src)} file(s)"
+          f" ({short} vehicle(s) shorter than one window; {table.attrs.get('reused', 0)} chunk(s) reused)")
+    for s in table.attrs.get("skipped", []):
+        print(f"skipped {s['source']}: {s['error']}")
+    shares = class_shares(table["mean"])
+
+    def deg(v):
+        return "" if math.isinf(v) else f"{math.degrees(v):g}°"
+
+    print("SVO class of the posterior mean (share of windows):")
+    for name, lo, hi in SVO_CLASSES:
+        bounds = (f"α < {deg(hi)}" if math.isinf(lo) else f"α ≥ {deg(lo)}" if math.isinf(hi)
+                  else f"{deg(lo)} ≤ α < {deg(hi)}")
+        print(f"  {name:<16} {bounds:<18} {100 * shares[name]:5.1f}%")
+    div = int((table["divergences"] > 0).sum())
+    rhat = int((table["r_hat"] > 1.01).sum())
+    print(f"diagnostics: {div} window(s) with divergences, {rhat} with R-hat > 1.01"
+          + (" (grid: exact quadrature, no MCMC)" if args.method == "grid" else ""))
+    return 0
+
+
+def _cmd_fit_reward(args):
+    from .data import Windows, split
+    from .data import windows as build_windows
+    from .learn import fit_reward, marginal_log_likelihood
+    from .reward import RewardModel
+
+    vehicles = [int(v) for v in args.vehicles.split(",") if v.strip()] if args.vehicles else None
+    parts = []
+    for path in args.paths:
+        tracks = _load_tracks(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore" if args.quiet else "default")
+            parts.append(build_windows(tracks, vehicle_id=vehicles, length=args.window, stride=args.stride))
+    wins = Windows.concat(parts) if len(parts) > 1 else parts[0]
+    train, val, test = split(wins, (0.7, 0.1, 0.2), seed=args.seed)
+    if len(train) == 0 or len(val) == 0:
+        raise ValueError(f"fit-reward: too few vehicles to split 7:1:2 ({len(wins)} windows; "
+                         f"train {len(train)}, val {len(val)}, test {len(test)})")
+    res = fit_reward(train, val, epochs=args.epochs, attention=bool(args.attention), seed=args.seed,
+                     batch_size=args.batch_size, progress=not args.quiet)
+    held = test if len(test) else val
+    sw = res.step_weights(held)
+    ll0 = float(marginal_log_likelihood(held, RewardModel()).sum())
+    ll1 = float(marginal_log_likelihood(held, res.reward, step_weights=sw).sum())
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res.reward.save(out)
+    wrote = [str(out)]
+    if res.attention is not None:
+        att_path = out.with_name(out.stem + ".attention.json")
+        res.attention.save(att_path)
+        wrote.append(str(att_path))
+    name = "test" if len(test) else "validation"
+    print(f"held-out ({name}, {len(held)} windows) marginal log-likelihood: default {ll0:.2f}, "
+          f"fitted {ll1:.2f} nats ({(ll1 - ll0) / len(held):+.4f} per window)")
+    if not args.quiet:
+        print("weights: " + ", ".join(f"{k}={v:.3g}" for k, v in res.reward.weights.items())
+              + f"; gamma={res.reward.gamma:.3g}")
+    print("wrote " + ", ".join(wrote))
+    return 0
+
+
 def _add_sampler(p, default_samples=200):
     p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc",
                    help="sampler: the paper's batched HMC (default), Pyro NUTS, or exact grid")
@@ -157,6 +251,30 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True)
     _add_sampler(tr)
     tr.set_defaults(func=_cmd_track)
+
+    ba = sub.add_parser("batch", help="SVO of every window of every vehicle in many files (chunked, resumable, Dask)")
+    ba.add_argument("paths", nargs="+", help="NGSIM / HighD NN_tracks.csv / .mat files")
+    ba.add_argument("--out", required=True, help="output directory (manifest, chunks, summary.parquet)")
+    ba.add_argument("--workers", type=int, default=None, help="run on a LocalCluster of N worker processes")
+    ba.add_argument("--scheduler", default=None, help="address of a running Dask scheduler")
+    ba.add_argument("--stride", type=int, default=5)
+    ba.add_argument("--chunk-size", type=int, default=512, help="windows per batched estimate")
+    ba.add_argument("--skip-bad", action="store_true", help="report and skip unreadable files")
+    _add_sampler(ba)
+    ba.set_defaults(func=_cmd_batch)
+
+    fr = sub.add_parser("fit-reward", help="learn the reward weights by marginal likelihood (train/val/test by vehicle)")
+    fr.add_argument("paths", nargs="+", help="NGSIM / HighD NN_tracks.csv / .mat files")
+    fr.add_argument("--out", required=True, help="reward JSON to write (use with --reward)")
+    fr.add_argument("--vehicles", default=None, help="comma-separated ids (default: every vehicle)")
+    fr.add_argument("--stride", type=int, default=5)
+    fr.add_argument("--window", type=int, default=15, help="frames per window at 5 Hz (default 15 = 3 s)")
+    fr.add_argument("--epochs", type=int, default=50)
+    fr.add_argument("--batch-size", type=int, default=256)
+    fr.add_argument("--attention", action="store_true", help="also train the temporal attention (writes *.attention.json)")
+    fr.add_argument("--seed", type=int, default=0)
+    fr.add_argument("--quiet", action="store_true", help="no per-epoch lines")
+    fr.set_defaults(func=_cmd_fit_reward)
 
     for ep in entry_points(group="svo_infer.commands"):
         try:

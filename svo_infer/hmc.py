@@ -23,7 +23,7 @@ from pyro.ops.dual_averaging import DualAveraging
 from pyro.ops.integrator import velocity_verlet
 from pyro.ops.welford import WelfordCovariance
 
-__all__ = ["BatchedHMC", "HMCResult", "warmup_windows"]
+__all__ = ["BatchedHMC", "HMCResult", "IndependenceProposal", "warmup_windows"]
 
 MAX_DELTA_ENERGY = 1000.0  # an energy error above this marks a divergent transition
 
@@ -72,6 +72,45 @@ class HMCResult:
     step_size: torch.Tensor
     num_steps: int
     warmup_divergences: torch.Tensor  # (chains, N)
+    jumps: torch.Tensor | None = None  # (chains, N) accepted independence jumps
+
+
+class IndependenceProposal:
+    """Piecewise-constant density on per-element grids, mixed with a uniform on [low, high].
+
+    grid : (N, G) increasing cell edges; density : (N, G) (unnormalised) values at the edges;
+    low, high : (N,) support. ``q = (1 − w) grid-density + w uniform``, w = ``uniform_weight``.
+    """
+
+    def __init__(self, grid, density, low, high, uniform_weight=0.05):
+        self.edges = grid
+        cell = 0.5 * (density[:, 1:] + density[:, :-1])
+        width = (grid[:, 1:] - grid[:, :-1]).clamp(min=1e-300)
+        mass = cell * width
+        self.cell_prob = mass / mass.sum(-1, keepdim=True)
+        self.cell_dens = self.cell_prob / width
+        self.cdf = torch.cat([torch.zeros_like(mass[:, :1]), torch.cumsum(self.cell_prob, -1)], -1)
+        self.low, self.high, self.w = low, high, float(uniform_weight)
+
+    def sample(self, shape, generator=None):
+        C, N = shape
+        dtype = self.edges.dtype
+        u = torch.rand(C, N, dtype=dtype, generator=generator)
+        pick_unif = torch.rand(C, N, dtype=dtype, generator=generator) < self.w
+        unif = self.low + (self.high - self.low) * torch.rand(C, N, dtype=dtype, generator=generator)
+        j = torch.searchsorted(self.cdf.contiguous(), u.T.contiguous()).T.clamp(1, self.edges.shape[1] - 1)
+        jt = j.T
+        e0, e1 = self.edges.gather(1, jt - 1).T, self.edges.gather(1, jt).T
+        c0, c1 = self.cdf.gather(1, jt - 1).T, self.cdf.gather(1, jt).T
+        frac = ((u - c0) / (c1 - c0).clamp(min=1e-300)).clamp(0, 1)
+        return torch.where(pick_unif, unif, e0 + frac * (e1 - e0))
+
+    def log_prob(self, x):
+        inside = (x >= self.edges[:, 0]) & (x <= self.edges[:, -1])
+        j = torch.searchsorted(self.edges.contiguous(), x.T.contiguous()).T.clamp(1, self.edges.shape[1] - 1)
+        dens = self.cell_dens.gather(1, (j - 1).T).T
+        q = (1 - self.w) * torch.where(inside, dens, torch.zeros_like(dens)) + self.w / (self.high - self.low)
+        return torch.log(q)
 
 
 class BatchedHMC:
@@ -150,11 +189,16 @@ class BatchedHMC:
         return _Energy.apply(z["z"], self.potential)
 
     def run(self, z0: torch.Tensor, num_warmup: int, num_samples: int, generator=None,
-            progress=None, inv_mass: torch.Tensor | None = None) -> HMCResult:
+            progress=None, inv_mass: torch.Tensor | None = None, jumps=None) -> HMCResult:
         """Run warm-up then sampling from z0 (C, N); returns the post-warm-up draws.
 
         ``inv_mass`` (N,) or (C, N): a known diagonal inverse mass (e.g. the posterior variance
         from quadrature); when given, it is used throughout instead of Welford adaptation.
+
+        ``jumps``: an :class:`IndependenceProposal`; after every HMC transition an independence
+        Metropolis–Hastings step proposes from it (accepted with the exact MH ratio against the
+        same potential), so chains move between separated modes, which a fixed-length HMC
+        trajectory cannot cross. Each kernel leaves the target invariant, hence so does the cycle.
         """
         C, N = z0.shape
         dtype = z0.dtype
@@ -171,6 +215,7 @@ class BatchedHMC:
         out = {k: torch.empty(C, num_samples, N, dtype=dtype) for k in ("z", "accept_prob", "energy", "step_size")}
         div_out = torch.zeros(C, num_samples, N, dtype=torch.bool)
         warm_div = torch.zeros(C, N, dtype=torch.long)
+        jump_count = torch.zeros(C, N, dtype=torch.long)
 
         for i in range(num_warmup + num_samples):
             eps = log_eps.exp()
@@ -190,6 +235,13 @@ class BatchedHMC:
             z = torch.where(accept, zn, z)
             U = torch.where(accept, Un, U)
             grad = torch.where(accept, gn, grad)
+            if jumps is not None:
+                zp = jumps.sample((C, N), generator)
+                Up, gp = self.potential(zp)
+                log_ratio = (U - Up) + jumps.log_prob(z) - jumps.log_prob(zp)
+                take = torch.log(torch.rand(C, N, dtype=dtype, generator=generator)) < log_ratio
+                z, U, grad = torch.where(take, zp, z), torch.where(take, Up, U), torch.where(take, gp, grad)
+                jump_count += take.long()
             if i < num_warmup:
                 warm_div += diverging.long()
                 da.step(self.target_accept - accept_prob)
@@ -217,4 +269,5 @@ class BatchedHMC:
         return HMCResult(
             z=out["z"], accept_prob=out["accept_prob"], diverging=div_out, energy=out["energy"],
             step_size=out["step_size"], num_steps=self.num_steps, warmup_divergences=warm_div,
+            jumps=jump_count,
         )

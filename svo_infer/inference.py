@@ -12,7 +12,7 @@ from pyro.infer import MCMC, NUTS
 from tqdm.auto import tqdm
 
 from .distributions import TruncatedNormal
-from .hmc import BatchedHMC
+from .hmc import BatchedHMC, IndependenceProposal
 from .likelihood import LaplaceLikelihood
 from .model import BoundedSVOPotential, SVOPotential, prior_for, svo_model
 from .posterior import Posterior
@@ -118,6 +118,7 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
              progress: bool = True, degree: int = 32, grid_size: int = 512,
              likelihood: LaplaceLikelihood | None = None, temper=1.0, step_weights=None,
              nuts_plate: bool = False, init=None, mass: str = "quadrature", space: str = "bounded",
+             mode_jumps: bool = True, actions: str = "both",
              warn: bool = True) -> Posterior:
     """Posterior of the SVO angle α for each of N windows.
 
@@ -137,6 +138,9 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
         quadrature; draws by inverse CDF.
     laplace : {"demo", "optimum"}
         Where the partition function is Laplace-expanded (see :mod:`svo_infer.likelihood`).
+    actions : {"both", "longitudinal", "lateral"}
+        Score all actions, or one axis conditionally on the other (see
+        :class:`~svo_infer.likelihood.LaplaceLikelihood`).
     num_warmup, num_samples, num_chains : int
         Paper defaults 200, 200; 4 chains.
     seed : int
@@ -152,11 +156,17 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
     temper : float or (N,) tensor
         Power λ ∈ (0, 1] on the likelihood (1 = plain Bayes).
     init : (N,) tensor, optional
-        Initial α per window for HMC chains (jittered); default uniform in unconstrained (−2, 2).
+        Initial α per window for HMC chains (jittered); default uniform over the support.
     space : {"bounded", "unconstrained"}
         HMC on α itself with reflection at the support's bounds (default), or on Pyro's
         unconstrained z = logit((α − low)/(high − low)) with its log-Jacobian (whose
         exponential tails near a bound mix slowly with a fixed trajectory length).
+    mode_jumps : bool
+        After each HMC transition, an independence Metropolis–Hastings step proposes from the
+        quadrature approximation of the posterior (mixed 5 % with a uniform on the support),
+        accepted with the exact MH ratio: chains then move between separated modes (SVO
+        posteriors are often bimodal — α and π − α weigh R_g alike, α and −α weigh R_i alike),
+        which a 10-step HMC trajectory cannot cross. ``False`` runs the paper's HMC alone.
     mass : {"quadrature", "welford"}
         HMC's diagonal mass: the posterior variance of the unconstrained parameter computed by
         quadrature of the (1-D) posterior (default; nearly independent draws with a quarter-
@@ -192,7 +202,7 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
     low, high = float(prior.low.min()), float(prior.high.max())
     if likelihood is None:
         likelihood = LaplaceLikelihood(windows, reward, laplace=laplace, low=low, high=high,
-                                       degree=degree, step_weights=step_weights)
+                                       degree=degree, step_weights=step_weights, actions=actions)
     elif likelihood.low > low + 1e-12 or likelihood.high < high - 1e-12:
         raise ValueError(f"likelihood support [{likelihood.low}, {likelihood.high}] does not cover "
                          f"the prior support [{low}, {high}]")
@@ -212,7 +222,12 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
     gen = torch.Generator().manual_seed(int(seed))
     pyro.set_rng_seed(int(seed))
     C, S = int(num_chains), int(num_samples)
-    prior_draws = prior.sample((S,))[None].numpy()
+    shared = all(bool((v == v[0]).all()) for v in (prior.loc, prior.scale, prior.low, prior.high))
+    if shared:  # one set of prior draws serves every window with the same prior
+        first = TruncatedNormal(prior.loc[0], prior.scale[0], prior.low[0], prior.high[0])
+        prior_draws = first.sample((S,))[:, None].expand(S, N)[None].numpy()
+    else:
+        prior_draws = prior.sample((S,))[None].numpy()
     extra = {"regularised": likelihood.regularised.numpy(), "interp_error": interp.error.numpy()}
     meta = windows.meta
     pparams = {"loc": prior.loc.numpy(), "scale": prior.scale.numpy(), "low": prior.low.numpy(),
@@ -227,8 +242,9 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
         post.grid = (grid.numpy(), dens.numpy())
     elif method == "hmc":
         transform = SVOPotential(interp, prior, temper)
-        if init is None:
-            z0 = 4.0 * torch.rand(C, N, dtype=torch.float64, generator=gen) - 2.0
+        if init is None:  # overdispersed: uniform over 2 %–98 % of the support
+            z0 = transform.unconstrain(prior.low + (prior.high - prior.low)
+                                       * (0.02 + 0.96 * torch.rand(C, N, dtype=torch.float64, generator=gen)))
         else:
             z0 = transform.unconstrain(torch.as_tensor(init, dtype=torch.float64).expand(C, N))
             z0 = z0 + 0.1 * torch.randn(C, N, dtype=torch.float64, generator=gen)
@@ -240,32 +256,40 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
         else:
             potential = transform
             sampler = BatchedHMC(potential, num_steps=num_steps, step_size=step_size, target_accept=target_accept)
-        inv_mass = None
+        inv_mass, jumps = None, None
+        if mass == "quadrature" or mode_jumps:
+            grid, dens, _, _ = grid_posterior(interp, prior, 256, temper)
         if mass == "quadrature":
-            inv_mass = _posterior_variance(interp, prior, transform, temper, space)
+            inv_mass = _posterior_variance(grid, dens, transform, space)
+        if mode_jumps:
+            if space != "bounded":
+                raise ValueError("mode_jumps needs space='bounded'")
+            jumps = IndependenceProposal(grid, dens, prior.low, prior.high)
         bar = tqdm(total=int(num_warmup) + S, desc=f"HMC {N} windows × {C} chains", disable=not progress,
                    leave=False)
-        res = sampler.run(z0, int(num_warmup), S, generator=gen, progress=bar, inv_mass=inv_mass)
+        res = sampler.run(z0, int(num_warmup), S, generator=gen, progress=bar, inv_mass=inv_mass,
+                          jumps=jumps)
         bar.close()
         draws = res.z if space == "bounded" else transform.alpha(res.z)
         stats = {"accept_prob": res.accept_prob.numpy(), "diverging": res.diverging.numpy(),
                  "energy": res.energy.numpy(), "step_size": res.step_size.numpy(),
                  "n_steps": np.full(res.z.shape, res.num_steps)}
         extra["warmup_divergences"] = res.warmup_divergences.sum(0).numpy()
+        if res.jumps is not None and mode_jumps:
+            extra["mode_jumps"] = res.jumps.sum(0).numpy()
         post = Posterior(draws.numpy(), meta, stats, prior_draws, pparams, "hmc", None, extra, attrs)
     else:
         draws, diverging = _run_nuts(interp, prior, N, C, S, int(num_warmup), seed, progress, nuts_plate,
                                      target_accept=max(target_accept, 0.8), temper=temper)
         post = Posterior(draws, meta, {"diverging": diverging}, prior_draws, pparams, "nuts", None, extra,
                          attrs)
-    if warn:
+    if warn and method != "grid":  # grid draws are independent: no MCMC diagnostics to flag
         post.warn_if_problems(labels)
     return post
 
 
-def _posterior_variance(interp, prior, transform, temper, space, grid_size=256):
+def _posterior_variance(grid, dens, transform, space):
     """Posterior variance of α ("bounded") or of z = logit((α − low)/(high − low)), (N,)."""
-    grid, dens, _, _ = grid_posterior(interp, prior, grid_size, temper)
     z = grid if space == "bounded" else transform.unconstrain(grid.T).T
     dx = grid[:, 1:] - grid[:, :-1]
     w = 0.5 * (dens[:, 1:] + dens[:, :-1]) * dx

@@ -7,6 +7,11 @@ Hessian of ``R_α`` w.r.t. ``u`` (d entries), two Laplace expansions of ``log Z`
 
       log P ≈ ½ gᵀ H⁻¹ g + ½ log|−H| − (d/2) log 2π
 
+* ``actions="longitudinal"`` scores the conditional law of the longitudinal actions given the
+  observed lateral ones (the sub-blocks ``g_x``, ``H_xx`` in the demo formula — exact for a
+  Gaussian): for data whose lateral motion is not a MaxEnt choice under this reward (scripted
+  lane changes in the simulator, lane keeping that the reward does not model).
+
 * ``laplace="optimum"`` — expand at the optimum ``u*(α)`` (damped Newton from the demo)::
 
       log P ≈ R_α(u) − R_α(u*) + ½ log|−H(u*)| − (d/2) log 2π
@@ -39,6 +44,9 @@ from .reward import RewardDerivatives, RewardModel, _group_matrix, trig_combine
 __all__ = ["LaplaceLikelihood", "ChebyshevLogLik", "REG_FLOOR", "laplace_log_likelihood"]
 
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
+# Which action entries are scored: all, or the conditional law of one axis given the other
+# (u = [ax_0, ay_0, ax_1, ...]: even entries longitudinal, odd lateral).
+ACTION_SETS = {"both": None, "longitudinal": 0, "lateral": 1}
 _MARGIN = 21.0  # a window is unregularised when λ_min(−H) > _MARGIN · REG_FLOOR at all nodes
 _LOG2PI = math.log(2 * math.pi)
 
@@ -48,17 +56,25 @@ def _floor(lam):
     return eps + eps * torch.nn.functional.softplus((lam - eps) / eps)
 
 
-def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | None = None):
+def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | None = None,
+                 certified: torch.Tensor | None = None):
     """``gᵀA⁻¹g`` and ``log|A|`` for SPD-ish A (..., d, d), g (..., d).
 
     ``regularise`` (bool, broadcastable to A's batch shape) selects the elements computed with
     the softplus eigenvalue floor instead of a Cholesky factorisation.
+    ``certified`` (bool, A's batch shape) marks elements already known to be PD with margin
+    (e.g. by a Weyl bound); only the others get the shifted-Cholesky check.
     Returns (quad, logdet, ok) where ok is False where the Cholesky failed (not PD with margin).
     """
     d = A.shape[-1]
     eye = torch.eye(d, dtype=A.dtype)
-    L, info = torch.linalg.cholesky_ex(A - _MARGIN * REG_FLOOR * eye)
-    ok = info == 0
+    if certified is None:
+        certified = torch.zeros(A.shape[:-2], dtype=torch.bool)
+    ok = certified.clone()
+    check = ~certified
+    if check.any():
+        _, info = torch.linalg.cholesky_ex(A[check] - _MARGIN * REG_FLOOR * eye)
+        ok[check] = info == 0
     if regularise is not None:
         ok = ok & ~regularise
     quad = A.new_zeros(A.shape[:-2])
@@ -79,7 +95,28 @@ def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | No
     return quad, logdet, ok
 
 
-def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None):
+def _combine_at_nodes(groups_t: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
+    """``t0 + cos α t_i + sin α t_g`` for the same α nodes (P,) on every window → (P, N, ...)."""
+    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)  # (P, 3)
+    N = groups_t.shape[0]
+    rest = groups_t.shape[2:]
+    flat = groups_t.transpose(0, 1).reshape(3, -1)
+    return (coef @ flat).reshape(len(nodes), N, *rest)
+
+
+def _weyl_lower_bound(hess_groups: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
+    """Lower bound (P, N) on λ_min(−H(α)) at the nodes, from the groups' extreme eigenvalues."""
+    ev = torch.linalg.eigvalsh(-hess_groups)  # (N, 3, d)
+    lo, hi = ev[..., 0], ev[..., -1]  # (N, 3)
+    c, s_ = torch.cos(nodes)[:, None], torch.sin(nodes)[:, None]
+    bound = lo[None, :, 0]
+    bound = bound + torch.minimum(c * lo[None, :, 1], c * hi[None, :, 1])
+    bound = bound + torch.minimum(s_ * lo[None, :, 2], s_ * hi[None, :, 2])
+    return bound
+
+
+def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certified=None,
+                           same_alpha: bool = False):
     """Demo-mode Laplace ``log P(u|α)`` for group terms at the demonstration.
 
     Parameters
@@ -88,6 +125,8 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None):
         :meth:`RewardDerivatives.groups`.
     alpha : (P, N) angles [rad].
     regularise : (N,) bool, windows to evaluate with the eigenvalue floor.
+    certified : (P, N) bool, elements known to be PD with margin.
+    same_alpha : every window shares alpha[:, 0] (the interpolation nodes): faster combination.
 
     Returns
     -------
@@ -95,10 +134,14 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None):
     """
     _, grad, hess = groups
     d = grad.shape[-1]
-    g = trig_combine(grad, alpha)  # (P, N, d)
-    A = -trig_combine(hess, alpha)  # (P, N, d, d)
+    if same_alpha:
+        g = _combine_at_nodes(grad, alpha[:, 0])
+        A = -_combine_at_nodes(hess, alpha[:, 0])
+    else:
+        g = trig_combine(grad, alpha)  # (P, N, d)
+        A = -trig_combine(hess, alpha)  # (P, N, d, d)
     reg = None if regularise is None else regularise.expand(alpha.shape)
-    quad, logdet, ok = _quad_logdet(A, g, reg)
+    quad, logdet, ok = _quad_logdet(A, g, reg, certified)
     return -0.5 * quad + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
 
 
@@ -118,6 +161,19 @@ def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor):
         d2 = d1
         d1 = e0
     return x * b1 - b2 + c[0], x * d1 - d2 + dc[0]
+
+
+@torch.jit.script
+def _clenshaw1(x: torch.Tensor, c: torch.Tensor):
+    """Σ_k c_k T_k(x) for a coefficient table (M+1, N), x (..., N); differentiable in x."""
+    b1 = torch.zeros_like(x)
+    b2 = torch.zeros_like(x)
+    two_x = 2.0 * x
+    for k in range(c.shape[0] - 1, 0, -1):
+        b0 = two_x * b1 - b2 + c[k]
+        b2 = b1
+        b1 = b0
+    return x * b1 - b2 + c[0]
 
 
 @dataclass
@@ -171,25 +227,15 @@ class ChebyshevLogLik:
         half = 0.5 * (self.high - self.low)
         return ((alpha - 0.5 * (self.high + self.low)) / half).clamp(-1.0, 1.0), half
 
-    def _basis(self, alpha):
-        half = 0.5 * (self.high - self.low)
-        x = ((alpha - 0.5 * (self.high + self.low)) / half).clamp(-1.0, 1.0)
-        M1 = self.coeffs.shape[1]
-        T = [torch.ones_like(x), x]
-        for _ in range(2, M1):
-            T.append(2 * x * T[-1] - T[-2])
-        return torch.stack(T[:M1], -1), half  # (..., N, M+1)
-
     def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
         """``log P`` and ``d log P / dα`` at alpha (..., N) [rad].
 
-        Without ``with_grad`` the value is differentiable by autograd (basis expansion, used by
-        Pyro's NUTS); with it, a fused Clenshaw recurrence returns value and derivative.
+        Without ``with_grad`` only the value (differentiable by autograd, as Pyro's NUTS needs);
+        with it, a fused Clenshaw recurrence returns value and analytic derivative.
         """
-        if not with_grad:
-            B, _ = self._basis(alpha)
-            return (B * self.coeffs).sum(-1)
         x, half = self._x(alpha)
+        if not with_grad:
+            return _clenshaw1(x, self.coeffs.T.contiguous())
         ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous())
         return ll, dll / half
 
@@ -211,7 +257,7 @@ class LaplaceLikelihood:
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = 48,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
-                 newton_steps: int = 20):
+                 newton_steps: int = 20, actions: str = "both"):
         if laplace not in ("demo", "optimum"):
             raise ValueError(f"laplace must be 'demo' or 'optimum', found {laplace!r}")
         if not high > low:
@@ -224,14 +270,25 @@ class LaplaceLikelihood:
         self.newton_steps = newton_steps
         self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
         self.theta = self.reward.weight_vector()
-        self.groups = self.derivs.groups(self.theta)
+        if actions not in ACTION_SETS:
+            raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {actions!r}")
+        if actions != "both" and laplace != "demo":
+            raise ValueError("actions='longitudinal'/'lateral' needs laplace='demo'")
+        self.actions = actions
+        value, grad, hess = self.derivs.groups(self.theta)
+        sel = ACTION_SETS[actions]
+        if sel is not None:
+            idx = torch.arange(sel, grad.shape[-1], 2)
+            grad, hess = grad[..., idx], hess[..., idx[:, None], idx[None, :]]
+        self.groups = (value, grad, hess)
         self._interp: ChebyshevLogLik | None = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
         self.newton_failures = 0
 
     @property
     def d(self) -> int:
-        return self.derivs.grad.shape[-1]
+        """Number of action entries the likelihood scores (28 for both, 14 for one axis)."""
+        return self.groups[1].shape[-1]
 
     # ----------------------------------------------------------------- direct
     def exact(self, alpha: torch.Tensor) -> torch.Tensor:
@@ -297,11 +354,13 @@ class LaplaceLikelihood:
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
             alpha = nodes[:, None].expand(-1, len(self.windows))
             if self.laplace == "demo":
-                ll, ok = laplace_log_likelihood(self.groups, alpha)
+                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
+                ll, ok = laplace_log_likelihood(self.groups, alpha, certified=cert, same_alpha=True)
                 bad = ~ok.all(0)
                 if bad.any():
                     self.regularised = bad
-                    ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised)
+                    ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised, certified=cert,
+                                                   same_alpha=True)
             else:
                 A0 = -trig_combine(self.groups[2], alpha)
                 _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))

@@ -55,6 +55,7 @@ FEATURES = ("effort", "speed", "accel", "jerk", "lateral", "proximity", "headway
 GROUPS = {"effort": 0, "speed": 1, "accel": 1, "jerk": 1, "lateral": 1,
           "proximity": 2, "headway": 2, "lane_change": 2}  # 0: R_0, 1: R_i, 2: R_g
 LOCAL_DIM = 8  # x, y, vx, vy (after the action), ax, ay, ax_prev, ay_prev
+N_QUADRATIC = 5  # the first five features are quadratic in u with data-independent Hessians
 
 
 def default_weights() -> dict[str, float]:
@@ -351,8 +352,18 @@ class RewardModel:
         disc = disc.detach()
         value = torch.einsum("nt,ntf->nf", disc, phi)
         grad = torch.einsum("nt,tyd,ntfy->nfd", disc, M, gy)
-        hM = torch.matmul(hy * disc[:, :, None, None, None], M[None, :, None])  # (N, T, F, 8, d)
-        hessian = torch.einsum("tyd,ntfye->nfde", M, hM)
+        N = len(windows)
+        if step_weights is None:
+            # The quadratic features' Hessians do not depend on the data: assemble them once.
+            q = slice(0, N_QUADRATIC)
+            hq = torch.einsum("tyd,tfye->fde", M, torch.matmul(hy[0, :, q] * disc[0, :, None, None, None],
+                                                              M[:, None]))
+            hn = hy[:, :, N_QUADRATIC:] * disc[:, :, None, None, None]
+            hnl = torch.einsum("tyd,ntfye->nfde", M, torch.matmul(hn, M[None, :, None]))
+            hessian = torch.cat([hq.expand(N, -1, -1, -1), hnl], 1)
+        else:
+            hM = torch.matmul(hy * disc[:, :, None, None, None], M[None, :, None])  # (N, T, F, 8, d)
+            hessian = torch.einsum("tyd,ntfye->nfde", M, hM)
         return RewardDerivatives(value=value, grad=grad, hess=0.5 * (hessian + hessian.transpose(-1, -2)), u=u)
 
     def values(self, windows, u: torch.Tensor, step_weights=None) -> torch.Tensor:

@@ -16,6 +16,7 @@ EXAMPLES = [
     ["estimate_vehicle.py", "--method", "hmc", "--stride", "10", "--max-windows", "3",
      "--num-warmup", "50", "--num-samples", "50", "--num-chains", "2"],
     ["track_merge.py", "--method", "grid", "--stride", "3"],
+    ["batch_recording.py", "--method", "grid", "--stride", "25", "--chunk-size", "64"],
 ]
 
 

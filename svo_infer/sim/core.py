@@ -148,6 +148,7 @@ def simulate(
     dt: float = DT,
     horizon: int = HORIZON,
     newton_steps: int = 3,
+    commit: int = 1,
     max_neighbours: int = 8,
     lane_width: float = LANE_WIDTH,
     recording: str = "sim",
@@ -156,6 +157,10 @@ def simulate(
     name: str = "simulate",
 ):
     """Simulate ``duration`` seconds; returns ``(tracks, truth)``.
+
+    ``commit`` is the number of steps of each sampled MaxEnt plan that are executed before the
+    driver replans (1 = receding horizon, the default; ``horizon`` = open-loop segments whose
+    actions are exact draws of the window-level MaxEnt law when windows align with them).
 
     tracks : canonical track table at ``hz`` (see :mod:`svo_infer.data.schema`), frames
         ``round(t · hz)`` from 0, neighbour ids by
@@ -170,6 +175,9 @@ def simulate(
     """
     reward = reward or RewardModel()
     rng_t = torch.Generator().manual_seed(int(seed))
+    if not 1 <= int(commit) <= horizon:
+        raise ValueError(f"commit must be in [1, horizon={horizon}], found {commit}")
+    commit = int(commit)
     ids = np.array([v.vehicle_id for v in vehicles], np.int64)
     if len(set(ids.tolist())) != len(ids):
         raise ValueError(f"{name}: duplicate vehicle ids")
@@ -204,7 +212,13 @@ def simulate(
             ay[i] = _plan_lateral_actions(v, t, 1, dt, lane_width)[0]
         if len(idm_ix):
             ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
-        if len(ctrl):
+        if len(ctrl) and k % commit:  # keep executing the committed sample of the last plan
+            a_c = u_exec[:, 2 * (k % commit)].numpy().copy()
+            a_safe = idm_accel(s[ctrl, 2], np.inf, gap[ctrl], dv[ctrl], safety, free_term=False)
+            hit = a_c > a_safe + 1e-9
+            interventions += int(hit.sum())
+            ax[ctrl] = np.where(hit, a_safe, a_c)
+        elif len(ctrl):
             # warm start: the previous plan shifted by one step; lateral actions prescribed
             u0 = torch.cat([u_plan[:, 2:], u_plan[:, -2:]], dim=1)
             lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, lane_width) for i in ctrl])
@@ -218,6 +232,7 @@ def simulate(
             )
             floored += info["floored"]
             u_plan = u_opt
+            u_exec = u_s
             a_c = u_s[:, 0].numpy().copy()
             a_safe = idm_accel(s[ctrl, 2], np.inf, gap[ctrl], dv[ctrl], safety, free_term=False)
             hit = a_c > a_safe + 1e-9

@@ -1,0 +1,129 @@
+r"""The paper's temporal self-attention encoder (Section III-B), turned into per-step reward
+weights ``w_t`` for the MaxEnt-IRL likelihood.
+
+For a window of H frames, the input per frame is ``τ_t = [x_t, y_t, v_t, a_t]``:
+
+* ``x, y`` — the ego's position [m]; ``v = ‖(vx, vy)‖`` [m/s]; ``a`` — the longitudinal
+  acceleration arriving at frame t [m/s²] (``initial_accel`` at frame 0, the action
+  ``a_{t−1}`` afterwards);
+* **normalised per window**: each feature is centred on its window mean and divided by
+  ``max(std over the window, floor)`` with floors ``FLOORS = (1 m, 0.1 m, 0.5 m/s, 0.25 m/s²)``
+  (so a nearly constant feature is not blown up into noise). The encoder therefore sees the
+  *shape* of the manoeuvre, not the road position.
+
+Encoder: ``E = L_e(τ)`` (4 → d_x = 64), ``Q = E W_q``, ``K = E W_k`` (d_k = 64),
+``V = E W_v`` (d_v = d_x), ``A = softmax(Q Kᵀ / √d_k)`` row-wise over the H steps, ``C = A V``.
+
+From H frames to T = H − 1 reward steps: the reward of step t (t = 0 … T−1) is evaluated at
+the state reached by action ``a_t``, i.e. frame t + 1, so step t takes the context row
+``c_{t+1}``. A linear head ``L_w: d_v → 1`` gives a score per step and
+
+    w = T · softmax_t(L_w(c_{t+1}))     (w_t > 0, Σ_t w_t = T)
+
+so the weights redistribute the window's reward over its steps without changing its total
+scale (a free scale would be confounded with θ). The head is initialised at zero, so a fresh
+module gives ``w_t = 1`` (attention off) exactly and training starts from the plain model.
+
+Register with Pyro (``pyro.module``) through :meth:`TemporalAttention.register` when the module
+is used in a Pyro model; state is saved as JSON (no pickle).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+from torch import nn
+
+__all__ = ["TemporalAttention"]
+
+
+class TemporalAttention(nn.Module):
+    """Temporal self-attention over a window's H frames → per-step weights (N, H − 1).
+
+    Parameters
+    ----------
+    d_in : input features per frame (4: x, y, v, a).
+    d_x : embedding size of L_e (64).
+    d_k : query/key size of L_q, L_k (64); L_v maps to d_x.
+    """
+
+    FLOORS = (1.0, 0.1, 0.5, 0.25)  # [m, m, m/s, m/s^2] minimum per-window scales
+
+    def __init__(self, d_in: int = 4, d_x: int = 64, d_k: int = 64):
+        super().__init__()
+        self.d_in, self.d_x, self.d_k = int(d_in), int(d_x), int(d_k)
+        self.L_e = nn.Linear(d_in, d_x)
+        self.L_q = nn.Linear(d_x, d_k, bias=False)
+        self.L_k = nn.Linear(d_x, d_k, bias=False)
+        self.L_v = nn.Linear(d_x, d_x, bias=False)
+        self.L_w = nn.Linear(d_x, 1)
+        nn.init.zeros_(self.L_w.weight)
+        nn.init.zeros_(self.L_w.bias)
+        self.double()
+
+    # ------------------------------------------------------------------ inputs
+    @classmethod
+    def features(cls, windows) -> torch.Tensor:
+        """Per-window normalised ``[x, y, v, a]`` per frame, (N, H, 4) float64."""
+        s = windows.states.to(torch.float64)
+        v = torch.sqrt(s[..., 2] ** 2 + s[..., 3] ** 2)
+        a = torch.cat([windows.initial_accel[:, None, 0].to(torch.float64),
+                       windows.actions[..., 0].to(torch.float64)], 1)
+        f = torch.stack([s[..., 0], s[..., 1], v, a], -1)
+        mean = f.mean(1, keepdim=True)
+        std = f.std(1, keepdim=True, unbiased=False)
+        floor = torch.tensor(cls.FLOORS, dtype=torch.float64)
+        return (f - mean) / torch.maximum(std, floor)
+
+    # ------------------------------------------------------------------ forward
+    def attention(self, feats: torch.Tensor):
+        """Attention matrix A (N, H, H) and context C (N, H, d_x) for features (N, H, 4)."""
+        E = self.L_e(feats)
+        Q, K, V = self.L_q(E), self.L_k(E), self.L_v(E)
+        A = torch.softmax(Q @ K.transpose(-1, -2) / math.sqrt(self.d_k), -1)
+        return A, A @ V
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        """Per-step weights w (N, T = H − 1): positive, each row sums to T."""
+        _, C = self.attention(feats)
+        scores = self.L_w(C[:, 1:]).squeeze(-1)
+        T = scores.shape[-1]
+        return T * torch.softmax(scores, -1)
+
+    def step_weights(self, windows) -> torch.Tensor:
+        """``w`` (N, H − 1) for Windows (pass as ``step_weights=`` to estimate / the likelihood)."""
+        return self(self.features(windows))
+
+    # ------------------------------------------------------------------ Pyro / files
+    def register(self, name: str = "temporal_attention"):
+        """``pyro.module(name, self)``: put the parameters in Pyro's param store (for Pyro
+        models / SVI) and return the module."""
+        import pyro
+
+        return pyro.module(name, self, update_module_params=True)
+
+    def state_json(self) -> dict:
+        """A JSON-serialisable dict: sizes and every parameter as nested lists."""
+        return {
+            "format": "svo-infer-attention/1",
+            "d_in": self.d_in, "d_x": self.d_x, "d_k": self.d_k,
+            "state": {k: v.detach().cpu().double().tolist() for k, v in self.state_dict().items()},
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> TemporalAttention:
+        if d.get("format") != "svo-infer-attention/1":
+            raise ValueError(f"not an svo-infer attention file (format={d.get('format')!r})")
+        m = cls(d["d_in"], d["d_x"], d["d_k"])
+        m.load_state_dict({k: torch.tensor(v, dtype=torch.float64) for k, v in d["state"].items()})
+        return m
+
+    def save(self, path) -> None:
+        Path(path).write_text(json.dumps(self.state_json()))
+
+    @classmethod
+    def load(cls, path) -> TemporalAttention:
+        return cls.from_json(json.loads(Path(path).read_text()))

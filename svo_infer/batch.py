@@ -1,0 +1,505 @@
+"""Dataset-scale SVO estimation: planned, chunked, batched, resumable, optionally on Dask.
+
+:func:`estimate_dataset` turns a list of track files into one table with one row per window::
+
+    out/
+      manifest.json           the plan (sources with size, mtime, sha256; parameters; chunks)
+                              and which chunks are done
+      windows/s000.pt         each source's windows, built once when planning (torch.save)
+      chunks/c00000.parquet   one summary row per window of the chunk
+      chunks/c00000.nc        the chunk's ArviZ InferenceData
+      summary.parquet, .csv   every chunk's rows, in plan order
+
+Stages
+------
+1. **Validate and plan** every source before any estimation: read (NGSIM / HighD / ``.mat``),
+   resample to 5 Hz, build the windows of every vehicle (vehicles shorter than one window are
+   counted per source), check they are finite, spill them to ``windows/`` and cut them into
+   chunks of at most ``chunk_size`` consecutive windows of one source. A bad source raises
+   :class:`~svo_infer.data.DataError` naming the file (``skip_bad=True``: reported, skipped).
+2. **Estimate** each chunk as one batched :func:`svo_infer.estimate` call (one plate), with a
+   seed derived from ``seed`` and the chunk id only (results do not depend on the order or
+   the worker). In-process by default; with ``client=`` a ``dask.distributed.Client`` one task
+   per chunk. The chunk's windows are *shipped* to the worker (sliced on the driver from the
+   spilled source windows; at most ``2 × workers`` chunks in flight, so driver memory stays
+   bounded by one source plus those chunks); the worker returns the summary table and the
+   NetCDF bytes, and the **driver** writes them, so no shared filesystem is needed.
+3. Every file is written atomically (temporary file in the same directory, then
+   ``os.replace``), the manifest after each finished chunk: a crash leaves finished chunks and
+   no partial file; a rerun skips them. A rerun into a directory whose plan differs (other
+   files or file contents, other parameters) is refused.
+4. **Concatenate** the chunk tables into ``summary.parquet`` (+ ``summary.csv``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import tempfile
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .data import DataError, Windows, read_tracks, resample
+from .data import windows as build_windows
+
+__all__ = ["estimate_dataset", "local_client", "svo_class", "class_shares", "SVO_CLASSES",
+           "MANIFEST_VERSION"]
+
+MANIFEST_VERSION = 1
+
+#: SVO classes by the angle α [rad]: (name, lower bound, upper bound), half-open [low, high).
+SVO_CLASSES = (
+    ("competitive", -math.inf, -math.pi / 8),
+    ("individualistic", -math.pi / 8, math.pi / 8),
+    ("prosocial", math.pi / 8, 3 * math.pi / 8),
+    ("altruistic", 3 * math.pi / 8, 5 * math.pi / 8),
+    ("martyr-like", 5 * math.pi / 8, math.inf),
+)
+
+
+def svo_class(alpha) -> np.ndarray:
+    """SVO class name of each angle α [rad] (see :data:`SVO_CLASSES`)."""
+    a = np.asarray(alpha, dtype=np.float64)
+    edges = np.array([c[2] for c in SVO_CLASSES[:-1]])
+    names = np.array([c[0] for c in SVO_CLASSES], dtype=object)
+    return names[np.searchsorted(edges, a, side="right")]
+
+
+def class_shares(alpha) -> pd.Series:
+    """Share of windows per SVO class (all five classes, in order)."""
+    cls = pd.Series(svo_class(alpha))
+    names = [c[0] for c in SVO_CLASSES]
+    return cls.value_counts(normalize=True).reindex(names, fill_value=0.0)
+
+
+# ---------------------------------------------------------------------------------- writes
+def _atomic(path: Path, write) -> None:
+    """``write(tmp)`` into a temporary file in ``path``'s directory, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_bytes(path, data: bytes):
+    _atomic(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def _write_json(path, obj):
+    _write_bytes(path, (json.dumps(obj, indent=1, sort_keys=False, default=str) + "\n").encode())
+
+
+# ---------------------------------------------------------------------------------- planning
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _companions(path: Path):
+    """HighD meta files that the tracks file is read with (part of the fingerprint)."""
+    if path.name.endswith("_tracks.csv"):
+        prefix = path.name[: -len("_tracks.csv")]
+        return [p for p in (path.with_name(f"{prefix}_tracksMeta.csv"),
+                            path.with_name(f"{prefix}_recordingMeta.csv")) if p.exists()]
+    return []
+
+
+def _windows_hash(w: Windows) -> str:
+    h = hashlib.sha256()
+    for name in ("states", "actions", "initial_accel", "neighbours", "neighbour_mask", "neighbour_size",
+                 "ego_size", "desired_speed"):
+        h.update(getattr(w, name).contiguous().numpy().tobytes())
+    for name in w._meta_fields:
+        h.update(np.asarray(getattr(w, name)).astype(str).tobytes())
+    return h.hexdigest()
+
+
+def _fingerprint(src):
+    """JSON-able identity of a source: a file (path, size, mtime, sha256 of it and its HighD
+    meta files) or an in-memory :class:`Windows` (content hash)."""
+    if isinstance(src, Windows):
+        return {"path": None, "name": "<windows>", "kind": "windows", "size": len(src),
+                "sha256": _windows_hash(src)}
+    path = Path(src)
+    if not path.exists():
+        raise DataError(f"{path}: no such file")
+    if path.is_dir():
+        raise DataError(f"{path}: is a directory; give the track files (e.g. data/*_tracks.csv)")
+    st = path.stat()
+    h = hashlib.sha256(_sha256(path).encode())
+    for c in _companions(path):
+        h.update(_sha256(c).encode())
+    return {"path": str(path.resolve()), "name": path.name, "kind": "file", "size": st.st_size,
+            "mtime": datetime.datetime.fromtimestamp(st.st_mtime, datetime.timezone.utc).isoformat(),
+            "sha256": h.hexdigest()}
+
+
+def _load_windows(src, window, stride):
+    """Windows of every vehicle of one source; DataError naming the source on any problem."""
+    name = "<windows>" if isinstance(src, Windows) else str(src)
+    try:
+        if isinstance(src, Windows):
+            wins, n_vehicles, too_short = src, len({(r, v) for r, v in zip(src.recording, src.vehicle_id, strict=True)}), 0
+        else:
+            tracks = read_tracks(src)
+            if abs(float(tracks.attrs.get("frame_rate", 5.0)) - 5.0) > 1e-9:
+                tracks = resample(tracks, hz=5.0)
+            n_vehicles = int(tracks.groupby(["recording", "vehicle_id"]).ngroups)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # too-short vehicles are counted below instead
+                wins = build_windows(tracks, length=window, stride=stride)
+            too_short = int(wins.report.get("vehicles_too_short", 0))
+    except DataError as e:
+        msg = str(e)
+        raise DataError(msg if name in msg else f"{name}: {msg}") from e
+    except (ValueError, KeyError, OSError, pd.errors.ParserError) as e:
+        raise DataError(f"{name}: cannot be read ({type(e).__name__}: {e})") from e
+    bad = ~torch.isfinite(wins.states).flatten(1).all(1) | ~torch.isfinite(wins.actions).flatten(1).all(1)
+    bad |= ~torch.isfinite(wins.desired_speed)
+    if bad.any():
+        ids = [wins.ids()[i] for i in torch.nonzero(bad)[:, 0][:5].tolist()]
+        raise DataError(f"{name}: {int(bad.sum())} window(s) have NaN or infinite states/actions "
+                        f"(e.g. {', '.join(ids)})")
+    return wins, {"windows": len(wins), "vehicles": n_vehicles, "vehicles_too_short": too_short}
+
+
+def _jsonable(v):
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, torch.Tensor):
+        return v.tolist()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return repr(v)
+
+
+def _resolve_reward(reward):
+    if reward is None:
+        return None
+    if isinstance(reward, (str, os.PathLike)):
+        from .reward import RewardModel
+
+        return RewardModel.load(reward)
+    return reward
+
+
+def chunk_seed(seed: int, chunk_id: str) -> int:
+    """Seed of a chunk: a hash of the run's ``seed`` and the chunk id (order-independent)."""
+    return int.from_bytes(hashlib.sha256(f"{int(seed)}/{chunk_id}".encode()).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def _params(window, stride, method, chunk_size, seed, reward, estimate_kwargs):
+    return {"window": int(window), "stride": int(stride), "method": method, "chunk_size": int(chunk_size),
+            "seed": int(seed), "reward": None if reward is None else _jsonable(reward.to_dict()),
+            "estimate_kwargs": _jsonable(dict(sorted(estimate_kwargs.items())))}
+
+
+def _plan_differences(old, new) -> list[str]:
+    diffs = []
+    for k in sorted(set(old["params"]) | set(new["params"])):
+        if old["params"].get(k) != new["params"].get(k):
+            diffs.append(f"parameter {k}: {old['params'].get(k)!r} there, {new['params'].get(k)!r} now")
+    o = [(s["name"], s["sha256"]) for s in old["sources"]]
+    n = [(s["name"], s["sha256"]) for s in new["sources"]]
+    if o != n:
+        on, nn = [s[0] for s in o], [s[0] for s in n]
+        if on != nn:
+            diffs.append(f"sources: {on} there, {nn} now")
+        else:
+            changed = [a[0] for a, b in zip(o, n, strict=True) if a != b]
+            diffs.append(f"content of {', '.join(changed)} changed since the plan was made")
+    return diffs
+
+
+# ---------------------------------------------------------------------------------- execution
+def _estimate_chunk(wins, chunk_id, method, reward, seed, estimate_kwargs, torch_threads=None):
+    """One batched :func:`estimate` over a chunk's windows → (summary table, NetCDF bytes).
+
+    Runs in-process or as a Dask task (then ``torch_threads`` is applied first)."""
+    from .inference import estimate
+
+    if torch_threads:
+        torch.set_num_threads(int(torch_threads))
+    kw = dict(estimate_kwargs)
+    kw.setdefault("warn", False)
+    kw["progress"] = False
+    post = estimate(wins, method=method, reward=reward, seed=chunk_seed(seed, chunk_id), **kw)
+    table = post.summary()
+    table.insert(0, "chunk", chunk_id)
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "idata.nc"
+        post.idata.to_netcdf(str(p))
+        nc = p.read_bytes()
+    return table, nc
+
+
+def _finish_chunk(out: Path, manifest: dict, chunk: dict, table: pd.DataFrame, nc: bytes, source_name: str):
+    table = table.copy()
+    table.insert(1, "source", source_name)
+    table.insert(2, "window_index", np.arange(chunk["start"], chunk["stop"]))
+    cdir = out / "chunks"
+    _atomic(cdir / f"{chunk['id']}.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    _write_bytes(cdir / f"{chunk['id']}.nc", nc)
+    manifest["done"][chunk["id"]] = {"rows": len(table),
+                                     "finished": datetime.datetime.now(datetime.timezone.utc).isoformat()}
+    _write_json(out / "manifest.json", manifest)
+
+
+class _SourceCache:
+    """The spilled windows of one source at a time (driver memory: one source)."""
+
+    def __init__(self, out):
+        self.out, self.key, self.wins = out, None, None
+
+    def get(self, idx):
+        if self.key != idx:
+            self.wins = torch.load(self.out / "windows" / f"s{idx:03d}.pt", weights_only=False)
+            self.key = idx
+        return self.wins
+
+
+def _worker_threads(client):
+    info = client.scheduler_info()
+    workers = info.get("workers", {})
+    return len(workers), {addr: int(w.get("nthreads", 1)) for addr, w in workers.items()}
+
+
+def _set_torch_threads(n):
+    torch.set_num_threads(int(n))
+    return torch.get_num_threads()
+
+
+def _run_with_client(client, todo, cache, plan, out, manifest, method, reward, seed, estimate_kwargs,
+                     threads_per_worker, progress, names):
+    from dask.distributed import as_completed
+    from tqdm.auto import tqdm
+
+    n_workers, nthreads = _worker_threads(client)
+    if n_workers == 0:
+        raise RuntimeError("estimate_dataset: the Dask client has no workers")
+    threads = threads_per_worker or max(min(nthreads.values()), 1)
+    driver_threads = torch.get_num_threads()  # in-process workers (processes=False) share it
+    client.run(_set_torch_threads, threads)
+    if progress:
+        print(f"svo-infer batch: {len(todo)} chunk(s) on {n_workers} Dask worker(s); dashboard "
+              f"{getattr(client, 'dashboard_link', None) or 'n/a'}", flush=True)
+    max_in_flight = 2 * sum(nthreads.values())
+    chunks = {c["id"]: c for c in plan["chunks"]}
+    pending = list(todo)
+    bar = tqdm(total=len(todo), desc="chunks", unit="chunk", disable=not progress)
+    ac = as_completed()
+
+    def submit_next():
+        c = pending.pop(0)
+        w = cache.get(c["source"])[c["start"]:c["stop"]]
+        fut = client.submit(_estimate_chunk, w, c["id"], method, reward, seed, estimate_kwargs, threads,
+                            key=f"svo-chunk-{plan['plan_id'][:12]}-{c['id']}", pure=False)
+        ac.add(fut)
+
+    for _ in range(min(max_in_flight, len(pending))):
+        submit_next()
+    try:
+        for fut in ac:
+            cid = fut.key.rsplit("-", 1)[-1]
+            table, nc = fut.result()
+            fut.release()
+            c = chunks[cid]
+            _finish_chunk(out, manifest, c, table, nc, names[c["source"]])
+            bar.update(1)
+            if pending:
+                submit_next()
+    finally:
+        bar.close()
+        torch.set_num_threads(driver_threads)
+
+
+# ---------------------------------------------------------------------------------- API
+def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: str = "hmc",
+                     chunk_size: int = 512, client=None, reward=None, skip_bad: bool = False,
+                     progress: bool = True, seed: int = 0, threads_per_worker: int | None = None,
+                     **estimate_kwargs) -> pd.DataFrame:
+    """SVO posterior summaries of every window of every vehicle in ``sources``.
+
+    Parameters
+    ----------
+    sources : path, or list of paths (NGSIM ``.txt``/``.csv``, HighD ``NN_tracks.csv``, ``.mat``)
+        and/or in-memory :class:`~svo_infer.data.Windows`.
+    out : directory for the manifest, per-chunk results and the final table (created).
+    window, stride : frames per window at 5 Hz and the step between window starts.
+    method : "hmc" | "nuts" | "grid", as :func:`svo_infer.estimate`.
+    chunk_size : windows per chunk (one batched ``estimate`` each; memory ~ chunk_size).
+    client : ``dask.distributed.Client``, optional — one task per chunk on its workers
+        (see :func:`local_client`); in-process when omitted.
+    reward : RewardModel or a path to its JSON; default weights when omitted.
+    skip_bad : report (print, and return in ``result.attrs["skipped"]``) and skip sources that
+        cannot be read, instead of raising :class:`DataError` before any work.
+    progress : tqdm over chunks (and the Dask dashboard link); False silences.
+    seed : base seed; chunk ``cNNNNN`` uses :func:`chunk_seed` (seed, id).
+    threads_per_worker : torch threads set on each Dask worker (default: its Dask thread count).
+    **estimate_kwargs : passed to :func:`svo_infer.estimate` (num_warmup, num_samples, ...);
+        ``warn`` defaults to False (diagnostics are in the table).
+
+    Returns
+    -------
+    DataFrame, one row per window in plan order: chunk, source, window_index, recording,
+    vehicle_id, start_frame, end_frame, t_end, mean, sd, hdi_low, hdi_high, ..., r_hat,
+    ess_bulk, ess_tail, mcse_mean, divergences. ``attrs``: ``out``, ``skipped`` (list of
+    {source, error}), ``sources`` (per-source counts incl. ``vehicles_too_short``),
+    ``computed`` / ``reused`` chunk counts.
+    """
+    from tqdm.auto import tqdm
+
+    from .inference import METHODS
+
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, found {method!r}")
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size must be ≥ 1, found {chunk_size}")
+    if int(stride) < 1:
+        raise ValueError(f"stride must be ≥ 1, found {stride}")
+    for k in ("progress", "seed", "windows", "method", "reward"):
+        if k in estimate_kwargs:
+            raise TypeError(f"estimate_dataset: {k!r} is set by estimate_dataset itself")
+    if isinstance(sources, (str, os.PathLike, Windows)):
+        sources = [sources]
+    sources = list(sources)
+    if not sources:
+        raise ValueError("estimate_dataset: no sources given")
+    out = Path(out)
+    reward = _resolve_reward(reward)
+    params = _params(window, stride, method, chunk_size, seed, reward, estimate_kwargs)
+
+    # 1. fingerprint every source (cheap) and compare with an existing plan
+    skipped, fps = [], []
+    for src in sources:
+        try:
+            fps.append((src, _fingerprint(src)))
+        except DataError as e:
+            if not skip_bad:
+                raise
+            skipped.append({"source": str(src), "error": str(e)})
+    mpath = out / "manifest.json"
+    old = json.loads(mpath.read_text()) if mpath.exists() else None
+    if old is not None and old.get("version") != MANIFEST_VERSION:
+        raise ValueError(f"{out}: manifest version {old.get('version')} is not {MANIFEST_VERSION}; "
+                         f"use a new --out directory")
+    manifest = None
+    if old is not None:
+        probe_good = [f for _, f in fps if f["sha256"] not in {s["sha256"] for s in old.get("skipped_sources", [])}]
+        probe = {"params": params, "sources": probe_good}
+        diffs = _plan_differences(old, probe)
+        if diffs:
+            raise ValueError(f"{out} holds the results of a different plan ({'; '.join(diffs)}); "
+                             f"refusing to resume into it: use another --out directory or delete it")
+        spilled = all((out / "windows" / f"s{i:03d}.pt").exists() for i in range(len(old["sources"])))
+        if spilled:
+            manifest = old
+            skipped = list(old.get("skipped", [])) + [s for s in skipped if s not in old.get("skipped", [])]
+
+    # 2. plan: read and validate every source before any estimation
+    if manifest is None:
+        good = []
+        for src, fp in fps:
+            try:
+                wins, counts = _load_windows(src, window, stride)
+            except DataError as e:
+                if not skip_bad:
+                    raise
+                skipped.append({"source": str(src) if not isinstance(src, Windows) else "<windows>",
+                                "error": str(e), "sha256": fp["sha256"]})
+                continue
+            good.append((wins, {**fp, **counts}))
+        if not good:
+            raise DataError("estimate_dataset: no usable source ("
+                            + "; ".join(s["error"] for s in skipped) + ")")
+        chunks = []
+        for i, (wins, _) in enumerate(good):
+            for a in range(0, len(wins), int(chunk_size)):
+                chunks.append({"id": f"c{len(chunks):05d}", "source": i, "start": a,
+                               "stop": min(a + int(chunk_size), len(wins))})
+        srcs = [s for _, s in good]
+        plan_id = hashlib.sha256(json.dumps({"p": params, "s": [s["sha256"] for s in srcs]},
+                                            sort_keys=True, default=str).encode()).hexdigest()
+        manifest = {"version": MANIFEST_VERSION, "plan_id": plan_id,
+                    "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                    "params": params, "sources": srcs, "skipped": skipped,
+                    "skipped_sources": [{"source": s["source"], "sha256": s.get("sha256")} for s in skipped],
+                    "chunks": chunks, "done": {}}
+        for i, (wins, _) in enumerate(good):
+            buf = io.BytesIO()
+            torch.save(wins, buf)
+            _write_bytes(out / "windows" / f"s{i:03d}.pt", buf.getvalue())
+        del good
+        _write_json(mpath, manifest)
+    if skipped and progress:
+        for s in skipped:
+            print(f"svo-infer batch: skipped {s['source']}: {s['error']}", flush=True)
+
+    # 3. estimate the chunks not done yet
+    cdir = out / "chunks"
+    done = {cid for cid in manifest["done"]
+            if (cdir / f"{cid}.parquet").exists() and (cdir / f"{cid}.nc").exists()}
+    manifest["done"] = {k: v for k, v in manifest["done"].items() if k in done}
+    todo = [c for c in manifest["chunks"] if c["id"] not in done]
+    names = [s["path"] or f"<windows {k}>" for k, s in enumerate(manifest["sources"])]
+    cache = _SourceCache(out)
+    if client is None:
+        for c in tqdm(todo, desc="chunks", unit="chunk", disable=not progress):
+            w = cache.get(c["source"])[c["start"]:c["stop"]]
+            table, nc = _estimate_chunk(w, c["id"], method, reward, seed, estimate_kwargs)
+            _finish_chunk(out, manifest, c, table, nc, names[c["source"]])
+    elif todo:
+        _run_with_client(client, todo, cache, manifest, out, manifest, method, reward, seed,
+                         estimate_kwargs, threads_per_worker, progress, names)
+
+    # 4. one table, in plan order
+    table = pd.concat([pd.read_parquet(cdir / f"{c['id']}.parquet") for c in manifest["chunks"]],
+                      ignore_index=True)
+    _atomic(out / "summary.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    _atomic(out / "summary.csv", lambda tmp: table.to_csv(tmp, index=False))
+    table.attrs.update({"out": str(out), "skipped": skipped, "sources": manifest["sources"],
+                        "computed": len(todo), "reused": len(manifest["chunks"]) - len(todo)})
+    return table
+
+
+def local_client(n_workers: int | None = None, threads_per_worker: int = 1, processes: bool = True, **kwargs):
+    """A ``dask.distributed.Client`` on a new ``LocalCluster`` of ``n_workers`` processes
+    (default: one per core / ``threads_per_worker``), torch set to ``threads_per_worker``
+    threads on each so workers do not oversubscribe the cores. Close it with ``.close()`` and
+    ``.cluster.close()`` (or use it as a context manager)."""
+    from dask.distributed import Client, LocalCluster
+
+    if n_workers is None:
+        n_workers = max((os.cpu_count() or 1) // int(threads_per_worker), 1)
+    kwargs.setdefault("dashboard_address", ":0")
+    kwargs.setdefault("silence_logs", logging.ERROR)
+    cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=int(threads_per_worker),
+                           processes=processes, **kwargs)
+    client = Client(cluster)
+    if processes:
+        client.run(_set_torch_threads, int(threads_per_worker))
+    return client

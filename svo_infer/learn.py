@@ -1,0 +1,416 @@
+r"""Learning the reward's feature weights θ (and optionally γ and the temporal attention) by
+marginal likelihood.
+
+Objective (maximised; we minimise its negative mean per window)::
+
+    Σ_n log ∫ P(u_n | α, θ) p(α) dα
+        ≈ Σ_n logsumexp_j [ log P(u_n | α_j, θ) + log p(α_j) + log w_j ]
+
+``P(u | α, θ)`` is the demo-mode Laplace likelihood (:func:`svo_infer.likelihood.laplace_log_likelihood`);
+the α integral is Gauss–Legendre quadrature with ``grid`` nodes ``α_j`` and weights ``w_j`` on
+the prior's support (fixed during the fit). A window's ``−H(α)`` that is not positive definite
+with margin at a node is evaluated with the library's smooth eigenvalue floor (as everywhere
+else); the share of such (node, window) pairs is reported in the history.
+
+Why it is cheap: ``R_α`` is linear in θ (and in each step's weight ``γ^t w_t``), so the
+per-feature gradients and Hessians w.r.t. ``u`` are computed **once** per window at the
+demonstration; an optimiser step is a weighted sum plus a batched Cholesky:
+
+* attention off and γ fixed — per-feature sums ``(N, F, d)``, ``(N, F, d, d)`` from
+  :meth:`RewardModel.derivatives` and ``groups(θ)``;
+* attention on, or γ learned — per-step, per-feature derivatives in the 8-dimensional local
+  variable ``y_t = c_t + M_t u`` (``(N, T, F, 8)``, ``(N, T, F, 8, 8)``), contracted with
+  ``s_t = γ^t w_t`` and the constant ``M_t`` inside the loop. (``RewardModel.derivatives``
+  detaches ``step_weights``, so it cannot be used for the gradient w.r.t. ``w``; the per-step
+  contraction is the same algebra and is checked against it in the tests.)
+
+Parametrisation and identifiability
+-----------------------------------
+Weights are positive: ``θ_f = exp(η_f)``. The **effort weight is held fixed by default**
+(``learn`` leaves it out): effort ``−(ax² + ay²)/A0²`` is α-independent and, per window,
+collinear with ``cos α · (accel + lateral)`` (all three are quadratic in the acceleration).
+The two are told apart only through how ``cos α`` varies across windows — i.e. through the
+fixed prior on α — so the likelihood surface along that direction is nearly flat (an overall
+rescaling of the effort-vs-comfort balance trades against the α distribution). Fixing effort
+pins the scale that the MaxEnt likelihood otherwise confounds with the prior, and keeps
+α's meaning (the balance of ``R_i`` and ``R_g``) comparable with the default weights.
+Pass ``learn=(..., "effort")`` to learn it anyway.
+
+γ (only with ``learn_gamma=True``) is ``sigmoid(η_γ)`` in (0, 1).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import torch
+
+from .distributions import TruncatedNormal
+from .likelihood import _MARGIN, REG_FLOOR, _floor
+from .reward import FEATURES, RewardModel, _group_matrix
+
+__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE"]
+
+LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_change")
+
+
+@dataclass
+class FitResult:
+    """Result of :func:`fit_reward`.
+
+    reward : the fitted :class:`RewardModel` (best validation epoch); ``reward.save(path)``.
+    history : DataFrame ``epoch, train_nll, val_nll`` (mean negative marginal log-likelihood
+        per window [nats]; epoch 0 is the starting point) plus ``regularised`` (share of
+        (node, window) pairs on the eigenvalue floor) and ``gamma``.
+    val_loglik_default, val_loglik_fitted : mean held-out marginal log-likelihood per window
+        [nats] with the starting reward (default weights unless ``reward`` was given) and with
+        the fitted one (and fitted attention, when used).
+    attention_state : JSON-serialisable state of the fitted attention (None without it);
+        ``attention`` is the module itself.
+    n_val : number of validation windows (multiply the per-window figures by it for totals).
+    """
+
+    reward: RewardModel
+    history: pd.DataFrame
+    val_loglik_default: float
+    val_loglik_fitted: float
+    attention_state: dict | None = None
+    attention: object = None
+    best_epoch: int = 0
+    n_val: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def step_weights(self, windows):
+        """Per-step weights (N, T) of the fitted attention (None without attention)."""
+        if self.attention is None:
+            return None
+        with torch.no_grad():
+            return self.attention.step_weights(windows)
+
+
+# ---------------------------------------------------------------------------- derivatives
+class _Derivs:
+    """Derivatives at the demonstration, once per window.
+
+    ``mode="sum"``: per-feature sums with the reward's own γ (attention off, γ fixed).
+    ``mode="step"``: per-step local derivatives (contracted with s_t = γ^t w_t per step).
+    """
+
+    def __init__(self, windows, reward: RewardModel, mode: str):
+        self.mode = mode
+        self.n = len(windows)
+        if mode == "sum":
+            D = reward.derivatives(windows)
+            self.grad, self.hess = D.grad, D.hess  # (N, F, d), (N, F, d, d)
+        else:
+            c, M = reward.local_map(windows)
+            u = windows.flat_actions().detach()
+            y = c + torch.einsum("tyd,nd->nty", M, u)
+            _, self.gy, self.hy = reward._local_derivatives(y, windows)  # (N,T,F,8), (N,T,F,8,8)
+            self.M = M  # (T, 8, d)
+
+    @property
+    def T(self):
+        return self.M.shape[0] if self.mode == "step" else None
+
+    def groups(self, theta: torch.Tensor, idx=None, s: torch.Tensor | None = None):
+        """(None, grad (n, 3, d), hess (n, 3, d, d)) for weights θ (F,) and step factors s (n, T)."""
+        G = _group_matrix(theta)
+        if self.mode == "sum":
+            grad = self.grad if idx is None else self.grad[idx]
+            hess = self.hess if idx is None else self.hess[idx]
+            return None, torch.einsum("gf,nfd->ngd", G, grad), torch.einsum("gf,nfde->ngde", G, hess)
+        gy = self.gy if idx is None else self.gy[idx]
+        hy = self.hy if idx is None else self.hy[idx]
+        gyg = torch.einsum("gf,ntfa->ntga", G, gy) * s[:, :, None, None]
+        grad = torch.einsum("tad,ntga->ngd", self.M, gyg)
+        hyg = torch.einsum("gf,ntfab->ntgab", G, hy) * s[:, :, None, None, None]
+        HM = torch.einsum("ntgab,tbe->ntgae", hyg, self.M)
+        hess = torch.einsum("tad,ntgae->ngde", self.M, HM)
+        return None, grad, 0.5 * (hess + hess.transpose(-1, -2))
+
+
+def _quadrature(prior: TruncatedNormal, grid: int):
+    """Gauss–Legendre nodes (G,) on the prior's support and log(prior × weight) (G,)."""
+    low, high = float(prior.low.reshape(-1)[0]), float(prior.high.reshape(-1)[0])
+    x, w = np.polynomial.legendre.leggauss(int(grid))
+    nodes = torch.as_tensor(0.5 * (high + low) + 0.5 * (high - low) * x, dtype=torch.float64)
+    logw = torch.as_tensor(np.log(0.5 * (high - low) * w), dtype=torch.float64)
+    p = TruncatedNormal(prior.loc.reshape(-1)[0].double(), prior.scale.reshape(-1)[0].double(),
+                        prior.low.reshape(-1)[0].double(), prior.high.reshape(-1)[0].double())
+    return nodes, logw + p.log_prob(nodes)
+
+
+class _LaplaceNodes(torch.autograd.Function):
+    """Demo-mode Laplace ``−½ gᵀA⁻¹g + ½ log|A|`` at P shared nodes for N windows.
+
+    Inputs: group gradients (N, 3, d), group Hessians (N, 3, d, d), coefficients (P, 3) =
+    ``[1, cos α_j, sin α_j]``; ``A = −Σ_k coef_k H_k``, ``g = Σ_k coef_k g_k`` are formed by one
+    matrix product. Elements whose ``A`` is not PD with the library's margin are returned as 0
+    with ``ok = False`` (the caller evaluates them on the eigenvalue floor). Hand-written
+    backward: ∂/∂A = ½ (A⁻¹g gᵀA⁻¹ + A⁻¹), ∂/∂g = −A⁻¹g, contracted back onto the groups
+    (autograd's Cholesky backward uses batched triangular solves ~50× slower on CPU here).
+    """
+
+    @staticmethod
+    def forward(ctx, grad3, hess3, coef):
+        N, _, d = grad3.shape
+        P = coef.shape[0]
+        A = -(coef @ hess3.reshape(N, 3, d * d)).reshape(N, P, d, d)  # (N, P, d, d)
+        g = coef @ grad3  # (N, P, d)
+        diag = A.diagonal(dim1=-2, dim2=-1)
+        diag.sub_(_MARGIN * REG_FLOOR)
+        _, info = torch.linalg.cholesky_ex(A)
+        diag.add_(_MARGIN * REG_FLOOR)
+        ok = info == 0
+        if not bool(ok.all()):
+            eye = torch.eye(d, dtype=A.dtype)
+            A = torch.where(ok[..., None, None], A, eye)
+            g = torch.where(ok[..., None], g, torch.zeros_like(g))
+        L = torch.linalg.cholesky(A)
+        z = torch.cholesky_solve(g.unsqueeze(-1), L)[..., 0]
+        ctx.save_for_backward(L, z, coef, ok)
+        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        ll = torch.where(ok, -0.5 * (g * z).sum(-1) + 0.5 * logdet, torch.zeros_like(logdet))
+        ctx.mark_non_differentiable(ok)
+        return ll.T, ok.T
+
+    @staticmethod
+    def backward(ctx, go, _gok):
+        L, z, coef, ok = ctx.saved_tensors
+        go = torch.where(ok, go.T, torch.zeros_like(go.T))  # (N, P)
+        N, P, d = z.shape
+        g_grad = g_hess = None
+        if ctx.needs_input_grad[0]:
+            g_grad = coef.T @ (-z * go[..., None])  # (N, 3, d)
+        if ctx.needs_input_grad[1]:
+            S = torch.cholesky_inverse(L)
+            S.add_(z[..., :, None] * z[..., None, :])
+            S.mul_(go[..., None, None])
+            # ∂/∂H_k = −coef_k ∂/∂A with ∂/∂A = ½ S
+            g_hess = (-0.5 * coef.T @ S.reshape(N, P, d * d)).reshape(N, 3, d, d)
+        return g_grad, g_hess, None
+
+
+def _laplace_ll(groups, nodes):
+    """Demo-mode Laplace ``log P(u|α_j)`` (P, N) for nodes (P,), as
+    :func:`svo_infer.likelihood.laplace_log_likelihood` (same margin and eigenvalue-floor rule)
+    with a fast backward; and ok (P, N)."""
+    _, grad, hess = groups
+    d = grad.shape[-1]
+    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)
+    ll, ok = _LaplaceNodes.apply(grad, hess, coef)
+    bad = ~ok
+    if bool(bad.any()):
+        j, n = torch.nonzero(bad, as_tuple=True)
+        c = coef[j]  # (B, 3)
+        A = -torch.einsum("bk,bkde->bde", c, hess[n])
+        g = torch.einsum("bk,bkd->bd", c, grad[n])
+        lam, V = torch.linalg.eigh(A)
+        lt = _floor(lam)
+        proj = (V.transpose(-1, -2) @ g.unsqueeze(-1))[..., 0]
+        slow = -0.5 * (proj.pow(2) / lt).sum(-1) + 0.5 * torch.log(lt).sum(-1)
+        ll = ll.index_put((j, n), slow)
+    return ll - 0.5 * d * math.log(2 * math.pi), ok
+
+
+def _marginal(groups, nodes, logw):
+    """log ∫ P(u_n|α) p(α) dα (n,) by quadrature, and the share of floored (node, window) pairs."""
+    ll, ok = _laplace_ll(groups, nodes)
+    return torch.logsumexp(ll + logw[:, None], 0), 1.0 - ok.double().mean()
+
+
+def marginal_log_likelihood(windows, reward: RewardModel | None = None, prior: TruncatedNormal | None = None,
+                            grid: int = 64, step_weights=None, chunk: int = 256) -> torch.Tensor:
+    """Per-window marginal log-likelihood ``log ∫ P(u_n | α) p(α) dα`` (N,) [nats] by
+    Gauss–Legendre quadrature on the prior's support (default prior: :func:`default_prior`)."""
+    from .inference import default_prior
+
+    reward = reward or RewardModel()
+    prior = prior if prior is not None else default_prior()
+    nodes, logw = _quadrature(prior, grid)
+    theta = reward.weight_vector()
+    out = []
+    with torch.no_grad():
+        for a in range(0, len(windows), chunk):
+            w = windows[np.arange(a, min(a + chunk, len(windows)))]
+            sw = None if step_weights is None else step_weights[a:a + chunk]
+            g = reward.derivatives(w, step_weights=sw).groups(theta)
+            out.append(_marginal(g, nodes, logw)[0])
+    return torch.cat(out)
+
+
+# ---------------------------------------------------------------------------- fit
+def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, prior: TruncatedNormal | None = None,
+               learn=LEARNABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
+               lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
+               grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
+               optimizer: str = "adam", lbfgs_iter: int = 10) -> FitResult:
+    """Learn the reward's feature weights by maximising the marginal likelihood.
+
+    Parameters
+    ----------
+    windows_train, windows_val : Windows (e.g. the first two parts of :func:`svo_infer.split`).
+    reward : RewardModel, starting weights and γ (default weights, γ = 0.95).
+    prior : TruncatedNormal prior on α (scalar); default :func:`svo_infer.default_prior`.
+    learn : feature names whose weights are learned (default: all but ``effort`` — see the
+        module docs for why effort is fixed).
+    learn_gamma : also learn the discount γ ∈ (0, 1).
+    attention : None/False (w_t = 1), True (a fresh :class:`~svo_infer.attention.TemporalAttention`)
+        or a TemporalAttention module, trained jointly (Adam, ``lr_attention``).
+    epochs, lr, batch_size, patience : Adam on log θ (and logit γ) with learning rate ``lr``,
+        mini-batches of ``batch_size`` windows; stop when the validation NLL has not improved
+        by ``min_delta`` for ``patience`` epochs; the best-validation state is returned.
+    optimizer : ``"adam"`` (default) or ``"lbfgs"``: full-batch L-BFGS (strong-Wolfe line
+        search), one epoch = ``lbfgs_iter`` iterations over the whole training split (the
+        batches of ``batch_size`` only bound memory); converges in a few epochs on small
+        problems. ``lr`` is ignored by L-BFGS (step 1, line search).
+    grid : Gauss–Legendre nodes for the α integral.
+    seed : seeds the batch order and the attention's initialisation.
+    progress : print one line per epoch.
+    """
+    from .attention import TemporalAttention
+    from .inference import default_prior
+
+    unknown = set(learn) - set(FEATURES)
+    if unknown:
+        raise ValueError(f"fit_reward: unknown features {sorted(unknown)}; known: {FEATURES}")
+    if len(windows_train) == 0 or len(windows_val) == 0:
+        raise ValueError("fit_reward: need at least one training and one validation window")
+    torch.manual_seed(int(seed))
+    rng = np.random.default_rng(int(seed))
+    reward0 = reward or RewardModel()
+    prior = prior if prior is not None else default_prior()
+    if prior.batch_shape.numel() > 1:
+        raise ValueError("fit_reward: the prior must be scalar (one prior for every window)")
+    nodes, logw = _quadrature(prior, grid)
+
+    if attention is True:
+        attention = TemporalAttention()
+    elif attention is False:
+        attention = None
+    if attention is not None:
+        attention = attention.double()
+    mode = "step" if (attention is not None or learn_gamma) else "sum"
+    dtr = _Derivs(windows_train, reward0, mode)
+    dva = _Derivs(windows_val, reward0, mode)
+    feats_tr = attention.features(windows_train) if attention is not None else None
+    feats_va = attention.features(windows_val) if attention is not None else None
+    T = windows_train.horizon - 1
+
+    theta0 = reward0.weight_vector()
+    learn_mask = torch.tensor([n in learn for n in FEATURES])
+    eta = torch.log(theta0[learn_mask]).clone().requires_grad_(True)
+    g0 = min(max(float(reward0.gamma), 1e-3), 1 - 1e-3)
+    eta_g = torch.tensor(math.log(g0 / (1 - g0)), dtype=torch.float64, requires_grad=learn_gamma)
+
+    def theta_of():
+        th = theta0.clone()
+        th = th.masked_scatter(learn_mask, torch.exp(eta)) if learn_mask.any() else th
+        return th
+
+    def gamma_of():
+        return torch.sigmoid(eta_g) if learn_gamma else torch.tensor(float(reward0.gamma), dtype=torch.float64)
+
+    def s_of(feats, idx):
+        if mode == "sum":
+            return None
+        disc = gamma_of() ** torch.arange(T, dtype=torch.float64)
+        if attention is None:
+            return disc.expand(len(idx), T)
+        return disc * attention(feats[idx])
+
+    def batch_loss(D, feats, idx):
+        groups = D.groups(theta_of(), idx, s_of(feats, idx))
+        m, reg = _marginal(groups, nodes, logw)
+        return -m.mean(), reg
+
+    def evaluate(D, feats, n):
+        tot, reg, chunk = 0.0, 0.0, max(int(batch_size), 64)
+        with torch.no_grad():
+            for a in range(0, n, chunk):
+                idx = torch.arange(a, min(a + chunk, n))
+                loss, r = batch_loss(D, feats, idx)
+                tot += float(loss) * len(idx)
+                reg += float(r) * len(idx)
+        return tot / n, reg / n
+
+    params = [{"params": [eta], "lr": lr}]
+    if learn_gamma:
+        params.append({"params": [eta_g], "lr": lr})
+    if attention is not None:
+        params.append({"params": list(attention.parameters()), "lr": lr_attention})
+    if optimizer not in ("adam", "lbfgs"):
+        raise ValueError(f"fit_reward: optimizer must be 'adam' or 'lbfgs', found {optimizer!r}")
+    if optimizer == "adam":
+        opt = torch.optim.Adam(params)
+    else:
+        flat = [p for grp in params for p in grp["params"]]
+        opt = torch.optim.LBFGS(flat, lr=1.0, max_iter=int(lbfgs_iter), history_size=20,
+                                line_search_fn="strong_wolfe")
+
+    def snapshot():
+        return (eta.detach().clone(), eta_g.detach().clone(),
+                copy.deepcopy(attention.state_dict()) if attention is not None else None)
+
+    n_tr, n_va = len(windows_train), len(windows_val)
+    tr0, _ = evaluate(dtr, feats_tr, n_tr)
+    va0, reg0 = evaluate(dva, feats_va, n_va)
+    rows = [{"epoch": 0, "train_nll": tr0, "val_nll": va0, "regularised": reg0, "gamma": float(gamma_of())}]
+    best, best_state, best_epoch, bad = va0, snapshot(), 0, 0
+    if progress:
+        print(f"fit_reward: {n_tr} train / {n_va} val windows, mode={mode}, epoch 0 val NLL {va0:.4f}")
+    bs = max(1, int(batch_size))
+    for ep in range(1, int(epochs) + 1):
+        perm = torch.as_tensor(rng.permutation(n_tr))
+        tot = 0.0
+        if optimizer == "lbfgs":
+            def closure():
+                opt.zero_grad()
+                total = 0.0
+                for a in range(0, n_tr, bs):
+                    idx = perm[a:a + bs]
+                    loss, _ = batch_loss(dtr, feats_tr, idx)
+                    (loss * (len(idx) / n_tr)).backward()
+                    total += float(loss.detach()) * len(idx) / n_tr
+                return torch.tensor(total, dtype=torch.float64)
+
+            opt.step(closure)
+            tot = evaluate(dtr, feats_tr, n_tr)[0] * n_tr
+        for a in range(0, n_tr, bs) if optimizer == "adam" else ():
+            idx = perm[a:a + bs]
+            opt.zero_grad()
+            loss, _ = batch_loss(dtr, feats_tr, idx)
+            loss.backward()
+            opt.step()
+            tot += float(loss.detach()) * len(idx)
+        va, reg = evaluate(dva, feats_va, n_va)
+        rows.append({"epoch": ep, "train_nll": tot / n_tr, "val_nll": va, "regularised": reg,
+                     "gamma": float(gamma_of())})
+        if progress:
+            print(f"  epoch {ep:3d}  train NLL {tot / n_tr:.4f}  val NLL {va:.4f}")
+        if va < best - min_delta:
+            best, best_state, best_epoch, bad = va, snapshot(), ep, 0
+        else:
+            bad += 1
+            if bad >= int(patience):
+                break
+
+    with torch.no_grad():
+        eta.copy_(best_state[0])
+        eta_g.copy_(best_state[1])
+    if attention is not None:
+        attention.load_state_dict(best_state[2])
+        attention.eval()
+    th = theta_of().detach()
+    fitted = RewardModel(weights={n: float(v) for n, v in zip(FEATURES, th)}, gamma=float(gamma_of()))
+    return FitResult(
+        reward=fitted, history=pd.DataFrame(rows), val_loglik_default=-va0, val_loglik_fitted=-best,
+        attention_state=attention.state_json() if attention is not None else None, attention=attention,
+        best_epoch=best_epoch, n_val=n_va,
+        extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid)},
+    )
