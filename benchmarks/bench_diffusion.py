@@ -6,6 +6,11 @@ minADE_20 on held-out toy clips and that ADE relative to DDPM's; and training it
 second (batch 64). The model is trained briefly on toy clips (:mod:`diffusion.toy`) first so
 that the ADE comparison means something. ``--quick`` uses small channels and a short
 training run (CI-sized); without it the paper's channels 64-128-256-512 are used.
+
+``--quick`` (or ``--sim``) also measures the ADE cost of fewer steps on a model trained on
+simulator merge clips (:func:`diffusion.simdata.simulated_clips`, 160 scenes, true α; cached
+after the first run): minADE_10 on the held-out vehicles for DDPM at T = 50 and DDIM at 20
+and 10 steps.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ def main(argv=None):
     p.add_argument("--channels", default=None, help="default 64,128,256,512 (16,32,32,64 quick)")
     p.add_argument("--iterations", type=int, default=None, help="training iterations")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--sim", action="store_true", help="the simulator ADE table (on in --quick)")
+    p.add_argument("--no-sim", action="store_true", help="skip the simulator table")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     channels = args.channels or ("16,32,32,64" if args.quick else "64,128,256,512")
@@ -78,6 +85,45 @@ def main(argv=None):
     for name, steps, rate, dt, ade in rows:
         print(f"| {name} | {steps} | {rate:,.0f} | {dt:.2f} | {ade:.3f} | {ade / ref:.2f}x |")
     print(f"\ntraining: {train_rate:.1f} iterations/s (batch 64)")
+    if (args.quick or args.sim) and not args.no_sim:
+        sim_table()
+
+
+def sim_table(n_scenes=160, iterations=300, steps=50, k=10):
+    """ADE cost of fewer steps on a model trained on simulator clips (true α)."""
+    from diffusion.simdata import simulated_clips
+    from svo_infer.data import split
+
+    t0 = time.perf_counter()
+    sim = simulated_clips(n_scenes, seed=0)
+    gen_s = time.perf_counter() - t0
+    tr_c, _, te_c = split(sim.clips, (0.7, 0.0, 0.3), seed=0)
+    tr, te = sim[sim.index_of(tr_c)], sim[sim.index_of(te_c)]
+    cfg = DiffusionConfig(steps=steps, channels=(16, 32, 32, 64), hidden_dim=32)
+    tc = TrainConfig(iterations=iterations, lr=2e-3, curriculum=(steps // 2, steps), progress=False)
+    t0 = time.perf_counter()
+    pred = train(tr.clips, tr.alpha, cfg, tc).predictor
+    train_s = time.perf_counter() - t0
+    gt = te.clips.target_future
+    rows = []
+    for name, kind, n in (("DDPM", "ddpm", steps), ("DDIM", "ddim", 20), ("DDIM", "ddim", 10)):
+        t0 = time.perf_counter()
+        pr = predict(pred, te.clips, te.alpha, k=k, sampler=kind, steps=n, seed=0)
+        rows.append((name, n, time.perf_counter() - t0, min_ade(pr.trajectories, gt)))
+    from diffusion import constant_velocity
+
+    cv = min_ade(constant_velocity(te.clips), gt)
+    print(
+        f"\nSimulator merge clips ({len(tr)} train / {len(te)} held-out, data "
+        f"{'from cache' if sim.info['cached'] else f'generated in {gen_s:.1f} s'}); "
+        f"true-alpha model 16-32-32-64, T = {steps}, {iterations} iterations "
+        f"({train_s:.1f} s); constant velocity minADE {cv:.3f} m\n"
+    )
+    print(f"| sampler | steps | wall [s] | minADE_{k} [m] | ADE vs DDPM |")
+    print("| --- | --- | --- | --- | --- |")
+    ref = rows[0][3]
+    for name, n, dt, ade in rows:
+        print(f"| {name} | {n} | {dt:.2f} | {ade:.3f} | {ade / ref:.2f}x |")
 
 
 if __name__ == "__main__":

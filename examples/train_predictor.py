@@ -28,9 +28,8 @@ conditioned on the true α adds the rows "SocialTraj (true alpha)"::
 from __future__ import annotations
 
 import argparse
-import os
-
 import math
+import os
 
 import numpy as np
 import pandas as pd

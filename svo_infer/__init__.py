@@ -40,6 +40,16 @@ from .population import PopulationFit, fit_population
 
 __version__ = "0.1.0"
 
+
+def sample_data_path(name: str = "") -> str:
+    """Path of a bundled sample file, e.g. ``sample_data_path("merge/ngsim_merge.txt")``."""
+    from pathlib import Path
+
+    path = Path(__file__).parent / "sample_data" / name
+    if not path.exists():
+        raise FileNotFoundError(f"no bundled sample {name!r} (have: merge/, highd/)")
+    return str(path)
+
 __all__ = [
     "Clips",
     "DataError",

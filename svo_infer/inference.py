@@ -238,8 +238,7 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
         grid, dens, mean, sd = grid_posterior(interp, prior, grid_size, temper)
         draws = _grid_draws(grid, dens, C * S, gen).T.reshape(C, S, N)
         post = Posterior(draws.numpy(), meta, {}, prior_draws, pparams, "grid", (mean.numpy(), sd.numpy()),
-                         extra, attrs)
-        post.grid = (grid.numpy(), dens.numpy())
+                         extra, attrs, grid=(grid.numpy(), dens.numpy()))
     elif method == "hmc":
         transform = SVOPotential(interp, prior, temper)
         if init is None:  # overdispersed: uniform over 2 %–98 % of the support

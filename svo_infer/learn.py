@@ -369,7 +369,7 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         perm = torch.as_tensor(rng.permutation(n_tr))
         tot = 0.0
         if optimizer == "lbfgs":
-            def closure():
+            def closure(perm=perm):
                 opt.zero_grad()
                 total = 0.0
                 for a in range(0, n_tr, bs):
@@ -407,7 +407,7 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         attention.load_state_dict(best_state[2])
         attention.eval()
     th = theta_of().detach()
-    fitted = RewardModel(weights={n: float(v) for n, v in zip(FEATURES, th)}, gamma=float(gamma_of()))
+    fitted = RewardModel(weights={n: float(v) for n, v in zip(FEATURES, th, strict=True)}, gamma=float(gamma_of()))
     return FitResult(
         reward=fitted, history=pd.DataFrame(rows), val_loglik_default=-va0, val_loglik_fitted=-best,
         attention_state=attention.state_json() if attention is not None else None, attention=attention,

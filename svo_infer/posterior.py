@@ -43,10 +43,11 @@ class Posterior:
     method : "hmc" | "nuts" | "grid"
     exact_moments : optional (mean, sd) (N,) arrays from quadrature (grid)
     extra : dict of per-window diagnostics arrays (e.g. regularised, interp_error)
+    grid : optional (points (N, G) [rad], density (N, G)) of the exact posterior (grid method)
     """
 
     def __init__(self, draws, meta, sample_stats=None, prior_draws=None, prior_params=None,
-                 method="hmc", exact_moments=None, extra=None, attrs=None):
+                 method="hmc", exact_moments=None, extra=None, attrs=None, grid=None):
         self.draws = np.asarray(draws, dtype=np.float64)
         if self.draws.ndim != 3:
             raise ValueError(f"draws must be (chains, draws, N), found {self.draws.shape}")
@@ -60,6 +61,7 @@ class Posterior:
         self.exact_moments = exact_moments
         self.extra = {k: np.asarray(v) for k, v in (extra or {}).items()}
         self.attrs = dict(attrs or {})
+        self.grid = grid
 
     # ------------------------------------------------------------------ basics
     def __len__(self):
@@ -86,6 +88,7 @@ class Posterior:
             None if self.prior_draws is None else self.prior_draws[..., sel],
             {k: v[sel] for k, v in self.prior_params.items()},
             self.method, em, {k: v[sel] for k, v in self.extra.items()}, self.attrs,
+            None if self.grid is None else (self.grid[0][sel], self.grid[1][sel]),
         )
 
     @property

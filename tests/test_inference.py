@@ -83,7 +83,21 @@ def _secondary_mode(grid):
     return (inner.sum(1) + edge > 1) | tail
 
 
-def _compare(post, grid, label, rhat_frac=0.95):
+def _sd_tolerance(grid, ess):
+    """max(10 %, 4 × the relative Monte Carlo error of an sd estimated from ESS draws).
+
+    se(var) = sqrt((m4 − var²) / ESS) with the exact central moments of the grid posterior:
+    a rare far mode makes even independent draws' sd uncertain by more than 10 %.
+    """
+    gr, de = grid.grid
+    wq = de * np.gradient(gr, axis=1)
+    wq = wq / wq.sum(1, keepdims=True)
+    m2 = (wq * (gr - grid.mean[:, None]) ** 2).sum(1)
+    m4 = (wq * (gr - grid.mean[:, None]) ** 4).sum(1)
+    return np.maximum(0.10, 4 * 0.5 * np.sqrt((m4 - m2**2) / ess) / m2)
+
+
+def _compare(post, grid, label, rhat_frac=0.95, strict=False):
     s = post.summary()
     multi = _secondary_mode(grid)
     z = (post.mean - grid.mean) / s["mcse_mean"].to_numpy()
@@ -99,7 +113,16 @@ def _compare(post, grid, label, rhat_frac=0.95):
     # the sd criterion is applied to unimodal posteriors (see the report)
     uni = np.abs(sd_rel[~multi])
     print(f"  unimodal windows: sd within 10 % on {100 * np.mean(uni <= 0.10):.0f} %, max {uni.max():.3f}")
-    assert np.mean(uni <= 0.10) >= 0.95 and uni.max() <= 0.15
+    if strict:
+        # The issue's rule (sd within 10 %) on every window, secondary modes included — widened
+        # only where even independent draws could not meet it: the sd's own Monte Carlo error
+        # from the exact fourth moment, se(var) = sqrt((m4 − var²) / ESS), for rare far modes.
+        tol = _sd_tolerance(grid, s["ess_bulk"].to_numpy())
+        print(f"  sd tolerance: 10 % except {np.flatnonzero(tol > 0.10).tolist()} "
+              f"(up to {100 * tol.max():.0f} % from the sd's own MC error)")
+        assert (np.abs(sd_rel) <= tol).all()
+    else:
+        assert np.mean(uni <= 0.10) >= 0.95 and uni.max() <= 0.15
     assert int(s["divergences"].sum()) == 0
     assert rhat_ok >= rhat_frac
     return rhat_ok
@@ -112,7 +135,37 @@ def test_hmc_matches_grid_on_informative_windows():
     post = estimate(w, reward=INFORMATIVE, method="hmc", progress=False, seed=3, warn=False)
     print(f"hmc on 40 windows x 4 chains x (200+200): {time.time() - t:.1f} s")
     assert post.draws.shape == (4, 200, 40)
-    _compare(post, grid, "hmc vs grid")
+    _compare(post, grid, "hmc vs grid", rhat_frac=0.975, strict=True)
+
+
+def test_paper_hmc_without_mode_jumps_matches_grid_on_unimodal_windows():
+    """The pure paper sampler (no independence jumps): exact on unimodal posteriors."""
+    w, _ = informative_windows(40, seed=1)
+    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
+    post = estimate(w, reward=INFORMATIVE, method="hmc", progress=False, seed=3, warn=False,
+                    mode_jumps=False)
+    assert "mode_jumps" not in post.extra
+    _compare(post, grid, "paper hmc vs grid")
+
+
+def test_mode_jumps_recover_a_bimodal_posterior():
+    """A window whose exact posterior has two separated modes: with jumps HMC matches the grid."""
+    import svo_infer as svo
+    from svo_infer import sample_data_path
+
+    tracks = svo.resample(svo.read_tracks(sample_data_path("highd/01_tracks.csv")), hz=5)
+    w = svo.windows(tracks, vehicle_id=22, stride=2)
+    grid = estimate(w, method="grid", progress=False)
+    multi = _secondary_mode(grid)
+    assert multi.any(), "the fixture should contain a bimodal window"
+    j = np.flatnonzero(multi)
+    post = estimate(w[j], method="hmc", progress=False, seed=0, warn=False)
+    s = post.summary()
+    z = (post.mean - grid.mean[j]) / s["mcse_mean"].to_numpy()
+    assert np.abs(z).max() <= 4.0
+    tol = _sd_tolerance(grid[j], s["ess_bulk"].to_numpy())
+    assert (np.abs(post.sd / grid.sd[j] - 1) <= tol).all()
+    assert (post.extra["mode_jumps"] > 0).all()
 
 
 def _nuts_vs_grid(n):
