@@ -61,8 +61,9 @@ def _check_prior(prior: TruncatedNormal, n: int) -> TruncatedNormal:
 def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=1.0):
     """Exact 1-D posterior by quadrature on an adaptive grid.
 
-    Stage 1 evaluates the log posterior on ``grid_size`` points over each window's support;
-    stage 2 re-grids ``grid_size`` points over the region within 40 nats of the maximum.
+    Stage 1 evaluates the log posterior on ``grid_size / 2`` points over each window's support;
+    stage 2 re-grids ``grid_size`` points over the region within 40 nats of the maximum (one
+    stage-1 cell of margin on each side).
 
     Returns
     -------
@@ -71,19 +72,26 @@ def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=
     low, high = prior.low[:, None], prior.high[:, None]
     G = int(grid_size)
     t = torch.linspace(0.0, 1.0, G, dtype=torch.float64)
+    t1 = torch.linspace(0.0, 1.0, G, dtype=torch.float64)
+
+    # log prior = const − ½((α − μ)/σ)² on the support (the constant matters only per window)
+    mid = 0.5 * (prior.low + prior.high)
+    lp_const = (prior.log_prob(mid) + 0.5 * ((mid - prior.loc) / prior.scale) ** 2)[:, None]
+    loc, scale = prior.loc[:, None], prior.scale[:, None]
 
     def logpost(a):
         ll = loglik(a.T, with_grad=False).T
-        return temper * ll + prior.log_prob(a.T.clamp(prior.low, prior.high)).T
+        return temper * ll + lp_const - 0.5 * ((a - loc) / scale) ** 2
 
-    a1 = low + (high - low) * t
+    a1 = low + (high - low) * t1
+    G1 = a1.shape[1]
     lp1 = logpost(a1)
     keep = lp1 > lp1.max(-1, keepdim=True).values - 40.0
-    idx = torch.arange(G)
-    first = torch.where(keep, idx, G).min(-1).values
+    idx = torch.arange(G1)
+    first = torch.where(keep, idx, G1).min(-1).values
     last = torch.where(keep, idx, -1).max(-1).values
     lo = a1.gather(1, (first - 1).clamp(min=0)[:, None])
-    hi = a1.gather(1, (last + 1).clamp(max=G - 1)[:, None])
+    hi = a1.gather(1, (last + 1).clamp(max=G1 - 1)[:, None])
     a2 = lo + (hi - lo) * t
     lp2 = logpost(a2)
     w = torch.exp(lp2 - lp2.max(-1, keepdim=True).values)

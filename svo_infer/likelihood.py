@@ -47,6 +47,7 @@ REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
 # Which action entries are scored: all, or the conditional law of one axis given the other
 # (u = [ax_0, ay_0, ax_1, ...]: even entries longitudinal, odd lateral).
 ACTION_SETS = {"both": None, "longitudinal": 0, "lateral": 1}
+_NODE_CHUNK = 128  # windows per block when evaluating the interpolation nodes
 _MARGIN = 21.0  # a window is unregularised when λ_min(−H) > _MARGIN · REG_FLOOR at all nodes
 _LOG2PI = math.log(2 * math.pi)
 
@@ -79,6 +80,10 @@ def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | No
         ok = ok & ~regularise
     quad = A.new_zeros(A.shape[:-2])
     logdet = A.new_zeros(A.shape[:-2])
+    if ok.all():  # the common case: no boolean-index copies of the (…, d, d) stack
+        L = torch.linalg.cholesky(A)
+        z = torch.linalg.solve_triangular(L, g.unsqueeze(-1), upper=False)[..., 0]
+        return z.pow(2).sum(-1), 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1), ok
     if ok.any():
         Aok = A[ok]
         L = torch.linalg.cholesky(Aok)
@@ -136,7 +141,7 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certifi
     d = grad.shape[-1]
     if same_alpha:
         g = _combine_at_nodes(grad, alpha[:, 0])
-        A = -_combine_at_nodes(hess, alpha[:, 0])
+        A = _combine_at_nodes(-hess, alpha[:, 0])
     else:
         g = trig_combine(grad, alpha)  # (P, N, d)
         A = -trig_combine(hess, alpha)  # (P, N, d, d)
@@ -355,12 +360,20 @@ class LaplaceLikelihood:
             alpha = nodes[:, None].expand(-1, len(self.windows))
             if self.laplace == "demo":
                 cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
-                ll, ok = laplace_log_likelihood(self.groups, alpha, certified=cert, same_alpha=True)
-                bad = ~ok.all(0)
-                if bad.any():
-                    self.regularised = bad
-                    ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised, certified=cert,
-                                                   same_alpha=True)
+                lls, bads = [], []
+                for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
+                    sl = slice(j, j + _NODE_CHUNK)
+                    grp = tuple(t[sl] for t in self.groups)
+                    ll_j, ok_j = laplace_log_likelihood(grp, alpha[:, sl], certified=cert[:, sl],
+                                                        same_alpha=True)
+                    bad_j = ~ok_j.all(0)
+                    if bad_j.any():
+                        ll_j, _ = laplace_log_likelihood(grp, alpha[:, sl], bad_j, certified=cert[:, sl],
+                                                         same_alpha=True)
+                    lls.append(ll_j)
+                    bads.append(bad_j)
+                ll = torch.cat(lls, 1)
+                self.regularised = torch.cat(bads)
             else:
                 A0 = -trig_combine(self.groups[2], alpha)
                 _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))

@@ -56,6 +56,7 @@ GROUPS = {"effort": 0, "speed": 1, "accel": 1, "jerk": 1, "lateral": 1,
           "proximity": 2, "headway": 2, "lane_change": 2}  # 0: R_0, 1: R_i, 2: R_g
 LOCAL_DIM = 8  # x, y, vx, vy (after the action), ax, ay, ax_prev, ay_prev
 N_QUADRATIC = 5  # the first five features are quadratic in u with data-independent Hessians
+NONLINEAR_COMPONENTS = (0, 1, 3)  # x, y, vy: the only local entries the neighbour features use
 
 
 def default_weights() -> dict[str, float]:
@@ -358,8 +359,11 @@ class RewardModel:
             q = slice(0, N_QUADRATIC)
             hq = torch.einsum("tyd,tfye->fde", M, torch.matmul(hy[0, :, q] * disc[0, :, None, None, None],
                                                               M[:, None]))
-            hn = hy[:, :, N_QUADRATIC:] * disc[:, :, None, None, None]
-            hnl = torch.einsum("tyd,ntfye->nfde", M, torch.matmul(hn, M[None, :, None]))
+            # the neighbour features only involve x, y and vy of the local variable
+            c = torch.tensor(NONLINEAR_COMPONENTS)
+            hn = hy[:, :, N_QUADRATIC:][..., c[:, None], c[None, :]] * disc[:, :, None, None, None]
+            Mc = M[:, c]
+            hnl = torch.einsum("tyd,ntfye->nfde", Mc, torch.matmul(hn, Mc[None, :, None]))
             hessian = torch.cat([hq.expand(N, -1, -1, -1), hnl], 1)
         else:
             hM = torch.matmul(hy * disc[:, :, None, None, None], M[None, :, None])  # (N, T, F, 8, d)
