@@ -31,13 +31,16 @@ def main(argv=None):
     p.add_argument("--stride", type=int, default=1)
     p.add_argument("--num-warmup", type=int, default=200)
     p.add_argument("--num-samples", type=int, default=200)
+    p.add_argument("--actions", choices=["both", "longitudinal"], default="longitudinal",
+                   help="longitudinal (default): the simulator scripts lateral motion; use both on real data")
     p.add_argument("--out", default="out/merge")
     args = p.parse_args(argv)
 
     ids = [int(v) for v in args.vehicles.split(",")]
     tracks = svo.resample(svo.read_tracks(args.path), hz=5)
     table = svo.track(tracks, ids, update=args.update, method=args.method, stride=args.stride,
-                      num_warmup=args.num_warmup, num_samples=args.num_samples, progress=False)
+                      num_warmup=args.num_warmup, num_samples=args.num_samples, progress=False,
+                      actions=args.actions)
     truth_path = Path(args.path).with_name("truth.csv")
     truth = pd.read_csv(truth_path) if truth_path.exists() else None
     out = Path(args.out)

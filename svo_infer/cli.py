@@ -69,7 +69,8 @@ def _cmd_estimate(args):
             raise SystemExit(f"svo-infer: no window of vehicle {args.vehicle} lies within frames {args.frames} "
                              f"(its windows span frames {wins.start_frame.min()}–{wins.end_frame.max()})")
         wins = wins[keep.nonzero()[0]]
-    post = estimate(wins, reward=_reward(args.reward), method=args.method, num_warmup=args.num_warmup,
+    post = estimate(wins, reward=_reward(args.reward), method=args.method, actions=args.actions,
+                    num_warmup=args.num_warmup,
                     num_samples=args.num_samples, num_chains=args.num_chains, seed=args.seed,
                     progress=not args.quiet)
     out = Path(args.out)
@@ -94,7 +95,7 @@ def _cmd_track(args):
     table = track(tracks, ids, window=args.window, stride=args.stride, update=args.update,
                   method=args.method, num_warmup=args.num_warmup, num_samples=args.num_samples,
                   num_chains=args.num_chains, seed=args.seed, progress=not args.quiet,
-                  reward=_reward(args.reward))
+                  reward=_reward(args.reward), actions=args.actions)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "svo_track.csv", index=False)
@@ -220,6 +221,9 @@ def _add_sampler(p, default_samples=200):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--window", type=int, default=15, help="frames per window at 5 Hz (default 15 = 3 s)")
     p.add_argument("--reward", default=None, help="reward weights JSON (from fit-reward); default weights")
+    p.add_argument("--actions", choices=["both", "longitudinal"], default="both",
+                   help="score all actions, or longitudinal ones given the lateral (use for data whose "
+                        "lateral motion is scripted, e.g. the bundled simulator samples)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
 
 

@@ -189,7 +189,8 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
           forget: float = 0.9, forget_mode: str = "temper", reward=None, num_warmup: int = 200,
           num_samples: int = 200, num_chains: int = 4, seed: int = 0, progress: bool = True,
           return_idata: bool = False, hdi_prob: float = 0.9, num_warmup_next: int | None = None,
-          laplace: str = "demo", degree: int = 32, grid_size: int = 512, desired_speed=None):
+          laplace: str = "demo", degree: int = 32, grid_size: int = 512, desired_speed=None,
+          actions: str = "both"):
     """Sequential SVO posterior along the tracks of ``vehicle_ids``.
 
     Parameters
@@ -212,6 +213,10 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
     return_idata : also return a list of per-step :class:`arviz.InferenceData` (step k: the
         vehicles' k-th windows).
     hdi_prob : probability of the reported highest-density interval.
+    laplace, degree, grid_size : likelihood settings (see :func:`~svo_infer.estimate`).
+    desired_speed : passed to :func:`~svo_infer.data.windows`.
+    actions : ``"both"`` or ``"longitudinal"`` (score longitudinal actions given the lateral
+        ones; for data whose lateral motion is scripted, such as the bundled simulator samples).
 
     Returns
     -------
@@ -238,7 +243,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
                          forget_mode=forget_mode, reward=reward, num_warmup=num_warmup,
                          num_samples=num_samples, num_chains=num_chains, seed=seed,
                          progress=progress, return_idata=return_idata, hdi_prob=hdi_prob,
-                         num_warmup_next=num_warmup_next, laplace=laplace, degree=degree,
+                         num_warmup_next=num_warmup_next, laplace=laplace, degree=degree, actions=actions,
                          grid_size=grid_size)
 
 
@@ -248,7 +253,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
                   seed: int = 0, progress: bool = True, return_idata: bool = False,
                   hdi_prob: float = 0.9, num_warmup_next: int | None = None,
                   laplace: str = "demo", degree: int = 32, grid_size: int = 512,
-                  likelihood: LaplaceLikelihood | None = None):
+                  likelihood: LaplaceLikelihood | None = None, actions: str = "both"):
     """:func:`track` on prebuilt :class:`~svo_infer.data.Windows` (grouped into sequences by
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
     ``likelihood``: a prebuilt :class:`LaplaceLikelihood` of exactly these windows."""
@@ -259,7 +264,8 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     p0 = _as_prior(prior)
     low, high = float(p0.low), float(p0.high)
     if likelihood is None:
-        likelihood = LaplaceLikelihood(wins, reward, laplace=laplace, low=low, high=high, degree=degree)
+        likelihood = LaplaceLikelihood(wins, reward, laplace=laplace, low=low, high=high, degree=degree,
+                                       actions=actions)
     elif len(likelihood.windows) != len(wins):
         raise ValueError(f"track: likelihood holds {len(likelihood.windows)} windows, given {len(wins)}")
     interp = likelihood.interpolant()  # the expensive part: once for all windows
