@@ -27,14 +27,16 @@ def run_case(case: str, n: int) -> dict:
 
     import numpy as np
     import torch
-
     from _windows import synthetic_windows
+
     from svo_infer.inference import estimate
 
     warnings.simplefilter("ignore")
     torch.set_num_threads(2)
     wins = synthetic_windows(n, seed=1)
     method = {"hmc": "hmc", "grid": "grid", "nuts": "nuts", "nuts_plate": "nuts"}[case]
+    # warm-up call on 2 windows (TorchScript compilation, lazy imports), not timed
+    estimate(wins[:2], method=method if method != "nuts" else "grid", progress=False, warn=False)
     t0 = time.perf_counter()
     post = estimate(wins, method=method, progress=False, nuts_plate=(case == "nuts_plate"),
                     num_chains=4 if method != "nuts" else 2, warn=False)
@@ -83,7 +85,8 @@ def main(argv=None):
                      f"{r['divergences']} | {r['peak_mb']:.0f} |")
     print("\n".join(lines))
     print("\nNUTS rows use 2 chains (Pyro runs them one after another); hmc and grid use 4 chains "
-          "× (200 + 200). Wall time excludes ArviZ summaries; windows are synthetic (tests/_windows.py).")
+          "× (200 + 200). Wall time excludes ArviZ summaries and a small untimed warm-up call "
+          "(TorchScript compilation); windows are synthetic (tests/_windows.py).")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ posterior, with ArviZ diagnostics.
 >>> post.summary()                                                  # doctest: +SKIP
 """
 
+from .attention import TemporalAttention
 from .batch import estimate_dataset
 from .data import (
     Clips,
@@ -30,13 +31,12 @@ from .data import (
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
 from .inference import IdentifiabilityWarning, default_prior, estimate
+from .learn import FitResult, fit_reward, marginal_log_likelihood
 from .likelihood import ChebyshevLogLik, LaplaceLikelihood
+from .population import PopulationFit, fit_population
 from .posterior import DiagnosticsWarning, Posterior, load_posterior
 from .reward import FEATURES, RewardModel
 from .sequential import track, track_windows
-from .attention import TemporalAttention
-from .learn import FitResult, fit_reward, marginal_log_likelihood
-from .population import PopulationFit, fit_population
 
 __version__ = "0.1.0"
 

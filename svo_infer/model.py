@@ -9,7 +9,6 @@ with hand-derived gradients; a test checks it against ``initialize_model``'s pot
 
 from __future__ import annotations
 
-
 import pyro
 import torch
 import torch.nn.functional as F

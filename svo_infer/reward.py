@@ -40,7 +40,6 @@ weights θ then cost only a weighted sum (see :mod:`svo_infer.likelihood`).
 from __future__ import annotations
 
 import json
-
 from dataclasses import dataclass, field
 from pathlib import Path
 

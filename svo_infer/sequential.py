@@ -227,7 +227,8 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
     initial prior otherwise), ``prior_clamped``, ``update, forget, forget_mode, method``.
     ``table.attrs["seconds"]`` is the wall time. With ``return_idata``: ``(table, [idata…])``.
     """
-    from .data import resample, windows as make_windows
+    from .data import resample
+    from .data import windows as make_windows
 
     _check_args(update, method, forget, forget_mode, hdi_prob, stride, window)
     ids = [vehicle_ids] if np.isscalar(vehicle_ids) else list(vehicle_ids)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from _tracks import make_tracks
 
 from svo_infer.cli import build_parser, main
 from svo_infer.data import write_ngsim
-
-from _tracks import make_tracks
 
 
 @pytest.fixture(scope="module")

@@ -9,14 +9,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from _windows import synthetic_windows
 
 from svo_infer.data import DataError
 from svo_infer.distributions import TruncatedNormal
 from svo_infer.inference import grid_posterior
 from svo_infer.likelihood import LaplaceLikelihood
 from svo_infer.sequential import default_track_prior, track, track_windows
-
-from _windows import synthetic_windows
 
 OLD, NEW = 3 * math.pi / 4, math.pi / 8
 K = 60  # windows per vehicle; α switches after K/2

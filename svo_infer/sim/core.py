@@ -198,6 +198,7 @@ def simulate(
         S[0, i, 1], S[0, i, 3] = y[0], vy[0]
     a_prev = np.zeros((M, 2))
     u_plan = torch.zeros(len(ctrl), 2 * T, dtype=torch.float64)
+    u_exec = u_plan  # the sampled plan being executed (set at every replanning step)
     interventions = floored = 0
     safety = dict(SAFETY_DEFAULTS if safety_params is None else safety_params)
     idm_p = dict(IDM_DEFAULTS if idm_params is None else idm_params)
