@@ -294,7 +294,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
         order = np.concatenate(seqs)
         reg = torch.zeros(len(order), dtype=torch.bool)
         for s, start in zip(seqs, np.cumsum([0] + [len(s) for s in seqs[:-1]])):
-            r = likelihood.regularised[torch.as_tensor(s)]
+            r = likelihood.regularised[torch.as_tensor(np.array(s))]
             reg[start:start + len(s)] = torch.cummax(r.long(), 0).values.bool()
         sub = CompositeLikelihood(comp, likelihood.laplace, likelihood.degree, reg)
         pr = _expand(p0, len(order))
