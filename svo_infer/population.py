@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import arviz as az
 import numpy as np
 import pandas as pd
 import pyro
@@ -40,6 +40,9 @@ from pyro.infer import MCMC, NUTS
 from .distributions import TruncatedNormal
 from .likelihood import LaplaceLikelihood
 from .reward import RewardModel
+
+if TYPE_CHECKING:  # pragma: no cover
+    import arviz as az
 
 __all__ = ["fit_population", "population_model", "PopulationFit"]
 
@@ -96,6 +99,8 @@ def fit_population(windows, reward: RewardModel | None = None, num_warmup: int =
     step_weights : optional (N, T) per-step weights (temporal attention).
     jit : compile the potential with TorchScript tracing (Pyro's ``jit_compile``; ~2-4× faster).
     """
+    import arviz as az
+
     n = len(windows)
     if n == 0:
         raise ValueError("fit_population: no windows given")

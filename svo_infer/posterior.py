@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 import warnings
 from functools import cached_property
+from typing import TYPE_CHECKING
 
-import arviz as az
 import numpy as np
 import pandas as pd
-import xarray as xr
+
+if TYPE_CHECKING:  # pragma: no cover
+    import arviz as az
 
 __all__ = ["Posterior", "load_posterior", "RHAT_MAX", "ESS_MIN", "DiagnosticsWarning"]
 
@@ -121,6 +123,8 @@ class Posterior:
     @cached_property
     def idata(self) -> az.InferenceData:
         """ArviZ InferenceData: posterior, sample_stats, prior, constant_data."""
+        import arviz as az  # ArviZ (and its plotting stack) is imported only when needed
+        import xarray as xr
         coords = {"window": np.arange(len(self))}
         dims = {"alpha": ["window"]}
         stats = {}
@@ -152,6 +156,8 @@ class Posterior:
 
     @cached_property
     def _diagnostics(self) -> pd.DataFrame:
+        import arviz as az
+
         post = self.idata.posterior
         out = pd.DataFrame(index=np.arange(len(self)))
         if self.num_chains * self.num_draws >= 8 and self.num_draws >= 4:
@@ -211,6 +217,8 @@ class Posterior:
 
 def load_posterior(path) -> Posterior:
     """Read a posterior written by :meth:`Posterior.to_netcdf`."""
+    import arviz as az
+
     idata = az.from_netcdf(str(path))
     draws = idata.posterior["alpha"].values
     cd = idata.constant_data

@@ -122,7 +122,8 @@ def _compare(post, grid, label, rhat_frac=0.95, strict=False):
               f"(up to {100 * tol.max():.0f} % from the sd's own MC error)")
         assert (np.abs(sd_rel) <= tol).all()
     else:
-        assert np.mean(uni <= 0.10) >= 0.95 and uni.max() <= 0.15
+        tol = _sd_tolerance(grid, s["ess_bulk"].to_numpy())[~multi]
+        assert np.mean(uni <= tol) >= 0.95 and (uni <= 1.5 * tol).all()
     assert int(s["divergences"].sum()) == 0
     assert rhat_ok >= rhat_frac
     return rhat_ok
@@ -169,6 +170,17 @@ def test_mode_jumps_recover_a_bimodal_posterior():
 
 
 def _nuts_vs_grid(n):
+    # one torch thread: Pyro's NUTS trajectories are chaotic, and multi-threaded reductions
+    # would otherwise make the draws (and this test) differ from run to run
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _nuts_vs_grid_body(n)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _nuts_vs_grid_body(n):
     w, _ = informative_windows(n, seed=2)
     grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
     t = time.time()

@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_filter
 
 from .neighbours import assign_neighbours
 from .schema import DataError, finalize_tracks, validate_tracks
@@ -100,6 +99,8 @@ def _read_raw(path: Path):
 
 def _smooth_segments(seg_starts, n, arrays, window_frames, dt):
     """Savitzky-Golay on each contiguous segment; returns dict of smoothed arrays."""
+    from scipy.signal import savgol_filter  # imported here: scipy.signal costs ~0.8 s at import
+
     out = {k: np.empty(n) for k in ("x", "y", "vx", "vy", "ax", "ay")}
     bounds = np.append(seg_starts, n)
     for a, b in zip(bounds[:-1], bounds[1:], strict=False):
