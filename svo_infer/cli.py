@@ -61,7 +61,6 @@ def _cmd_estimate(args):
     wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.window, stride=args.stride)
     fr = _frames(args.frames)
     if fr is not None:
-        keep = [True] * len(wins)
         a, b = fr
         keep = (wins.start_frame >= (a if a is not None else -10**18)) & (
             wins.end_frame <= (b if b is not None else 10**18))
