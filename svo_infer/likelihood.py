@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .reward import RewardDerivatives, RewardModel, _group_matrix, trig_combine
+from .reward import RewardDerivatives, RewardModel, trig_combine
 
 __all__ = ["LaplaceLikelihood", "ChebyshevLogLik", "REG_FLOOR", "laplace_log_likelihood"]
 
@@ -314,23 +314,18 @@ class LaplaceLikelihood:
         a = alpha.reshape(-1)
         sw = None if self.step_weights is None else self.step_weights[idx]
         u_demo = wins.flat_actions()
-        theta = self.theta
-        G = _group_matrix(theta)
+        w = self.reward.angle_weights(a)  # (P·N, F)
 
         def r_of(u):
-            vals = self.reward.values(wins, u, sw) @ G.T
-            return vals[:, 0] + torch.cos(a) * vals[:, 1] + torch.sin(a) * vals[:, 2]
+            return (self.reward.values(wins, u, sw) * w).sum(-1)
 
         r_demo = r_of(u_demo)
         u = u_demo.clone()
         reg = self.regularised[idx]
         r_u = r_demo
         for _ in range(self.newton_steps):
-            D = self.reward.derivatives(wins, u, sw)
-            _, gr, he = D.groups(theta)
-            g = gr[:, 0] + torch.cos(a)[:, None] * gr[:, 1] + torch.sin(a)[:, None] * gr[:, 2]
-            A = -(he[:, 0] + torch.cos(a)[:, None, None] * he[:, 1] + torch.sin(a)[:, None, None] * he[:, 2])
-            lam, V = torch.linalg.eigh(A)
+            _, g, H = self.reward.combined(wins, u, w, sw)
+            lam, V = torch.linalg.eigh(-H)
             step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / _floor(lam))[..., None]
             step = step[..., 0]
             t = torch.ones_like(a)
@@ -345,10 +340,8 @@ class LaplaceLikelihood:
             r_u = r_of(u)
             if step.abs().max() < 1e-9:
                 break
-        D = self.reward.derivatives(wins, u, sw)
-        _, _, he = D.groups(theta)
-        A = -(he[:, 0] + torch.cos(a)[:, None, None] * he[:, 1] + torch.sin(a)[:, None, None] * he[:, 2])
-        _, logdet, _ = _quad_logdet(A, torch.zeros_like(u), reg)
+        _, _, H = self.reward.combined(wins, u, w, sw)
+        _, logdet, _ = _quad_logdet(-H, torch.zeros_like(u), reg)
         ll = r_demo - r_u + 0.5 * logdet - 0.5 * self.d * _LOG2PI
         return ll.reshape(P, N)
 

@@ -369,6 +369,36 @@ class RewardModel:
             hessian = torch.einsum("tyd,ntfye->nfde", M, hM)
         return RewardDerivatives(value=value, grad=grad, hess=0.5 * (hessian + hessian.transpose(-1, -2)), u=u)
 
+    def angle_weights(self, alpha: torch.Tensor) -> torch.Tensor:
+        """Per-window feature weights (N, F) of ``R_α``: θ_f times 1, cos α or sin α by group."""
+        theta = self.weight_vector(alpha.dtype)
+        coef = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)
+        grp = torch.tensor([GROUPS[f] for f in FEATURES])
+        return theta[None, :] * coef[:, grp]
+
+    def combined(self, windows, u: torch.Tensor, feature_weights: torch.Tensor, step_weights=None):
+        """Value (N,), gradient (N, d) and Hessian (N, d, d) of ``Σ_f w_nf R_f`` at actions u.
+
+        Same quantities as :meth:`derivatives` contracted with ``feature_weights`` (N, F) (e.g.
+        :meth:`angle_weights`), but the features are combined in the 8-dim local space before
+        the map to u — several times cheaper when only one combination is needed (Newton steps
+        of the optimum-mode Laplace and of the simulator's planner).
+        """
+        c, M = self.local_map(windows)
+        T, Y, d = M.shape
+        N = len(windows)
+        Mf = M.reshape(T * Y, d)
+        y = c + (u @ Mf.T).reshape(N, T, Y)
+        phi, gy, hy = self._local_derivatives(y, windows)
+        disc = self.step_discount(T, u.dtype, step_weights)
+        disc = disc.expand(N, T) if disc.dim() == 1 else disc
+        wd = feature_weights[:, None, :] * disc[:, :, None]  # (N, T, F)
+        value = (phi * wd).sum((1, 2))
+        g = (gy * wd[..., None]).sum(2).reshape(N, T * Y) @ Mf
+        hl = (hy * wd[..., None, None]).sum(2)  # (N, T, Y, Y)
+        H = Mf.T @ torch.matmul(hl, M[None]).reshape(N, T * Y, d)
+        return value, g, 0.5 * (H + H.transpose(-1, -2))
+
     def values(self, windows, u: torch.Tensor, step_weights=None) -> torch.Tensor:
         """Feature sums (N, F) at actions u (N, d), differentiable w.r.t. u and weights."""
         c, M = self.local_map(windows)

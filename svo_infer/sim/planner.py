@@ -32,7 +32,7 @@ import torch
 
 from ..data.containers import Windows
 from ..dynamics import rollout
-from ..reward import FEATURES, GROUPS, RewardModel
+from ..reward import RewardModel
 
 __all__ = ["maxent_plan", "plan_windows", "EIG_FLOOR"]
 
@@ -163,40 +163,16 @@ def maxent_plan(
 
 
 class _Context:
-    """``R_α`` of fixed windows and angles: value, gradient and Hessian w.r.t. u.
-
-    Same quantities as ``RewardModel.derivatives(...).groups(θ)`` combined with cos α, sin α
-    (tested against it), but the features are combined in the 8-dim local space before the
-    map to u, which is ~8× cheaper than per-feature Hessians.
-    """
+    """``R_α`` of fixed windows and angles: value, gradient and Hessian w.r.t. u
+    (:meth:`RewardModel.combined` with :meth:`RewardModel.angle_weights`)."""
 
     def __init__(self, reward, windows, alpha):
         self.reward, self.windows = reward, windows
-        self.c, self.M = reward.local_map(windows)
-        T = self.M.shape[0]
-        self.disc = reward.step_discount(T, self.c.dtype)
-        theta = reward.weight_vector(self.c.dtype)
-        coef = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)
-        grp = torch.tensor([GROUPS[f] for f in FEATURES])
-        self.w = theta[None, :] * coef[:, grp]  # (N, F)
-
-    def _y(self, u):
-        T, Y, d = self.M.shape
-        return self.c + (u @ self.M.reshape(T * Y, d).T).reshape(len(u), T, Y)
+        self.w = reward.angle_weights(alpha.to(torch.float64))  # (N, F)
 
     def value(self, u):
-        phi = self.reward.step_features(self._y(u), self.windows)  # (N, T, F)
-        return ((phi * self.disc[None, :, None]).sum(1) * self.w).sum(-1)
+        return self.reward.combined(self.windows, u, self.w)[0]
 
     def grad_hess(self, u):
-        _, gy, hy = self.reward._local_derivatives(self._y(u), self.windows)
-        N = len(u)
-        T, Y, d = self.M.shape
-        wd = self.w[:, None, :] * self.disc[None, :, None]  # (N, T, F)
-        gl = (gy * wd[..., None]).sum(2)  # (N, T, Y)
-        hl = (hy * wd[..., None, None]).sum(2)  # (N, T, Y, Y)
-        Mf = self.M.reshape(T * Y, d)
-        g = gl.reshape(N, T * Y) @ Mf
-        hM = torch.matmul(hl, self.M[None])  # (N, T, Y, d)
-        H = Mf.T @ hM.reshape(N, T * Y, d)
-        return g, 0.5 * (H + H.transpose(-1, -2))
+        _, g, H = self.reward.combined(self.windows, u, self.w)
+        return g, H
