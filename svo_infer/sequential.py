@@ -42,10 +42,17 @@ posterior mean with the previous adapted step size and a shorter warm-up
 (``num_warmup_next``). The :class:`~svo_infer.likelihood.LaplaceLikelihood` of all windows
 is built once.
 
-Caveat. With stride 1, consecutive windows share 13 of their 14 actions, and the product of
-window likelihoods treats them as independent evidence (as the paper's Algorithm 1 does): the
-sequential posterior is narrower than the data warrant. Use ``stride=H-1`` for windows that
-do not share actions.
+Overlapping windows (``overlap``). With stride 1, consecutive windows share 13 of their 14
+actions. The paper's Algorithm 1 multiplies their likelihoods as if they were independent
+evidence (``overlap="count"``), which counts every action up to 14 times: the sequential
+posterior is then far narrower than the data warrant (on the simulated merge, 90 % bands held
+the truth in 10–38 % of settled windows). The default ``overlap="share"`` raises each window's
+likelihood to the power ``w_j = (new actions of window j) / (actions per window)`` — the
+first window of a track 1, later ones ``min(stride, H − 1)/(H − 1)`` (1/14 at stride 1) — so
+that every action is counted once: a composite likelihood with the magnitude adjustment of
+Varin, Reid & Firth (2011). With ``stride ≥ H − 1`` both rules coincide. ``exact`` is then
+the product of the weighted likelihoods, and ``forget``'s memory of ``1/(1 − λ)`` windows is
+``1/(1 − λ)`` new actions (2 s at λ = 0.9 and 5 Hz).
 """
 
 from __future__ import annotations
@@ -65,7 +72,7 @@ from .likelihood import ChebyshevLogLik, LaplaceLikelihood
 from .posterior import ESS_MIN, RHAT_MAX, DiagnosticsWarning
 
 __all__ = ["track", "track_windows", "CompositeLikelihood", "composite_loglik", "UPDATES",
-           "FORGET_MODES", "default_track_prior"]
+           "FORGET_MODES", "OVERLAPS", "default_track_prior", "overlap_weights"]
 
 UPDATES = ("exact", "moment", "forget")
 FORGET_MODES = ("temper", "inflate")
@@ -173,6 +180,32 @@ def _check_args(update, method, forget, forget_mode, hdi_prob, stride, window):
     return lam
 
 
+OVERLAPS = ("share", "count")
+
+
+def overlap_weights(wins, seqs=None, overlap: str = "share") -> torch.Tensor | None:
+    """Per-window likelihood powers (N,) of the ``overlap`` rule (module docstring); None for
+    ``"count"``. ``seqs``: the windows of each track in time order (default: grouped by
+    recording and vehicle)."""
+    if overlap not in OVERLAPS:
+        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
+    if overlap == "count":
+        return None
+    seqs = _sequences(wins) if seqs is None else seqs
+    H = wins.actions.shape[1]
+    w = np.ones(len(wins))
+    for s in seqs:
+        steps = np.rint(np.diff(np.asarray(wins.t_end, np.float64)[s]) / wins.dt)
+        w[s[1:]] = np.minimum(steps, H) / H
+    return torch.as_tensor(w)
+
+
+def _scale(interp: ChebyshevLogLik, w: torch.Tensor) -> ChebyshevLogLik:
+    """The interpolants of ``w_n · log L_n`` (w: (N,))."""
+    return ChebyshevLogLik(interp.coeffs * w[:, None], interp.dcoeffs * w[:, None], interp.low, interp.high,
+                           interp.error * w)
+
+
 def _sequences(wins):
     """Per (recording, vehicle) the window indices in time order, in order of first appearance."""
     key = pd.DataFrame({"recording": np.asarray(wins.recording).astype(str),
@@ -190,7 +223,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
           num_samples: int = 200, num_chains: int = 4, seed: int = 0, progress: bool = True,
           return_idata: bool = False, hdi_prob: float = 0.9, num_warmup_next: int | None = None,
           laplace: str = "demo", degree: int = 32, grid_size: int = 512, desired_speed=None,
-          actions: str = "both"):
+          actions: str = "both", overlap: str = "share"):
     """Sequential SVO posterior along the tracks of ``vehicle_ids``.
 
     Parameters
@@ -217,6 +250,9 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
     desired_speed : passed to :func:`~svo_infer.data.windows`.
     actions : ``"both"`` or ``"longitudinal"`` (score longitudinal actions given the lateral
         ones; for data whose lateral motion is scripted, such as the bundled simulator samples).
+    overlap : ``"share"`` (default; each window's likelihood raised to the power of its share
+        of new actions, so that overlapping windows count every action once) or ``"count"``
+        (the paper: every window counted in full). See the module docstring.
 
     Returns
     -------
@@ -224,13 +260,16 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
     vehicle_id, step, start_frame, end_frame, t_end, mean, sd, hdi_low, hdi_high`` [rad],
     ``mean_deg, sd_deg, hdi_low_deg, hdi_high_deg``, ``r_hat, ess_bulk, ess_tail,
     divergences``, ``prior_loc, prior_scale`` (the carried prior of recursive rules; the
-    initial prior otherwise), ``prior_clamped``, ``update, forget, forget_mode, method``.
+    initial prior otherwise), ``prior_clamped``, ``update, forget, forget_mode, method``,
+    ``overlap, loglik_weight`` (the power of the window's likelihood).
     ``table.attrs["seconds"]`` is the wall time. With ``return_idata``: ``(table, [idata…])``.
     """
     from .data import resample
     from .data import windows as make_windows
 
     _check_args(update, method, forget, forget_mode, hdi_prob, stride, window)
+    if overlap not in OVERLAPS:
+        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
     ids = [vehicle_ids] if np.isscalar(vehicle_ids) else list(vehicle_ids)
     if not ids:
         raise ValueError("track: no vehicle ids given")
@@ -245,7 +284,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
                          num_samples=num_samples, num_chains=num_chains, seed=seed,
                          progress=progress, return_idata=return_idata, hdi_prob=hdi_prob,
                          num_warmup_next=num_warmup_next, laplace=laplace, degree=degree, actions=actions,
-                         grid_size=grid_size)
+                         grid_size=grid_size, overlap=overlap)
 
 
 def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
@@ -254,7 +293,8 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
                   seed: int = 0, progress: bool = True, return_idata: bool = False,
                   hdi_prob: float = 0.9, num_warmup_next: int | None = None,
                   laplace: str = "demo", degree: int = 32, grid_size: int = 512,
-                  likelihood: LaplaceLikelihood | None = None, actions: str = "both"):
+                  likelihood: LaplaceLikelihood | None = None, actions: str = "both",
+                  overlap: str = "share"):
     """:func:`track` on prebuilt :class:`~svo_infer.data.Windows` (grouped into sequences by
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
     ``likelihood``: a prebuilt :class:`LaplaceLikelihood` of exactly these windows."""
@@ -270,6 +310,10 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     elif len(likelihood.windows) != len(wins):
         raise ValueError(f"track: likelihood holds {len(likelihood.windows)} windows, given {len(wins)}")
     interp = likelihood.interpolant()  # the expensive part: once for all windows
+    seqs = _sequences(wins)
+    weights = overlap_weights(wins, seqs, overlap)
+    if weights is not None:
+        interp = _scale(interp, weights)
     diag = likelihood.diagnostics()
     if diag["n_regularised"]:
         labels = wins.ids()
@@ -277,7 +321,6 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
         warnings.warn(f"track: {diag['n_regularised']} window(s) had −H(α) not positive definite "
                       f"somewhere on the support and were regularised (eigenvalue floor): {names}",
                       stacklevel=2)
-    seqs = _sequences(wins)
     W = int(num_warmup_next) if num_warmup_next is not None else max(50, int(num_warmup) // 4)
     common = dict(method=method, num_samples=num_samples, num_chains=num_chains, progress=False,
                   grid_size=grid_size, warn=False)
@@ -312,6 +355,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
         table["prior_scale"] = float(p0.scale)
         table["prior_clamped"] = False
         table["step"] = step_of[order]
+        table["_row"] = order
         parts = [(table, post)]
     else:
         loc = np.full(len(seqs), float(p0.loc))
@@ -341,6 +385,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
             tab["prior_loc"], tab["prior_scale"] = loc[act], scale[act]
             tab["prior_clamped"] = clamped[act]
             tab["step"] = k
+            tab["_row"] = rows
             parts.append((tab, post))
             # carry: moment-matched truncated normal of this posterior
             m = np.clip(post.mean, low + _EDGE, high - _EDGE)
@@ -363,6 +408,8 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     table["update"] = update
     table["forget"] = lam if update == "forget" else 1.0
     table["forget_mode"] = forget_mode if update == "forget" else ""
+    table["overlap"] = overlap
+    table["loglik_weight"] = (np.ones(len(wins)) if weights is None else weights.numpy())[table["_row"].to_numpy()]
     table["sd_deg"] = np.degrees(table["sd"])
     table = table.sort_values(["recording", "vehicle_id", "end_frame"], kind="stable",
                               key=None).reset_index(drop=True)
@@ -375,6 +422,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     front = ["recording", "vehicle_id", "step", "start_frame", "end_frame", "t_end", "mean", "sd",
              "hdi_low", "hdi_high", "mean_deg", "sd_deg", "hdi_low_deg", "hdi_high_deg", "r_hat",
              "ess_bulk", "ess_tail", "divergences"]
+    table = table.drop(columns="_row")
     table = table[front + [c for c in table.columns if c not in front]]
     table.attrs["seconds"] = time.perf_counter() - t0
     table.attrs["hdi_prob"] = float(hdi_prob)

@@ -43,12 +43,14 @@ def _draw(base, alpha, seed, source="planner"):
 
 
 def _series(alphas_per_vehicle, seed=1, source="planner", draw_seed=None):
-    """One sequence of windows per vehicle (ids 1, 2, ...), frames 14, 15, ..."""
+    """One sequence of windows per vehicle (ids 1, 2, ...). The windows are independent draws,
+    so they are labelled as consecutive NON-overlapping windows (starts 0, 14, 28, ...; the
+    ``share`` overlap rule then weights every window 1)."""
     n = sum(len(a) for a in alphas_per_vehicle)
     alpha = np.concatenate(alphas_per_vehicle)
     w = _draw(synthetic_windows(n=n, seed=seed), alpha, seed if draw_seed is None else draw_seed, source)
     vid = np.concatenate([np.full(len(a), i + 1) for i, a in enumerate(alphas_per_vehicle)])
-    k = np.concatenate([np.arange(len(a)) for a in alphas_per_vehicle])
+    k = 14 * np.concatenate([np.arange(len(a)) for a in alphas_per_vehicle])
     return replace(w, vehicle_id=vid, start_frame=k, end_frame=k + 14, t_end=(k + 14) * 0.2), alpha
 
 
@@ -221,3 +223,106 @@ def test_bad_arguments(tracks, kw, match):
 def test_unknown_vehicle(tracks):
     with pytest.raises(DataError, match="unknown vehicle id 77"):
         track(tracks, [1, 77], method="grid", progress=False)
+
+
+# --------------------------------------------------------------- (e) overlapping windows
+def test_overlap_weights_count_each_action_once(tracks):
+    from svo_infer import resample, windows
+    from svo_infer.sequential import overlap_weights
+
+    tracks = resample(tracks, hz=5)
+    w1 = windows(tracks, vehicle_id=[1, 2], stride=1)
+    wt = overlap_weights(w1).numpy()
+    for v in (1, 2):
+        sel = np.flatnonzero(w1.vehicle_id == v)
+        assert wt[sel[0]] == 1.0 and np.allclose(wt[sel[1:]], 1 / 14)
+        # every action counted once: total weight × 14 = the number of distinct actions
+        assert wt[sel].sum() * 14 == pytest.approx(14 + len(sel) - 1)
+    w14 = windows(tracks, vehicle_id=[1], stride=14)
+    assert np.allclose(overlap_weights(w14).numpy(), 1.0)
+    assert overlap_weights(w1, overlap="count") is None
+    # share = count of the weighted likelihoods: the exact posterior of window k is the prior
+    # times Π_j L_j^{w_j}
+    sel = np.flatnonzero(w1.vehicle_id == 1)[:6]
+    share = track_windows(w1[sel], update="exact", method="grid", progress=False)
+    assert np.allclose(share["loglik_weight"], wt[sel])
+    like = LaplaceLikelihood(w1[sel], low=-math.pi / 2, high=math.pi, degree=32)
+    prior = default_track_prior()
+    p = TruncatedNormal(*(getattr(prior, c).reshape(1) for c in ("loc", "scale", "low", "high")))
+
+    def weighted(a, with_grad=False):
+        return (like.exact(a.reshape(-1)[:, None].expand(-1, 6)) * torch.as_tensor(wt[sel])).sum(-1).reshape(a.shape)
+
+    _, _, mean, sd = grid_posterior(weighted, p, 512)
+    assert share["mean"].iloc[-1] == pytest.approx(float(mean[0]), abs=1e-8)
+    assert share["sd"].iloc[-1] == pytest.approx(float(sd[0]), abs=1e-8)
+    with pytest.raises(ValueError, match="overlap must be one of"):
+        track(tracks, [1], overlap="half", progress=False)
+
+
+# --------------------------------------------------------------- (f) the simulator's merge
+MERGE_SWITCH = {1: 6.0, 2: 4.0}  # target 3π/4 → π/8 at 6 s; ego 0 → π/4 at 4 s
+
+
+def _merge_runs(seeds, **kw):
+    from svo_infer.data import resample
+    from svo_infer.sim import merge, merge_reward
+
+    out = []
+    for seed in seeds:
+        tr, truth = merge(seed=seed)
+        tab = track(resample(tr, hz=5), [2, 1], method="grid", reward=merge_reward(),
+                    actions="longitudinal", progress=False, **kw)
+        tt = truth.assign(t=truth["t"].round(3))[["vehicle_id", "t", "alpha"]]
+        out.append(tab.assign(t=tab["t_end"].round(3)).merge(tt, on=["vehicle_id", "t"]))
+    return out
+
+
+def _settled_coverage(g, switch):
+    """(settling windows after the switch, coverage after settling, coverage before)."""
+    inside = ((g.hdi_low <= g.alpha) & (g.alpha <= g.hdi_high)).to_numpy()
+    before = g.t.to_numpy() <= switch
+    s = _settling(inside, int(before.sum()))
+    return s, inside[int(before.sum()) + s:].mean(), inside[before].mean()
+
+
+@pytest.mark.slow
+def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
+    """The simulator's merge (seeds 0–2): forget (λ = 0.9, overlap "share") settles within
+    5 s of each switch, after which the 90 % band holds the truth in ≥ 80 % of windows;
+    exact lags; counting overlapping windows in full (the paper) is overconfident."""
+    seeds = (0, 1, 2)
+    forget = _merge_runs(seeds)
+    exact = _merge_runs(seeds, update="exact")
+    count = _merge_runs(seeds, overlap="count")
+    report = []
+    for f, e, c, seed in zip(forget, exact, count, seeds):
+        for v, sw in MERGE_SWITCH.items():
+            fv, ev, cv = (x[x.vehicle_id == v] for x in (f, e, c))
+            s, cov, cov_before = _settled_coverage(fv, sw)
+            _, cov_count, _ = _settled_coverage(cv, sw)
+            report.append(f"seed {seed} vehicle {v}: settling {s} windows ({0.2 * s:.1f} s), coverage "
+                          f"after {cov:.2f} (before the switch {cov_before:.2f}); overlap=count "
+                          f"coverage {cov_count:.2f}")
+            assert s * 0.2 <= 5.0, report[-1]
+            assert cov >= 0.8, report[-1]
+        # the target (the clearer switch): forget's mean is nearer the new α from 5 s after the
+        # switch on; exact's gets there later (it weights the pre-switch windows in full)
+        new, old = math.pi / 8, 3 * math.pi / 4
+
+        def lag(x):  # windows after the switch until the mean is nearer the new α for good
+            m = x[(x.vehicle_id == 1) & (x.t > 6.0)]["mean"].to_numpy()
+            nearer = np.abs(m - new) < np.abs(m - old)
+            return next((i for i in range(len(m)) if nearer[i:].all()), len(m))
+
+        f_lag, e_lag = lag(f), lag(e)
+        report.append(f"seed {seed} target: mean nearer the new α after {f_lag} windows (forget) vs "
+                      f"{e_lag} (exact)")
+        assert f_lag * 0.2 <= 5.0, report[-1]
+        assert e_lag >= f_lag + 5, report[-1]
+    cov_count = np.mean([_settled_coverage(c[c.vehicle_id == v], sw)[1] for c in count
+                         for v, sw in MERGE_SWITCH.items()])
+    report.append(f"overlap=count: mean coverage after settling {cov_count:.2f}")
+    assert cov_count < 0.7, "\n".join(report)
+    with capsys.disabled():
+        print("\n" + "\n".join(report))

@@ -153,7 +153,7 @@ def simulate(
     lane_width: float = LANE_WIDTH,
     recording: str = "sim",
     idm_params: dict | None = None,
-    safety_params: dict | None = None,
+    safety_params: dict | bool | None = None,
     name: str = "simulate",
 ):
     """Simulate ``duration`` seconds; returns ``(tracks, truth)``.
@@ -161,6 +161,9 @@ def simulate(
     ``commit`` is the number of steps of each sampled MaxEnt plan that are executed before the
     driver replans (1 = receding horizon, the default; ``horizon`` = open-loop segments whose
     actions are exact draws of the window-level MaxEnt law when windows align with them).
+    ``safety_params``: None — the safety layer with :data:`~svo_infer.sim.idm.SAFETY_DEFAULTS`;
+    a dict — with those IDM parameters; ``False`` — no safety layer (plans are executed as
+    drawn; then check :func:`~svo_infer.sim.min_gap` for collisions).
 
     tracks : canonical track table at ``hz`` (see :mod:`svo_infer.data.schema`), frames
         ``round(t · hz)`` from 0, neighbour ids by
@@ -200,7 +203,10 @@ def simulate(
     u_plan = torch.zeros(len(ctrl), 2 * T, dtype=torch.float64)
     u_exec = u_plan  # the sampled plan being executed (set at every replanning step)
     interventions = floored = 0
-    safety = dict(SAFETY_DEFAULTS if safety_params is None else safety_params)
+    if safety_params is False:
+        safety = None  # no safety layer: MaxEnt drivers execute their plans as drawn
+    else:
+        safety = dict(SAFETY_DEFAULTS if safety_params is None else safety_params)
     idm_p = dict(IDM_DEFAULTS if idm_params is None else idm_params)
     for k in range(K_steps):
         t = k * dt
@@ -215,10 +221,8 @@ def simulate(
             ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
         if len(ctrl) and k % commit:  # keep executing the committed sample of the last plan
             a_c = u_exec[:, 2 * (k % commit)].numpy().copy()
-            a_safe = idm_accel(s[ctrl, 2], np.inf, gap[ctrl], dv[ctrl], safety, free_term=False)
-            hit = a_c > a_safe + 1e-9
-            interventions += int(hit.sum())
-            ax[ctrl] = np.where(hit, a_safe, a_c)
+            ax[ctrl], hits = _safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+            interventions += hits
         elif len(ctrl):
             # warm start: the previous plan shifted by one step; lateral actions prescribed
             u0 = torch.cat([u_plan[:, 2:], u_plan[:, -2:]], dim=1)
@@ -235,10 +239,8 @@ def simulate(
             u_plan = u_opt
             u_exec = u_s
             a_c = u_s[:, 0].numpy().copy()
-            a_safe = idm_accel(s[ctrl, 2], np.inf, gap[ctrl], dv[ctrl], safety, free_term=False)
-            hit = a_c > a_safe + 1e-9
-            interventions += int(hit.sum())
-            ax[ctrl] = np.where(hit, a_safe, a_c)
+            ax[ctrl], hits = _safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+            interventions += hits
         ax = np.maximum(ax, -s[:, 2] / dt)  # no reversing
         A[k, :, 0], A[k, :, 1] = ax, ay
         nxt = s.copy()
@@ -269,6 +271,15 @@ def simulate(
     )
     truth = _truth(vehicles, ctrl, tracks, dt)
     return tracks, truth
+
+
+def _safety_cap(a_planned, v, gap, dv, safety):
+    """Lower planned accelerations above the safety layer's IDM bound; returns (a, count)."""
+    if safety is None:
+        return a_planned, 0
+    a_safe = idm_accel(v, np.inf, gap, dv, safety, free_term=False)
+    hit = a_planned > a_safe + 1e-9
+    return np.where(hit, a_safe, a_planned), int(hit.sum())
 
 
 def _windows_for(s, ctrl, L, W, v0, a_prev, u0, T, dt, K, ids):

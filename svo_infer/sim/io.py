@@ -44,7 +44,9 @@ def write_scenario(
       (``NN`` = ``recording_id``) at 25 Hz by :func:`svo_infer.data.write_highd`, every vehicle
       with ``drivingDirection`` 2 (toward +x);
     * ``truth.csv``: the truth table as given (``vehicle_id, t, frame, alpha, ...``; join on
-      ``vehicle_id`` and ``t`` — frame numbers differ between the 10 and 25 Hz files).
+      ``vehicle_id`` and ``t`` — frame numbers differ between the 10 and 25 Hz files);
+    * ``reward.json``: the drivers' reward model (``tracks.attrs["reward"]``, when present),
+      to pass to the estimator (``reward=RewardModel.load(...)``, ``--reward``).
 
     A table at another rate is brought to each format's rate by :func:`_at_rate`.
     """
@@ -68,4 +70,9 @@ def write_scenario(
     truth_path = directory / "truth.csv"
     truth.to_csv(truth_path, index=False, float_format="%.6f")
     out["truth"] = truth_path
+    if tracks.attrs.get("reward") is not None:
+        from ..reward import RewardModel
+
+        out["reward"] = directory / "reward.json"
+        RewardModel.from_dict(tracks.attrs["reward"]).save(out["reward"])
     return out

@@ -11,11 +11,24 @@ import numpy as np
 
 from .core import Vehicle, simulate
 
-__all__ = ["highway", "merge", "DEFAULT_ALPHAS", "MERGE_TARGET", "MERGE_EGO"]
+__all__ = ["highway", "merge", "merge_reward", "DEFAULT_ALPHAS", "MERGE_TARGET", "MERGE_EGO",
+           "MERGE_REWARD_SCALE"]
 
 DEFAULT_ALPHAS = (-math.pi / 4, 0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4)
 MERGE_TARGET = 1  # the slow driver who yields, then re-accelerates
 MERGE_EGO = 2  # the fast driver who merges in front of it
+MERGE_REWARD_SCALE = 5.0  # the merge drivers' weights: the default weights × 5
+
+
+def merge_reward():
+    """The merge scenario's reward: :func:`~svo_infer.reward.default_weights` × 5.
+
+    Larger weights are less noisy (more rational) MaxEnt drivers, whose windows carry enough
+    evidence for a sliding-window posterior to follow an SVO switch within seconds; the
+    estimator must be given the same reward (the sample ships it as ``reward.json``)."""
+    from ..reward import RewardModel, default_weights
+
+    return RewardModel(weights={k: MERGE_REWARD_SCALE * v for k, v in default_weights().items()})
 
 
 def highway(
@@ -106,29 +119,41 @@ def highway(
 def merge(
     seed: int = 0,
     *,
-    duration: float = 12.0,
+    duration: float = 16.0,
     hz: float = 10.0,
     noise: float = 1.0,
+    reward=None,
+    commit: int = 14,
+    safety_params=False,
     target_alpha=((0.0, 3 * math.pi / 4), (6.0, math.pi / 8)),
     ego_alpha=((0.0, 0.0), (4.0, math.pi / 4)),
     lane_change=(2.2, 4.0),
     ego_x0: float = -18.0,
     target_desired: float = 14.0,
     ego_desired: float = 9.0,
+    leader=(70.0, 12.0, 16.0),
     recording: str = "merge",
     **sim_kwargs,
 ):
     """A merge shaped like the paper's case study (NGSIM I-80, vehicles 46/45).
 
-    Lane 2 is congested: the target (id :data:`MERGE_TARGET` = 1, ~7 m/s, desired 9 m/s) with
-    an IDM leader ~45 m ahead (id 3) and an IDM follower (id 4). The ego (id :data:`MERGE_EGO`
-    = 2, ~16 m/s, desired 14 m/s) comes up from behind in lane 3 (the merging lane) and moves
-    into lane 2 by a minimum-jerk lane change (``lane_change = (t_start, duration)`` [s],
-    default 1.4 s and 4 s) in front of the target. Lane 1 carries two IDM vehicles (ids 5, 6).
+    Lane 2: the target (id :data:`MERGE_TARGET` = 1, 7 m/s, desired ``target_desired`` = 14
+    m/s) between an IDM leader 70 m ahead (id 3, 12 m/s, desired 16 m/s: ``leader = (x0, vx,
+    desired)``) and an IDM follower (id 4). The ego (id :data:`MERGE_EGO` = 2, 16 m/s, desired
+    ``ego_desired`` = 9 m/s) comes up from behind in lane 3 (the merging lane) and moves into
+    lane 2 in front of the target by a minimum-jerk lane change (``lane_change = (t_start,
+    duration)`` [s], default 2.2 s and 4 s). Lane 1 carries two IDM vehicles (ids 5, 6).
 
     SVO (piecewise constant, known): the target yields with α = 3π/4 until t = 6 s, then
     re-accelerates with α = π/8; the ego is individualistic (α = 0) until t = 4 s, then
     prosocial (α = π/4). Both are MaxEnt drivers; the others IDM. Output at ``hz`` (10 Hz).
+
+    Drivers the window-level estimator can be checked on (the defaults): ``reward`` =
+    :func:`merge_reward` (default weights × 5), ``commit = 14`` (each sampled plan is executed
+    for a whole 14-step window before replanning) and no safety layer (``safety_params=False``;
+    the geometry keeps every gap above 10 m for seeds 0–5). ``commit=1`` gives receding-horizon
+    drivers and ``safety_params=None`` the IDM safety layer; both are misspecified for the
+    window likelihood (docs/model.md, "Recovery on the simulator").
     """
     t0, dur = lane_change
     vehicles = [
@@ -151,7 +176,7 @@ def merge(
             alpha=[tuple(p) for p in ego_alpha],
             lane_changes=[(t0, dur, 2)],
         ),
-        Vehicle(3, x=55.0, vx=8.0, lane=2, desired_speed=10.0),
+        Vehicle(3, x=float(leader[0]), vx=float(leader[1]), lane=2, desired_speed=float(leader[2])),
         Vehicle(4, x=-24.0, vx=7.0, lane=2, desired_speed=9.0),
         Vehicle(5, x=20.0, vx=10.0, lane=1, desired_speed=11.0),
         Vehicle(6, x=-12.0, vx=10.0, lane=1, desired_speed=11.0, length=12.0, width=2.5),
@@ -164,5 +189,8 @@ def merge(
         noise=noise,
         recording=recording,
         name="merge",
+        reward=merge_reward() if reward is None else reward,
+        commit=commit,
+        safety_params=safety_params,
         **sim_kwargs,
     )
