@@ -41,7 +41,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     n_fit = 250 if args.quick else 1000
     n_pop = 50 if args.quick else 200
-    warm, samp, chains = (100, 100, 2) if args.quick else (300, 300, 2)
+    warm, samp, chains = (100, 100, 2) if args.quick else (300, 300, 4)
     torch.manual_seed(0)
     rows = []
     w = site(n_fit + 100, RewardModel(), 0, default_prior())
@@ -58,9 +58,16 @@ def main(argv=None):
     fit = fit_population(wp, reward=reward, num_warmup=warm, num_samples=samp, num_chains=chains, seed=0)
     dt = time.perf_counter() - t0
     s = fit.summary
-    rows.append((f"fit_population, NUTS {chains}×({warm}+{samp})", f"{n_pop} windows", f"{dt:.1f} s",
-                 f"μ {s.loc['mu_pop', 'mean']:.3f} (0.5), σ {s.loc['sigma_pop', 'mean']:.3f} (0.35), "
-                 f"max R-hat {s['r_hat'].max():.3f}"))
+    post = fit.idata.posterior
+    ci = {k: np.quantile(post[k].values.ravel(), [0.05, 0.95]) for k in ("mu_pop", "sigma_pop")}
+    a_rhat = s.loc[[i for i in s.index if i.startswith("alpha")], "r_hat"]
+    rows.append((f"fit_population, NUTS {chains}×({warm}+{samp}), chains in sequence", f"{n_pop} windows",
+                 f"{dt:.1f} s",
+                 f"μ {s.loc['mu_pop', 'mean']:.3f} [90 %: {ci['mu_pop'][0]:.3f}, {ci['mu_pop'][1]:.3f}] (truth 0.5, "
+                 f"R-hat {s.loc['mu_pop', 'r_hat']:.3f}), σ {s.loc['sigma_pop', 'mean']:.3f} "
+                 f"[{ci['sigma_pop'][0]:.3f}, {ci['sigma_pop'][1]:.3f}] (truth 0.35, R-hat "
+                 f"{s.loc['sigma_pop', 'r_hat']:.3f}); α_n R-hat > 1.01 on {(a_rhat > 1.01).mean():.1%}, max "
+                 f"{a_rhat.max():.3f}; divergences {int(fit.idata.sample_stats['diverging'].sum())}"))
     print(f"torch threads: {torch.get_num_threads()}\n")
     print("| task | size | time | note |\n|---|---|---|---|")
     for r in rows:

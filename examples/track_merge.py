@@ -33,14 +33,19 @@ def main(argv=None):
     p.add_argument("--num-samples", type=int, default=200)
     p.add_argument("--actions", choices=["both", "longitudinal"], default="longitudinal",
                    help="longitudinal (default): the simulator scripts lateral motion; use both on real data")
+    p.add_argument("--reward", default=None,
+                   help="reward JSON (default: reward.json beside --path if there, else default weights)")
     p.add_argument("--out", default="out/merge")
     args = p.parse_args(argv)
+    reward_path = Path(args.reward) if args.reward else Path(args.path).with_name("reward.json")
+    reward = svo.RewardModel.load(reward_path) if reward_path.exists() else None
+    print(f"reward: {reward_path if reward is not None else 'default weights'}")
 
     ids = [int(v) for v in args.vehicles.split(",")]
     tracks = svo.resample(svo.read_tracks(args.path), hz=5)
     table = svo.track(tracks, ids, update=args.update, method=args.method, stride=args.stride,
                       num_warmup=args.num_warmup, num_samples=args.num_samples, progress=False,
-                      actions=args.actions)
+                      actions=args.actions, reward=reward)
     truth_path = Path(args.path).with_name("truth.csv")
     truth = pd.read_csv(truth_path) if truth_path.exists() else None
     out = Path(args.out)

@@ -2,11 +2,13 @@
 
 * ``svo_infer/sample_data/merge/``: the merge case study (:func:`svo_infer.sim.merge`, seed 0):
   ``ngsim_merge.txt`` and ``ngsim_merge.csv`` (NGSIM raw and csv-export formats, 10 Hz, feet)
-  and ``truth.csv``. Vehicle 1 is the target (yields with α = 3π/4, then α = π/8 from
-  t = 6 s), vehicle 2 the ego (merges in front of it; α = 0, then π/4 from t = 4 s).
+  ``truth.csv`` and ``reward.json`` (the drivers' reward: default weights × 5; pass it to the
+  estimator). 16 s. Vehicle 1 is the target (yields with α = 3π/4, then α = π/8 from t = 6 s),
+  vehicle 2 the ego (merges in front of it; α = 0, then π/4 from t = 4 s).
 * ``svo_infer/sample_data/highd/``: a 30 s, 24-vehicle, 3-lane highway recording
   (:func:`svo_infer.sim.highway`, seed 0; 10 MaxEnt drivers, two per α in
-  {−π/4, 0, π/4, π/2, 3π/4}) as HighD recording 01 (25 Hz) and ``truth.csv``.
+  {−π/4, 0, π/4, π/2, 3π/4}) as HighD recording 01 (25 Hz), ``truth.csv`` and ``reward.json``
+  (the default weights).
 
 The HighD tracks file is rewritten with 3 decimals (HighD's own files have 2) to keep the
 repository small; positions are then exact to 0.5 mm.

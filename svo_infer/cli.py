@@ -94,7 +94,8 @@ def _cmd_track(args):
     table = track(tracks, ids, window=args.window, stride=args.stride, update=args.update,
                   method=args.method, num_warmup=args.num_warmup, num_samples=args.num_samples,
                   num_chains=args.num_chains, seed=args.seed, progress=not args.quiet,
-                  reward=_reward(args.reward), actions=args.actions)
+                  reward=_reward(args.reward), actions=args.actions, forget=args.forget,
+                  overlap=args.overlap)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "svo_track.csv", index=False)
@@ -250,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--vehicles", required=True, help="comma-separated ids, e.g. 45,46")
     tr.add_argument("--update", choices=["forget", "moment", "exact"], default="forget")
     tr.add_argument("--stride", type=int, default=1)
+    tr.add_argument("--forget", type=float, default=0.9, help="λ of the forget rule (memory 1/(1-λ) windows)")
+    tr.add_argument("--overlap", choices=["share", "count"], default="share",
+                    help="share: overlapping windows count every action once (default); count: the paper's product")
     tr.add_argument("--truth", default=None, help="truth.csv (vehicle_id, t, alpha) to draw, if known")
     tr.add_argument("--out", required=True)
     _add_sampler(tr)

@@ -150,6 +150,9 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certifi
     return -0.5 * quad + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
 
 
+_DIRECT_MAX = 2048  # evaluation points up to which the direct cosine table is faster (2 cores)
+
+
 @torch.jit.script
 def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor):
     """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N)."""
@@ -241,6 +244,13 @@ class ChebyshevLogLik:
         x, half = self._x(alpha)
         if not with_grad:
             return _clenshaw1(x, self.coeffs.T.contiguous())
+        if x.numel() <= _DIRECT_MAX and not x.requires_grad:
+            # small batches (a few windows × chains, e.g. the steps of a sequential update): one
+            # T_k(x) = cos(k arccos x) table instead of M sequential Clenshaw steps (12× fewer
+            # kernel launches; agrees to ~1e-13); Clenshaw's fixed cost wins for large batches
+            k = torch.arange(self.coeffs.shape[1], dtype=x.dtype)
+            T = torch.cos(torch.acos(x)[..., None] * k)
+            return (T * self.coeffs).sum(-1), (T * self.dcoeffs).sum(-1) / half
         ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous())
         return ll, dll / half
 

@@ -223,3 +223,25 @@ def test_regularised_window_is_listed_and_smooth():
     assert d2[1] < 1.5 * d2[0] + 1.0
     ll_i, _ = L(a)
     assert torch.isfinite(ll_i).all()
+
+
+def test_chebyshev_direct_and_clenshaw_paths_agree():
+    """Small batches use the cosine table, large ones the Clenshaw recurrence: same values."""
+    from svo_infer.likelihood import _DIRECT_MAX, ChebyshevLogLik
+
+    g = torch.Generator().manual_seed(0)
+    n = 8
+    vals = torch.randn(n, 33, generator=g, dtype=torch.float64).cumsum(-1)
+    interp = ChebyshevLogLik.fit(vals, -math.pi / 2, math.pi)
+    a_small = -math.pi / 2 + 1.5 * math.pi * torch.rand(4, n, generator=g, dtype=torch.float64)
+    a_small[0, 0], a_small[0, 1] = -math.pi / 2, math.pi  # the bounds
+    reps = _DIRECT_MAX // n + 1  # a batch above the threshold holding the same points first
+    a_large = torch.cat([a_small, a_small[:1].expand(reps, -1)])
+    ll_s, d_s = interp(a_small)
+    ll_l, d_l = interp(a_large)
+    torch.testing.assert_close(ll_s, ll_l[:4], rtol=0, atol=1e-11)
+    torch.testing.assert_close(d_s, d_l[:4], rtol=0, atol=1e-10)
+    # and against the values at the nodes (interpolation is exact there)
+    nodes = ChebyshevLogLik.nodes(-math.pi / 2, math.pi, 32)
+    ll_n, _ = interp(nodes[:, None].expand(-1, n).contiguous())
+    torch.testing.assert_close(ll_n, vals.T, rtol=0, atol=1e-10)

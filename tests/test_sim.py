@@ -94,13 +94,14 @@ def test_merge_shape(merge_run):
     tracks, truth = merge_run
     tg = tracks[tracks["vehicle_id"] == MERGE_TARGET].set_index("frame")
     eg = tracks[tracks["vehicle_id"] == MERGE_EGO].set_index("frame")
-    assert tracks["t"].max() == pytest.approx(12.0)
+    assert tracks["t"].max() == pytest.approx(16.0)
+    assert tracks.attrs["safety_interventions"] == 0  # no safety layer: plans run as drawn
     v = tg["vx"]
     # the target's speed dips, then recovers
     assert v.min() < v.iloc[0] - 1.5
     assert v.iloc[-1] > v.min() + 2.0
     t_min = tg["t"][v.idxmin()]
-    assert 3.0 < t_min < 9.0
+    assert 5.0 < t_min < 11.0
     # the ego is fast, starts in the next lane, ends in the target's lane ahead of it
     assert eg["vx"].iloc[0] > 15.0 and v.iloc[0] < 8.0
     assert eg["lane_id"].iloc[0] != tg["lane_id"].iloc[0]
@@ -122,8 +123,17 @@ def test_merge_shape(merge_run):
 def test_merge_windows_build(merge_run):
     tracks, _ = merge_run
     w = windows(resample(tracks, 5), vehicle_id=[MERGE_EGO, MERGE_TARGET])
-    assert w.horizon == 15 and len(w) == 2 * (61 - 14)
+    assert w.horizon == 15 and len(w) == 2 * (81 - 14)
     assert float(w.residual.max()) < 0.05
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_merge_no_collision_without_safety_layer(seed):
+    """merge() runs its MaxEnt drivers without the safety layer; its geometry keeps them apart
+    (the docstring promises gaps above 10 m for seeds 0–5)."""
+    tracks, _ = merge(seed=seed)
+    assert min_gap(tracks)[0] > 10.0
+    assert tracks.attrs["reward"]["weights"]["speed"] == pytest.approx(20.0)  # default × 5
 
 
 def test_truth_covers_controlled(small_highway, merge_run):
