@@ -1,15 +1,30 @@
 r"""The paper's temporal self-attention encoder (Section III-B), turned into per-step reward
 weights ``w_t`` for the MaxEnt-IRL likelihood.
 
-For a window of H frames, the input per frame is ``τ_t = [x_t, y_t, v_t, a_t]``:
+Inputs: 4 features per frame ``τ_t``, in one of two modes (``inputs=``).
 
-* ``x, y`` — the ego's position [m]; ``v = ‖(vx, vy)‖`` [m/s]; ``a`` — the longitudinal
-  acceleration arriving at frame t [m/s²] (``initial_accel`` at frame 0, the action
-  ``a_{t−1}`` afterwards);
-* **normalised per window**: each feature is centred on its window mean and divided by
-  ``max(std over the window, floor)`` with floors ``FLOORS = (1 m, 0.1 m, 0.5 m/s, 0.25 m/s²)``
-  (so a nearly constant feature is not blown up into noise). The encoder therefore sees the
-  *shape* of the manoeuvre, not the road position.
+* ``"context"`` (default): what the driver faces, **without the actions being scored** —
+  for the neighbour nearest to the ego's constant-velocity reference ``p_t = p_0 + v_0 t·dt``
+  (the window's first state carried forward): its offsets ``Δx, Δy`` [m] and relative speed
+  ``Δvx`` [m/s] at frame t, and the number of neighbours within 30 m of ``p_t``. With no
+  neighbour at a frame: ``Δx = 100 m, Δy = 0, Δvx = 0``, count 0.
+* ``"trajectory"`` (the paper's): the ego's own ``[x_t, y_t, v_t, a_t]`` (position [m], speed
+  ``‖(vx, vy)‖`` [m/s], the longitudinal acceleration arriving at frame t [m/s²]:
+  ``initial_accel`` at frame 0, the action ``a_{t−1}`` after it).
+
+Why ``context`` is the default: the likelihood ``P(u | α, w)`` is a normalised density of the
+actions u only if the weights w do not depend on u. With ``trajectory`` inputs they do (w is a
+function of the very actions it weights), so the weighted "likelihood" is no longer a density
+and can grow without the model being better: on windows drawn with ``w_t = 1``, whose true
+held-out gain from any re-weighting is ≤ 0, trajectory attention "gained" +0.39 nats per
+held-out window (purely quadratic reward, where the Laplace likelihood is exact). Context
+inputs keep it a density (tests/test_learn.py checks both directions: no gain on w = 1 data, a
+gain on data drawn with context-dependent weights).
+
+Each feature is **normalised per window**: centred on its window mean and divided by
+``max(std over the window, floor)`` (floors: :attr:`TemporalAttention.FLOORS`), so a nearly
+constant feature is not blown up into noise and the encoder sees the *shape* of the episode,
+not the road position.
 
 Encoder: ``E = L_e(τ)`` (4 → d_x = 64), ``Q = E W_q``, ``K = E W_k`` (d_k = 64),
 ``V = E W_v`` (d_v = d_x), ``A = softmax(Q Kᵀ / √d_k)`` row-wise over the H steps, ``C = A V``.
@@ -45,15 +60,26 @@ class TemporalAttention(nn.Module):
 
     Parameters
     ----------
-    d_in : input features per frame (4: x, y, v, a).
+    d_in : input features per frame (4).
     d_x : embedding size of L_e (64).
     d_k : query/key size of L_q, L_k (64); L_v maps to d_x.
+    inputs : ``"context"`` (default; neighbours around the ego's constant-velocity reference)
+        or ``"trajectory"`` (the paper's ego ``[x, y, v, a]``; see the module docstring).
     """
 
-    FLOORS = (1.0, 0.1, 0.5, 0.25)  # [m, m, m/s, m/s^2] minimum per-window scales
+    INPUTS = ("context", "trajectory")
+    FLOORS = {"context": (1.0, 0.25, 0.25, 0.5),  # [m, m, m/s, count]
+              "trajectory": (1.0, 0.1, 0.5, 0.25)}  # [m, m, m/s, m/s^2] minimum per-window scales
+    NEAR = 30.0  # [m] radius of the neighbour count
+    FAR = 100.0  # [m] Δx when no neighbour is present
 
-    def __init__(self, d_in: int = 4, d_x: int = 64, d_k: int = 64):
+    def __init__(self, d_in: int = 4, d_x: int = 64, d_k: int = 64, inputs: str = "context"):
         super().__init__()
+        if inputs not in self.INPUTS:
+            raise ValueError(f"TemporalAttention: inputs must be one of {self.INPUTS}, found {inputs!r}")
+        if int(d_in) != 4:
+            raise ValueError(f"TemporalAttention: d_in must be 4 (four features per frame), found {d_in}")
+        self.inputs = inputs
         self.d_in, self.d_x, self.d_k = int(d_in), int(d_x), int(d_k)
         self.L_e = nn.Linear(d_in, d_x)
         self.L_q = nn.Linear(d_x, d_k, bias=False)
@@ -65,18 +91,42 @@ class TemporalAttention(nn.Module):
         self.double()
 
     # ------------------------------------------------------------------ inputs
-    @classmethod
-    def features(cls, windows) -> torch.Tensor:
-        """Per-window normalised ``[x, y, v, a]`` per frame, (N, H, 4) float64."""
-        s = windows.states.to(torch.float64)
-        v = torch.sqrt(s[..., 2] ** 2 + s[..., 3] ** 2)
-        a = torch.cat([windows.initial_accel[:, None, 0].to(torch.float64),
-                       windows.actions[..., 0].to(torch.float64)], 1)
-        f = torch.stack([s[..., 0], s[..., 1], v, a], -1)
+    def features(self, windows) -> torch.Tensor:
+        """Per-window normalised features per frame, (N, H, 4) float64 (module docstring)."""
+        f = self._raw_features(windows)
         mean = f.mean(1, keepdim=True)
         std = f.std(1, keepdim=True, unbiased=False)
-        floor = torch.tensor(cls.FLOORS, dtype=torch.float64)
+        floor = torch.tensor(self.FLOORS[self.inputs], dtype=torch.float64)
         return (f - mean) / torch.maximum(std, floor)
+
+    def _raw_features(self, windows) -> torch.Tensor:
+        s = windows.states.to(torch.float64)
+        if self.inputs == "trajectory":
+            v = torch.sqrt(s[..., 2] ** 2 + s[..., 3] ** 2)
+            a = torch.cat([windows.initial_accel[:, None, 0].to(torch.float64),
+                           windows.actions[..., 0].to(torch.float64)], 1)
+            return torch.stack([s[..., 0], s[..., 1], v, a], -1)
+        H = s.shape[1]
+        tt = windows.dt * torch.arange(H, dtype=torch.float64)
+        ref = s[:, :1, :2] + s[:, :1, 2:4] * tt[None, :, None]  # (N, H, 2) constant velocity
+        nb = windows.neighbours.to(torch.float64)  # (N, K, H, 4)
+        mask = windows.neighbour_mask  # (N, K, H)
+        if nb.shape[1] == 0:
+            n = s.shape[0]
+            return torch.stack([torch.full((n, H), self.FAR, dtype=torch.float64),
+                                torch.zeros(n, H, dtype=torch.float64),
+                                torch.zeros(n, H, dtype=torch.float64),
+                                torch.zeros(n, H, dtype=torch.float64)], -1)
+        d = nb[..., :2] - ref[:, None]  # (N, K, H, 2)
+        dist = torch.where(mask, d.norm(dim=-1), torch.full_like(d[..., 0], math.inf))
+        k = dist.argmin(1)  # (N, H) nearest neighbour per frame
+        take = lambda x: x.gather(1, k[:, None]).squeeze(1)  # noqa: E731  (N, K, H) → (N, H)
+        present = torch.isfinite(take(dist))
+        dx = torch.where(present, take(d[..., 0]), torch.full_like(take(d[..., 0]), self.FAR))
+        dy = torch.where(present, take(d[..., 1]), torch.zeros_like(dx))
+        dvx = torch.where(present, take(nb[..., 2]) - s[:, :1, 2], torch.zeros_like(dx))
+        count = (dist < self.NEAR).sum(1).to(torch.float64)
+        return torch.stack([dx, dy, dvx, count], -1)
 
     # ------------------------------------------------------------------ forward
     def attention(self, feats: torch.Tensor):
@@ -109,7 +159,7 @@ class TemporalAttention(nn.Module):
         """A JSON-serialisable dict: sizes and every parameter as nested lists."""
         return {
             "format": "svo-infer-attention/1",
-            "d_in": self.d_in, "d_x": self.d_x, "d_k": self.d_k,
+            "d_in": self.d_in, "d_x": self.d_x, "d_k": self.d_k, "inputs": self.inputs,
             "state": {k: v.detach().cpu().double().tolist() for k, v in self.state_dict().items()},
         }
 
@@ -117,7 +167,7 @@ class TemporalAttention(nn.Module):
     def from_json(cls, d: dict) -> TemporalAttention:
         if d.get("format") != "svo-infer-attention/1":
             raise ValueError(f"not an svo-infer attention file (format={d.get('format')!r})")
-        m = cls(d["d_in"], d["d_x"], d["d_k"])
+        m = cls(d["d_in"], d["d_x"], d["d_k"], inputs=d.get("inputs", "trajectory"))
         m.load_state_dict({k: torch.tensor(v, dtype=torch.float64) for k, v in d["state"].items()})
         return m
 

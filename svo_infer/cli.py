@@ -188,7 +188,12 @@ def _cmd_fit_reward(args):
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"fit-reward: too few vehicles to split 7:1:2 ({len(wins)} windows; "
                          f"train {len(train)}, val {len(val)}, test {len(test)})")
-    res = fit_reward(train, val, epochs=args.epochs, attention=bool(args.attention), seed=args.seed,
+    attention = None
+    if args.attention:
+        from .attention import TemporalAttention
+
+        attention = TemporalAttention(inputs=args.attention_inputs)
+    res = fit_reward(train, val, epochs=args.epochs, attention=attention, seed=args.seed,
                      batch_size=args.batch_size, progress=not args.quiet)
     held = test if len(test) else val
     sw = res.step_weights(held)
@@ -279,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--epochs", type=int, default=50)
     fr.add_argument("--batch-size", type=int, default=256)
     fr.add_argument("--attention", action="store_true", help="also train the temporal attention (writes *.attention.json)")
+    fr.add_argument("--attention-inputs", choices=["context", "trajectory"], default="context",
+                    help="context (default): neighbours around the ego's constant-velocity path; trajectory: "
+                         "the paper's ego x, y, v, a (the weights then depend on the scored actions)")
     fr.add_argument("--seed", type=int, default=0)
     fr.add_argument("--quiet", action="store_true", help="no per-epoch lines")
     fr.set_defaults(func=_cmd_fit_reward)

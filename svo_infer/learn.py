@@ -260,8 +260,10 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
     learn : feature names whose weights are learned (default: all but ``effort`` — see the
         module docs for why effort is fixed).
     learn_gamma : also learn the discount γ ∈ (0, 1).
-    attention : None/False (w_t = 1), True (a fresh :class:`~svo_infer.attention.TemporalAttention`)
-        or a TemporalAttention module, trained jointly (Adam, ``lr_attention``).
+    attention : None/False (w_t = 1), True (a fresh :class:`~svo_infer.attention.TemporalAttention`
+        with context inputs) or a TemporalAttention module, trained jointly (``lr_attention``
+        with Adam; with L-BFGS all parameters share its line search — Adam is what learned
+        context weights in the tests).
     epochs, lr, batch_size, patience : Adam on log θ (and logit γ) with learning rate ``lr``,
         mini-batches of ``batch_size`` windows; stop when the validation NLL has not improved
         by ``min_delta`` for ``patience`` epochs; the best-validation state is returned.

@@ -336,7 +336,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
         comp = composite_loglik(interp, seqs, lam_c)
         order = np.concatenate(seqs)
         reg = torch.zeros(len(order), dtype=torch.bool)
-        for s, start in zip(seqs, np.cumsum([0] + [len(s) for s in seqs[:-1]])):
+        for s, start in zip(seqs, np.cumsum([0] + [len(s) for s in seqs[:-1]]), strict=True):
             r = likelihood.regularised[torch.as_tensor(np.array(s))]
             reg[start:start + len(s)] = torch.cummax(r.long(), 0).values.bool()
         sub = CompositeLikelihood(comp, likelihood.laplace, likelihood.degree, reg)
@@ -416,8 +416,8 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     # keep the vehicles in the order given / first seen
     first = {key: i for i, key in enumerate(
         dict.fromkeys(zip(np.asarray(wins.recording).astype(str)[[s[0] for s in seqs]],
-                          np.asarray(wins.vehicle_id)[[s[0] for s in seqs]])))}
-    table["_o"] = [first[(str(r), v)] for r, v in zip(table["recording"], table["vehicle_id"])]
+                          np.asarray(wins.vehicle_id)[[s[0] for s in seqs]], strict=True)))}
+    table["_o"] = [first[(str(r), v)] for r, v in zip(table["recording"], table["vehicle_id"], strict=True)]
     table = table.sort_values(["_o", "end_frame"], kind="stable").drop(columns="_o").reset_index(drop=True)
     front = ["recording", "vehicle_id", "step", "start_frame", "end_frame", "t_end", "mean", "sd",
              "hdi_low", "hdi_high", "mean_deg", "sd_deg", "hdi_low_deg", "hdi_high_deg", "r_hat",

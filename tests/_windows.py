@@ -44,8 +44,9 @@ def synthetic_windows(n=8, H=15, K=3, seed=0, dt=0.2) -> Windows:
     )
 
 
-def _optimum_actions(reward, windows, alpha, steps=50):
-    """u*(α) per window by damped Newton on ``reward.reward`` from the demonstration.
+def _optimum_actions(reward, windows, alpha, steps=50, step_weights=None):
+    """u*(α) per window by damped Newton on ``reward.reward`` from the demonstration
+    (``step_weights``: optional (N, T) per-step weights w_t of the reward).
 
     Returns (u_star (N, d), A (N, d, d)) with A = −H(u*) = −∇²R_α(u*) (symmetrised).
     """
@@ -56,7 +57,7 @@ def _optimum_actions(reward, windows, alpha, steps=50):
     u = windows.flat_actions().clone()
 
     def neg_hess_grad(u):
-        _, g, h = reward.derivatives(windows, u).groups(theta)
+        _, g, h = reward.derivatives(windows, u, step_weights=step_weights).groups(theta)
         return -trig_combine(h, alpha[None])[0], trig_combine(g, alpha[None])[0]
 
     for _ in range(steps):
@@ -64,10 +65,10 @@ def _optimum_actions(reward, windows, alpha, steps=50):
         lam, V = torch.linalg.eigh(A)
         step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / lam.clamp(min=1e-3))[..., None]
         step = step[..., 0]
-        r0 = reward.reward(windows, u, alpha)
+        r0 = reward.reward(windows, u, alpha, step_weights)
         t = torch.ones(len(windows), dtype=torch.float64)
         for _ls in range(30):
-            ok = reward.reward(windows, u + t[:, None] * step, alpha) >= r0 - 1e-12
+            ok = reward.reward(windows, u + t[:, None] * step, alpha, step_weights) >= r0 - 1e-12
             if ok.all():
                 break
             t = torch.where(ok, t, 0.5 * t)
@@ -88,7 +89,7 @@ def with_actions(windows, u) -> Windows:
     return replace(windows, states=states, actions=actions, residual=res)
 
 
-def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False):
+def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False, step_weights=None):
     """Windows whose actions are drawn from the model's Laplace Gaussian at α.
 
     For each window context of ``base`` (initial state, neighbours, sizes, desired speed):
@@ -99,7 +100,7 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False)
 
     reward = reward or RewardModel()
     alpha = torch.as_tensor(alpha, dtype=torch.float64).expand(len(base))
-    u_star, A, _ = _optimum_actions(reward, base, alpha)
+    u_star, A, _ = _optimum_actions(reward, base, alpha, step_weights=step_weights)
     L = torch.linalg.cholesky(A)
     g = torch.Generator().manual_seed(int(seed))
     z = torch.randn(len(base), A.shape[-1], 1, dtype=torch.float64, generator=g)

@@ -106,6 +106,80 @@ def test_attention_weights_and_not_worse(recovery):
     assert any(k.startswith("temporal_attention$$$") for k in pyro.get_param_store().keys())
 
 
+def _attention_site(step_weights_of, n=300, seed=5):
+    """Train/val/test windows drawn from the model with per-step weights ``step_weights_of(base)``."""
+    base = synthetic_windows(n + 200, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    alpha = default_prior().icdf(torch.rand(n + 200, generator=g, dtype=torch.float64))
+    w_true = step_weights_of(base)
+    w = laplace_windows(base, alpha, reward=RewardModel(), seed=seed, step_weights=w_true)
+    parts = [np.arange(n), np.arange(n, n + 100), np.arange(n + 100, n + 200)]
+    return [w[p] for p in parts], (None if w_true is None else w_true[parts[2]])
+
+
+def _attention_gain(parts, inputs):
+    """Held-out (test split) marginal loglik per window: (reward only, reward + attention, fit)."""
+    tr, va, te = parts
+    learn = ("speed", "jerk", "lateral", "proximity")
+    off = fit_reward(tr, va, learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid=32, progress=False)
+    on = fit_reward(tr, va, reward=off.reward, learn=learn, attention=TemporalAttention(inputs=inputs),
+                    epochs=20, patience=5, grid=32, progress=False, batch_size=100, lr=0.01)
+    ll_off = float(marginal_log_likelihood(te, off.reward, grid=32).mean())
+    ll_on = float(marginal_log_likelihood(te, on.reward, grid=32, step_weights=on.step_weights(te)).mean())
+    return ll_off, ll_on, on
+
+
+@pytest.mark.slow
+def test_context_attention_learns_context_weights_and_no_gain_without_them(capsys):
+    """Truth in both directions. Drawn with weights w*_t = T softmax(−|z_t|) of the distance to the
+    nearest neighbour (z: the normalised context feature), the learned attention gains held-out
+    likelihood and its weights correlate with w*; drawn with w_t = 1, it gains nothing."""
+    T = 14
+
+    def w_context(base):
+        z = TemporalAttention().features(base)[:, 1:, 0]
+        return T * torch.softmax(-z.abs(), -1)
+
+    parts, w_star = _attention_site(w_context)
+    off, on, fit = _attention_gain(parts, "context")
+    w = fit.step_weights(parts[2]).detach()
+    corr = float(np.corrcoef(w.numpy().ravel(), w_star.numpy().ravel())[0, 1])
+    truth = float(marginal_log_likelihood(parts[2], RewardModel(), grid=32, step_weights=w_star).mean())
+    parts1, _ = _attention_site(lambda base: None)
+    off1, on1, _ = _attention_gain(parts1, "context")
+    with capsys.disabled():
+        print(f"\ncontext attention, data with context weights: held-out loglik/window off {off:.3f}, on "
+              f"{on:.3f} (true weights {truth:.3f}); corr(w, w*) {corr:.2f}. Data with w = 1: off "
+              f"{off1:.4f}, on {on1:.4f}")
+    assert on > off + 0.3
+    assert corr > 0.3
+    assert abs(on1 - off1) < 0.05
+
+
+@pytest.mark.slow
+def test_trajectory_attention_inflates_likelihood_on_unweighted_data():
+    """The paper's inputs (the ego's own trajectory) make the weights depend on the scored actions,
+    so the weighted likelihood is no longer a density: on w = 1 data it "gains" far more than any
+    real re-weighting could (≤ 0 in expectation). This is why ``inputs="context"`` is the default."""
+    parts, _ = _attention_site(lambda base: None)
+    off, on, _ = _attention_gain(parts, "trajectory")
+    assert on > off + 0.3, (off, on)
+
+
+def test_attention_inputs_validated_and_saved():
+    with pytest.raises(ValueError, match="inputs must be one of"):
+        TemporalAttention(inputs="ego")
+    att = TemporalAttention(inputs="trajectory")
+    assert TemporalAttention.from_json(att.state_json()).inputs == "trajectory"
+    w = synthetic_windows(3, seed=0)
+    f = TemporalAttention().features(w)
+    assert f.shape == (3, 15, 4) and torch.isfinite(f).all()
+    from dataclasses import replace
+
+    lone = replace(w, neighbour_mask=torch.zeros_like(w.neighbour_mask))
+    assert torch.equal(TemporalAttention().features(lone), torch.zeros(3, 15, 4, dtype=torch.float64))
+
+
 def test_reward_json_round_trip_and_estimate(recovery, tmp_path):
     res, _, va = recovery
     p = tmp_path / "reward.json"

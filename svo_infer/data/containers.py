@@ -217,7 +217,7 @@ class Windows(_Batched):
         """Human-readable window labels: ``recording/vehicle@start-end``."""
         return [
             f"{r}/{v}@{a}-{b}"
-            for r, v, a, b in zip(self.recording, self.vehicle_id, self.start_frame, self.end_frame)
+            for r, v, a, b in zip(self.recording, self.vehicle_id, self.start_frame, self.end_frame, strict=True)
         ]
 
 

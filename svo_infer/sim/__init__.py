@@ -7,7 +7,15 @@ from .core import HORIZON, LANE_WIDTH, Vehicle, alpha_at, lane_centre, min_gap, 
 from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
 from .io import FORMATS, write_scenario
 from .planner import maxent_plan, plan_windows
-from .scenarios import DEFAULT_ALPHAS, MERGE_EGO, MERGE_REWARD_SCALE, MERGE_TARGET, highway, merge, merge_reward
+from .scenarios import (
+    DEFAULT_ALPHAS,
+    MERGE_EGO,
+    MERGE_REWARD_SCALE,
+    MERGE_TARGET,
+    highway,
+    merge,
+    merge_reward,
+)
 
 __all__ = [
     "Vehicle",
