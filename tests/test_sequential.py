@@ -286,6 +286,13 @@ def _settled_coverage(g, switch):
     return s, inside[int(before.sum()) + s:].mean(), inside[before].mean()
 
 
+def _target_lag(table, new=math.pi / 8, old=3 * math.pi / 4, switch=6.0):
+    """Windows after the target's switch until its mean is nearer the new α for good."""
+    m = table[(table.vehicle_id == 1) & (table.t > switch)]["mean"].to_numpy()
+    nearer = np.abs(m - new) < np.abs(m - old)
+    return next((i for i in range(len(m)) if nearer[i:].all()), len(m))
+
+
 @pytest.mark.slow
 def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
     """The simulator's merge (seeds 0–2): forget (λ = 0.9, overlap "share") settles within
@@ -296,9 +303,9 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
     exact = _merge_runs(seeds, update="exact")
     count = _merge_runs(seeds, overlap="count")
     report = []
-    for f, e, c, seed in zip(forget, exact, count, seeds):
+    for f, e, c, seed in zip(forget, exact, count, seeds, strict=True):
         for v, sw in MERGE_SWITCH.items():
-            fv, ev, cv = (x[x.vehicle_id == v] for x in (f, e, c))
+            fv, cv = (x[x.vehicle_id == v] for x in (f, c))
             s, cov, cov_before = _settled_coverage(fv, sw)
             _, cov_count, _ = _settled_coverage(cv, sw)
             report.append(f"seed {seed} vehicle {v}: settling {s} windows ({0.2 * s:.1f} s), coverage "
@@ -306,16 +313,9 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
                           f"coverage {cov_count:.2f}")
             assert s * 0.2 <= 5.0, report[-1]
             assert cov >= 0.8, report[-1]
-        # the target (the clearer switch): forget's mean is nearer the new α from 5 s after the
-        # switch on; exact's gets there later (it weights the pre-switch windows in full)
-        new, old = math.pi / 8, 3 * math.pi / 4
-
-        def lag(x):  # windows after the switch until the mean is nearer the new α for good
-            m = x[(x.vehicle_id == 1) & (x.t > 6.0)]["mean"].to_numpy()
-            nearer = np.abs(m - new) < np.abs(m - old)
-            return next((i for i in range(len(m)) if nearer[i:].all()), len(m))
-
-        f_lag, e_lag = lag(f), lag(e)
+        # the target (the clearer switch): forget's mean is nearer the new α within 5 s of the
+        # switch; exact's much later (it never discounts the pre-switch windows)
+        f_lag, e_lag = _target_lag(f), _target_lag(e)
         report.append(f"seed {seed} target: mean nearer the new α after {f_lag} windows (forget) vs "
                       f"{e_lag} (exact)")
         assert f_lag * 0.2 <= 5.0, report[-1]
