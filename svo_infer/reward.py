@@ -174,7 +174,20 @@ class RewardModel:
 
     @classmethod
     def load(cls, path) -> RewardModel:
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Read a reward JSON file (:meth:`save`, ``svo-infer fit-reward``); a file that is not
+        one raises ``ValueError`` naming it and what is wrong."""
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not a JSON file ({exc})") from None
+        try:
+            if not isinstance(d, dict):
+                raise ValueError("expected a JSON object")
+            return cls.from_dict(d)
+        except (KeyError, TypeError, ValueError) as exc:
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"{path}: {what}") from None
 
     # ------------------------------------------------------------------ structure
     @staticmethod

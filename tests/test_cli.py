@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 from _tracks import make_tracks
@@ -50,3 +51,46 @@ def test_predict_subcommand_is_registered():
     parser = build_parser()
     args = parser.parse_args(["predict", "train", "--toy", "10", "--out", "x.pt"])
     assert args.command == "predict"
+
+
+@pytest.fixture(scope="module")
+def merge_sample():
+    import svo_infer as svo
+
+    return svo.sample_data_path("merge/ngsim_merge.txt"), svo.sample_data_path("merge/reward.json")
+
+
+def test_track_uses_reward_file(merge_sample, tmp_path):
+    """--reward changes the estimate (the sample's drivers use the default weights × 5)."""
+    path, reward = merge_sample
+    outs = {}
+    for name, extra in (("default", []), ("sample", ["--reward", reward])):
+        out = tmp_path / name
+        rc = main(["track", path, "--vehicles", "1", "--method", "grid", "--actions", "longitudinal",
+                   "--out", str(out), "--quiet"] + extra)
+        assert rc == 0
+        outs[name] = pd.read_csv(out / "svo_track.csv")
+    assert (outs["default"]["overlap"] == "share").all()
+    # 5× weights: the first windows (the target yielding, α = 3π/4) are far sharper
+    assert (outs["sample"]["sd"].iloc[:10] < 0.5 * outs["default"]["sd"].iloc[:10]).all()
+
+
+def test_estimate_uses_reward_file_and_rejects_bad_ones(merge_sample, tmp_path, capsys):
+    path, reward = merge_sample
+    means = []
+    for extra in ([], ["--reward", reward]):
+        out = tmp_path / f"est{len(extra)}"
+        assert main(["estimate", path, "--vehicle", "1", "--method", "grid", "--stride", "20",
+                     "--actions", "longitudinal", "--out", str(out), "--quiet"] + extra) == 0
+        means.append(pd.read_csv(out / "summary.csv")["mean"].to_numpy())
+    assert np.abs(means[1] - means[0]).max() > 0.1  # the file's weights were used
+    bad = tmp_path / "bad.json"
+    for text, match in (("{not json", "not a JSON file"), ('{"format": "x"}', "not an svo-infer reward file"),
+                        ('{"format": "svo-infer-reward/1", "gamma": 0.9}', "missing key 'weights'"),
+                        ('{"format": "svo-infer-reward/1", "gamma": 0.9, "weights": {"speeed": 1}}',
+                         "unknown feature weights")):
+        bad.write_text(text)
+        rc = main(["estimate", path, "--vehicle", "1", "--method", "grid", "--reward", str(bad),
+                   "--out", str(tmp_path / "x"), "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and str(bad) in err and match in err, err

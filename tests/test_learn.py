@@ -180,6 +180,21 @@ def test_attention_inputs_validated_and_saved():
     assert torch.equal(TemporalAttention().features(lone), torch.zeros(3, 15, 4, dtype=torch.float64))
 
 
+def test_fit_reward_learns_discount():
+    """learn_gamma=True recovers the discount the windows were drawn with (γ* = 0.8, start 0.95)."""
+    n = 240
+    base = synthetic_windows(n + 60, seed=7)
+    g = torch.Generator().manual_seed(7)
+    alpha = default_prior().icdf(torch.rand(n + 60, generator=g, dtype=torch.float64))
+    w = laplace_windows(base, alpha, reward=RewardModel(gamma=0.8), seed=7)
+    res = fit_reward(w[np.arange(n)], w[np.arange(n, n + 60)], reward=RewardModel(gamma=0.95),
+                     learn=("speed", "lateral"), learn_gamma=True, optimizer="lbfgs", epochs=3, patience=1,
+                     grid=32, progress=False)
+    assert res.reward.gamma == pytest.approx(0.8, abs=0.02)
+    assert res.val_loglik_fitted > res.val_loglik_default
+    assert "gamma" in res.history.columns
+
+
 def test_reward_json_round_trip_and_estimate(recovery, tmp_path):
     res, _, va = recovery
     p = tmp_path / "reward.json"
