@@ -411,7 +411,7 @@ def fit_truncated_normal(
     high,
     *,
     on_unattainable: str = "clamp",
-    max_var_fraction: float = 0.999,
+    max_var_fraction: float = 0.99,
     tol: float = 1e-11,
     max_iter: int = 200,
 ):
@@ -517,7 +517,12 @@ def fit_truncated_normal(
         d2 = torch.where(ok, -(-h12 * g1 + h11 * g2) / torch.where(ok, det, 1.0), -g2)
         decrement = -(g1 * d1 + g2 * d2)
         f0 = A - eta1 * mu_t - eta2 * s_t
+        # trust region on η2: change it by at most a factor 4 per step. A full Newton step from
+        # a strongly truncated start can otherwise jump to η2 ≈ 0 (a near-exponential law),
+        # where the closed-form moments lose all digits and the iteration stalls.
         step = torch.ones_like(eta1)
+        lim = torch.where(d2 > 0, (-0.75 * eta2) / d2.clamp(min=1e-300), (3.0 * eta2) / d2.clamp(max=-1e-300))
+        step = torch.minimum(step, lim.clamp(min=0.0))
         accept = converged | (decrement < 1e-10)  # quadratic phase: full steps
         for _ in range(60):
             e1 = eta1 + step * d1

@@ -76,8 +76,9 @@ __all__ = ["track", "track_windows", "CompositeLikelihood", "composite_loglik", 
 
 UPDATES = ("exact", "moment", "forget")
 FORGET_MODES = ("temper", "inflate")
-_MAX_VAR_FRACTION = 0.999  # carried variance cap, fraction of the TN maximum for that mean
-_EDGE = 1e-6  # [rad] carried means are kept this far inside the support
+_MAX_VAR_FRACTION = 0.99  # carried variance cap, fraction of the TN maximum for that mean (fits are
+# well conditioned up to ~0.995; beyond, the near-exponential limit loses digits)
+_EDGE = 1e-3  # [rad] carried means are kept this far inside the support
 
 
 def default_track_prior() -> TruncatedNormal:

@@ -392,7 +392,7 @@ def test_fit_unattainable_variance_clamps_with_warning_or_raises():
     with pytest.warns(UserWarning, match=r"not attainable.*\(1,\)"):
         loc, scale = fit_truncated_normal(m, v, lo, hi)
     f = TruncatedNormal(loc, scale, lo, hi)
-    assert float(f.variance[1]) == pytest.approx(0.999 / 12, rel=1e-8)
+    assert float(f.variance[1]) == pytest.approx(0.99 / 12, rel=1e-8)
     assert float(f.variance[0]) == pytest.approx(0.01, rel=1e-8)
     with pytest.raises(ValueError, match=r"not attainable.*\(1,\)"):
         fit_truncated_normal(m, v, lo, hi, on_unattainable="raise")
@@ -410,3 +410,24 @@ def test_fit_bad_inputs():
         fit_truncated_normal(0.5, 0.01, 1.0, 0.0)
     with pytest.raises(ValueError, match="mean must be finite"):
         fit_truncated_normal(float("nan"), 0.01, 0.0, 1.0)
+
+
+def test_fit_robust_over_the_attainable_region():
+    """Regression: a full Newton step from a strongly truncated start used to jump to the
+    near-exponential limit and stall (e.g. mean 2.534, var 0.229 on [−π/2, π] — 63 % of the
+    maximum — failed with residual 1). A dense sweep of means 1e-3 rad inside the support and
+    variances up to 0.99 of the maximum now fits to the stated tolerance."""
+    lo, hi = -math.pi / 2, math.pi
+    L, H = torch.tensor(lo, dtype=torch.float64), torch.tensor(hi, dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    m = torch.linspace(lo + 1e-3, hi - 1e-3, 4001, dtype=torch.float64)
+    vmax = max_truncated_normal_variance(m, lo, hi)
+    for v in (0.99 * vmax, torch.rand(4001, dtype=torch.float64, generator=g) * 0.99 * vmax + 1e-9,
+              torch.tensor([0.22870175236938592], dtype=torch.float64).expand(4001).minimum(0.99 * vmax)):
+        loc, scale = fit_truncated_normal(m, v, lo, hi)
+        d = TruncatedNormal(loc, scale, L, H)
+        assert float(((d.mean - m).abs() / v.sqrt()).max()) < 1e-7
+        assert float((d.variance / v - 1).abs().max()) < 1e-7
+    loc, scale = fit_truncated_normal(torch.tensor(2.5344861558358414, dtype=torch.float64),
+                                      torch.tensor(0.22870175236938592, dtype=torch.float64), lo, hi)
+    assert float(TruncatedNormal(loc, scale, L, H).mean) == pytest.approx(2.5344861558358414, abs=1e-9)

@@ -129,6 +129,7 @@ def merge(
     ego_alpha=((0.0, 0.0), (4.0, math.pi / 4)),
     lane_change=(2.2, 4.0),
     ego_x0: float = -18.0,
+    ego_speed: float = 16.0,
     target_desired: float = 14.0,
     ego_desired: float = 9.0,
     leader=(70.0, 12.0, 16.0),
@@ -169,7 +170,7 @@ def merge(
         Vehicle(
             MERGE_EGO,
             x=ego_x0,
-            vx=16.0,
+            vx=float(ego_speed),
             lane=3,
             desired_speed=ego_desired,
             controller="maxent",
