@@ -164,7 +164,8 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
     temper : float or (N,) tensor
         Power λ ∈ (0, 1] on the likelihood (1 = plain Bayes).
     init : (N,) tensor, optional
-        Initial α per window for HMC chains (jittered); default uniform over the support.
+        Initial α per window for the chains (jittered); default: HMC uniform over 2–98 % of
+        the support, NUTS Pyro's uniform in unconstrained (−2, 2).
     space : {"bounded", "unconstrained"}
         HMC on α itself with reflection at the support's bounds (default), or on Pyro's
         unconstrained z = logit((α − low)/(high − low)) with its log-Jacobian (whose
@@ -287,7 +288,7 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
         post = Posterior(draws.numpy(), meta, stats, prior_draws, pparams, "hmc", None, extra, attrs)
     else:
         draws, diverging = _run_nuts(interp, prior, N, C, S, int(num_warmup), seed, progress, nuts_plate,
-                                     target_accept=max(target_accept, 0.8), temper=temper)
+                                     target_accept=max(target_accept, 0.8), temper=temper, init=init)
         post = Posterior(draws, meta, {"diverging": diverging}, prior_draws, pparams, "nuts", None, extra,
                          attrs)
     if warn and method != "grid":  # grid draws are independent: no MCMC diagnostics to flag
@@ -307,7 +308,11 @@ def _posterior_variance(grid, dens, transform, space):
     return var.clamp(min=1e-8)
 
 
-def _run_nuts(interp, prior, N, C, S, W, seed, progress, plate, target_accept, temper):
+def _run_nuts(interp, prior, N, C, S, W, seed, progress, plate, target_accept, temper, init=None):
+    """Pyro NUTS per window (or one plate). ``init`` (N,): start every chain there, spread by
+    ±5 % of the support (Pyro's default otherwise: uniform in unconstrained (−2, 2))."""
+    from pyro.infer.autoguide.initialization import init_to_value
+
     draws = np.empty((C, S, N))
     diverging = np.zeros((C, S, N), dtype=bool)
     groups = [np.arange(N)] if plate else [np.array([n]) for n in range(N)]
@@ -322,7 +327,14 @@ def _run_nuts(interp, prior, N, C, S, W, seed, progress, plate, target_accept, t
 
         for c in range(C):
             pyro.set_rng_seed(int(seed) * 7919 + c * 104729 + int(sel[0]))
-            kernel = NUTS(svo_model, target_accept_prob=target_accept)
+            strategy = {}
+            if init is not None:
+                lo, hi = sub_prior.low, sub_prior.high
+                a0 = torch.as_tensor(init, dtype=torch.float64).reshape(-1)[sel]
+                a0 = a0 + 0.05 * (hi - lo) * (2 * torch.rand(len(sel), dtype=torch.float64) - 1)
+                a0 = torch.minimum(torch.maximum(a0, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+                strategy = {"init_strategy": init_to_value(values={"alpha": a0})}
+            kernel = NUTS(svo_model, target_accept_prob=target_accept, **strategy)
             mcmc = MCMC(kernel, num_samples=S, warmup_steps=W, num_chains=1, disable_progbar=True)
             mcmc.run(loglik, sub_prior, len(sel))
             draws[c, :, sel] = mcmc.get_samples()["alpha"].numpy().T

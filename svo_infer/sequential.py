@@ -343,7 +343,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
         sub = CompositeLikelihood(comp, likelihood.laplace, likelihood.degree, reg)
         pr = _expand(p0, len(order))
         init = None
-        if method == "hmc":  # start the chains at the (quadrature) posterior mean
+        if method in ("hmc", "nuts"):  # start the chains at the (quadrature) posterior mean
             init = grid_posterior(comp, pr, 256)[2].clamp(low + _EDGE, high - _EDGE)
         bar = tqdm(total=1, desc=f"{update}: {len(order)} windows in one run", disable=not progress,
                    leave=False)

@@ -326,3 +326,22 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
     assert cov_count < 0.7, "\n".join(report)
     with capsys.disabled():
         print("\n" + "\n".join(report))
+
+
+def test_track_nuts_agrees_with_grid_on_the_merge():
+    """method="nuts" in track starts Pyro's chains at the quadrature mean: the target's first
+    windows (whose log posterior also has a −15-nat local maximum at the lower bound, where a
+    chain started by Pyro's default got stuck: R-hat 1.83) agree with the exact posterior."""
+    import svo_infer as svo
+    from svo_infer.data import resample
+    from svo_infer.sim import merge, merge_reward
+
+    tr, _ = merge(seed=0, duration=3.6)
+    tr = resample(tr, hz=5)
+    kw = dict(reward=merge_reward(), actions="longitudinal", progress=False)
+    g = svo.track(tr, [1], method="grid", **kw)
+    n = track(tr, [1], method="nuts", num_warmup=100, num_samples=100, num_chains=2, **kw)
+    assert len(n) == len(g) == 5
+    z = (n["mean"] - g["mean"]).abs() / n["mcse_mean"]
+    assert (z < 4).all(), z
+    assert (n["r_hat"] < 1.1).all()
