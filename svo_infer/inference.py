@@ -269,6 +269,9 @@ def estimate(windows, prior: TruncatedNormal | None = None, reward: RewardModel 
             grid, dens, _, _ = grid_posterior(interp, prior, 256, temper)
         if mass == "quadrature":
             inv_mass = _posterior_variance(grid, dens, transform, space)
+            if space == "bounded":  # multimodal / stiff posteriors: the local scale is smaller
+                local = _inverse_curvature(grid, dens)
+                inv_mass = torch.where(local < 0.5 * inv_mass, local, inv_mass)
         if mode_jumps:
             if space != "bounded":
                 raise ValueError("mode_jumps needs space='bounded'")
@@ -306,6 +309,24 @@ def _posterior_variance(grid, dens, transform, space):
     mean = (w * zm).sum(-1, keepdim=True)
     var = (w * (zm - mean) ** 2).sum(-1)
     return var.clamp(min=1e-8)
+
+
+def _inverse_curvature(grid, dens):
+    """1 / E_post[−d² log p / dα²] per window (N,), by second differences on the (uniform per
+    window) quadrature grid; +inf where the expected curvature is not positive.
+
+    For a Gaussian this is the variance. For a bimodal posterior, or one with a steep wall,
+    the variance is set by the mode separation while the leapfrog's stability is set by the
+    curvature: a mass from the variance alone made 10-step trajectories unstable there
+    (energy errors > 1000 on the bundled merge's bimodal windows). It replaces the variance
+    only where it is less than half of it (elsewhere the variance mixes better: a smaller
+    mass on skewed unimodal windows raised the share with R-hat > 1.01)."""
+    dx = (grid[:, -1] - grid[:, 0]) / (grid.shape[1] - 1)
+    ld = torch.log(dens.clamp(min=1e-300))
+    d2 = (ld[:, 2:] - 2 * ld[:, 1:-1] + ld[:, :-2]) / (dx[:, None] ** 2)
+    w = dens[:, 1:-1]
+    curv = -(w * d2).sum(-1) / w.sum(-1).clamp(min=1e-300)
+    return torch.where(curv > 0, 1.0 / curv.clamp(min=1e-300), torch.full_like(curv, math.inf))
 
 
 def _run_nuts(interp, prior, N, C, S, W, seed, progress, plate, target_accept, temper, init=None):
