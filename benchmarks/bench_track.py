@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 
 import torch
 
@@ -34,8 +35,6 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|")
     for update, method in runs:
         t0 = time.perf_counter()
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             tab = svo.track(tracks, [2, 1], update=update, method=method, **kw)

@@ -122,9 +122,10 @@ class TemporalAttention(nn.Module):
         k = dist.argmin(1)  # (N, H) nearest neighbour per frame
         take = lambda x: x.gather(1, k[:, None]).squeeze(1)  # noqa: E731  (N, K, H) → (N, H)
         present = torch.isfinite(take(dist))
-        dx = torch.where(present, take(d[..., 0]), torch.full_like(take(d[..., 0]), self.FAR))
-        dy = torch.where(present, take(d[..., 1]), torch.zeros_like(dx))
-        dvx = torch.where(present, take(nb[..., 2]) - s[:, :1, 2], torch.zeros_like(dx))
+        none = torch.zeros_like(dist[:, 0])
+        dx = torch.where(present, take(d[..., 0]), none + self.FAR)
+        dy = torch.where(present, take(d[..., 1]), none)
+        dvx = torch.where(present, take(nb[..., 2]) - s[:, :1, 2], none)
         count = (dist < self.NEAR).sum(1).to(torch.float64)
         return torch.stack([dx, dy, dvx, count], -1)
 

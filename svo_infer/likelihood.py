@@ -231,6 +231,12 @@ class ChebyshevLogLik:
     def __getitem__(self, idx):
         return ChebyshevLogLik(self.coeffs[idx], self.dcoeffs[idx], self.low, self.high, self.error[idx])
 
+    def scaled(self, w: torch.Tensor) -> ChebyshevLogLik:
+        """The interpolants of ``w_n · log P_n`` (w: (N,)): a likelihood raised to a power."""
+        w = torch.as_tensor(w, dtype=self.coeffs.dtype)
+        return ChebyshevLogLik(self.coeffs * w[:, None], self.dcoeffs * w[:, None], self.low, self.high,
+                               self.error * w)
+
     def _x(self, alpha):
         half = 0.5 * (self.high - self.low)
         return ((alpha - 0.5 * (self.high + self.low)) / half).clamp(-1.0, 1.0), half

@@ -75,6 +75,7 @@ __all__ = ["track", "track_windows", "CompositeLikelihood", "composite_loglik", 
            "FORGET_MODES", "OVERLAPS", "default_track_prior", "overlap_weights"]
 
 UPDATES = ("exact", "moment", "forget")
+OVERLAPS = ("share", "count")
 FORGET_MODES = ("temper", "inflate")
 _MAX_VAR_FRACTION = 0.99  # carried variance cap, fraction of the TN maximum for that mean (fits are
 # well conditioned up to ~0.995; beyond, the near-exponential limit loses digits)
@@ -159,7 +160,13 @@ def _expand(prior: TruncatedNormal, n: int) -> TruncatedNormal:
                            prior.low.expand(n).clone(), prior.high.expand(n).clone())
 
 
-def _check_args(update, method, forget, forget_mode, hdi_prob, stride, window):
+def _check_overlap(overlap):
+    if overlap not in OVERLAPS:
+        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
+
+
+def _check_args(update, method, forget, forget_mode, hdi_prob, stride, window, overlap="share"):
+    _check_overlap(overlap)
     if update not in UPDATES:
         raise ValueError(f"track: update must be one of {UPDATES}, found {update!r}")
     if method not in METHODS:
@@ -181,15 +188,11 @@ def _check_args(update, method, forget, forget_mode, hdi_prob, stride, window):
     return lam
 
 
-OVERLAPS = ("share", "count")
-
-
 def overlap_weights(wins, seqs=None, overlap: str = "share") -> torch.Tensor | None:
     """Per-window likelihood powers (N,) of the ``overlap`` rule (module docstring); None for
     ``"count"``. ``seqs``: the windows of each track in time order (default: grouped by
     recording and vehicle)."""
-    if overlap not in OVERLAPS:
-        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
+    _check_overlap(overlap)
     if overlap == "count":
         return None
     seqs = _sequences(wins) if seqs is None else seqs
@@ -199,12 +202,6 @@ def overlap_weights(wins, seqs=None, overlap: str = "share") -> torch.Tensor | N
         steps = np.rint(np.diff(np.asarray(wins.t_end, np.float64)[s]) / wins.dt)
         w[s[1:]] = np.minimum(steps, H) / H
     return torch.as_tensor(w)
-
-
-def _scale(interp: ChebyshevLogLik, w: torch.Tensor) -> ChebyshevLogLik:
-    """The interpolants of ``w_n · log L_n`` (w: (N,))."""
-    return ChebyshevLogLik(interp.coeffs * w[:, None], interp.dcoeffs * w[:, None], interp.low, interp.high,
-                           interp.error * w)
 
 
 def _sequences(wins):
@@ -268,9 +265,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, window: int = 15, stride: int = 1,
     from .data import resample
     from .data import windows as make_windows
 
-    _check_args(update, method, forget, forget_mode, hdi_prob, stride, window)
-    if overlap not in OVERLAPS:
-        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
+    _check_args(update, method, forget, forget_mode, hdi_prob, stride, window, overlap)
     ids = [vehicle_ids] if np.isscalar(vehicle_ids) else list(vehicle_ids)
     if not ids:
         raise ValueError("track: no vehicle ids given")
@@ -300,7 +295,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
     ``likelihood``: a prebuilt :class:`LaplaceLikelihood` of exactly these windows."""
     t0 = time.perf_counter()
-    lam = _check_args(update, method, forget, forget_mode, hdi_prob, 1, 2)
+    lam = _check_args(update, method, forget, forget_mode, hdi_prob, 1, 2, overlap)
     if len(wins) == 0:
         raise ValueError("track: no windows")
     p0 = _as_prior(prior)
@@ -314,7 +309,7 @@ def track_windows(wins, update: str = "forget", method: str = "hmc", prior=None,
     seqs = _sequences(wins)
     weights = overlap_weights(wins, seqs, overlap)
     if weights is not None:
-        interp = _scale(interp, weights)
+        interp = interp.scaled(weights)
     diag = likelihood.diagnostics()
     if diag["n_regularised"]:
         labels = wins.ids()

@@ -29,17 +29,20 @@ LEARN = ("speed", "lateral", "jerk", "proximity")
 REL_TOL = {"speed": 0.10, "lateral": 0.15, "jerk": 0.60, "proximity": 0.35}
 
 
-def _site(n, reward, seed, prior=None):
+def _site(n, reward, seed, prior=None, step_weights_of=None):
+    """n synthetic windows with α drawn from ``prior`` and actions from the model; per-step
+    weights ``step_weights_of(base)`` (None: w_t = 1). Returns (windows, alpha, weights)."""
     base = synthetic_windows(n, seed=seed)
     g = torch.Generator().manual_seed(seed)
     prior = prior or default_prior()
     alpha = prior.icdf(torch.rand(n, generator=g, dtype=torch.float64))
-    return laplace_windows(base, alpha, reward=reward, seed=seed), alpha
+    sw = None if step_weights_of is None else step_weights_of(base)
+    return laplace_windows(base, alpha, reward=reward, seed=seed, step_weights=sw), alpha, sw
 
 
 @pytest.fixture(scope="module")
 def recovery():
-    w, _ = _site(300, RewardModel(weights=TRUE_W), seed=1)
+    w, _, _ = _site(300, RewardModel(weights=TRUE_W), seed=1)
     tr, va = w[np.arange(240)], w[np.arange(240, 300)]
     start = RewardModel(weights={k: v for k, v in TRUE_W.items() if k not in LEARN})  # defaults for LEARN
     res = fit_reward(tr, va, reward=start, learn=LEARN, optimizer="lbfgs", epochs=3, patience=1, grid=32,
@@ -108,11 +111,7 @@ def test_attention_weights_and_not_worse(recovery):
 
 def _attention_site(step_weights_of, n=300, seed=5):
     """Train/val/test windows drawn from the model with per-step weights ``step_weights_of(base)``."""
-    base = synthetic_windows(n + 200, seed=seed)
-    g = torch.Generator().manual_seed(seed)
-    alpha = default_prior().icdf(torch.rand(n + 200, generator=g, dtype=torch.float64))
-    w_true = step_weights_of(base)
-    w = laplace_windows(base, alpha, reward=RewardModel(), seed=seed, step_weights=w_true)
+    w, _, w_true = _site(n + 200, RewardModel(), seed, step_weights_of=step_weights_of)
     parts = [np.arange(n), np.arange(n, n + 100), np.arange(n + 100, n + 200)]
     return [w[p] for p in parts], (None if w_true is None else w_true[parts[2]])
 
@@ -145,7 +144,7 @@ def test_context_attention_learns_context_weights_and_no_gain_without_them(capsy
     w = fit.step_weights(parts[2]).detach()
     corr = float(np.corrcoef(w.numpy().ravel(), w_star.numpy().ravel())[0, 1])
     truth = float(marginal_log_likelihood(parts[2], RewardModel(), grid=32, step_weights=w_star).mean())
-    parts1, _ = _attention_site(lambda base: None)
+    parts1, _ = _attention_site(None)
     off1, on1, _ = _attention_gain(parts1, "context")
     with capsys.disabled():
         print(f"\ncontext attention, data with context weights: held-out loglik/window off {off:.3f}, on "
@@ -161,7 +160,7 @@ def test_trajectory_attention_inflates_likelihood_on_unweighted_data():
     """The paper's inputs (the ego's own trajectory) make the weights depend on the scored actions,
     so the weighted likelihood is no longer a density: on w = 1 data it "gains" far more than any
     real re-weighting could (≤ 0 in expectation). This is why ``inputs="context"`` is the default."""
-    parts, _ = _attention_site(lambda base: None)
+    parts, _ = _attention_site(None)
     off, on, _ = _attention_gain(parts, "trajectory")
     assert on > off + 0.3, (off, on)
 
@@ -183,10 +182,7 @@ def test_attention_inputs_validated_and_saved():
 def test_fit_reward_learns_discount():
     """learn_gamma=True recovers the discount the windows were drawn with (γ* = 0.8, start 0.95)."""
     n = 240
-    base = synthetic_windows(n + 60, seed=7)
-    g = torch.Generator().manual_seed(7)
-    alpha = default_prior().icdf(torch.rand(n + 60, generator=g, dtype=torch.float64))
-    w = laplace_windows(base, alpha, reward=RewardModel(gamma=0.8), seed=7)
+    w, _, _ = _site(n + 60, RewardModel(gamma=0.8), seed=7)
     res = fit_reward(w[np.arange(n)], w[np.arange(n, n + 60)], reward=RewardModel(gamma=0.95),
                      learn=("speed", "lateral"), learn_gamma=True, optimizer="lbfgs", epochs=3, patience=1,
                      grid=32, progress=False)
@@ -210,7 +206,7 @@ def test_reward_json_round_trip_and_estimate(recovery, tmp_path):
 def test_population_recovers_mu_sigma():
     mu, sigma = 0.5, 0.35
     reward = RewardModel(weights={k: 10 * v for k, v in default_weights().items()})  # informative windows
-    w, _ = _site(30, reward, seed=3, prior=TruncatedNormal(mu, sigma, -math.pi / 2, math.pi))
+    w, _, _ = _site(30, reward, seed=3, prior=TruncatedNormal(mu, sigma, -math.pi / 2, math.pi))
     fit = fit_population(w, reward=reward, num_warmup=200, num_samples=300, num_chains=2, seed=0)
     post = fit.idata.posterior
     for name, truth in (("mu_pop", mu), ("sigma_pop", sigma)):

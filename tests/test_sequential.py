@@ -332,14 +332,13 @@ def test_track_nuts_agrees_with_grid_on_the_merge():
     """method="nuts" in track starts Pyro's chains at the quadrature mean: the target's first
     windows (whose log posterior also has a −15-nat local maximum at the lower bound, where a
     chain started by Pyro's default got stuck: R-hat 1.83) agree with the exact posterior."""
-    import svo_infer as svo
     from svo_infer.data import resample
     from svo_infer.sim import merge, merge_reward
 
     tr, _ = merge(seed=0, duration=3.6)
     tr = resample(tr, hz=5)
     kw = dict(reward=merge_reward(), actions="longitudinal", progress=False)
-    g = svo.track(tr, [1], method="grid", **kw)
+    g = track(tr, [1], method="grid", **kw)
     n = track(tr, [1], method="nuts", num_warmup=100, num_samples=100, num_chains=2, **kw)
     assert len(n) == len(g) == 5
     z = (n["mean"] - g["mean"]).abs() / n["mcse_mean"]

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from ..reward import RewardModel, default_weights
 from .core import Vehicle, simulate
 
 __all__ = ["highway", "merge", "merge_reward", "DEFAULT_ALPHAS", "MERGE_TARGET", "MERGE_EGO",
@@ -26,8 +27,6 @@ def merge_reward():
     Larger weights are less noisy (more rational) MaxEnt drivers, whose windows carry enough
     evidence for a sliding-window posterior to follow an SVO switch within seconds; the
     estimator must be given the same reward (the sample ships it as ``reward.json``)."""
-    from ..reward import RewardModel, default_weights
-
     return RewardModel(weights={k: MERGE_REWARD_SCALE * v for k, v in default_weights().items()})
 
 
