@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/svo-infer data inspect svo_infer/sample_data/merge/ngsim_merge.txt
 	$(BIN)/svo-infer data inspect svo_infer/sample_data/highd/01_tracks.csv
-	$(BIN)/svo-infer track svo_infer/sample_data/merge/ngsim_merge.txt --vehicles 2,1 --method hmc \
+	$(BIN)/svo-infer track svo_infer/sample_data/merge/ngsim_merge.txt --vehicles 2,1 --sampler grid \
 		--actions longitudinal --reward svo_infer/sample_data/merge/reward.json --out demo_out/merge
 	@echo "demo: the merge case-study figure is demo_out/merge/svo_track.png"
 
@@ -30,7 +30,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 test-full: $(STAMP)
-	SVO_SLOW=full $(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --runslow tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.md

@@ -33,17 +33,17 @@ def _rss_mb():
 
 
 def child(n, windows_file, method, chunk_size, kw):
-    import torch
-
     import svo_infer as svo
+    from svo_infer.samplers import make_sampler
 
-    w = torch.load(windows_file, weights_only=False)
+    w = svo.Windows.load(windows_file)
     reps = -(-n // len(w))
     wins = svo.Windows.concat([w] * reps)[:n]
     base = _rss_mb()
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
-        table = svo.estimate_dataset([wins], out, method=method, chunk_size=chunk_size, progress=False, **kw)
+        sampler = make_sampler(method, **kw)
+        table = svo.estimate_dataset([wins], out, sampler=sampler, chunk_size=chunk_size, progress=False)
         dt = time.perf_counter() - t
     assert len(table) == n
     print(json.dumps({"n": n, "seconds": dt, "rss_base_mb": base, "rss_peak_mb": _rss_mb()}))
@@ -66,6 +66,7 @@ def main(argv=None):
 
     import svo_infer as svo
     from svo_infer.batch import local_client
+    from svo_infer.samplers import make_sampler
 
     kw = dict(num_warmup=100, num_samples=100, num_chains=4) if args.quick else {}
     wins = svo.windows(svo.resample(svo.read_tracks(SAMPLE), hz=5), stride=5)
@@ -78,14 +79,15 @@ def main(argv=None):
         # chunk_size/4 so that there are enough chunks (6 here) to keep two workers busy
         cs = max(args.chunk_size // 4, 1)
         t = time.perf_counter()
-        svo.estimate_dataset([SAMPLE], Path(tmp) / "inproc", method=args.method, chunk_size=cs, progress=False, **kw)
+        sampler = make_sampler(args.method, **kw)
+        svo.estimate_dataset([SAMPLE], Path(tmp) / "inproc", sampler=sampler, chunk_size=cs, progress=False)
         rows.append(("in-process", time.perf_counter() - t))
         for workers in (1, 2):
             client = local_client(workers, threads_per_worker=1)
             try:
                 t = time.perf_counter()
-                svo.estimate_dataset([SAMPLE], Path(tmp) / f"w{workers}", method=args.method, chunk_size=cs,
-                                     client=client, progress=False, **kw)
+                svo.estimate_dataset([SAMPLE], Path(tmp) / f"w{workers}", sampler=sampler, chunk_size=cs,
+                                     client=client, progress=False)
                 rows.append((f"LocalCluster {workers} worker(s) × 1 thread", time.perf_counter() - t))
             finally:
                 cluster = client.cluster
@@ -98,8 +100,8 @@ def main(argv=None):
         print(f"\n(in-process uses torch's {torch.get_num_threads()} thread(s); planning — reading, "
               f"resampling, windows — is included in every row)\n")
 
-        wf = Path(tmp) / "windows.pt"
-        torch.save(wins, wf)
+        wf = Path(tmp) / "windows.npz"
+        wins.save(wf)
         method = "grid" if args.quick else args.method
         print(f"Scaling in N ({method}, chunk size {args.chunk_size}, in-process, one subprocess per N):\n")
         print("| N | seconds | ms / window | RSS after load [MB] | peak RSS [MB] |\n|---:|---:|---:|---:|---:|")

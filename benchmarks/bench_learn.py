@@ -22,10 +22,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from _windows import laplace_windows, synthetic_windows  # noqa: E402
 
 from svo_infer.distributions import TruncatedNormal  # noqa: E402
-from svo_infer.inference import default_prior  # noqa: E402
 from svo_infer.learn import fit_reward  # noqa: E402
 from svo_infer.population import fit_population  # noqa: E402
+from svo_infer.priors import default_prior  # noqa: E402
 from svo_infer.reward import RewardModel, default_weights  # noqa: E402
+from svo_infer.samplers import NUTS  # noqa: E402
 
 
 def site(n, reward, seed, prior):
@@ -55,7 +56,7 @@ def main(argv=None):
     reward = RewardModel(weights={k: 10 * v for k, v in default_weights().items()})
     wp = site(n_pop, reward, 1, TruncatedNormal(0.5, 0.35, -math.pi / 2, math.pi))
     t0 = time.perf_counter()
-    fit = fit_population(wp, reward=reward, num_warmup=warm, num_samples=samp, num_chains=chains, seed=0)
+    fit = fit_population(wp, reward=reward, sampler=NUTS(num_warmup=warm, num_samples=samp, num_chains=chains), seed=0)
     dt = time.perf_counter() - t0
     s = fit.summary
     post = fit.idata.posterior

@@ -34,12 +34,14 @@ def run_case(case: str, n: int) -> dict:
     warnings.simplefilter("ignore")
     torch.set_num_threads(2)
     wins = synthetic_windows(n, seed=1)
-    method = {"hmc": "hmc", "grid": "grid", "nuts": "nuts", "nuts_plate": "nuts"}[case]
+    from svo_infer.samplers import HMC, NUTS, Grid, PaperHMC
+
+    sampler = {"hmc": HMC(), "paper-hmc": PaperHMC(), "grid": Grid(), "nuts": NUTS(num_chains=2),
+               "nuts_plate": NUTS(num_chains=2, plate=True)}[case]
     # warm-up call on 2 windows (TorchScript compilation, lazy imports), not timed
-    estimate(wins[:2], method=method if method != "nuts" else "grid", progress=False, warn=False)
+    estimate(wins[:2], sampler=sampler if sampler.name != "nuts" else "grid", progress=False, warn=False)
     t0 = time.perf_counter()
-    post = estimate(wins, method=method, progress=False, nuts_plate=(case == "nuts_plate"),
-                    num_chains=4 if method != "nuts" else 2, warn=False)
+    post = estimate(wins, sampler=sampler, progress=False, warn=False)
     t_est = time.perf_counter() - t0
     s = post.summary()
     t_all = time.perf_counter() - t0
@@ -70,8 +72,8 @@ def main(argv=None):
         print(json.dumps(run_case(args.case, args.n)))
         return
     n = 200 if args.quick else args.n
-    rows = [spawn("hmc", 1), spawn("grid", 1), spawn("nuts", 1), spawn("hmc", n), spawn("grid", n),
-            spawn("nuts_plate", 10 if args.quick else 50)]
+    rows = [spawn("hmc", 1), spawn("grid", 1), spawn("nuts", 1), spawn("hmc", n), spawn("paper-hmc", n),
+            spawn("grid", n), spawn("nuts_plate", 10 if args.quick else 50)]
     loop = spawn("nuts", 3 if args.quick else 10)
     loop = dict(loop, case=f"nuts loop (from {loop['n']}, extrapolated to {n})", n=n,
                 wall_s=loop["wall_s"] / loop["n"] * n, windows_per_s=loop["windows_per_s"],
@@ -84,8 +86,8 @@ def main(argv=None):
                      f"{r['median_ess_bulk']:.0f} | {r['ess_per_s']:.0f} | {100 * r['rhat_gt_101']:.1f} % | "
                      f"{r['divergences']} | {r['peak_mb']:.0f} |")
     print("\n".join(lines))
-    print("\nNUTS rows use 2 chains (Pyro runs them one after another); hmc and grid use 4 chains "
-          "× (200 + 200). Wall time excludes ArviZ summaries and a small untimed warm-up call "
+    print("\nNUTS rows use 2 chains (Pyro runs them one after another); hmc, paper-hmc and grid use 4 chains "
+          "× (200 + 200) draws. Wall time excludes ArviZ summaries and a small untimed warm-up call "
           "(TorchScript compilation); windows are synthetic (tests/_windows.py).")
 
 

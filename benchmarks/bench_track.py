@@ -26,18 +26,18 @@ def main(argv=None):
     torch.set_num_threads(2)
     tracks = svo.resample(svo.read_tracks(SAMPLE), hz=5)
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
-    runs = [("forget", "hmc"), ("forget", "grid"), ("exact", "hmc"), ("moment", "hmc")]
+    runs = [("forget", "grid"), ("forget", "hmc"), ("exact", "hmc"), ("moment", "hmc")]
     if args.quick:
         runs = runs[:2]
-    kw = dict(reward=reward, actions="longitudinal", progress=False)
-    svo.track(tracks, [2, 1], method="grid", **kw)  # warm-up
-    print("| update | method | windows | seconds | windows/s | max R-hat | divergences |")
+    kw = dict(likelihood=svo.LikelihoodSpec(reward=reward, actions="longitudinal"), progress=False)
+    svo.track(tracks, [2, 1], sampler="grid", **kw)  # warm-up
+    print("| update | sampler | windows | seconds | windows/s | max R-hat | divergences |")
     print("|---|---|---|---|---|---|---|")
     for update, method in runs:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            tab = svo.track(tracks, [2, 1], update=update, method=method, **kw)
+            tab = svo.track(tracks, [2, 1], update=update, sampler=method, **kw).table
         dt = time.perf_counter() - t0
         rh = "—" if method == "grid" else f"{tab.r_hat.max():.3f}"
         dv = "—" if method == "grid" else f"{int(tab.divergences.sum())}"

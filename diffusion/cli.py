@@ -9,9 +9,9 @@ Wire it into a parent parser with :func:`register`::
     args.func(args)
 
 Clips come either from the toy generator (``--toy N --data-seed S``; α draws are then
-synthesised around the true α) or from an ``.npz`` file with one array per
-:class:`~svo_infer.data.containers.Clips` field (``--clips``; see :func:`save_clips_npz`),
-with posterior α draws from ``--alpha`` (``.npy`` (N, S), or ``.npz`` with ``draws`` shaped
+synthesised around the true α) or from an ``.npz`` file written by
+:meth:`Clips.save <svo_infer.data.containers.Clips.save>` (``--clips``; read with
+:meth:`Clips.load <svo_infer.data.containers.Clips.load>`), with posterior α draws from ``--alpha`` (``.npy`` (N, S), or ``.npz`` with ``draws`` shaped
 (N, S) or (chains, draws, N)).
 """
 
@@ -19,61 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import fields
 
 import numpy as np
-import torch
 
-__all__ = ["register", "main", "save_clips_npz", "load_clips_npz"]
-
-
-def save_clips_npz(path, clips):
-    """Write clips to ``.npz`` (one array per field, plus ``dt``)."""
-    from svo_infer.data.containers import Clips
-
-    arrs = {}
-    for f in fields(Clips):
-        if f.name == "report":
-            continue
-        v = getattr(clips, f.name)
-        arrs[f.name] = v.numpy() if isinstance(v, torch.Tensor) else np.asarray(v)
-    np.savez(path, **arrs)
-
-
-def load_clips_npz(path):
-    """Read clips written by :func:`save_clips_npz` (no pickles)."""
-    from svo_infer.data.containers import Clips
-
-    with np.load(path, allow_pickle=False) as z:
-        missing = [
-            f.name for f in fields(Clips) if f.name not in ("report", "dt") and f.name not in z
-        ]
-        if missing:
-            raise ValueError(f"{path}: missing arrays {missing}")
-        kw = {}
-        for f in fields(Clips):
-            if f.name == "report":
-                continue
-            if f.name == "dt":
-                kw["dt"] = float(z["dt"]) if "dt" in z else 0.2
-                continue
-            a = z[f.name]
-            kw[f.name] = (
-                torch.as_tensor(a)
-                if f.name
-                in (
-                    "target_history",
-                    "target_future",
-                    "ego_history",
-                    "ego_future",
-                    "neighbour_history",
-                    "neighbour_mask",
-                )
-                else a
-            )
-    for k in ("target_history", "target_future", "ego_history", "ego_future", "neighbour_history"):
-        kw[k] = kw[k].to(torch.float64)
-    return Clips(**kw)
+__all__ = ["register", "main"]
 
 
 def _load_alpha(path):
@@ -92,7 +41,9 @@ def _data(args):
     from .toy import make_toy_clips, toy_posterior_draws
 
     if args.clips:
-        clips = load_clips_npz(args.clips)
+        from svo_infer.data.containers import Clips
+
+        clips = Clips.load(args.clips)
         alpha = _load_alpha(args.alpha) if args.alpha else None
         return clips, alpha
     if not args.toy:
@@ -103,7 +54,7 @@ def _data(args):
 
 def _add_data_args(p):
     g = p.add_argument_group("data")
-    g.add_argument("--clips", help="clips .npz (see diffusion.cli.save_clips_npz)")
+    g.add_argument("--clips", help="clips .npz (written by svo_infer Clips.save)")
     g.add_argument("--alpha", help="posterior α draws [rad]: .npy (N, S) or .npz 'draws'")
     g.add_argument("--toy", type=int, default=0, metavar="N", help="use N toy merge clips")
     g.add_argument("--data-seed", type=int, default=0, help="toy generator seed (default 0)")

@@ -5,7 +5,7 @@ partition function and HMC): each 3 s window of the vehicle gives a posterior of
 angle α; the script prints the summary table and saves it, the InferenceData and an ArviZ
 trace plot.
 
-    python examples/estimate_vehicle.py --vehicle 1 --method hmc --out out/estimate
+    python examples/estimate_vehicle.py --vehicle 1 --sampler hmc --out out/estimate
 """
 
 from __future__ import annotations
@@ -15,15 +15,17 @@ from pathlib import Path
 
 import svo_infer as svo
 from svo_infer.plots import plot_posterior
+from svo_infer.samplers import SAMPLERS, make_sampler
 
-SAMPLE = Path(svo.__file__).parent / "sample_data" / "merge" / "ngsim_merge.txt"
+SAMPLE = svo.sample_data_path("merge/ngsim_merge.txt")
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--path", default=str(SAMPLE), help="NGSIM/HighD/.mat file (default: bundled merge)")
+    p.add_argument("--path", default=SAMPLE, help="NGSIM/HighD/.mat file (default: bundled merge)")
     p.add_argument("--vehicle", type=int, default=1)
-    p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc")
+    p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default="grid",
+                   help="grid: exact quadrature (default); hmc, paper-hmc, nuts: MCMC")
     p.add_argument("--stride", type=int, default=5)
     p.add_argument("--num-warmup", type=int, default=200)
     p.add_argument("--num-samples", type=int, default=200)
@@ -36,15 +38,20 @@ def main(argv=None):
     wins = svo.windows(tracks, vehicle_id=args.vehicle, stride=args.stride)
     if args.max_windows:
         wins = wins[: args.max_windows]
-    post = svo.estimate(wins, method=args.method, num_warmup=args.num_warmup,
-                        num_samples=args.num_samples, num_chains=args.num_chains, seed=0)
+    sampler = make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples,
+                           num_chains=args.num_chains)
+    post = svo.estimate(wins, sampler=sampler, seed=0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table = post.summary()
     table.to_csv(out / "summary.csv", index=False)
     post.to_netcdf(out / "posterior.nc")
     plot_posterior(post.idata, path=out / "trace.png")
-    print(table[["vehicle_id", "end_frame", "mean", "sd", "hdi_low", "hdi_high", "r_hat"]].to_string(index=False))
+    print(
+        table[["vehicle_id", "end_frame", "mean", "sd", "hdi_low", "hdi_high", "r_hat"]].to_string(
+            index=False
+        )
+    )
     print(f"wrote {out}/summary.csv, posterior.nc, trace.png")
     return table
 

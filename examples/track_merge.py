@@ -18,23 +18,32 @@ import pandas as pd
 
 import svo_infer as svo
 from svo_infer.plots import plot_case_study
+from svo_infer.samplers import SAMPLERS, make_sampler
 
-SAMPLE = Path(svo.__file__).parent / "sample_data" / "merge" / "ngsim_merge.txt"
+SAMPLE = svo.sample_data_path("merge/ngsim_merge.txt")
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--path", default=str(SAMPLE))
+    p.add_argument("--path", default=SAMPLE)
     p.add_argument("--vehicles", default="2,1", help="ego,target ids (real I-80: 46,45)")
     p.add_argument("--update", choices=["forget", "moment", "exact"], default="forget")
-    p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc")
+    p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default="grid",
+                   help="grid: exact quadrature (default); hmc, paper-hmc, nuts: MCMC")
     p.add_argument("--stride", type=int, default=1)
     p.add_argument("--num-warmup", type=int, default=200)
     p.add_argument("--num-samples", type=int, default=200)
-    p.add_argument("--actions", choices=["both", "longitudinal"], default="longitudinal",
-                   help="longitudinal (default): the simulator scripts lateral motion; use both on real data")
-    p.add_argument("--reward", default=None,
-                   help="reward JSON (default: reward.json beside --path if there, else default weights)")
+    p.add_argument(
+        "--actions",
+        choices=["both", "longitudinal"],
+        default="longitudinal",
+        help="longitudinal (default): the simulator scripts lateral motion; use both on real data",
+    )
+    p.add_argument(
+        "--reward",
+        default=None,
+        help="reward JSON (default: reward.json beside --path if there, else default weights)",
+    )
     p.add_argument("--out", default="out/merge")
     args = p.parse_args(argv)
     reward_path = Path(args.reward) if args.reward else Path(args.path).with_name("reward.json")
@@ -43,9 +52,11 @@ def main(argv=None):
 
     ids = [int(v) for v in args.vehicles.split(",")]
     tracks = svo.resample(svo.read_tracks(args.path), hz=5)
-    table = svo.track(tracks, ids, update=args.update, method=args.method, stride=args.stride,
-                      num_warmup=args.num_warmup, num_samples=args.num_samples, progress=False,
-                      actions=args.actions, reward=reward)
+    sampler = make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples)
+    likelihood = svo.LikelihoodSpec(reward=reward, actions=args.actions)
+    result = svo.track(tracks, ids, stride=args.stride, update=args.update, likelihood=likelihood,
+                       sampler=sampler, progress=False)
+    table = result.table
     truth_path = Path(args.path).with_name("truth.csv")
     truth = pd.read_csv(truth_path) if truth_path.exists() else None
     out = Path(args.out)

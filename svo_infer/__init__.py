@@ -30,13 +30,22 @@ from .data import (
     windows,
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
-from .inference import IdentifiabilityWarning, default_prior, estimate
+from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
-from .likelihood import ChebyshevLogLik, LaplaceLikelihood
+from .likelihood import ChebyshevLogLik, LaplaceLikelihood, LikelihoodSpec, WindowLikelihood
 from .population import PopulationFit, fit_population
-from .posterior import DiagnosticsWarning, Posterior, load_posterior
+from .posterior import (
+    SVO_CLASSES,
+    DiagnosticsWarning,
+    Posterior,
+    class_shares,
+    load_posterior,
+    svo_class,
+)
+from .priors import default_prior
 from .reward import FEATURES, RewardModel
-from .sequential import track, track_windows
+from .samplers import HMC, NUTS, Grid, PaperHMC, Sampler
+from .sequential import TrackResult, track, track_windows
 
 __version__ = "0.1.0"
 
@@ -50,39 +59,60 @@ def sample_data_path(name: str = "") -> str:
         raise FileNotFoundError(f"no bundled sample {name!r} (have: merge/, highd/)")
     return str(path)
 
+
 __all__ = [
-    "Clips",
+    # data
     "DataError",
-    "Windows",
-    "assign_neighbours",
-    "clips",
-    "describe",
-    "read_csp_mat",
-    "read_highd",
-    "read_ngsim",
     "read_tracks",
+    "read_ngsim",
+    "read_highd",
+    "read_csp_mat",
     "resample",
-    "split",
+    "assign_neighbours",
+    "describe",
+    "Windows",
     "windows",
+    "Clips",
+    "clips",
+    "split",
+    "sample_data_path",
+    # distributions and priors
     "TruncatedNormal",
     "fit_truncated_normal",
-    "estimate",
     "default_prior",
-    "IdentifiabilityWarning",
-    "DiagnosticsWarning",
-    "LaplaceLikelihood",
-    "ChebyshevLogLik",
-    "Posterior",
-    "load_posterior",
+    # estimation: reward, likelihood, samplers
     "RewardModel",
     "FEATURES",
+    "LikelihoodSpec",
+    "WindowLikelihood",
+    "LaplaceLikelihood",
+    "ChebyshevLogLik",
+    "Sampler",
+    "Grid",
+    "HMC",
+    "PaperHMC",
+    "NUTS",
+    "estimate",
+    "IdentifiabilityWarning",
+    # posterior
+    "Posterior",
+    "load_posterior",
+    "DiagnosticsWarning",
+    "SVO_CLASSES",
+    "svo_class",
+    "class_shares",
+    # sequential
     "track",
     "track_windows",
+    "TrackResult",
+    # batch
     "estimate_dataset",
+    # learning
     "fit_reward",
     "FitResult",
     "marginal_log_likelihood",
     "TemporalAttention",
+    # population
     "fit_population",
     "PopulationFit",
 ]

@@ -5,7 +5,8 @@
     out/
       manifest.json           the plan (sources with size, mtime, sha256; parameters; chunks)
                               and which chunks are done
-      windows/s000.pt         each source's windows, built once when planning (torch.save)
+      windows/s000.npz        each source's windows, built once when planning
+                              (:meth:`Windows.save <svo_infer.data.Windows.save>`, no pickles)
       chunks/c00000.parquet   one summary row per window of the chunk
       chunks/c00000.nc        the chunk's ArviZ InferenceData
       summary.parquet, .csv   every chunk's rows, in plan order
@@ -15,7 +16,11 @@ Stages
 1. **Validate and plan** every source before any estimation: read (NGSIM / HighD / ``.mat``),
    resample to 5 Hz, build the windows of every vehicle (vehicles shorter than one window are
    counted per source), check they are finite, spill them to ``windows/`` and cut them into
-   chunks of at most ``chunk_size`` consecutive windows of one source. A bad source raises
+   chunks of at most ``chunk_size`` consecutive windows of one source. An output directory
+   whose spills are missing is re-planned (the windows rebuilt from the sources, whose
+   fingerprints the manifest checked), keeping the chunks already finished when the rebuilt
+   plan is the same. Directories of manifest version 1 (whose spills were ``.pt`` pickles,
+   never read now) are refused by the version check. A bad source raises
    :class:`~svo_infer.data.DataError` naming the file (``skip_bad=True``: reported, skipped).
 2. **Estimate** each chunk as one batched :func:`svo_infer.estimate` call (one plate), with a
    seed derived from ``seed`` and the chunk id only (results do not depend on the order or
@@ -35,10 +40,8 @@ from __future__ import annotations
 
 import datetime
 import hashlib
-import io
 import json
 import logging
-import math
 import os
 import tempfile
 import uuid
@@ -52,35 +55,11 @@ import torch
 from .data import DataError, Windows, read_tracks, resample
 from .data import windows as build_windows
 
-__all__ = ["estimate_dataset", "local_client", "svo_class", "class_shares", "SVO_CLASSES",
-           "MANIFEST_VERSION"]
+__all__ = ["estimate_dataset", "local_client", "MANIFEST_VERSION"]
 
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: sampler objects and likelihood specs in the plan
 
-#: SVO classes by the angle α [rad]: (name, lower bound, upper bound), half-open [low, high).
-SVO_CLASSES = (
-    ("competitive", -math.inf, -math.pi / 8),
-    ("individualistic", -math.pi / 8, math.pi / 8),
-    ("prosocial", math.pi / 8, 3 * math.pi / 8),
-    ("altruistic", 3 * math.pi / 8, 5 * math.pi / 8),
-    ("martyr-like", 5 * math.pi / 8, math.inf),
-)
-
-
-def svo_class(alpha) -> np.ndarray:
-    """SVO class name of each angle α [rad] (see :data:`SVO_CLASSES`)."""
-    a = np.asarray(alpha, dtype=np.float64)
-    edges = np.array([c[2] for c in SVO_CLASSES[:-1]])
-    names = np.array([c[0] for c in SVO_CLASSES], dtype=object)
-    return names[np.searchsorted(edges, a, side="right")]
-
-
-def class_shares(alpha) -> pd.Series:
-    """Share of windows per SVO class (all five classes, in order)."""
-    cls = pd.Series(svo_class(alpha))
-    names = [c[0] for c in SVO_CLASSES]
-    return cls.value_counts(normalize=True).reindex(names, fill_value=0.0)
-
+logger = logging.getLogger(__name__)
 
 # ---------------------------------------------------------------------------------- writes
 def _atomic(path: Path, write) -> None:
@@ -212,10 +191,11 @@ def chunk_seed(seed: int, chunk_id: str) -> int:
     return int.from_bytes(hashlib.sha256(f"{int(seed)}/{chunk_id}".encode()).digest()[:4], "little") & 0x7FFFFFFF
 
 
-def _params(window, stride, method, chunk_size, seed, reward, estimate_kwargs):
-    return {"window": int(window), "stride": int(stride), "method": method, "chunk_size": int(chunk_size),
-            "seed": int(seed), "reward": None if reward is None else _jsonable(reward.to_dict()),
-            "estimate_kwargs": _jsonable(dict(sorted(estimate_kwargs.items())))}
+def _params(length, stride, chunk_size, seed, job):
+    prior = job["prior"]
+    return {"length": int(length), "stride": int(stride), "chunk_size": int(chunk_size), "seed": int(seed),
+            "sampler": _jsonable(job["sampler"].to_dict()), "likelihood": _jsonable(job["likelihood"].to_dict()),
+            "prior": [float(prior.loc), float(prior.scale), float(prior.low), float(prior.high)]}
 
 
 def _plan_differences(old, new) -> list[str]:
@@ -236,18 +216,17 @@ def _plan_differences(old, new) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- execution
-def _estimate_chunk(wins, chunk_id, method, reward, seed, estimate_kwargs, torch_threads=None):
+def _estimate_chunk(wins, chunk_id, job, seed, torch_threads=None):
     """One batched :func:`estimate` over a chunk's windows → (summary table, NetCDF bytes).
 
-    Runs in-process or as a Dask task (then ``torch_threads`` is applied first)."""
+    ``job``: {"sampler", "likelihood", "prior"}. Runs in-process or as a Dask task (then
+    ``torch_threads`` is applied first)."""
     from .inference import estimate
 
     if torch_threads:
         torch.set_num_threads(int(torch_threads))
-    kw = dict(estimate_kwargs)
-    kw.setdefault("warn", False)
-    kw["progress"] = False
-    post = estimate(wins, method=method, reward=reward, seed=chunk_seed(seed, chunk_id), **kw)
+    post = estimate(wins, prior=job["prior"], likelihood=job["likelihood"], sampler=job["sampler"],
+                    seed=chunk_seed(seed, chunk_id), progress=False, warn=False)
     table = post.summary()
     table.insert(0, "chunk", chunk_id)
     with tempfile.TemporaryDirectory() as d:
@@ -277,9 +256,14 @@ class _SourceCache:
 
     def get(self, idx):
         if self.key != idx:
-            self.wins = torch.load(self.out / "windows" / f"s{idx:03d}.pt", weights_only=False)
+            self.wins = Windows.load(_spill_path(self.out, idx))
             self.key = idx
         return self.wins
+
+
+def _spill_path(out: Path, idx: int) -> Path:
+    """Where source ``idx``'s windows are spilled (:meth:`Windows.save`)."""
+    return Path(out) / "windows" / f"s{idx:03d}.npz"
 
 
 def _worker_threads(client):
@@ -293,7 +277,7 @@ def _set_torch_threads(n):
     return torch.get_num_threads()
 
 
-def _run_with_client(client, todo, cache, plan, out, manifest, method, reward, seed, estimate_kwargs,
+def _run_with_client(client, todo, cache, plan, out, manifest, job, seed,
                      threads_per_worker, progress, names):
     from dask.distributed import as_completed
     from tqdm.auto import tqdm
@@ -304,19 +288,19 @@ def _run_with_client(client, todo, cache, plan, out, manifest, method, reward, s
     threads = threads_per_worker or max(min(nthreads.values()), 1)
     driver_threads = torch.get_num_threads()  # in-process workers (processes=False) share it
     client.run(_set_torch_threads, threads)
-    if progress:
-        print(f"svo-infer batch: {len(todo)} chunk(s) on {n_workers} Dask worker(s); dashboard "
-              f"{getattr(client, 'dashboard_link', None) or 'n/a'}", flush=True)
+    dashboard = getattr(client, "dashboard_link", None) or "n/a"
+    logger.info("%d chunk(s) on %d Dask worker(s); dashboard %s", len(todo), n_workers, dashboard)
     max_in_flight = 2 * sum(nthreads.values())
     chunks = {c["id"]: c for c in plan["chunks"]}
     pending = list(todo)
     bar = tqdm(total=len(todo), desc="chunks", unit="chunk", disable=not progress)
+    bar.set_postfix_str(f"{n_workers} Dask worker(s), dashboard {dashboard}", refresh=False)
     ac = as_completed()
 
     def submit_next():
         c = pending.pop(0)
         w = cache.get(c["source"])[c["start"]:c["stop"]]
-        fut = client.submit(_estimate_chunk, w, c["id"], method, reward, seed, estimate_kwargs, threads,
+        fut = client.submit(_estimate_chunk, w, c["id"], job, seed, threads,
                             key=f"svo-chunk-{plan['plan_id'][:12]}-{c['id']}", pure=False)
         ac.add(fut)
 
@@ -338,10 +322,10 @@ def _run_with_client(client, todo, cache, plan, out, manifest, method, reward, s
 
 
 # ---------------------------------------------------------------------------------- API
-def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: str = "hmc",
-                     chunk_size: int = 512, client=None, reward=None, skip_bad: bool = False,
-                     progress: bool = True, seed: int = 0, threads_per_worker: int | None = None,
-                     **estimate_kwargs) -> pd.DataFrame:
+def estimate_dataset(sources, out, *, length: int = 15, stride: int = 5, chunk_size: int = 512,
+                     prior=None, reward=None, likelihood=None, sampler="grid", seed: int = 0,
+                     progress: bool = True, client=None, skip_bad: bool = False,
+                     threads_per_worker: int | None = None) -> pd.DataFrame:
     """SVO posterior summaries of every window of every vehicle in ``sources``.
 
     Parameters
@@ -349,19 +333,20 @@ def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: st
     sources : path, or list of paths (NGSIM ``.txt``/``.csv``, HighD ``NN_tracks.csv``, ``.mat``)
         and/or in-memory :class:`~svo_infer.data.Windows`.
     out : directory for the manifest, per-chunk results and the final table (created).
-    window, stride : frames per window at 5 Hz and the step between window starts.
-    method : "hmc" | "nuts" | "grid", as :func:`svo_infer.estimate`.
+    length, stride : frames per window at 5 Hz and the step between window starts.
     chunk_size : windows per chunk (one batched ``estimate`` each; memory ~ chunk_size).
+    prior : scalar TruncatedNormal (default :func:`~svo_infer.priors.default_prior`).
+    reward : RewardModel or a path to its JSON; shorthand for ``likelihood=LikelihoodSpec(reward=...)``.
+    likelihood : :class:`~svo_infer.likelihood.LikelihoodSpec` (default: default weights).
+    sampler : :class:`~svo_infer.samplers.Sampler` or its name (default ``"grid"``); its
+        configuration is part of the plan in the manifest.
+    seed : base seed; chunk ``cNNNNN`` uses :func:`chunk_seed` (seed, id).
+    progress : tqdm over chunks (and the Dask dashboard link); False silences.
     client : ``dask.distributed.Client``, optional — one task per chunk on its workers
         (see :func:`local_client`); in-process when omitted.
-    reward : RewardModel or a path to its JSON; default weights when omitted.
-    skip_bad : report (print, and return in ``result.attrs["skipped"]``) and skip sources that
+    skip_bad : report (log, and return in ``result.attrs["skipped"]``) and skip sources that
         cannot be read, instead of raising :class:`DataError` before any work.
-    progress : tqdm over chunks (and the Dask dashboard link); False silences.
-    seed : base seed; chunk ``cNNNNN`` uses :func:`chunk_seed` (seed, id).
     threads_per_worker : torch threads set on each Dask worker (default: its Dask thread count).
-    **estimate_kwargs : passed to :func:`svo_infer.estimate` (num_warmup, num_samples, ...);
-        ``warn`` defaults to False (diagnostics are in the table).
 
     Returns
     -------
@@ -373,25 +358,24 @@ def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: st
     """
     from tqdm.auto import tqdm
 
-    from .inference import METHODS
+    from .likelihood import as_spec
+    from .priors import as_prior
+    from .samplers import as_sampler
 
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, found {method!r}")
+    job = {"sampler": as_sampler(sampler, "estimate_dataset"),
+           "likelihood": as_spec(likelihood, _resolve_reward(reward), "estimate_dataset"),
+           "prior": as_prior(prior, scalar=True, where="estimate_dataset")}
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be ≥ 1, found {chunk_size}")
     if int(stride) < 1:
         raise ValueError(f"stride must be ≥ 1, found {stride}")
-    for k in ("progress", "seed", "windows", "method", "reward"):
-        if k in estimate_kwargs:
-            raise TypeError(f"estimate_dataset: {k!r} is set by estimate_dataset itself")
     if isinstance(sources, (str, os.PathLike, Windows)):
         sources = [sources]
     sources = list(sources)
     if not sources:
         raise ValueError("estimate_dataset: no sources given")
     out = Path(out)
-    reward = _resolve_reward(reward)
-    params = _params(window, stride, method, chunk_size, seed, reward, estimate_kwargs)
+    params = _params(length, stride, chunk_size, seed, job)
 
     # 1. fingerprint every source (cheap) and compare with an existing plan
     skipped, fps = [], []
@@ -415,17 +399,19 @@ def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: st
         if diffs:
             raise ValueError(f"{out} holds the results of a different plan ({'; '.join(diffs)}); "
                              f"refusing to resume into it: use another --out directory or delete it")
-        spilled = all((out / "windows" / f"s{i:03d}.pt").exists() for i in range(len(old["sources"])))
+        spilled = all(_spill_path(out, i).exists() for i in range(len(old["sources"])))
         if spilled:
             manifest = old
             skipped = list(old.get("skipped", [])) + [s for s in skipped if s not in old.get("skipped", [])]
+        else:
+            logger.warning("%s: spilled windows missing; re-planning from the sources", out)
 
     # 2. plan: read and validate every source before any estimation
     if manifest is None:
         good = []
         for src, fp in fps:
             try:
-                wins, counts = _load_windows(src, window, stride)
+                wins, counts = _load_windows(src, length, stride)
             except DataError as e:
                 if not skip_bad:
                     raise
@@ -449,15 +435,14 @@ def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: st
                     "params": params, "sources": srcs, "skipped": skipped,
                     "skipped_sources": [{"source": s["source"], "sha256": s.get("sha256")} for s in skipped],
                     "chunks": chunks, "done": {}}
+        if old is not None and old.get("plan_id") == plan_id and old.get("chunks") == chunks:
+            manifest["done"] = dict(old.get("done", {}))  # the same plan: finished chunks stay
         for i, (wins, _) in enumerate(good):
-            buf = io.BytesIO()
-            torch.save(wins, buf)
-            _write_bytes(out / "windows" / f"s{i:03d}.pt", buf.getvalue())
+            _atomic(_spill_path(out, i), wins.save)
         del good
         _write_json(mpath, manifest)
-    if skipped and progress:
-        for s in skipped:
-            print(f"svo-infer batch: skipped {s['source']}: {s['error']}", flush=True)
+    for s in skipped:
+        logger.warning("skipped %s: %s", s["source"], s["error"])
 
     # 3. estimate the chunks not done yet
     cdir = out / "chunks"
@@ -470,11 +455,11 @@ def estimate_dataset(sources, out, window: int = 15, stride: int = 5, method: st
     if client is None:
         for c in tqdm(todo, desc="chunks", unit="chunk", disable=not progress):
             w = cache.get(c["source"])[c["start"]:c["stop"]]
-            table, nc = _estimate_chunk(w, c["id"], method, reward, seed, estimate_kwargs)
+            table, nc = _estimate_chunk(w, c["id"], job, seed)
             _finish_chunk(out, manifest, c, table, nc, names[c["source"]])
     elif todo:
-        _run_with_client(client, todo, cache, manifest, out, manifest, method, reward, seed,
-                         estimate_kwargs, threads_per_worker, progress, names)
+        _run_with_client(client, todo, cache, manifest, out, manifest, job, seed,
+                         threads_per_worker, progress, names)
 
     # 4. one table, in plan order
     table = pd.concat([pd.read_parquet(cdir / f"{c['id']}.parquet") for c in manifest["chunks"]],

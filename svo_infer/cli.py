@@ -43,6 +43,21 @@ def _reward(path):
     return RewardModel.load(path)
 
 
+def _likelihood(args):
+    """The LikelihoodSpec of the common options (--reward, --actions)."""
+    from .likelihood import LikelihoodSpec
+
+    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions)
+
+
+def _sampler(args):
+    """The Sampler of --sampler with the --num-* options that apply to it."""
+    from .samplers import make_sampler
+
+    return make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples,
+                        num_chains=args.num_chains)
+
+
 def _cmd_inspect(args):
     from .data import describe, format_description, read_tracks
 
@@ -58,7 +73,7 @@ def _cmd_estimate(args):
     from .plots import plot_posterior
 
     tracks = _load_tracks(args.path)
-    wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.window, stride=args.stride)
+    wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.length, stride=args.stride)
     fr = _frames(args.frames)
     if fr is not None:
         a, b = fr
@@ -68,9 +83,7 @@ def _cmd_estimate(args):
             raise SystemExit(f"svo-infer: no window of vehicle {args.vehicle} lies within frames {args.frames} "
                              f"(its windows span frames {wins.start_frame.min()}–{wins.end_frame.max()})")
         wins = wins[keep.nonzero()[0]]
-    post = estimate(wins, reward=_reward(args.reward), method=args.method, actions=args.actions,
-                    num_warmup=args.num_warmup,
-                    num_samples=args.num_samples, num_chains=args.num_chains, seed=args.seed,
+    post = estimate(wins, likelihood=_likelihood(args), sampler=_sampler(args), seed=args.seed,
                     progress=not args.quiet)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -91,11 +104,10 @@ def _cmd_track(args):
 
     tracks = _load_tracks(args.path)
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
-    table = track(tracks, ids, window=args.window, stride=args.stride, update=args.update,
-                  method=args.method, num_warmup=args.num_warmup, num_samples=args.num_samples,
-                  num_chains=args.num_chains, seed=args.seed, progress=not args.quiet,
-                  reward=_reward(args.reward), actions=args.actions, forget=args.forget,
-                  overlap=args.overlap)
+    result = track(tracks, ids, length=args.length, stride=args.stride, update=args.update,
+                   forget=args.forget, overlap=args.overlap, likelihood=_likelihood(args),
+                   sampler=_sampler(args), seed=args.seed, progress=not args.quiet)
+    table = result.table
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "svo_track.csv", index=False)
@@ -109,7 +121,7 @@ def _cmd_track(args):
         truth = pd.read_csv(truth_path)
         truth = truth[truth["vehicle_id"].isin(ids)]
     plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png",
-                    title=f"SVO along {Path(args.path).name} (update={args.update}, method={args.method})")
+                    title=f"SVO along {Path(args.path).name} (update={args.update}, sampler={args.sampler})")
     if not args.quiet:
         for vid, g in table.groupby("vehicle_id"):
             print(f"vehicle {vid}: {len(g)} windows, mean α from {g['mean'].iloc[0]:.2f} to "
@@ -121,7 +133,8 @@ def _cmd_track(args):
 def _cmd_batch(args):
     import math
 
-    from .batch import SVO_CLASSES, class_shares, estimate_dataset, local_client
+    from .batch import estimate_dataset, local_client
+    from .posterior import SVO_CLASSES, class_shares
 
     if args.workers and args.scheduler:
         raise SystemExit("svo-infer: give --workers or --scheduler, not both")
@@ -133,11 +146,10 @@ def _cmd_batch(args):
     elif args.workers:
         client = local_client(args.workers, threads_per_worker=1)
     try:
-        table = estimate_dataset(args.paths, args.out, window=args.window, stride=args.stride,
-                                 method=args.method, chunk_size=args.chunk_size, client=client,
-                                 reward=args.reward, skip_bad=args.skip_bad, progress=not args.quiet,
-                                 seed=args.seed, num_warmup=args.num_warmup, num_samples=args.num_samples,
-                                 num_chains=args.num_chains)
+        table = estimate_dataset(args.paths, args.out, length=args.length, stride=args.stride,
+                                 chunk_size=args.chunk_size, likelihood=_likelihood(args),
+                                 sampler=_sampler(args), seed=args.seed, progress=not args.quiet,
+                                 client=client, skip_bad=args.skip_bad)
     finally:
         if client is not None:
             cluster = getattr(client, "cluster", None) if args.workers else None
@@ -166,7 +178,7 @@ def _cmd_batch(args):
     div = int((table["divergences"] > 0).sum())
     rhat = int((table["r_hat"] > 1.01).sum())
     print(f"diagnostics: {div} window(s) with divergences, {rhat} with R-hat > 1.01"
-          + (" (grid: exact quadrature, no MCMC)" if args.method == "grid" else ""))
+          + (" (grid: exact quadrature, no MCMC)" if args.sampler == "grid" else ""))
     return 0
 
 
@@ -174,7 +186,6 @@ def _cmd_fit_reward(args):
     from .data import Windows, split
     from .data import windows as build_windows
     from .learn import fit_reward, marginal_log_likelihood
-    from .reward import RewardModel
 
     vehicles = [int(v) for v in args.vehicles.split(",") if v.strip()] if args.vehicles else None
     parts = []
@@ -182,7 +193,7 @@ def _cmd_fit_reward(args):
         tracks = _load_tracks(path)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore" if args.quiet else "default")
-            parts.append(build_windows(tracks, vehicle_id=vehicles, length=args.window, stride=args.stride))
+            parts.append(build_windows(tracks, vehicle_id=vehicles, length=args.length, stride=args.stride))
     wins = Windows.concat(parts) if len(parts) > 1 else parts[0]
     train, val, test = split(wins, (0.7, 0.1, 0.2), seed=args.seed)
     if len(train) == 0 or len(val) == 0:
@@ -193,12 +204,12 @@ def _cmd_fit_reward(args):
         from .attention import TemporalAttention
 
         attention = TemporalAttention(inputs=args.attention_inputs)
-    res = fit_reward(train, val, epochs=args.epochs, attention=attention, seed=args.seed,
+    start = _likelihood(args)
+    res = fit_reward(train, val, likelihood=start, epochs=args.epochs, attention=attention, seed=args.seed,
                      batch_size=args.batch_size, progress=not args.quiet)
     held = test if len(test) else val
-    sw = res.step_weights(held)
-    ll0 = float(marginal_log_likelihood(held, RewardModel()).sum())
-    ll1 = float(marginal_log_likelihood(held, res.reward, step_weights=sw).sum())
+    ll0 = float(marginal_log_likelihood(held, likelihood=start).sum())
+    ll1 = float(marginal_log_likelihood(held, likelihood=res.likelihood).sum())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     res.reward.save(out)
@@ -208,7 +219,8 @@ def _cmd_fit_reward(args):
         res.attention.save(att_path)
         wrote.append(str(att_path))
     name = "test" if len(test) else "validation"
-    print(f"held-out ({name}, {len(held)} windows) marginal log-likelihood: default {ll0:.2f}, "
+    first = "default" if args.reward is None else "starting"
+    print(f"held-out ({name}, {len(held)} windows) marginal log-likelihood: {first} {ll0:.2f}, "
           f"fitted {ll1:.2f} nats ({(ll1 - ll0) / len(held):+.4f} per window)")
     if not args.quiet:
         print("weights: " + ", ".join(f"{k}={v:.3g}" for k, v in res.reward.weights.items())
@@ -217,18 +229,26 @@ def _cmd_fit_reward(args):
     return 0
 
 
-def _add_sampler(p, default_samples=200):
-    p.add_argument("--method", choices=["hmc", "nuts", "grid"], default="hmc",
-                   help="sampler: the paper's batched HMC (default), Pyro NUTS, or exact grid")
-    p.add_argument("--num-warmup", type=int, default=200)
-    p.add_argument("--num-samples", type=int, default=default_samples)
-    p.add_argument("--num-chains", type=int, default=4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--window", type=int, default=15, help="frames per window at 5 Hz (default 15 = 3 s)")
+def _add_likelihood(p):
+    p.add_argument("--length", "--window", dest="length", type=int, default=15,
+                   help="frames per window at 5 Hz (default 15 = 3 s)")
     p.add_argument("--reward", default=None, help="reward weights JSON (from fit-reward); default weights")
     p.add_argument("--actions", choices=["both", "longitudinal"], default="both",
                    help="score all actions, or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")
+
+
+def _add_sampler(p):
+    from .samplers import SAMPLERS
+
+    p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default="grid",
+                   help="grid: the exact posterior by quadrature (default); hmc: batched HMC with independence "
+                        "jumps from the grid posterior; paper-hmc: the paper's fixed-step HMC; nuts: Pyro NUTS")
+    p.add_argument("--num-warmup", type=int, default=None, help="MCMC warm-up iterations (sampler default 200)")
+    p.add_argument("--num-samples", type=int, default=None, help="draws per chain (default 200)")
+    p.add_argument("--num-chains", type=int, default=None, help="chains (default 4)")
+    p.add_argument("--seed", type=int, default=0)
+    _add_likelihood(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
 
 
@@ -280,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--out", required=True, help="reward JSON to write (use with --reward)")
     fr.add_argument("--vehicles", default=None, help="comma-separated ids (default: every vehicle)")
     fr.add_argument("--stride", type=int, default=5)
-    fr.add_argument("--window", type=int, default=15, help="frames per window at 5 Hz (default 15 = 3 s)")
+    _add_likelihood(fr)
     fr.add_argument("--epochs", type=int, default=50)
     fr.add_argument("--batch-size", type=int, default=256)
     fr.add_argument("--attention", action="store_true", help="also train the temporal attention (writes *.attention.json)")

@@ -211,6 +211,12 @@ class TruncatedNormal(TorchDistribution):
         inside = (value >= self.low) & (value <= self.high)
         return torch.where(inside, lp, torch.full_like(lp, -math.inf))
 
+    def log_density_inside(self, value: torch.Tensor) -> torch.Tensor:
+        """``log p(value)`` for values known to lie in ``[low, high]`` (no support check; the
+        form samplers and quadrature grids use: ``−½ z² − log σ − log √(2π) − log Z``)."""
+        z = (value - self.loc) / self.scale
+        return -0.5 * z**2 - _LOG_SQRT_2PI - torch.log(self.scale) - self.log_normalizer
+
     def _log_cdf_and_sf(self, value):
         a, b = self.standardized_low, self.standardized_high
         z = (value - self.loc) / self.scale

@@ -23,7 +23,7 @@ from pyro.ops.dual_averaging import DualAveraging
 from pyro.ops.integrator import velocity_verlet
 from pyro.ops.welford import WelfordCovariance
 
-__all__ = ["BatchedHMC", "HMCResult", "IndependenceProposal", "warmup_windows"]
+__all__ = ["BatchedHMC", "HMCResult", "IndependenceProposal", "quadrature_inverse_mass", "warmup_windows"]
 
 MAX_DELTA_ENERGY = 1000.0  # an energy error above this marks a divergent transition
 
@@ -271,3 +271,38 @@ class BatchedHMC:
             step_size=out["step_size"], num_steps=self.num_steps, warmup_divergences=warm_div,
             jumps=jump_count,
         )
+
+
+def quadrature_inverse_mass(grid: torch.Tensor, dens: torch.Tensor, z: torch.Tensor | None = None,
+                            curvature_rule: bool = True) -> torch.Tensor:
+    """The HMC mass rule from the exact posterior on a grid: a diagonal inverse mass (N,).
+
+    The posterior variance of the sampled parameter (α itself, or ``z`` (N, G), its value at
+    the grid points in unconstrained space), computed by quadrature. With ``curvature_rule``
+    (bounded space), where ``1 / E_post[−d² log p / dα²]`` is less than half the variance it
+    replaces it: in bimodal posteriors the variance is set by the mode separation while the
+    leapfrog's stability is set by the curvature, and a mass from the variance alone made
+    10-step trajectories unstable (energy errors > 1000 on the bundled merge's bimodal windows;
+    elsewhere the variance mixes better: a smaller mass on skewed unimodal windows raised the
+    share with R-hat > 1.01).
+
+    Parameters
+    ----------
+    grid : (N, G) increasing α points [rad], uniform per window; dens : (N, G) density.
+    """
+    zz = grid if z is None else z
+    dx = grid[:, 1:] - grid[:, :-1]
+    w = 0.5 * (dens[:, 1:] + dens[:, :-1]) * dx
+    zm = 0.5 * (zz[:, 1:] + zz[:, :-1])
+    w = w / w.sum(-1, keepdim=True)
+    mean = (w * zm).sum(-1, keepdim=True)
+    var = (w * (zm - mean) ** 2).sum(-1).clamp(min=1e-8)
+    if not curvature_rule:
+        return var
+    h = (grid[:, -1] - grid[:, 0]) / (grid.shape[1] - 1)
+    ld = torch.log(dens.clamp(min=1e-300))
+    d2 = (ld[:, 2:] - 2 * ld[:, 1:-1] + ld[:, :-2]) / (h[:, None] ** 2)
+    wc = dens[:, 1:-1]
+    curv = -(wc * d2).sum(-1) / wc.sum(-1).clamp(min=1e-300)
+    local = torch.where(curv > 0, 1.0 / curv.clamp(min=1e-300), torch.full_like(curv, math.inf))
+    return torch.where(local < 0.5 * var, local, var)

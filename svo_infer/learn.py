@@ -42,6 +42,7 @@ Pass ``learn=(..., "effort")`` to learn it anyway.
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -50,10 +51,13 @@ import pandas as pd
 import torch
 
 from .distributions import TruncatedNormal
-from .likelihood import _MARGIN, REG_FLOOR, _floor
-from .reward import FEATURES, RewardModel, _group_matrix
+from .likelihood import LikelihoodSpec, as_spec, laplace_at_nodes, select_actions
+from .priors import as_prior
+from .reward import FEATURES, RewardModel, group_matrix
 
 __all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE"]
+
+logger = logging.getLogger(__name__)
 
 LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_change")
 
@@ -72,6 +76,8 @@ class FitResult:
     attention_state : JSON-serialisable state of the fitted attention (None without it);
         ``attention`` is the module itself.
     n_val : number of validation windows (multiply the per-window figures by it for totals).
+    likelihood : the fitted :class:`~svo_infer.likelihood.LikelihoodSpec` (fitted reward, the
+        same expansion and scored actions, the fitted attention), for ``estimate``/``track``.
     """
 
     reward: RewardModel
@@ -83,6 +89,7 @@ class FitResult:
     best_epoch: int = 0
     n_val: int = 0
     extra: dict = field(default_factory=dict)
+    likelihood: LikelihoodSpec | None = None  # the fitted spec: use it as estimate(..., likelihood=)
 
     def step_weights(self, windows):
         """Per-step weights (N, T) of the fitted attention (None without attention)."""
@@ -110,7 +117,7 @@ class _Derivs:
             c, M = reward.local_map(windows)
             u = windows.flat_actions().detach()
             y = c + torch.einsum("tyd,nd->nty", M, u)
-            _, self.gy, self.hy = reward._local_derivatives(y, windows)  # (N,T,F,8), (N,T,F,8,8)
+            _, self.gy, self.hy = reward.local_derivatives(y, windows)  # (N,T,F,8), (N,T,F,8,8)
             self.M = M  # (T, 8, d)
 
     @property
@@ -119,7 +126,7 @@ class _Derivs:
 
     def groups(self, theta: torch.Tensor, idx=None, s: torch.Tensor | None = None):
         """(None, grad (n, 3, d), hess (n, 3, d, d)) for weights θ (F,) and step factors s (n, T)."""
-        G = _group_matrix(theta)
+        G = group_matrix(theta)
         if self.mode == "sum":
             grad = self.grad if idx is None else self.grad[idx]
             hess = self.hess if idx is None else self.hess[idx]
@@ -135,118 +142,61 @@ class _Derivs:
 
 
 def _quadrature(prior: TruncatedNormal, grid: int):
-    """Gauss–Legendre nodes (G,) on the prior's support and log(prior × weight) (G,)."""
-    low, high = float(prior.low.reshape(-1)[0]), float(prior.high.reshape(-1)[0])
+    """Gauss–Legendre nodes (G,) on a scalar prior's support and log(prior × weight) (G,)."""
+    low, high = float(prior.low), float(prior.high)
     x, w = np.polynomial.legendre.leggauss(int(grid))
     nodes = torch.as_tensor(0.5 * (high + low) + 0.5 * (high - low) * x, dtype=torch.float64)
     logw = torch.as_tensor(np.log(0.5 * (high - low) * w), dtype=torch.float64)
-    p = TruncatedNormal(prior.loc.reshape(-1)[0].double(), prior.scale.reshape(-1)[0].double(),
-                        prior.low.reshape(-1)[0].double(), prior.high.reshape(-1)[0].double())
-    return nodes, logw + p.log_prob(nodes)
+    return nodes, logw + prior.log_prob(nodes)
 
 
-class _LaplaceNodes(torch.autograd.Function):
-    """Demo-mode Laplace ``−½ gᵀA⁻¹g + ½ log|A|`` at P shared nodes for N windows.
-
-    Inputs: group gradients (N, 3, d), group Hessians (N, 3, d, d), coefficients (P, 3) =
-    ``[1, cos α_j, sin α_j]``; ``A = −Σ_k coef_k H_k``, ``g = Σ_k coef_k g_k`` are formed by one
-    matrix product. Elements whose ``A`` is not PD with the library's margin are returned as 0
-    with ``ok = False`` (the caller evaluates them on the eigenvalue floor). Hand-written
-    backward: ∂/∂A = ½ (A⁻¹g gᵀA⁻¹ + A⁻¹), ∂/∂g = −A⁻¹g, contracted back onto the groups
-    (autograd's Cholesky backward uses batched triangular solves ~50× slower on CPU here).
-    """
-
-    @staticmethod
-    def forward(ctx, grad3, hess3, coef):
-        N, _, d = grad3.shape
-        P = coef.shape[0]
-        A = -(coef @ hess3.reshape(N, 3, d * d)).reshape(N, P, d, d)  # (N, P, d, d)
-        g = coef @ grad3  # (N, P, d)
-        diag = A.diagonal(dim1=-2, dim2=-1)
-        diag.sub_(_MARGIN * REG_FLOOR)
-        _, info = torch.linalg.cholesky_ex(A)
-        diag.add_(_MARGIN * REG_FLOOR)
-        ok = info == 0
-        if not bool(ok.all()):
-            eye = torch.eye(d, dtype=A.dtype)
-            A = torch.where(ok[..., None, None], A, eye)
-            g = torch.where(ok[..., None], g, torch.zeros_like(g))
-        L = torch.linalg.cholesky(A)
-        z = torch.cholesky_solve(g.unsqueeze(-1), L)[..., 0]
-        ctx.save_for_backward(L, z, coef, ok)
-        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
-        ll = torch.where(ok, -0.5 * (g * z).sum(-1) + 0.5 * logdet, torch.zeros_like(logdet))
-        ctx.mark_non_differentiable(ok)
-        return ll.T, ok.T
-
-    @staticmethod
-    def backward(ctx, go, _gok):
-        L, z, coef, ok = ctx.saved_tensors
-        go = torch.where(ok, go.T, torch.zeros_like(go.T))  # (N, P)
-        N, P, d = z.shape
-        g_grad = g_hess = None
-        if ctx.needs_input_grad[0]:
-            g_grad = coef.T @ (-z * go[..., None])  # (N, 3, d)
-        if ctx.needs_input_grad[1]:
-            S = torch.cholesky_inverse(L)
-            S.add_(z[..., :, None] * z[..., None, :])
-            S.mul_(go[..., None, None])
-            # ∂/∂H_k = −coef_k ∂/∂A with ∂/∂A = ½ S
-            g_hess = (-0.5 * coef.T @ S.reshape(N, P, d * d)).reshape(N, 3, d, d)
-        return g_grad, g_hess, None
-
-
-def _laplace_ll(groups, nodes):
-    """Demo-mode Laplace ``log P(u|α_j)`` (P, N) for nodes (P,), as
-    :func:`svo_infer.likelihood.laplace_log_likelihood` (same margin and eigenvalue-floor rule)
-    with a fast backward; and ok (P, N)."""
-    _, grad, hess = groups
-    d = grad.shape[-1]
-    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)
-    ll, ok = _LaplaceNodes.apply(grad, hess, coef)
-    bad = ~ok
-    if bool(bad.any()):
-        j, n = torch.nonzero(bad, as_tuple=True)
-        c = coef[j]  # (B, 3)
-        A = -torch.einsum("bk,bkde->bde", c, hess[n])
-        g = torch.einsum("bk,bkd->bd", c, grad[n])
-        lam, V = torch.linalg.eigh(A)
-        lt = _floor(lam)
-        proj = (V.transpose(-1, -2) @ g.unsqueeze(-1))[..., 0]
-        slow = -0.5 * (proj.pow(2) / lt).sum(-1) + 0.5 * torch.log(lt).sum(-1)
-        ll = ll.index_put((j, n), slow)
-    return ll - 0.5 * d * math.log(2 * math.pi), ok
-
-
-def _marginal(groups, nodes, logw):
+def _marginal(groups, nodes, logw, actions="both"):
     """log ∫ P(u_n|α) p(α) dα (n,) by quadrature, and the share of floored (node, window) pairs."""
-    ll, ok = _laplace_ll(groups, nodes)
+    ll, ok = laplace_at_nodes(select_actions(groups, actions), nodes)
     return torch.logsumexp(ll + logw[:, None], 0), 1.0 - ok.double().mean()
 
 
-def marginal_log_likelihood(windows, reward: RewardModel | None = None, prior: TruncatedNormal | None = None,
-                            grid: int = 64, step_weights=None, chunk: int = 256) -> torch.Tensor:
-    """Per-window marginal log-likelihood ``log ∫ P(u_n | α) p(α) dα`` (N,) [nats] by
-    Gauss–Legendre quadrature on the prior's support (default prior: :func:`default_prior`)."""
-    from .inference import default_prior
+def _demo_spec(likelihood, reward, where) -> LikelihoodSpec:
+    spec = as_spec(likelihood, reward, where)
+    if spec.laplace != "demo":
+        raise ValueError(f"{where}: only laplace='demo' is supported here (the optimum expansion would need "
+                         f"gradients through the Newton solution u*(α)); found {spec.laplace!r}")
+    return spec
 
-    reward = reward or RewardModel()
-    prior = prior if prior is not None else default_prior()
+
+def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
+                            likelihood: LikelihoodSpec | None = None, grid: int = 64, step_weights=None,
+                            chunk: int = 256) -> torch.Tensor:
+    """Per-window marginal log-likelihood ``log ∫ P(u_n | α) p(α) dα`` (N,) [nats].
+
+    Parameters
+    ----------
+    windows : Windows (N).
+    prior : scalar TruncatedNormal (default :func:`~svo_infer.priors.default_prior`).
+    reward, likelihood : the likelihood (``LikelihoodSpec``; demo expansion; ``actions`` and
+        ``attention`` are honoured).
+    grid : Gauss–Legendre nodes on the prior's support.
+    step_weights : (N, T) per-step weights overriding the spec's attention.
+    chunk : windows per block (memory bound).
+    """
+    spec = _demo_spec(likelihood, reward, "marginal_log_likelihood")
+    prior = as_prior(prior, scalar=True, where="marginal_log_likelihood")
     nodes, logw = _quadrature(prior, grid)
-    theta = reward.weight_vector()
+    theta = spec.reward.weight_vector()
     out = []
     with torch.no_grad():
+        sw_all = step_weights if step_weights is not None else spec.step_weights(windows)
         for a in range(0, len(windows), chunk):
             w = windows[np.arange(a, min(a + chunk, len(windows)))]
-            sw = None if step_weights is None else step_weights[a:a + chunk]
-            g = reward.derivatives(w, step_weights=sw).groups(theta)
-            out.append(_marginal(g, nodes, logw)[0])
+            sw = None if sw_all is None else sw_all[a:a + chunk]
+            g = spec.reward.derivatives(w, step_weights=sw).groups(theta)
+            out.append(_marginal(g, nodes, logw, spec.actions)[0])
     return torch.cat(out)
 
 
 # ---------------------------------------------------------------------------- fit
-def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, prior: TruncatedNormal | None = None,
-               learn=LEARNABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
+def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = None,
+               reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=LEARNABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
                lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
                grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
                optimizer: str = "adam", lbfgs_iter: int = 10) -> FitResult:
@@ -255,8 +205,12 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
     Parameters
     ----------
     windows_train, windows_val : Windows (e.g. the first two parts of :func:`svo_infer.split`).
-    reward : RewardModel, starting weights and γ (default weights, γ = 0.95).
     prior : TruncatedNormal prior on α (scalar); default :func:`svo_infer.default_prior`.
+    reward : RewardModel, starting weights and γ (default weights, γ = 0.95); shorthand for
+        ``likelihood=LikelihoodSpec(reward=reward)``.
+    likelihood : LikelihoodSpec, the likelihood whose reward is learned (demo expansion; its
+        ``actions`` are honoured, e.g. ``"longitudinal"``; its attention, if any, is the
+        starting attention). ``FitResult.likelihood`` is the fitted spec.
     learn : feature names whose weights are learned (default: all but ``effort`` — see the
         module docs for why effort is fixed).
     learn_gamma : also learn the discount γ ∈ (0, 1).
@@ -273,11 +227,17 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         problems. ``lr`` is ignored by L-BFGS (step 1, line search).
     grid : Gauss–Legendre nodes for the α integral.
     seed : seeds the batch order and the attention's initialisation.
-    progress : print one line per epoch.
+    progress : log one line per epoch (logger ``svo_infer.learn``, level INFO) and show a tqdm bar.
     """
-    from .attention import TemporalAttention
-    from .inference import default_prior
+    from tqdm.auto import tqdm
 
+    from .attention import TemporalAttention
+
+    spec = _demo_spec(likelihood, reward, "fit_reward")
+    if spec.attention is not None:
+        if attention not in (None, False):
+            raise ValueError("fit_reward: give the attention either as attention= or inside likelihood=, not both")
+        attention = spec.attention
     unknown = set(learn) - set(FEATURES)
     if unknown:
         raise ValueError(f"fit_reward: unknown features {sorted(unknown)}; known: {FEATURES}")
@@ -285,10 +245,8 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         raise ValueError("fit_reward: need at least one training and one validation window")
     torch.manual_seed(int(seed))
     rng = np.random.default_rng(int(seed))
-    reward0 = reward or RewardModel()
-    prior = prior if prior is not None else default_prior()
-    if prior.batch_shape.numel() > 1:
-        raise ValueError("fit_reward: the prior must be scalar (one prior for every window)")
+    reward0 = spec.reward
+    prior = as_prior(prior, scalar=True, where="fit_reward")
     nodes, logw = _quadrature(prior, grid)
 
     if attention is True:
@@ -328,7 +286,7 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
 
     def batch_loss(D, feats, idx):
         groups = D.groups(theta_of(), idx, s_of(feats, idx))
-        m, reg = _marginal(groups, nodes, logw)
+        m, reg = _marginal(groups, nodes, logw, spec.actions)
         return -m.mean(), reg
 
     def evaluate(D, feats, n):
@@ -364,8 +322,8 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
     va0, reg0 = evaluate(dva, feats_va, n_va)
     rows = [{"epoch": 0, "train_nll": tr0, "val_nll": va0, "regularised": reg0, "gamma": float(gamma_of())}]
     best, best_state, best_epoch, bad = va0, snapshot(), 0, 0
-    if progress:
-        print(f"fit_reward: {n_tr} train / {n_va} val windows, mode={mode}, epoch 0 val NLL {va0:.4f}")
+    logger.info("fit_reward: %d train / %d val windows, mode=%s, epoch 0 val NLL %.4f", n_tr, n_va, mode, va0)
+    bar = tqdm(total=int(epochs), desc="fit_reward epochs", disable=not progress, leave=False)
     bs = max(1, int(batch_size))
     for ep in range(1, int(epochs) + 1):
         perm = torch.as_tensor(rng.permutation(n_tr))
@@ -393,14 +351,16 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         va, reg = evaluate(dva, feats_va, n_va)
         rows.append({"epoch": ep, "train_nll": tot / n_tr, "val_nll": va, "regularised": reg,
                      "gamma": float(gamma_of())})
-        if progress:
-            print(f"  epoch {ep:3d}  train NLL {tot / n_tr:.4f}  val NLL {va:.4f}")
+        logger.info("  epoch %3d  train NLL %.4f  val NLL %.4f", ep, tot / n_tr, va)
+        bar.update(1)
+        bar.set_postfix(val_nll=f"{va:.4f}")
         if va < best - min_delta:
             best, best_state, best_epoch, bad = va, snapshot(), ep, 0
         else:
             bad += 1
             if bad >= int(patience):
                 break
+    bar.close()
 
     with torch.no_grad():
         eta.copy_(best_state[0])
@@ -415,4 +375,5 @@ def fit_reward(windows_train, windows_val, reward: RewardModel | None = None, pr
         attention_state=attention.state_json() if attention is not None else None, attention=attention,
         best_epoch=best_epoch, n_val=n_va,
         extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid)},
+        likelihood=spec.replace(reward=fitted, attention=attention),
     )

@@ -21,9 +21,22 @@ Both are exact when ``R_α`` is a concave quadratic in ``u``.
 Because ``R_α = R_0 + cos α R_i + sin α R_g``, the per-group gradients and Hessians are computed
 once per window (:meth:`svo_infer.reward.RewardModel.derivatives`); any α is then a weighted
 sum. ``log P(u | α)`` is an analytic function of α on the support wherever ``−H(α) ≻ 0``, so it
-is represented per window by a Chebyshev interpolant (:class:`ChebyshevLogLik`, degree 48 by
-default, error estimate reported): the samplers then evaluate ``log P`` and ``d log P / dα``
-in O(degree) per window and α.
+is represented per window by a Chebyshev interpolant (:class:`ChebyshevLogLik`, degree
+:data:`DEFAULT_DEGREE` = 32 by default, error estimate reported): the samplers then evaluate
+``log P`` and ``d log P / dα`` in O(degree) per window and α.
+
+One protocol, one home
+----------------------
+Every consumer (``estimate``, ``track``, ``fit_reward``, ``marginal_log_likelihood``,
+``fit_population``) describes the likelihood by one value, :class:`LikelihoodSpec` (reward,
+expansion, scored actions, interpolation degree, optional temporal attention), and works with
+objects of the :class:`WindowLikelihood` protocol: ``low, high`` (support [rad]), ``len``,
+``log_prob(alpha)`` (direct, batched), ``interpolant()``, ``__call__`` (interpolated value and
+derivative), ``regularised`` (N,) and ``diagnostics()``; ``subset``, ``scaled`` (likelihood
+powers) and ``composite`` (sums over a track's windows) derive new likelihoods of the same
+protocol (:class:`InterpolatedLikelihood`). :class:`LaplaceLikelihood` is the one that
+computes; :func:`laplace_at_nodes` is its differentiable node evaluation, shared with reward
+learning.
 
 Regularisation rule (smooth in α, counted): a window whose ``−H(α)`` is not positive definite
 with margin ``REG_FLOOR`` at every interpolation node is regularised at all α by a softplus
@@ -34,15 +47,30 @@ floor on the eigenvalues of ``−H(α)``: ``λ ↦ ε + ε·softplus((λ − ε)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from .reward import RewardDerivatives, RewardModel, trig_combine
 
-__all__ = ["LaplaceLikelihood", "ChebyshevLogLik", "REG_FLOOR", "laplace_log_likelihood"]
+__all__ = [
+    "DEFAULT_DEGREE",
+    "LikelihoodSpec",
+    "WindowLikelihood",
+    "LaplaceLikelihood",
+    "InterpolatedLikelihood",
+    "ChebyshevLogLik",
+    "REG_FLOOR",
+    "LAPLACE_MODES",
+    "ACTION_SETS",
+    "laplace_log_likelihood",
+    "laplace_at_nodes",
+    "eigenvalue_floor",
+]
 
+DEFAULT_DEGREE = 32  # Chebyshev degree of the per-window interpolant (error ≈ 1e-11 nats, docs/model.md)
+LAPLACE_MODES = ("demo", "optimum")
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
 # Which action entries are scored: all, or the conditional law of one axis given the other
 # (u = [ax_0, ay_0, ax_1, ...]: even entries longitudinal, odd lateral).
@@ -52,9 +80,12 @@ _MARGIN = 21.0  # a window is unregularised when λ_min(−H) > _MARGIN · REG_F
 _LOG2PI = math.log(2 * math.pi)
 
 
-def _floor(lam):
+def eigenvalue_floor(lam: torch.Tensor) -> torch.Tensor:
+    """The smooth regularisation rule for eigenvalues of −H: ``ε + ε softplus((λ − ε)/ε)``,
+    ε = :data:`REG_FLOOR` (≈ λ for λ ≫ ε; never below ε)."""
     eps = REG_FLOOR
     return eps + eps * torch.nn.functional.softplus((lam - eps) / eps)
+
 
 
 def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | None = None,
@@ -93,20 +124,11 @@ def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | No
     bad = ~ok
     if bad.any():
         lam, V = torch.linalg.eigh(A[bad])
-        lt = _floor(lam)
+        lt = eigenvalue_floor(lam)
         proj = (V.transpose(-1, -2) @ g[bad].unsqueeze(-1))[..., 0]
         quad[bad] = (proj.pow(2) / lt).sum(-1)
         logdet[bad] = torch.log(lt).sum(-1)
     return quad, logdet, ok
-
-
-def _combine_at_nodes(groups_t: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
-    """``t0 + cos α t_i + sin α t_g`` for the same α nodes (P,) on every window → (P, N, ...)."""
-    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)  # (P, 3)
-    N = groups_t.shape[0]
-    rest = groups_t.shape[2:]
-    flat = groups_t.transpose(0, 1).reshape(3, -1)
-    return (coef @ flat).reshape(len(nodes), N, *rest)
 
 
 def _weyl_lower_bound(hess_groups: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
@@ -120,8 +142,7 @@ def _weyl_lower_bound(hess_groups: torch.Tensor, nodes: torch.Tensor) -> torch.T
     return bound
 
 
-def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certified=None,
-                           same_alpha: bool = False):
+def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certified=None):
     """Demo-mode Laplace ``log P(u|α)`` for group terms at the demonstration.
 
     Parameters
@@ -131,7 +152,6 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certifi
     alpha : (P, N) angles [rad].
     regularise : (N,) bool, windows to evaluate with the eigenvalue floor.
     certified : (P, N) bool, elements known to be PD with margin.
-    same_alpha : every window shares alpha[:, 0] (the interpolation nodes): faster combination.
 
     Returns
     -------
@@ -139,12 +159,8 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certifi
     """
     _, grad, hess = groups
     d = grad.shape[-1]
-    if same_alpha:
-        g = _combine_at_nodes(grad, alpha[:, 0])
-        A = _combine_at_nodes(-hess, alpha[:, 0])
-    else:
-        g = trig_combine(grad, alpha)  # (P, N, d)
-        A = -trig_combine(hess, alpha)  # (P, N, d, d)
+    g = trig_combine(grad, alpha)  # (P, N, d)
+    A = -trig_combine(hess, alpha)  # (P, N, d, d)
     reg = None if regularise is None else regularise.expand(alpha.shape)
     quad, logdet, ok = _quad_logdet(A, g, reg, certified)
     return -0.5 * quad + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
@@ -261,8 +277,299 @@ class ChebyshevLogLik:
         return ll, dll / half
 
 
-class LaplaceLikelihood:
-    """``log P(u_n | α)`` for N windows under a reward model.
+class _LaplaceNodes(torch.autograd.Function):
+    """Demo-mode Laplace ``−½ gᵀA⁻¹g + ½ log|A|`` at P shared nodes for N windows.
+
+    Inputs: group gradients (N, 3, d), group Hessians (N, 3, d, d), coefficients (P, 3) =
+    ``[1, cos α_j, sin α_j]``; ``A = −Σ_k coef_k H_k``, ``g = Σ_k coef_k g_k`` are formed by one
+    matrix product. Elements whose ``A`` is not PD with margin ``_MARGIN · REG_FLOOR`` are
+    returned as 0 with ``ok = False`` (the caller evaluates them on the eigenvalue floor).
+    Hand-written backward: ∂/∂A = ½ (A⁻¹g gᵀA⁻¹ + A⁻¹), ∂/∂g = −A⁻¹g, contracted back onto the
+    groups (autograd's Cholesky backward uses batched triangular solves ~50× slower on CPU).
+    """
+
+    @staticmethod
+    def forward(ctx, grad3, hess3, coef, certified):
+        N, _, d = grad3.shape
+        P = coef.shape[0]
+        A = -(coef @ hess3.reshape(N, 3, d * d)).reshape(N, P, d, d)  # (N, P, d, d)
+        g = coef @ grad3  # (N, P, d)
+        ok = certified.T.clone() if certified is not None else torch.zeros(N, P, dtype=torch.bool)
+        check = ~ok
+        if bool(check.any()):
+            eye = torch.eye(d, dtype=A.dtype)
+            _, info = torch.linalg.cholesky_ex(A[check] - _MARGIN * REG_FLOOR * eye)
+            ok[check] = info == 0
+        if not bool(ok.all()):
+            eye = torch.eye(d, dtype=A.dtype)
+            A = torch.where(ok[..., None, None], A, eye)
+            g = torch.where(ok[..., None], g, torch.zeros_like(g))
+        L = torch.linalg.cholesky(A)
+        z = torch.cholesky_solve(g.unsqueeze(-1), L)[..., 0]
+        ctx.save_for_backward(L, z, coef, ok)
+        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        ll = torch.where(ok, -0.5 * (g * z).sum(-1) + 0.5 * logdet, torch.zeros_like(logdet))
+        ctx.mark_non_differentiable(ok)
+        return ll.T, ok.T
+
+    @staticmethod
+    def backward(ctx, go, _gok):
+        L, z, coef, ok = ctx.saved_tensors
+        go = torch.where(ok, go.T, torch.zeros_like(go.T))  # (N, P)
+        N, P, d = z.shape
+        g_grad = g_hess = None
+        if ctx.needs_input_grad[0]:
+            g_grad = coef.T @ (-z * go[..., None])  # (N, 3, d)
+        if ctx.needs_input_grad[1]:
+            S = torch.cholesky_inverse(L)
+            S.add_(z[..., :, None] * z[..., None, :])
+            S.mul_(go[..., None, None])
+            # ∂/∂H_k = −coef_k ∂/∂A with ∂/∂A = ½ S
+            g_hess = (-0.5 * coef.T @ S.reshape(N, P, d * d)).reshape(N, 3, d, d)
+        return g_grad, g_hess, None, None
+
+
+def laplace_at_nodes(groups, nodes: torch.Tensor, certified: torch.Tensor | None = None,
+                     regularise: torch.Tensor | None = None):
+    """Demo-mode Laplace ``log P(u_n | α_j)`` at shared nodes, differentiable in the groups.
+
+    The same value as :func:`laplace_log_likelihood` (same margin and eigenvalue-floor rule),
+    for angles shared by every window, with a fast hand-written backward (used by reward
+    learning and by :meth:`LaplaceLikelihood.interpolant`).
+
+    Parameters
+    ----------
+    groups : tuple (value, grad (N, 3, d), hess (N, 3, d, d)) from :meth:`RewardDerivatives.groups`.
+    nodes : (P,) angles [rad].
+    certified : (P, N) bool, optional — elements known PD with margin (skip the check).
+    regularise : (N,) bool, optional — windows evaluated with the eigenvalue floor at every node.
+
+    Returns
+    -------
+    ll : (P, N) [nats]; ok : (P, N) bool, True where −H(α) was PD with margin (and the window
+    not regularised).
+    """
+    _, grad, hess = groups
+    d = grad.shape[-1]
+    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)
+    ll, ok = _LaplaceNodes.apply(grad, hess, coef, certified)
+    if regularise is not None:
+        ok = ok & ~regularise[None, :]
+    bad = ~ok
+    if bool(bad.any()):
+        j, n = torch.nonzero(bad, as_tuple=True)
+        c = coef[j]  # (B, 3)
+        A = -torch.einsum("bk,bkde->bde", c, hess[n])
+        g = torch.einsum("bk,bkd->bd", c, grad[n])
+        lam, V = torch.linalg.eigh(A)
+        lt = eigenvalue_floor(lam)
+        proj = (V.transpose(-1, -2) @ g.unsqueeze(-1))[..., 0]
+        slow = -0.5 * (proj.pow(2) / lt).sum(-1) + 0.5 * torch.log(lt).sum(-1)
+        ll = ll.index_put((j, n), slow)
+    return ll - 0.5 * d * _LOG2PI, ok
+
+
+def select_actions(groups, actions: str):
+    """The group terms restricted to the scored action entries (``actions`` in
+    :data:`ACTION_SETS`): for one axis, the sub-blocks ``g_x``, ``H_xx`` (the conditional law
+    of that axis given the other, exact for a Gaussian)."""
+    if actions not in ACTION_SETS:
+        raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {actions!r}")
+    sel = ACTION_SETS[actions]
+    if sel is None:
+        return groups
+    value, grad, hess = groups
+    idx = torch.arange(sel, grad.shape[-1], 2)
+    return value, grad[..., idx], hess[..., idx[:, None], idx[None, :]]
+
+
+# ---------------------------------------------------------------------------- specification
+@dataclass(frozen=True)
+class LikelihoodSpec:
+    """What a likelihood is, as one value that travels through every entry point.
+
+    Parameters
+    ----------
+    reward : RewardModel, optional
+        Feature weights and discount (default weights).
+    laplace : {"demo", "optimum"}
+        Where log Z is Laplace-expanded (module docstring).
+    actions : {"both", "longitudinal", "lateral"}
+        Which action entries are scored (one axis: its conditional law given the other).
+    degree : int
+        Chebyshev degree of the per-window interpolant (default :data:`DEFAULT_DEGREE`).
+    newton_steps : int
+        Newton iterations of the optimum expansion.
+    attention : TemporalAttention, optional
+        Per-step weights w_t of the reward (``attention.step_weights(windows)``).
+
+    Examples
+    --------
+    >>> spec = LikelihoodSpec(actions="longitudinal")            # doctest: +SKIP
+    >>> svo.estimate(wins, likelihood=spec, sampler="grid")       # doctest: +SKIP
+    """
+
+    reward: RewardModel | None = None
+    laplace: str = "demo"
+    actions: str = "both"
+    degree: int = DEFAULT_DEGREE
+    newton_steps: int = 20
+    attention: object = None
+
+    def __post_init__(self):
+        if self.reward is None:
+            object.__setattr__(self, "reward", RewardModel())
+        if not isinstance(self.reward, RewardModel):
+            raise TypeError(f"LikelihoodSpec: reward must be a RewardModel, found {type(self.reward).__name__}")
+        if self.laplace not in LAPLACE_MODES:
+            raise ValueError(f"laplace must be one of {LAPLACE_MODES}, found {self.laplace!r}")
+        if self.actions not in ACTION_SETS:
+            raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {self.actions!r}")
+        if self.actions != "both" and self.laplace != "demo":
+            raise ValueError("actions='longitudinal'/'lateral' needs laplace='demo'")
+        if int(self.degree) < 4:
+            raise ValueError(f"degree must be ≥ 4, found {self.degree}")
+        if int(self.newton_steps) < 1:
+            raise ValueError(f"newton_steps must be ≥ 1, found {self.newton_steps}")
+
+    def replace(self, **changes) -> LikelihoodSpec:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return replace(self, **changes)
+
+    def step_weights(self, windows):
+        """(N, T) per-step weights of the attention, or None."""
+        if self.attention is None:
+            return None
+        with torch.no_grad():
+            return self.attention.step_weights(windows)
+
+    def build(self, windows, low: float = -math.pi / 2, high: float = math.pi, step_weights=None,
+              derivatives: RewardDerivatives | None = None) -> LaplaceLikelihood:
+        """The :class:`LaplaceLikelihood` of these windows on [low, high] [rad]."""
+        sw = step_weights if step_weights is not None else self.step_weights(windows)
+        return LaplaceLikelihood(windows, self.reward, laplace=self.laplace, low=low, high=high,
+                                 degree=self.degree, step_weights=sw, derivatives=derivatives,
+                                 newton_steps=self.newton_steps, actions=self.actions)
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable description (batch manifests, NetCDF attrs)."""
+        return {"reward": self.reward.to_dict(), "laplace": self.laplace, "actions": self.actions,
+                "degree": int(self.degree), "newton_steps": int(self.newton_steps),
+                "attention": None if self.attention is None else self.attention.state_json()}
+
+
+def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:
+    """Normalise the ``likelihood=`` / ``reward=`` arguments of an entry point to a spec.
+
+    ``likelihood`` None (defaults, with ``reward``), a :class:`LikelihoodSpec`, or a reward-
+    compatible spec; giving a ``reward`` that differs from the spec's is an error.
+    """
+    pre = f"{where}: " if where else ""
+    if likelihood is None:
+        return LikelihoodSpec(reward=reward)
+    if not isinstance(likelihood, LikelihoodSpec):
+        raise TypeError(f"{pre}likelihood must be a LikelihoodSpec, found {type(likelihood).__name__}")
+    if reward is not None and reward is not likelihood.reward:
+        raise ValueError(f"{pre}give the reward either as reward= or inside likelihood=LikelihoodSpec(reward=...), "
+                         f"not both")
+    return likelihood
+
+
+# ---------------------------------------------------------------------------- protocol
+class WindowLikelihood:
+    """The likelihood protocol: per-window ``log P(u_n | α)`` on the support [low, high].
+
+    Subclasses provide :meth:`interpolant` and set ``low, high, laplace, degree`` and
+    ``regularised`` ((N,) bool, windows evaluated with the eigenvalue floor).
+    """
+
+    low: float
+    high: float
+    laplace: str
+    degree: int
+    regularised: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.interpolant())
+
+    def interpolant(self) -> ChebyshevLogLik:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
+        """Interpolated ``log P`` (and ``d/dα``) at alpha (..., N) [rad]."""
+        return self.interpolant()(alpha, with_grad)
+
+    def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
+        """``log P`` at alpha (P, N) or (N,) [rad] (the interpolant unless overridden)."""
+        return self.interpolant()(torch.as_tensor(alpha, dtype=torch.float64), with_grad=False)
+
+    def diagnostics(self) -> dict:
+        """Regularised windows and the largest interpolation error [nats]."""
+        interp = self.interpolant()
+        return {
+            "regularised": np.flatnonzero(self.regularised.numpy()).tolist(),
+            "n_regularised": int(self.regularised.sum()),
+            "max_interp_error": float(interp.error.max()) if len(interp) else 0.0,
+        }
+
+    def _derived(self, interp: ChebyshevLogLik, regularised) -> InterpolatedLikelihood:
+        return InterpolatedLikelihood(interp, self.laplace, self.degree, regularised)
+
+    def subset(self, idx) -> InterpolatedLikelihood:
+        """The likelihoods of windows ``idx``."""
+        idx = torch.as_tensor(np.asarray(idx, dtype=np.int64))
+        return self._derived(self.interpolant()[idx], self.regularised[idx])
+
+    def scaled(self, power) -> InterpolatedLikelihood:
+        """Each window's likelihood raised to ``power`` (N,) (composite-likelihood weights)."""
+        return self._derived(self.interpolant().scaled(power), self.regularised)
+
+    def composite(self, sequences, lam: float = 1.0) -> InterpolatedLikelihood:
+        """``Σ_{j≤k} λ^{k−j} log L_{s_j}`` for every prefix k of every sequence of window indices.
+
+        One row per entry of the concatenated sequences, in that order; a row is regularised
+        when any window of its prefix is.
+        """
+        interp = self.interpolant()
+        rows_c, rows_d, rows_e, rows_r = [], [], [], []
+        for seq in sequences:
+            seq = torch.as_tensor(np.array(seq, dtype=np.int64))
+            c, d, e = interp.coeffs[seq], interp.dcoeffs[seq], interp.error[seq]
+            C, D, E = c.clone(), d.clone(), e.clone()
+            for k in range(1, len(seq)):
+                C[k] = lam * C[k - 1] + c[k]
+                D[k] = lam * D[k - 1] + d[k]
+                E[k] = lam * E[k - 1] + e[k]
+            rows_c.append(C)
+            rows_d.append(D)
+            rows_e.append(E)
+            rows_r.append(torch.cummax(self.regularised[seq].long(), 0).values.bool())
+        comp = ChebyshevLogLik(torch.cat(rows_c), torch.cat(rows_d), interp.low, interp.high, torch.cat(rows_e))
+        return self._derived(comp, torch.cat(rows_r))
+
+
+class InterpolatedLikelihood(WindowLikelihood):
+    """A likelihood given by its per-window interpolant (a subset, power or composite of
+    another likelihood's; see :meth:`WindowLikelihood.composite`)."""
+
+    def __init__(self, interp: ChebyshevLogLik, laplace: str = "demo", degree: int | None = None,
+                 regularised: torch.Tensor | None = None):
+        self._interp = interp
+        self.low, self.high = interp.low, interp.high
+        self.laplace = laplace
+        self.degree = int(degree if degree is not None else interp.coeffs.shape[1] - 1)
+        n = len(interp)
+        self.regularised = (torch.zeros(n, dtype=torch.bool) if regularised is None
+                            else torch.as_tensor(regularised, dtype=torch.bool))
+
+    def interpolant(self) -> ChebyshevLogLik:
+        return self._interp
+
+
+class LaplaceLikelihood(WindowLikelihood):
+    """``log P(u_n | α)`` for N windows under a reward model (Laplace-approximated log Z).
+
+    Usually built by :meth:`LikelihoodSpec.build`.
 
     Parameters
     ----------
@@ -270,41 +577,38 @@ class LaplaceLikelihood:
     reward : RewardModel, optional (default weights)
     laplace : "demo" | "optimum"
     low, high : float, support of α [rad] for the interpolant
-    degree : int, Chebyshev degree of the interpolant (48)
+    degree : int, Chebyshev degree of the interpolant (:data:`DEFAULT_DEGREE`)
     step_weights : (N, T) optional per-step weights
     derivatives : RewardDerivatives, optional, precomputed at the demonstration
+    newton_steps : int, Newton iterations of the optimum expansion
+    actions : "both" | "longitudinal" | "lateral", the scored action entries
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
-                 low: float = -math.pi / 2, high: float = math.pi, degree: int = 48,
+                 low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
                  newton_steps: int = 20, actions: str = "both"):
-        if laplace not in ("demo", "optimum"):
-            raise ValueError(f"laplace must be 'demo' or 'optimum', found {laplace!r}")
+        spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
+                              newton_steps=newton_steps)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
+        self.spec = spec
         self.windows = windows
-        self.reward = reward or RewardModel()
+        self.reward = spec.reward
         self.laplace = laplace
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
-        self.newton_steps = newton_steps
+        self.newton_steps = int(newton_steps)
+        self.actions = actions
         self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
         self.theta = self.reward.weight_vector()
-        if actions not in ACTION_SETS:
-            raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {actions!r}")
-        if actions != "both" and laplace != "demo":
-            raise ValueError("actions='longitudinal'/'lateral' needs laplace='demo'")
-        self.actions = actions
-        value, grad, hess = self.derivs.groups(self.theta)
-        sel = ACTION_SETS[actions]
-        if sel is not None:
-            idx = torch.arange(sel, grad.shape[-1], 2)
-            grad, hess = grad[..., idx], hess[..., idx[:, None], idx[None, :]]
-        self.groups = (value, grad, hess)
+        self.groups = select_actions(self.derivs.groups(self.theta), actions)
         self._interp: ChebyshevLogLik | None = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
         self.newton_failures = 0
+
+    def __len__(self) -> int:
+        return len(self.windows)
 
     @property
     def d(self) -> int:
@@ -312,7 +616,7 @@ class LaplaceLikelihood:
         return self.groups[1].shape[-1]
 
     # ----------------------------------------------------------------- direct
-    def exact(self, alpha: torch.Tensor) -> torch.Tensor:
+    def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
         """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]."""
         squeeze = alpha.dim() == 1
         alpha = torch.as_tensor(alpha, dtype=torch.float64)
@@ -342,7 +646,7 @@ class LaplaceLikelihood:
         for _ in range(self.newton_steps):
             _, g, H = self.reward.combined(wins, u, w, sw)
             lam, V = torch.linalg.eigh(-H)
-            step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / _floor(lam))[..., None]
+            step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / eigenvalue_floor(lam))[..., None]
             step = step[..., 0]
             t = torch.ones_like(a)
             for _ls in range(8):  # backtracking: accept the largest step that does not lower R
@@ -370,17 +674,16 @@ class LaplaceLikelihood:
             if self.laplace == "demo":
                 cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
                 lls, bads = [], []
-                for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
-                    sl = slice(j, j + _NODE_CHUNK)
-                    grp = tuple(t[sl] for t in self.groups)
-                    ll_j, ok_j = laplace_log_likelihood(grp, alpha[:, sl], certified=cert[:, sl],
-                                                        same_alpha=True)
-                    bad_j = ~ok_j.all(0)
-                    if bad_j.any():
-                        ll_j, _ = laplace_log_likelihood(grp, alpha[:, sl], bad_j, certified=cert[:, sl],
-                                                         same_alpha=True)
-                    lls.append(ll_j)
-                    bads.append(bad_j)
+                with torch.no_grad():
+                    for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
+                        sl = slice(j, j + _NODE_CHUNK)
+                        grp = tuple(t[sl] for t in self.groups)
+                        ll_j, ok_j = laplace_at_nodes(grp, nodes, certified=cert[:, sl])
+                        bad_j = ~ok_j.all(0)
+                        if bad_j.any():  # smooth in α: the floor at every node of such a window
+                            ll_j, _ = laplace_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                        lls.append(ll_j)
+                        bads.append(bad_j)
                 ll = torch.cat(lls, 1)
                 self.regularised = torch.cat(bads)
             else:
@@ -390,16 +693,3 @@ class LaplaceLikelihood:
                 ll = self._optimum(alpha)
             self._interp = ChebyshevLogLik.fit(ll.T.contiguous(), self.low, self.high)
         return self._interp
-
-    def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
-        """Interpolated ``log P`` (and ``d/dα``) at alpha (..., N) [rad]."""
-        return self.interpolant()(alpha, with_grad)
-
-    def diagnostics(self) -> dict:
-        """Regularised windows and interpolation error."""
-        interp = self.interpolant()
-        return {
-            "regularised": np.flatnonzero(self.regularised.numpy()).tolist(),
-            "n_regularised": int(self.regularised.sum()),
-            "max_interp_error": float(interp.error.max()) if len(interp) else 0.0,
-        }

@@ -15,21 +15,7 @@ import torch.nn.functional as F
 
 from .distributions import TruncatedNormal
 
-__all__ = ["svo_model", "SVOPotential", "BoundedSVOPotential", "prior_for"]
-
-
-def prior_for(prior: TruncatedNormal, n: int) -> TruncatedNormal:
-    """The prior expanded to a batch of n windows (scalar priors are broadcast)."""
-    if prior.batch_shape == torch.Size([]) or prior.batch_shape == torch.Size([1]):
-        return TruncatedNormal(
-            prior.loc.reshape(()).expand(n).to(torch.float64),
-            prior.scale.reshape(()).expand(n).to(torch.float64),
-            prior.low.reshape(()).expand(n).to(torch.float64),
-            prior.high.reshape(()).expand(n).to(torch.float64),
-        )
-    if prior.batch_shape != torch.Size([n]):
-        raise ValueError(f"prior batch shape {tuple(prior.batch_shape)} does not match {n} windows")
-    return prior
+__all__ = ["svo_model", "SVOPotential", "BoundedSVOPotential"]
 
 
 def svo_model(loglik, prior: TruncatedNormal, n: int):
@@ -48,13 +34,11 @@ class BoundedSVOPotential:
         self.prior = prior
         self.low, self.high = prior.low, prior.high
         self.temper = temper
-        mid = 0.5 * (self.low + self.high)
-        self._lp_const = prior.log_prob(mid) + 0.5 * ((mid - prior.loc) / prior.scale) ** 2
 
     def __call__(self, alpha: torch.Tensor):
         ll, dll = self.loglik(alpha)
         r = (alpha - self.prior.loc) / self.prior.scale
-        U = -(self.temper * ll + self._lp_const - 0.5 * r * r)
+        U = -(self.temper * ll + self.prior.log_density_inside(alpha))
         dU = -(self.temper * dll - r / self.prior.scale)
         return U, dU
 
@@ -78,9 +62,6 @@ class SVOPotential:
         self.high = prior.high
         self.width = self.high - self.low
         self.temper = temper
-        # log prior = const − ½((α − μ)/σ)² inside the support
-        mid = 0.5 * (self.low + self.high)
-        self._lp_const = prior.log_prob(mid) + 0.5 * ((mid - prior.loc) / prior.scale) ** 2
 
     def alpha(self, z: torch.Tensor) -> torch.Tensor:
         return self.low + self.width * torch.sigmoid(z)
@@ -94,7 +75,7 @@ class SVOPotential:
         alpha = self.low + self.width * s
         ll, dll = self.loglik(alpha)
         r = (alpha - self.prior.loc) / self.prior.scale
-        lp = self._lp_const - 0.5 * r * r
+        lp = self.prior.log_density_inside(alpha)
         dlp = -r / self.prior.scale
         logjac = torch.log(self.width) - F.softplus(-z) - F.softplus(z)
         U = -(self.temper * ll + lp + logjac)

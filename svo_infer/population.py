@@ -14,7 +14,7 @@ r"""A hierarchical (population) SVO model of a site, fitted by Pyro NUTS.
   ≈ 1 rad (57°) — a population wider than that is nearly flat on the support, which the data
   then have to show.
 * The likelihood of window n is the library's Laplace likelihood, through its Chebyshev
-  interpolant (``LaplaceLikelihood(...).interpolant()``, evaluated by the autograd-friendly basis
+  interpolant (``LikelihoodSpec(...).build(...).interpolant()``, evaluated by the autograd-friendly basis
   expansion ``interp(alpha, with_grad=False)``).
 * Centred parametrisation (``α_n`` sampled directly): every window's likelihood informs its own
   α, which is the regime where the centred form mixes well; a test checks R-hat and
@@ -38,7 +38,6 @@ import torch
 from pyro.infer import MCMC, NUTS
 
 from .distributions import TruncatedNormal
-from .likelihood import LaplaceLikelihood
 from .reward import RewardModel
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -81,37 +80,46 @@ class PopulationFit:
         return iter((self.idata, self.summary))
 
 
-def fit_population(windows, reward: RewardModel | None = None, num_warmup: int = 300, num_samples: int = 300,
-                   num_chains: int = 2, seed: int = 0, low: float = -math.pi / 2, high: float = math.pi,
-                   mu_scale: float = 1.0, sigma_scale: float = 0.5, degree: int = 32,
-                   target_accept: float = 0.8, step_weights=None, progress: bool = False,
+def fit_population(windows, *, reward: RewardModel | None = None, likelihood=None, sampler=None,
+                   low: float = -math.pi / 2, high: float = math.pi, mu_scale: float = 1.0,
+                   sigma_scale: float = 0.5, seed: int = 0, progress: bool = False,
                    jit: bool = True) -> PopulationFit:
     """Fit the population model to N windows (one per driver, or several) with Pyro NUTS.
 
     Parameters
     ----------
     windows : Windows of one site.
-    reward : RewardModel (default weights), e.g. from :func:`svo_infer.learn.fit_reward`.
-    num_warmup, num_samples, num_chains : NUTS settings; chains run sequentially.
+    reward, likelihood : the likelihood (:class:`~svo_infer.likelihood.LikelihoodSpec`; e.g. the
+        ``FitResult.likelihood`` of :func:`svo_infer.learn.fit_reward`, with its attention and
+        scored actions).
+    sampler : :class:`~svo_infer.samplers.NUTS` settings (default ``NUTS(num_warmup=300,
+        num_samples=300, num_chains=2, target_accept=0.8)``); chains run sequentially.
     low, high : support of α [rad] (default [−π/2, π]).
     mu_scale, sigma_scale : hyper-prior scales (``N(0, mu_scale)``, ``HalfNormal(sigma_scale)``).
-    degree : Chebyshev degree of the likelihood interpolant.
-    step_weights : optional (N, T) per-step weights (temporal attention).
+    seed, progress : seeds Pyro per chain; Pyro's progress bar.
     jit : compile the potential with TorchScript tracing (Pyro's ``jit_compile``; ~2-4× faster).
     """
     import arviz as az
 
+    from .likelihood import as_spec
+    from .samplers import NUTS as NUTSConfig
+    from .samplers import as_sampler
+
+    cfg = as_sampler(sampler if sampler is not None else NUTSConfig(num_warmup=300, num_samples=300, num_chains=2),
+                     "fit_population")
+    if not isinstance(cfg, NUTSConfig):
+        raise ValueError(f"fit_population: the population model is sampled with NUTS; found sampler {cfg.name!r}")
     n = len(windows)
     if n == 0:
         raise ValueError("fit_population: no windows given")
-    if int(num_chains) < 1 or int(num_samples) < 1:
-        raise ValueError("fit_population: num_chains and num_samples must be ≥ 1")
-    lik = LaplaceLikelihood(windows, reward, low=low, high=high, degree=degree, step_weights=step_weights)
+    lik = as_spec(likelihood, reward, "fit_population").build(windows, low, high)
     interp = lik.interpolant()
 
     def loglik(alpha):
         return interp(alpha, with_grad=False)
 
+    num_warmup, num_samples, num_chains, target_accept = (cfg.num_warmup, cfg.num_samples, cfg.num_chains,
+                                                          cfg.target_accept)
     C, S = int(num_chains), int(num_samples)
     mu = np.empty((C, S))
     sigma = np.empty((C, S))

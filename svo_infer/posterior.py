@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from functools import cached_property
@@ -13,10 +14,65 @@ import pandas as pd
 if TYPE_CHECKING:  # pragma: no cover
     import arviz as az
 
-__all__ = ["Posterior", "load_posterior", "RHAT_MAX", "ESS_MIN", "DiagnosticsWarning"]
+__all__ = [
+    "Posterior",
+    "load_posterior",
+    "RHAT_MAX",
+    "ESS_MIN",
+    "DiagnosticsWarning",
+    "SVO_CLASSES",
+    "svo_class",
+    "class_shares",
+]
 
 RHAT_MAX = 1.01  # windows above are flagged
 ESS_MIN = 100.0  # windows with bulk or tail ESS below are flagged
+
+
+#: SVO classes by the angle α [rad]: (name, lower bound, upper bound), half-open [low, high).
+SVO_CLASSES = (
+    ("competitive", -math.inf, -math.pi / 8),
+    ("individualistic", -math.pi / 8, math.pi / 8),
+    ("prosocial", math.pi / 8, 3 * math.pi / 8),
+    ("altruistic", 3 * math.pi / 8, 5 * math.pi / 8),
+    ("martyr-like", 5 * math.pi / 8, math.inf),
+)
+
+
+def svo_class(alpha) -> np.ndarray:
+    """SVO class name of each angle.
+
+    Parameters
+    ----------
+    alpha : array_like of float
+        SVO angles [rad], any shape.
+
+    Returns
+    -------
+    ndarray of object (str), same shape: the :data:`SVO_CLASSES` name whose half-open
+    interval [low, high) holds each angle.
+    """
+    a = np.asarray(alpha, dtype=np.float64)
+    edges = np.array([c[2] for c in SVO_CLASSES[:-1]])
+    names = np.array([c[0] for c in SVO_CLASSES], dtype=object)
+    return names[np.searchsorted(edges, a, side="right")]
+
+
+def class_shares(alpha) -> pd.Series:
+    """Share of angles per SVO class.
+
+    Parameters
+    ----------
+    alpha : array_like of float
+        SVO angles [rad] (e.g. the posterior means of a batch's windows).
+
+    Returns
+    -------
+    Series indexed by all five :data:`SVO_CLASSES` names, in order, summing to 1.
+    """
+    cls = pd.Series(svo_class(np.ravel(alpha)))
+    names = [c[0] for c in SVO_CLASSES]
+    return cls.value_counts(normalize=True).reindex(names, fill_value=0.0)
 
 
 class DiagnosticsWarning(UserWarning):
@@ -48,8 +104,19 @@ class Posterior:
     grid : optional (points (N, G) [rad], density (N, G)) of the exact posterior (grid method)
     """
 
-    def __init__(self, draws, meta, sample_stats=None, prior_draws=None, prior_params=None,
-                 method="hmc", exact_moments=None, extra=None, attrs=None, grid=None):
+    def __init__(
+        self,
+        draws,
+        meta,
+        sample_stats=None,
+        prior_draws=None,
+        prior_params=None,
+        method="hmc",
+        exact_moments=None,
+        extra=None,
+        attrs=None,
+        grid=None,
+    ):
         self.draws = np.asarray(draws, dtype=np.float64)
         if self.draws.ndim != 3:
             raise ValueError(f"draws must be (chains, draws, N), found {self.draws.shape}")
@@ -58,7 +125,9 @@ class Posterior:
             raise ValueError(f"meta has {len(self.meta)} rows for {self.draws.shape[2]} windows")
         self.sample_stats = {k: np.asarray(v) for k, v in (sample_stats or {}).items()}
         self.prior_draws = None if prior_draws is None else np.asarray(prior_draws)
-        self.prior_params = {k: np.asarray(v, dtype=np.float64) for k, v in (prior_params or {}).items()}
+        self.prior_params = {
+            k: np.asarray(v, dtype=np.float64) for k, v in (prior_params or {}).items()
+        }
         self.method = method
         self.exact_moments = exact_moments
         self.extra = {k: np.asarray(v) for k, v in (extra or {}).items()}
@@ -85,11 +154,15 @@ class Posterior:
         if self.exact_moments is not None:
             em = tuple(np.asarray(m)[sel] for m in self.exact_moments)
         return Posterior(
-            self.draws[..., sel], self.meta.iloc[sel],
+            self.draws[..., sel],
+            self.meta.iloc[sel],
             {k: v[..., sel] for k, v in self.sample_stats.items()},
             None if self.prior_draws is None else self.prior_draws[..., sel],
             {k: v[sel] for k, v in self.prior_params.items()},
-            self.method, em, {k: v[sel] for k, v in self.extra.items()}, self.attrs,
+            self.method,
+            em,
+            {k: v[sel] for k, v in self.extra.items()},
+            self.attrs,
             None if self.grid is None else (self.grid[0][sel], self.grid[1][sel]),
         )
 
@@ -125,6 +198,7 @@ class Posterior:
         """ArviZ InferenceData: posterior, sample_stats, prior, constant_data."""
         import arviz as az  # ArviZ (and its plotting stack) is imported only when needed
         import xarray as xr
+
         coords = {"window": np.arange(len(self))}
         dims = {"alpha": ["window"]}
         stats = {}
@@ -139,19 +213,40 @@ class Posterior:
         for k, v in self.prior_params.items():
             const[f"prior_{k}"] = v
             dims[f"prior_{k}"] = ["window"]
-        kwargs = dict(posterior={"alpha": self.draws}, coords=coords, dims=dims,
-                      constant_data=const)
+        kwargs = dict(
+            posterior={"alpha": self.draws}, coords=coords, dims=dims, constant_data=const
+        )
         if stats:
             kwargs["sample_stats"] = stats
         if self.prior_draws is not None:
             kwargs["prior"] = {"alpha": self.prior_draws}
         idata = az.from_dict(**kwargs)
-        idata.posterior.attrs.update({"method": self.method, **{k: str(v) for k, v in self.attrs.items()}})
+        idata.posterior.attrs.update(
+            {"method": self.method, **{k: str(v) for k, v in self.attrs.items()}}
+        )
+        # the attrs with their types and the meta columns, for load_posterior
+        idata.posterior.attrs[_STORE_ATTR] = json.dumps(
+            {
+                "version": 1,
+                "attrs": self.attrs,
+                "meta_columns": [str(c) for c in self.meta.columns],
+            },
+            default=_json_default,
+        )
         for k, v in self.extra.items():
             idata.constant_data[f"diag_{k}"] = xr.DataArray(v, dims=["window"])
         if self.exact_moments is not None:
-            idata.constant_data["exact_mean"] = xr.DataArray(np.asarray(self.exact_moments[0]), dims=["window"])
-            idata.constant_data["exact_sd"] = xr.DataArray(np.asarray(self.exact_moments[1]), dims=["window"])
+            idata.constant_data["exact_mean"] = xr.DataArray(
+                np.asarray(self.exact_moments[0]), dims=["window"]
+            )
+            idata.constant_data["exact_sd"] = xr.DataArray(
+                np.asarray(self.exact_moments[1]), dims=["window"]
+            )
+        if self.grid is not None:  # the exact posterior: points [rad] and density per window
+            for name, v in zip(("grid_alpha", "grid_density"), self.grid, strict=True):
+                idata.constant_data[name] = xr.DataArray(
+                    np.asarray(v), dims=["window", "grid_point"]
+                )
         return idata
 
     @cached_property
@@ -193,7 +288,9 @@ class Posterior:
         return {
             "divergences": np.flatnonzero(d["divergences"].to_numpy() > 0).tolist(),
             "r_hat": np.flatnonzero(d["r_hat"].to_numpy() > RHAT_MAX).tolist(),
-            "ess": np.flatnonzero(np.minimum(d["ess_bulk"], d["ess_tail"]).to_numpy() < ESS_MIN).tolist(),
+            "ess": np.flatnonzero(
+                np.minimum(d["ess_bulk"], d["ess_tail"]).to_numpy() < ESS_MIN
+            ).tolist(),
         }
 
     def warn_if_problems(self, labels=None):
@@ -203,26 +300,61 @@ class Posterior:
         for what, idx in self.flagged().items():
             if idx:
                 names = ", ".join(labels[i] for i in idx[:8]) + (" ..." if len(idx) > 8 else "")
-                rule = {"divergences": "divergent transitions", "r_hat": f"R-hat > {RHAT_MAX}",
-                        "ess": f"ESS < {ESS_MIN:g}"}[what]
+                rule = {
+                    "divergences": "divergent transitions",
+                    "r_hat": f"R-hat > {RHAT_MAX}",
+                    "ess": f"ESS < {ESS_MIN:g}",
+                }[what]
                 msgs.append(f"{len(idx)} window(s) with {rule}: {names}")
         if msgs:
             warnings.warn("; ".join(msgs), DiagnosticsWarning, stacklevel=3)
 
     # ------------------------------------------------------------------ I/O
     def to_netcdf(self, path) -> None:
-        """Write the InferenceData to NetCDF (readable by ``arviz.from_netcdf``)."""
+        """Write the InferenceData to NetCDF (readable by ``arviz.from_netcdf``).
+
+        Everything :func:`load_posterior` needs to rebuild this object is in it: the draws,
+        sample_stats, prior draws and parameters (``constant_data.prior_*``), the meta columns,
+        the ``extra`` diagnostics (``constant_data.diag_*``), the exact moments
+        (``exact_mean``, ``exact_sd``), the grid of the exact posterior (``grid_alpha`` [rad],
+        ``grid_density``, dims (window, grid_point)) and the attrs (JSON in the posterior
+        group's ``svo_infer`` attribute; each attr also as a string attribute of its own).
+        """
         self.idata.to_netcdf(str(path))
 
 
+_STORE_ATTR = "svo_infer"  # posterior-group attribute: JSON of attrs and meta columns
+_META_COLUMNS = ("recording", "vehicle_id", "start_frame", "end_frame", "t_end")
+
+
+def _json_default(v):
+    if isinstance(v, (np.generic, np.ndarray)):
+        return v.tolist()
+    return str(v)
+
+
 def load_posterior(path) -> Posterior:
-    """Read a posterior written by :meth:`Posterior.to_netcdf`."""
+    """Read a posterior written by :meth:`Posterior.to_netcdf`.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        A NetCDF file written by :meth:`Posterior.to_netcdf`.
+
+    Returns
+    -------
+    Posterior
+        Equal to the one written: draws, meta, sample_stats, prior draws and parameters,
+        method, exact moments, extra, attrs and grid. Files written before the attrs and the
+        grid were stored give ``attrs`` from the string attributes and ``grid=None``.
+    """
     import arviz as az
 
     idata = az.from_netcdf(str(path))
     draws = idata.posterior["alpha"].values
     cd = idata.constant_data
-    meta_cols = [c for c in ("recording", "vehicle_id", "start_frame", "end_frame", "t_end") if c in cd]
+    stored = json.loads(idata.posterior.attrs.get(_STORE_ATTR, "null")) or {}
+    meta_cols = stored.get("meta_columns") or [c for c in _META_COLUMNS if c in cd]
     meta = pd.DataFrame({c: cd[c].values for c in meta_cols})
     stats = {}
     if "sample_stats" in idata.groups():
@@ -234,4 +366,19 @@ def load_posterior(path) -> Posterior:
     if "exact_mean" in cd:
         em = (cd["exact_mean"].values, cd["exact_sd"].values)
     method = idata.posterior.attrs.get("method", "hmc")
-    return Posterior(draws, meta, stats, prior_draws, prior_params, method, em, extra)
+    if "attrs" in stored:
+        attrs = stored["attrs"]
+    else:  # an older file: the string attributes other than ArviZ's own
+        skip = {
+            "method",
+            "created_at",
+            "arviz_version",
+            "inference_library",
+            "inference_library_version",
+            _STORE_ATTR,
+        }
+        attrs = {k: v for k, v in idata.posterior.attrs.items() if k not in skip}
+    grid = None
+    if "grid_alpha" in cd:
+        grid = (cd["grid_alpha"].values, cd["grid_density"].values)
+    return Posterior(draws, meta, stats, prior_draws, prior_params, method, em, extra, attrs, grid)

@@ -5,14 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from _tracks import make_tracks
 
 from svo_infer.cli import build_parser, main
 from svo_infer.data import write_ngsim
 
 
 @pytest.fixture(scope="module")
-def ngsim_file(tmp_path_factory):
+def ngsim_file(tmp_path_factory, make_tracks):
     path = tmp_path_factory.mktemp("cli") / "tracks.txt"
     write_ngsim(make_tracks(), path, fmt="txt")
     return path

@@ -5,7 +5,6 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from _tracks import make_tracks
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +18,7 @@ HS = settings(
 
 
 @pytest.fixture(scope="module")
-def small():
+def small(make_tracks):
     return make_tracks(**SMALL)
 
 
@@ -102,7 +101,7 @@ def test_validate_canonical(small):
         D.validate_tracks(small.drop(columns=["speed"]), "tbl")
 
 
-def test_unknown_vehicle_and_too_short():
+def test_unknown_vehicle_and_too_short(make_tracks):
     tr = D.resample(make_tracks(10.0, short_vehicle=True), 5)
     with pytest.raises(D.DataError, match=r"unknown vehicle id 77; valid ids include 1, 2, 3"):
         D.windows(tr, vehicle_id=77)
@@ -113,7 +112,7 @@ def test_unknown_vehicle_and_too_short():
 
 
 @pytest.mark.parametrize("missing", ["tracksMeta", "recordingMeta"])
-def test_highd_without_meta(tmp_path, missing):
+def test_highd_without_meta(tmp_path, missing, make_tracks):
     tr = make_tracks(25.0, duration=2.0, vehicles=[1, 2])
     p = D.write_highd(tr, tmp_path)
     (tmp_path / f"01_{missing}.csv").unlink()
@@ -190,7 +189,7 @@ def test_ngsim_corrupted_rows(tmp_path, small, kind, row, col):
     row=st.integers(0, 140),
     col=st.sampled_from(["x", "y", "xVelocity", "frame", "laneId"]),
 )
-def test_highd_corrupted_rows(tmp_path, kind, row, col):
+def test_highd_corrupted_rows(tmp_path, kind, row, col, make_tracks):
     tr = make_tracks(25.0, duration=2.0, vehicles=[1, 2, 3])  # 50 rows per vehicle
     p = D.write_highd(tr, tmp_path)
     raw = pd.read_csv(p)

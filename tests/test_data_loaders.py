@@ -3,7 +3,6 @@
 import numpy as np
 import pandas as pd
 import pytest
-from _tracks import LC_VEHICLE, TRUCK, analytic, lane_centre, make_tracks
 
 from svo_infer import data as D
 from svo_infer.data.ngsim import FT
@@ -16,12 +15,12 @@ HIGHD_TOL = 1e-5  # six decimals in the csv
 
 
 @pytest.fixture(scope="module")
-def tr10():
+def tr10(make_tracks):
     return make_tracks(10.0)
 
 
 @pytest.fixture(scope="module")
-def tr25():
+def tr25(make_tracks):
     return make_tracks(25.0)
 
 
@@ -48,11 +47,11 @@ def test_ngsim_roundtrip(tmp_path, tr10, fmt):
     np.testing.assert_allclose(back["t"], back["frame"] / 10.0)
 
 
-def test_ngsim_units_and_axes(tmp_path, tr10):
+def test_ngsim_units_and_axes(tmp_path, tr10, track_model):
     p = D.write_ngsim(tr10, tmp_path / "a.txt")
     raw = pd.read_csv(p, sep=r"\s+", header=None)
-    truck = raw[raw[0] == TRUCK].iloc[0]
-    row = tr10[tr10.vehicle_id == TRUCK].iloc[0]
+    truck = raw[raw[0] == track_model.TRUCK].iloc[0]
+    row = tr10[tr10.vehicle_id == track_model.TRUCK].iloc[0]
     # Local_Y is the front centre in feet; Local_X is to the right in feet
     assert truck[5] == pytest.approx((row.x + 5.0) / FT, abs=1e-3)
     assert truck[4] == pytest.approx(-row.y / FT, abs=1e-3)
@@ -60,15 +59,15 @@ def test_ngsim_units_and_axes(tmp_path, tr10):
     back = D.read_ngsim(p)
     # SI: ~24 m/s, not ~80 ft/s; lane 1 (leftmost) has the largest y
     assert 20 < back["speed"].mean() < 27
-    by_lane = back[back.vehicle_id != LC_VEHICLE].groupby("lane_id")["y"].mean()
+    by_lane = back[back.vehicle_id != track_model.LC_VEHICLE].groupby("lane_id")["y"].mean()
     assert by_lane[1] > by_lane[2] > by_lane[3]
-    assert by_lane[1] == pytest.approx(lane_centre(1), abs=0.02)
+    assert by_lane[1] == pytest.approx(track_model.lane_centre(1), abs=0.02)
     # the lane change goes to the left: vy > 0 during it
-    lc = back[(back.vehicle_id == LC_VEHICLE) & (back.t.between(14, 16))]
+    lc = back[(back.vehicle_id == track_model.LC_VEHICLE) & (back.t.between(14, 16))]
     assert (lc["vy"] > 0.3).all()
 
 
-def test_ngsim_csv_locations_and_case(tmp_path):
+def test_ngsim_csv_locations_and_case(tmp_path, make_tracks):
     a = make_tracks(10.0, recording="us-101", vehicles=[1, 2])
     b = make_tracks(10.0, recording="i-80", vehicles=[1, 3])
     both = pd.concat([a, b], ignore_index=True)
@@ -94,7 +93,7 @@ def test_ngsim_unsorted_csv_needs_sort(tmp_path, tr10):
 
 
 @pytest.mark.parametrize("direction", [1, 2])
-def test_highd_roundtrip_and_mirror(tmp_path, tr25, direction):
+def test_highd_roundtrip_and_mirror(tmp_path, tr25, direction, track_model):
     p = D.write_highd(tr25, tmp_path, recording_id=3, driving_direction=direction)
     assert p.name == "03_tracks.csv"
     raw = pd.read_csv(p)
@@ -105,8 +104,8 @@ def test_highd_roundtrip_and_mirror(tmp_path, tr25, direction):
     assert list(rec.columns) == D.highd.HIGHD_RECORDING_COLUMNS
     assert rec["frameRate"].iloc[0] == 25
     # box: width along x = length; corner + half = centre; direction 1 drives toward -x
-    t = raw[raw.id == TRUCK].iloc[0]
-    row = tr25[tr25.vehicle_id == TRUCK].iloc[0]
+    t = raw[raw.id == track_model.TRUCK].iloc[0]
+    row = tr25[tr25.vehicle_id == track_model.TRUCK].iloc[0]
     sign = -1 if direction == 1 else 1
     assert t.width == pytest.approx(10.0) and t.height == pytest.approx(2.5)
     assert t.x + t.width / 2 == pytest.approx(sign * row.x, abs=1e-5)
@@ -147,7 +146,7 @@ def test_csp_mat_roundtrip(tmp_path, tr10, version):
     assert sum(back.attrs["filled"].values()) > 0  # traj rows filtered at the edges
 
 
-def test_csp_mat_layout(tmp_path, tr10):
+def test_csp_mat_layout(tmp_path, tr10, track_model):
     import scipy.io as sio
 
     p = D.write_csp_mat(tr10, tmp_path / "TrainSet.mat", filter_edges=False)
@@ -164,7 +163,7 @@ def test_csp_mat_layout(tmp_path, tr10):
         (tr10[tr10.vehicle_id == 2].x.iloc[0] + 2.25) / FT, abs=1e-6
     )
     # lateral maneuver 2 (left) around the lane change of vehicle 5
-    lc = traj[(traj[:, 1] == LC_VEHICLE) & (traj[:, 2] == 150)][0]
+    lc = traj[(traj[:, 1] == track_model.LC_VEHICLE) & (traj[:, 2] == 150)][0]
     assert lc[6] == 2
 
 
@@ -185,51 +184,51 @@ def test_read_tracks_detects(tmp_path, tr10, tr25, kind):
     assert "vehicle" in text and "Hz" in text and "rows filtered" in text
 
 
-def test_resample_25_to_5(tr25):
+def test_resample_25_to_5(tr25, track_model):
     r = D.resample(tr25, 5)
     assert r.attrs["frame_rate"] == 5 and r.attrs["source_frame_rate"] == 25.0
     assert len(r) == len(tr25) // 5
     assert (r["frame"] % 5 == 0).all()
     assert (r.groupby("vehicle_id")["frame"].diff().dropna() == 5).all()
     for vid, g in r.groupby("vehicle_id"):
-        x, y, vx, vy, ax, ay = analytic(vid, g["t"].to_numpy())
+        x, y, vx, vy, ax, ay = track_model.analytic(vid, g["t"].to_numpy())
         # 5-sample (0.2 s) moving average: error ~ a * (0.2 s)^2 / 24
         assert np.abs(g["x"] - x).max() < 0.01
         assert np.abs(g["vx"] - vx).max() < 0.01
         assert np.abs(g["y"] - y).max() < 0.01
 
 
-def test_resample_10_to_5_and_non_integer(tr10):
+def test_resample_10_to_5_and_non_integer(tr10, make_tracks, track_model):
     r = D.resample(tr10, 5)
     assert len(r) == len(tr10) // 2 and (r["frame"] % 2 == 0).all()
     np.testing.assert_allclose(r["t"], r["frame"] / 10.0)
-    x = analytic(1, r[r.vehicle_id == 1]["t"].to_numpy())[0]
+    x = track_model.analytic(1, r[r.vehicle_id == 1]["t"].to_numpy())[0]
     assert np.abs(r[r.vehicle_id == 1]["x"] - x).max() < 0.01
     q = D.resample(make_tracks(25.0), 10)  # ratio 2.5: interpolation onto t = k / 10
     assert q.attrs["frame_rate"] == 10
     np.testing.assert_allclose(q["t"], q["frame"] / 10.0)
     g = q[q.vehicle_id == 3]
-    assert np.abs(g["x"] - analytic(3, g["t"].to_numpy())[0]).max() < 0.02
+    assert np.abs(g["x"] - track_model.analytic(3, g["t"].to_numpy())[0]).max() < 0.02
 
 
-def test_resample_gap_splits_segments(tr10):
+def test_resample_gap_splits_segments(tr10, track_model):
     gap = tr10[~tr10.frame.between(150, 152)].reset_index(drop=True)
     gap.attrs = tr10.attrs
     r = D.resample(gap, 5)
     assert not r.frame.between(150, 152).any()
     g = r[r.vehicle_id == 1]
-    assert np.abs(g["x"] - analytic(1, g["t"].to_numpy())[0]).max() < 0.01
+    assert np.abs(g["x"] - track_model.analytic(1, g["t"].to_numpy())[0]).max() < 0.01
 
 
-def test_assign_neighbours(tr10):
+def test_assign_neighbours(tr10, track_model):
     row = tr10[(tr10.vehicle_id == 2) & (tr10.frame == 120)].iloc[0]
-    assert row.preceding_id == 1 and row.following_id == LC_VEHICLE
+    assert row.preceding_id == 1 and row.following_id == track_model.LC_VEHICLE
     assert row.left_preceding_id == 3
     assert (
-        row.right_following_id == TRUCK and row.right_preceding_id == 0
+        row.right_following_id == track_model.TRUCK and row.right_preceding_id == 0
     )  # truck front 298.1 m < rear 300.1 m
-    truck = tr10[(tr10.vehicle_id == TRUCK) & (tr10.frame == 120)].iloc[0]
-    assert truck.left_preceding_id == 2 and truck.left_following_id == LC_VEHICLE
+    truck = tr10[(tr10.vehicle_id == track_model.TRUCK) & (tr10.frame == 120)].iloc[0]
+    assert truck.left_preceding_id == 2 and truck.left_following_id == track_model.LC_VEHICLE
     # alongside: vehicles 1 and 3 overlap at t = 10 s
     r1 = tr10[(tr10.vehicle_id == 1) & (tr10.frame == 100)].iloc[0]
     assert r1.left_alongside_id == 3 and r1.left_preceding_id != 3

@@ -5,18 +5,17 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from _tracks import analytic, make_tracks
 
 from svo_infer import data as D
 from svo_infer.dynamics import rollout
 
 
 @pytest.fixture(scope="module")
-def tr5():
+def tr5(make_tracks):
     return D.resample(make_tracks(10.0, duration=16.0), 5)
 
 
-def test_window_shapes_and_values(tr5):
+def test_window_shapes_and_values(tr5, track_model):
     w = D.windows(tr5)
     n_per = 80 - 15 + 1
     assert len(w) == 5 * n_per
@@ -28,7 +27,7 @@ def test_window_shapes_and_values(tr5):
     pred = rollout(w.states[:, 0], w.actions)
     assert (pred[..., :2] - w.states[:, 1:, :2]).abs().max() < 0.05
     i = np.flatnonzero(w.vehicle_id == 1)[0]
-    x = analytic(1, tr5[tr5.vehicle_id == 1]["t"].to_numpy()[:15])[0]
+    x = track_model.analytic(1, tr5[tr5.vehicle_id == 1]["t"].to_numpy()[:15])[0]
     assert np.abs(w.states[i, :, 0].numpy() - x).max() < 0.01
     assert w.end_frame[i] - w.start_frame[i] == 14 * 2  # original 10 Hz frame numbers
     # vehicle 2's neighbours include its leader 1, nearest first, with sizes
@@ -55,14 +54,14 @@ def test_window_options(tr5):
     assert (w2.desired_speed == 27.0).all()
 
 
-def test_short_vehicle_dropped_and_counted():
+def test_short_vehicle_dropped_and_counted(make_tracks):
     tr = D.resample(make_tracks(10.0, short_vehicle=True), 5)
     with pytest.warns(UserWarning, match="1 vehicle"):
         w = D.windows(tr)
     assert w.report["vehicles_too_short"] == 1 and 9 not in set(w.vehicle_id)
 
 
-def test_windows_need_5hz():
+def test_windows_need_5hz(make_tracks):
     with pytest.raises(D.DataError, match="resample"):
         D.windows(make_tracks(10.0))
 
@@ -107,7 +106,7 @@ def test_split_grouped(tr5):
     assert not (s[0] & s[1] or s[0] & s[2] or s[1] & s[2])
 
 
-def test_split_many_vehicles_ratios():
+def test_split_many_vehicles_ratios(make_tracks):
     import pandas as pd
 
     frames = []
@@ -124,3 +123,52 @@ def test_split_many_vehicles_ratios():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         D.split(w, ratios=(1, 0, 0))
+
+
+# ---------------------------------------------------------------------- .npz round trip
+def _assert_same_container(a, b):
+    from dataclasses import fields
+
+    assert type(a) is type(b)
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, torch.Tensor):
+            assert isinstance(y, torch.Tensor) and x.dtype == y.dtype, f.name
+            assert torch.equal(x, y), f.name
+        elif isinstance(x, np.ndarray):
+            assert isinstance(y, np.ndarray) and x.dtype == y.dtype, f.name
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert type(x) is type(y) and x == y, f.name
+
+
+@pytest.mark.parametrize("kind", ["windows", "clips"])
+@pytest.mark.parametrize("compress", [False, True])
+def test_container_npz_round_trip(tr5, tmp_path, kind, compress):
+    c = D.windows(tr5, stride=7) if kind == "windows" else D.clips(tr5, stride=9)
+    c.report["note"] = "kept"  # any JSON-able report survives
+    c.dt = 0.2
+    path = tmp_path / "c.npz"
+    c.save(path, compress=compress)
+    back = type(c).load(path)
+    _assert_same_container(c, back)  # every field, dtype, dt and report
+    _assert_same_container(c[3:5], back[3:5])
+    # the file is plain arrays: readable without pickles, strings as unicode
+    with np.load(path, allow_pickle=False) as z:
+        assert z["recording"].dtype.kind == "U"
+
+
+def test_container_npz_keeps_object_strings_and_refuses_other_files(tr5, tmp_path):
+    w = D.windows(tr5, stride=11)
+    w.recording = w.recording.astype(object)
+    w.save(tmp_path / "w.npz")
+    back = D.Windows.load(tmp_path / "w.npz")
+    assert back.recording.dtype == object and list(back.recording) == list(w.recording)
+    with pytest.raises(ValueError, match="holds Windows, expected Clips"):
+        D.Clips.load(tmp_path / "w.npz")
+    np.savez(tmp_path / "plain.npz", states=np.zeros(3))
+    with pytest.raises(ValueError, match="plain.npz: not a Windows .npz file"):
+        D.Windows.load(tmp_path / "plain.npz")
+    w.recording = np.array([object()] * len(w), dtype=object)
+    with pytest.raises(TypeError, match="non-string objects"):
+        w.save(tmp_path / "bad.npz")

@@ -360,12 +360,51 @@ def test_cli_train_sample_evaluate(tmp_path):
         parser.parse_args(["predict"])
 
 
-def test_clips_npz_round_trip(tmp_path):
-    clips, _ = make_toy_clips(3, seed=0)
-    diffusion.cli.save_clips_npz(tmp_path / "c.npz", clips)
-    back = diffusion.cli.load_clips_npz(tmp_path / "c.npz")
-    assert torch.equal(back.target_future, clips.target_future)
-    assert list(back.recording) == list(clips.recording)
+def test_cli_reads_clips_saved_by_the_container(tmp_path):
+    """``--clips`` is a :meth:`Clips.save` file and ``--alpha`` an ``.npz`` with ``draws``:
+    the CLI samples from them (the one clip format, see tests/test_data_windows.py)."""
+    clips, alpha = make_toy_clips(4, seed=0)
+    clips.save(tmp_path / "c.npz")
+    np.savez(tmp_path / "a.npz", draws=toy_posterior_draws(alpha, 5, seed=1))
+    parser = argparse.ArgumentParser(prog="svo-infer")
+    diffusion.cli.register(parser.add_subparsers(dest="command", required=True))
+    ck = str(tmp_path / "c.pt")
+    data = ["--clips", str(tmp_path / "c.npz"), "--alpha", str(tmp_path / "a.npz"), "--quiet"]
+    args = parser.parse_args(
+        [
+            "predict",
+            "train",
+            *data,
+            "--out",
+            ck,
+            "--iterations",
+            "2",
+            "--steps",
+            "10",
+            "--channels",
+            "8,8,16,16",
+        ]
+    )
+    assert args.func(args) == 0
+    out = str(tmp_path / "s.npz")
+    args = parser.parse_args(
+        [
+            "predict",
+            "sample",
+            *data,
+            "--checkpoint",
+            ck,
+            "--out",
+            out,
+            "--k",
+            "2",
+            "--sample-steps",
+            "3",
+        ]
+    )
+    assert args.func(args) == 0
+    with np.load(out) as z:
+        assert z["samples"].shape == (4, 2, 1, 25, 2)
 
 
 def test_example_runs_with_tiny_settings(tmp_path):

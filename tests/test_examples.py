@@ -12,11 +12,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 EXAMPLES = [
-    ["estimate_vehicle.py", "--method", "grid", "--stride", "10", "--max-windows", "3"],
-    ["estimate_vehicle.py", "--method", "hmc", "--stride", "10", "--max-windows", "3",
+    ["estimate_vehicle.py", "--sampler", "grid", "--stride", "10", "--max-windows", "3"],
+    ["estimate_vehicle.py", "--sampler", "hmc", "--stride", "10", "--max-windows", "3",
      "--num-warmup", "50", "--num-samples", "50", "--num-chains", "2"],
-    ["track_merge.py", "--method", "grid", "--stride", "3"],
-    ["batch_recording.py", "--method", "grid", "--stride", "25", "--chunk-size", "64"],
+    ["track_merge.py", "--sampler", "grid", "--stride", "3"],
+    ["batch_recording.py", "--sampler", "grid", "--stride", "25", "--chunk-size", "64"],
 ]
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 
 import arviz as az
@@ -13,17 +12,19 @@ import pytest
 import scipy.stats
 import torch
 from _windows import laplace_windows, synthetic_windows
+from conftest import informative_reward
 
 from svo_infer.distributions import TruncatedNormal
-from svo_infer.inference import IdentifiabilityWarning, default_prior, estimate
+from svo_infer.inference import IdentifiabilityWarning, estimate
 from svo_infer.likelihood import LaplaceLikelihood
-from svo_infer.model import BoundedSVOPotential, SVOPotential, prior_for, svo_model
+from svo_infer.model import BoundedSVOPotential, SVOPotential, svo_model
 from svo_infer.posterior import load_posterior
+from svo_infer.priors import as_prior, default_prior
 from svo_infer.reward import RewardModel, default_weights
+from svo_infer.samplers import HMC, Grid
 
 matplotlib.use("Agg")
-FULL = os.environ.get("SVO_SLOW") == "full"
-INFORMATIVE = RewardModel(weights={k: 10.0 * v for k, v in default_weights().items()})
+INFORMATIVE = informative_reward()  # the "10× reward" (tests/conftest.py)
 
 
 def informative_windows(n, seed=0):
@@ -41,7 +42,7 @@ def test_potential_matches_pyro():
     w = synthetic_windows(5, seed=2)
     L = LaplaceLikelihood(w)
     interp = L.interpolant()
-    prior = prior_for(TruncatedNormal(0.3, 0.9, -math.pi / 2, math.pi), len(w))
+    prior = as_prior(TruncatedNormal(0.3, 0.9, -math.pi / 2, math.pi), len(w))
 
     def loglik(alpha):
         return interp(alpha, with_grad=False)
@@ -131,20 +132,20 @@ def _compare(post, grid, label, rhat_frac=0.95, strict=False):
 
 def test_hmc_matches_grid_on_informative_windows():
     w, _ = informative_windows(40, seed=1)
-    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
+    grid = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
     t = time.time()
-    post = estimate(w, reward=INFORMATIVE, method="hmc", progress=False, seed=3, warn=False)
+    post = estimate(w, reward=INFORMATIVE, sampler="hmc", progress=False, seed=3, warn=False)
     print(f"hmc on 40 windows x 4 chains x (200+200): {time.time() - t:.1f} s")
     assert post.draws.shape == (4, 200, 40)
     _compare(post, grid, "hmc vs grid", rhat_frac=0.975, strict=True)
 
 
-def test_paper_hmc_without_mode_jumps_matches_grid_on_unimodal_windows():
-    """The pure paper sampler (no independence jumps): exact on unimodal posteriors."""
+def test_hmc_without_mode_jumps_matches_grid_on_unimodal_windows():
+    """HMC without the independence jumps (quadrature mass, capped trajectory): exact on unimodal
+    posteriors."""
     w, _ = informative_windows(40, seed=1)
-    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
-    post = estimate(w, reward=INFORMATIVE, method="hmc", progress=False, seed=3, warn=False,
-                    mode_jumps=False)
+    grid = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
+    post = estimate(w, reward=INFORMATIVE, sampler=HMC(mode_jumps=False), progress=False, seed=3, warn=False)
     assert "mode_jumps" not in post.extra
     _compare(post, grid, "paper hmc vs grid")
 
@@ -156,11 +157,11 @@ def test_mode_jumps_recover_a_bimodal_posterior():
 
     tracks = svo.resample(svo.read_tracks(sample_data_path("highd/01_tracks.csv")), hz=5)
     w = svo.windows(tracks, vehicle_id=22, stride=2)
-    grid = estimate(w, method="grid", progress=False)
+    grid = estimate(w, sampler="grid", progress=False)
     multi = _secondary_mode(grid)
     assert multi.any(), "the fixture should contain a bimodal window"
     j = np.flatnonzero(multi)
-    post = estimate(w[j], method="hmc", progress=False, seed=0, warn=False)
+    post = estimate(w[j], sampler="hmc", progress=False, seed=0, warn=False)
     s = post.summary()
     z = (post.mean - grid.mean[j]) / s["mcse_mean"].to_numpy()
     assert np.abs(z).max() <= 4.0
@@ -182,9 +183,9 @@ def _nuts_vs_grid(n):
 
 def _nuts_vs_grid_body(n):
     w, _ = informative_windows(n, seed=2)
-    grid = estimate(w, reward=INFORMATIVE, method="grid", progress=False)
+    grid = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
     t = time.time()
-    post = estimate(w, reward=INFORMATIVE, method="nuts", progress=False, seed=1, warn=False)
+    post = estimate(w, reward=INFORMATIVE, sampler="nuts", progress=False, seed=1, warn=False)
     print(f"nuts on {n} windows: {time.time() - t:.1f} s")
     _compare(post, grid, "nuts vs grid", rhat_frac=0.95 if n >= 20 else 0.0)
     # Pyro NUTS on 4 × 200 draws: R-hat up to ~1.03 seen on single windows; thread-order noise
@@ -197,13 +198,13 @@ def test_nuts_matches_grid_few_windows():
 
 
 @pytest.mark.slow
-def test_nuts_matches_grid_many_windows():
-    _nuts_vs_grid(20 if FULL else 5)
+def test_nuts_matches_grid_many_windows(runslow):
+    _nuts_vs_grid(20 if runslow else 5)
 
 
 def test_grid_draws_match_quadrature():
     w = synthetic_windows(6, seed=3)
-    post = estimate(w, method="grid", num_chains=2, num_samples=4000, progress=False, seed=5)
+    post = estimate(w, sampler=Grid(num_chains=2, num_samples=4000), progress=False, seed=5)
     draws = post.draws.reshape(-1, len(w))
     n = draws.shape[0]
     se_mean = post.sd / math.sqrt(n)
@@ -218,7 +219,7 @@ def test_grid_draws_match_quadrature():
     # quadrature moments agree with an independent fine trapezoid of prior × likelihood
     L = LaplaceLikelihood(w, low=-math.pi / 2, high=math.pi)
     a = torch.linspace(-math.pi / 2, math.pi, 20001, dtype=torch.float64)[:, None].expand(-1, len(w))
-    lp = L.exact(a) + default_prior().log_prob(a)
+    lp = L.log_prob(a) + default_prior().log_prob(a)
     wts = torch.exp(lp - lp.max(0).values).numpy()
     m = np.trapezoid(wts * a.numpy(), a.numpy(), axis=0) / np.trapezoid(wts, a.numpy(), axis=0)
     np.testing.assert_allclose(post.mean, m, atol=1e-4)
@@ -226,7 +227,7 @@ def test_grid_draws_match_quadrature():
 
 def test_arviz_netcdf_and_slicing(tmp_path):
     w = synthetic_windows(6, seed=4)
-    post = estimate(w, method="hmc", num_warmup=100, num_samples=100, progress=False, warn=False)
+    post = estimate(w, sampler=HMC(num_warmup=100, num_samples=100), progress=False, warn=False)
     s = az.summary(post.idata)
     assert len(s) == len(w)
     for col in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
@@ -248,8 +249,8 @@ def test_arviz_netcdf_and_slicing(tmp_path):
     np.testing.assert_array_equal(sub.draws, post.draws[..., 2:5])
     assert list(sub.summary()["vehicle_id"]) == list(w.vehicle_id[2:5])
     np.testing.assert_allclose(sub.mean, post.mean[2:5])
-    g = estimate(w, method="grid", progress=False)[1:3]
-    np.testing.assert_allclose(g.mean, estimate(w[1:3], method="grid", progress=False).mean, atol=1e-10)
+    g = estimate(w, sampler="grid", progress=False)[1:3]
+    np.testing.assert_allclose(g.mean, estimate(w[1:3], sampler="grid", progress=False).mean, atol=1e-10)
 
 
 def test_bad_input():
@@ -258,18 +259,20 @@ def test_bad_input():
     bad.states = bad.states.clone()
     bad.states[2, 5, 1] = float("nan")
     with pytest.raises(ValueError, match=bad.ids()[2].replace("/", ".").replace("@", ".")):
-        estimate(bad, method="grid", progress=False)
+        estimate(bad, sampler="grid", progress=False)
     with pytest.raises(ValueError):
-        estimate(w, prior=TruncatedNormal(0.0, 1.0, 1.0, 1.0), method="grid", progress=False)
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, 1.0, 1.0), sampler="grid", progress=False)
     with pytest.raises(ValueError):
-        estimate(w, prior=TruncatedNormal(0.0, 1.0, 2.0, 1.0), method="grid", progress=False)
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, 2.0, 1.0), sampler="grid", progress=False)
     with pytest.raises(ValueError, match="2π"):
-        estimate(w, prior=TruncatedNormal(0.0, 1.0, -3.5, 3.5), method="grid", progress=False)
+        estimate(w, prior=TruncatedNormal(0.0, 1.0, -3.5, 3.5), sampler="grid", progress=False)
     with pytest.raises(ValueError, match="num_chains"):
-        estimate(w, method="hmc", num_chains=0, progress=False)
-    with pytest.raises(ValueError, match="method"):
-        estimate(w, method="mala", progress=False)
-    estimate(w, prior=TruncatedNormal(0.0, 1.0, -math.pi, math.pi), method="grid", progress=False)  # = 2π ok
+        estimate(w, sampler=HMC(num_chains=0), progress=False)
+    with pytest.raises(ValueError, match="sampler"):
+        estimate(w, sampler="mala", progress=False)
+    with pytest.raises(TypeError, match="prior"):
+        estimate(w, prior=0.3, progress=False)
+    estimate(w, prior=TruncatedNormal(0.0, 1.0, -math.pi, math.pi), sampler="grid", progress=False)  # = 2π ok
 
 
 def test_constant_features_warn_identifiability():
@@ -277,7 +280,7 @@ def test_constant_features_warn_identifiability():
     zero = {k: 0.0 for k in default_weights() if k != "effort"}
     rm = RewardModel(weights=zero)
     with pytest.warns(IdentifiabilityWarning, match="synthetic/1"):
-        post = estimate(w, reward=rm, method="grid", progress=False)
+        post = estimate(w, reward=rm, sampler="grid", progress=False)
     pr = default_prior()
     np.testing.assert_allclose(post.mean, float(pr.mean), atol=1e-3)
     np.testing.assert_allclose(post.sd, float(pr.stddev), rtol=1e-3)
@@ -287,13 +290,13 @@ def test_constant_features_warn_identifiability():
     with warnings.catch_warnings():
         warnings.simplefilter("error", IdentifiabilityWarning)
         estimate(w, reward=RewardModel(weights={"proximity": 0.0, "headway": 0.0, "lane_change": 0.0}),
-                 method="grid", progress=False)
+                 sampler="grid", progress=False)
 
 
-@pytest.mark.parametrize("method", ["hmc", "grid"])
-def test_determinism(method):
+@pytest.mark.parametrize("sampler", [HMC(num_warmup=50, num_samples=50), Grid(num_samples=50)])
+def test_determinism(sampler):
     w = synthetic_windows(4, seed=2)
-    kw = dict(method=method, num_warmup=50, num_samples=50, progress=False, warn=False)
+    kw = dict(sampler=sampler, progress=False, warn=False)
     a = estimate(w, seed=11, **kw).draws
     b = estimate(w, seed=11, **kw).draws
     c = estimate(w, seed=12, **kw).draws

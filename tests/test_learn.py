@@ -13,11 +13,13 @@ from _windows import laplace_windows, synthetic_windows
 
 from svo_infer.attention import TemporalAttention
 from svo_infer.distributions import TruncatedNormal
-from svo_infer.inference import default_prior, estimate
-from svo_infer.learn import _Derivs, _laplace_ll, _quadrature, fit_reward, marginal_log_likelihood
-from svo_infer.likelihood import laplace_log_likelihood
+from svo_infer.inference import estimate
+from svo_infer.learn import _Derivs, _quadrature, fit_reward, marginal_log_likelihood
+from svo_infer.likelihood import LikelihoodSpec, laplace_at_nodes, laplace_log_likelihood
 from svo_infer.population import fit_population
+from svo_infer.priors import default_prior
 from svo_infer.reward import FEATURES, RewardModel, default_weights
+from svo_infer.samplers import NUTS, Grid
 
 SAMPLE = Path(__file__).resolve().parents[1] / "svo_infer" / "sample_data" / "highd" / "01_tracks.csv"
 TRUE_W = {**default_weights(), "speed": 2 * default_weights()["speed"], "proximity": 0.5 * default_weights()["proximity"]}
@@ -62,7 +64,7 @@ def test_step_contraction_and_fast_laplace_match_library():
     nodes, _ = _quadrature(default_prior(), 16)
     eta = torch.log(th).clone().requires_grad_(True)
     D = _Derivs(w, r, "sum")
-    ll_fast, _ = _laplace_ll(D.groups(torch.exp(eta)), nodes)
+    ll_fast, _ = laplace_at_nodes(D.groups(torch.exp(eta)), nodes)
     (g_fast,) = torch.autograd.grad(ll_fast.sum(), eta)
     ll_ref, _ = laplace_log_likelihood(D.groups(torch.exp(eta)), nodes[:, None].expand(-1, 6))
     (g_ref,) = torch.autograd.grad(ll_ref.sum(), eta)
@@ -95,7 +97,7 @@ def test_attention_weights_and_not_worse(recovery):
     assert w.shape == (len(va), T)
     assert torch.isfinite(w).all() and (w > 0).all()
     torch.testing.assert_close(w.sum(-1), torch.full((len(va),), float(T), dtype=torch.float64))
-    off = float(marginal_log_likelihood(va, res_off.reward, grid=32).mean())
+    off = float(marginal_log_likelihood(va, reward=res_off.reward, grid=32).mean())
     on = res_on.val_loglik_fitted
     print(f"held-out marginal loglik per window: attention off {off:.4f}, on {on:.4f}")
     assert on >= off - 0.02
@@ -123,8 +125,8 @@ def _attention_gain(parts, inputs):
     off = fit_reward(tr, va, learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid=32, progress=False)
     on = fit_reward(tr, va, reward=off.reward, learn=learn, attention=TemporalAttention(inputs=inputs),
                     epochs=20, patience=5, grid=32, progress=False, batch_size=100, lr=0.01)
-    ll_off = float(marginal_log_likelihood(te, off.reward, grid=32).mean())
-    ll_on = float(marginal_log_likelihood(te, on.reward, grid=32, step_weights=on.step_weights(te)).mean())
+    ll_off = float(marginal_log_likelihood(te, reward=off.reward, grid=32).mean())
+    ll_on = float(marginal_log_likelihood(te, likelihood=on.likelihood, grid=32).mean())
     return ll_off, ll_on, on
 
 
@@ -143,7 +145,7 @@ def test_context_attention_learns_context_weights_and_no_gain_without_them(capsy
     off, on, fit = _attention_gain(parts, "context")
     w = fit.step_weights(parts[2]).detach()
     corr = float(np.corrcoef(w.numpy().ravel(), w_star.numpy().ravel())[0, 1])
-    truth = float(marginal_log_likelihood(parts[2], RewardModel(), grid=32, step_weights=w_star).mean())
+    truth = float(marginal_log_likelihood(parts[2], grid=32, step_weights=w_star).mean())
     parts1, _ = _attention_site(None)
     off1, on1, _ = _attention_gain(parts1, "context")
     with capsys.disabled():
@@ -198,16 +200,16 @@ def test_reward_json_round_trip_and_estimate(recovery, tmp_path):
     back = RewardModel.load(p)
     assert back.weights == pytest.approx(res.reward.weights) and back.gamma == res.reward.gamma
     assert "pickle" not in p.read_text()
-    post = estimate(va[np.arange(4)], reward=back, method="grid", num_samples=20, num_chains=1,
+    post = estimate(va[np.arange(4)], reward=back, sampler=Grid(num_samples=20, num_chains=1),
                     progress=False, warn=False)
     assert np.isfinite(post.mean).all()
 
 
-def test_population_recovers_mu_sigma():
+def test_population_recovers_mu_sigma(informative_reward):
     mu, sigma = 0.5, 0.35
-    reward = RewardModel(weights={k: 10 * v for k, v in default_weights().items()})  # informative windows
+    reward = informative_reward  # the 10× reward: informative windows
     w, _, _ = _site(30, reward, seed=3, prior=TruncatedNormal(mu, sigma, -math.pi / 2, math.pi))
-    fit = fit_population(w, reward=reward, num_warmup=200, num_samples=300, num_chains=2, seed=0)
+    fit = fit_population(w, reward=reward, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=2), seed=0)
     post = fit.idata.posterior
     for name, truth in (("mu_pop", mu), ("sigma_pop", sigma)):
         lo, hi = np.quantile(post[name].values.ravel(), [0.05, 0.95])
@@ -232,3 +234,26 @@ def test_cli_fit_reward_writes_loadable_json(tmp_path, capsys):
     assert "held-out" in text and "default" in text and "fitted" in text
     r = RewardModel.load(out)
     assert set(r.weights) == set(FEATURES)
+
+
+@pytest.mark.parametrize("actions", ["both", "longitudinal"])
+def test_one_likelihood_for_learning_and_estimation(actions):
+    """marginal_log_likelihood (the learning path) integrates the same likelihood that
+    estimate uses (LikelihoodSpec.build(...).log_prob), for every scored-action set; and a
+    reward can be learned under actions="longitudinal" (the likelihood make demo uses)."""
+    from _windows import synthetic_windows
+
+    w = synthetic_windows(5, seed=7)
+    spec = LikelihoodSpec(actions=actions)
+    prior = default_prior()
+    nodes, logw = _quadrature(prior, 48)
+    ll = spec.build(w).log_prob(nodes[:, None].expand(-1, len(w)))
+    ref = torch.logsumexp(ll + logw[:, None], 0)
+    got = marginal_log_likelihood(w, likelihood=spec, grid=48)
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-8)
+    if actions == "longitudinal":
+        both = marginal_log_likelihood(w, grid=48)
+        assert (got - both).abs().max() > 0.5  # the lateral entries are not scored
+        res = fit_reward(w[np.arange(4)], w[np.arange(4, 5)], likelihood=spec, learn=("speed",), epochs=2,
+                         grid=16, progress=False)
+        assert res.likelihood.actions == "longitudinal" and res.likelihood.reward is res.reward

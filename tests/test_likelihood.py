@@ -102,8 +102,8 @@ def test_demo_and_optimum_agree_on_quadratic_reward():
     w = _no_neighbour_windows(4)
     rm = RewardModel()
     alpha = torch.linspace(LOW, HIGH, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
-    demo = LaplaceLikelihood(w, rm, laplace="demo").exact(alpha)
-    opt = LaplaceLikelihood(w, rm, laplace="optimum").exact(alpha)
+    demo = LaplaceLikelihood(w, rm, laplace="demo").log_prob(alpha)
+    opt = LaplaceLikelihood(w, rm, laplace="optimum").log_prob(alpha)
     # truth: the Gaussian with the autograd Hessian/gradient of R_α at the demo
     u = w.flat_actions()
     truth = np.empty(alpha.shape)
@@ -128,8 +128,8 @@ def test_demo_and_optimum_close_with_far_neighbours():
     w.neighbours = w.neighbours.clone()
     w.neighbours[..., 0] += torch.tensor([300.0, -300.0, 300.0], dtype=torch.float64)[None, :, None]
     alpha = torch.linspace(LOW, HIGH, 5, dtype=torch.float64)[:, None].expand(-1, len(w))
-    demo = LaplaceLikelihood(w, laplace="demo").exact(alpha)
-    opt = LaplaceLikelihood(w, laplace="optimum").exact(alpha)
+    demo = LaplaceLikelihood(w, laplace="demo").log_prob(alpha)
+    opt = LaplaceLikelihood(w, laplace="optimum").log_prob(alpha)
     err = (demo - opt).abs().max().item()
     print(f"far neighbours: max |demo - optimum| = {err:.2e} nats")
     assert err < 1e-6
@@ -165,8 +165,8 @@ def test_log_z_against_importance_sampling():
             log_z, se, ess = _is_log_z(rm, w1, a, 30000, seed=17 * n + 1)
             at = torch.tensor([[a]], dtype=torch.float64)
             r_demo = float(rm.reward(w1, u[n : n + 1], at[0]))
-            lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum").exact(at))
-            lz_demo = r_demo - float(LaplaceLikelihood(w1, rm, laplace="demo").exact(at))
+            lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum").log_prob(at))
+            lz_demo = r_demo - float(LaplaceLikelihood(w1, rm, laplace="demo").log_prob(at))
             errs_o.append(lz_opt - log_z)
             errs_d.append(lz_demo - log_z)
             print(f"window {n} α={a:+.3f}: log Z IS {log_z:.4f} ± {se:.4f} (ESS {ess:.0f}); "
@@ -185,12 +185,12 @@ def test_chebyshev_interpolant_matches_exact():
         interp = L.interpolant()
         g = torch.Generator().manual_seed(3)
         alpha = LOW + (HIGH - LOW) * torch.rand(9, len(w), generator=g, dtype=torch.float64)
-        exact = L.exact(alpha)
+        exact = L.log_prob(alpha)
         ll, dll = interp(alpha)
         ll_plain = interp(alpha, with_grad=False)
         err = (ll - exact).abs().max().item()
         h = 1e-5
-        fd = (L.exact(alpha + h) - L.exact(alpha - h)) / (2 * h)
+        fd = (L.log_prob(alpha + h) - L.log_prob(alpha - h)) / (2 * h)
         derr = ((dll - fd).abs() / (1 + fd.abs())).max().item()
         print(f"{laplace}: interpolant max error {err:.2e} nats, d/dα vs FD {derr:.2e}, "
               f"reported error {interp.error.max().item():.2e}")
@@ -214,11 +214,11 @@ def test_regularised_window_is_listed_and_smooth():
     assert indefinite.any()
     # finite and smooth: second differences converge (a kink would make them grow like 1/h)
     a = torch.linspace(LOW + 0.01, HIGH - 0.01, 601, dtype=torch.float64)[:, None].expand(-1, len(w))
-    ll = L.exact(a)
+    ll = L.log_prob(a)
     assert torch.isfinite(ll).all()
     d2 = []
     for h in (1e-2, 1e-3):
-        d2.append(((L.exact(a + h) - 2 * ll + L.exact(a - h)) / h**2).abs().max().item())
+        d2.append(((L.log_prob(a + h) - 2 * ll + L.log_prob(a - h)) / h**2).abs().max().item())
     print(f"regularised windows {diag['regularised']}: max |d²ll/dα²| at h=1e-2: {d2[0]:.3g}, h=1e-3: {d2[1]:.3g}")
     assert d2[1] < 1.5 * d2[0] + 1.0
     ll_i, _ = L(a)

@@ -15,14 +15,14 @@ from __future__ import annotations
 import math
 
 import pandas as pd
+from conftest import informative_reward
 from scipy.stats import spearmanr
 
 import svo_infer as svo
-from svo_infer.reward import default_weights
 from svo_infer.sim import Vehicle, simulate
 
 ALPHAS = [-math.pi / 4, 0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4]
-REWARD = svo.RewardModel(weights={k: 10 * v for k, v in default_weights().items()})
+REWARD = informative_reward()  # the "10× reward" (tests/conftest.py)
 
 
 def _site(seed):
@@ -47,7 +47,7 @@ def test_recovery_on_simulated_drivers():
         tracks, truth = _site(seed)
         alpha = truth.groupby("vehicle_id")["alpha"].first()
         wins = svo.windows(tracks, vehicle_id=list(alpha.index), stride=14, desired_speed=30.0)
-        post = svo.estimate(wins, reward=REWARD, method="grid", actions="longitudinal", progress=False)
+        post = svo.estimate(wins, likelihood=svo.LikelihoodSpec(reward=REWARD, actions="longitudinal"), progress=False)
         table = post.summary()
         table["truth"] = table["vehicle_id"].map(alpha)
         rows.append(table)

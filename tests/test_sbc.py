@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
@@ -11,11 +10,11 @@ import scipy.stats
 import torch
 from _windows import laplace_windows, synthetic_windows
 
-from svo_infer.inference import default_prior, estimate
-from svo_infer.reward import RewardModel, default_weights
-
-FULL = os.environ.get("SVO_SLOW") == "full"
-INFORMATIVE = RewardModel(weights={k: 10.0 * v for k, v in default_weights().items()})
+from svo_infer.inference import estimate
+from svo_infer.likelihood import LikelihoodSpec
+from svo_infer.priors import default_prior
+from svo_infer.reward import RewardModel
+from svo_infer.samplers import HMC, Grid
 
 
 def test_simulated_actions_round_trip():
@@ -30,16 +29,16 @@ def test_simulated_actions_round_trip():
 def _sbc(method, R, laplace, reward, seed, L=99, **kw):
     base = synthetic_windows(R, seed=seed)
     prior = default_prior()
-    alpha = prior.sample((R,)) if False else None
     g = torch.Generator().manual_seed(seed)
     alpha = prior.icdf(torch.rand(R, generator=g, dtype=torch.float64))
     w = laplace_windows(base, alpha, reward=reward, seed=seed + 1)
     if method == "grid":
-        post = estimate(w, reward=reward, method="grid", laplace=laplace, num_chains=1, num_samples=L,
-                        progress=False, seed=seed, warn=False)
+        post = estimate(w, likelihood=LikelihoodSpec(reward=reward, laplace=laplace),
+                        sampler=Grid(num_chains=1, num_samples=L), progress=False, seed=seed, warn=False)
         draws = post.draws.reshape(-1, R)
     else:
-        post = estimate(w, reward=reward, method="hmc", laplace=laplace, progress=False, seed=seed, warn=False, **kw)
+        post = estimate(w, likelihood=LikelihoodSpec(reward=reward, laplace=laplace), sampler=HMC(**kw),
+                        progress=False, seed=seed, warn=False)
         draws = post.draws[:, ::8].reshape(-1, R)  # thin 4 x 200 -> 100 nearly independent draws
     ranks = (draws < alpha.numpy()[None]).sum(0)
     n_bins = 10
@@ -50,34 +49,34 @@ def _sbc(method, R, laplace, reward, seed, L=99, **kw):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("laplace", ["demo", "optimum"])
-def test_sbc_grid(laplace):
-    R = 1000 if FULL else 200
+def test_sbc_grid(laplace, runslow, informative_reward):
+    R = 1000 if runslow else 200
     if laplace == "optimum":
         R = R // 2
-    for name, reward in (("default", RewardModel()), ("informative", INFORMATIVE)):
+    for name, reward in (("default", RewardModel()), ("informative", informative_reward)):
         p, counts = _sbc("grid", R, laplace, reward, seed=3)
         print(f"SBC grid laplace={laplace} reward={name} R={R}: chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01
 
 
 @pytest.mark.slow
-def test_sbc_hmc():
-    R = 400 if FULL else 120
+def test_sbc_hmc(runslow):
+    R = 400 if runslow else 120
     p, counts = _sbc("hmc", R, "demo", RewardModel(), seed=5)
     print(f"SBC hmc R={R}: chi2 p={p:.3f}, counts={counts.tolist()}")
     assert p > 0.01
 
 
 @pytest.mark.slow
-def test_recovery():
-    n = 40 if FULL else 20
+def test_recovery(runslow, informative_reward):
+    n = 40 if runslow else 20
     base = synthetic_windows(n, seed=11)
     truths = [-math.pi / 4, 0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4]
-    for name, reward in (("informative", INFORMATIVE), ("default", RewardModel())):
+    for name, reward in (("informative", informative_reward), ("default", RewardModel())):
         t_all, m_all, cov = [], [], []
         for k, a in enumerate(truths):
             w = laplace_windows(base, a, reward=reward, seed=100 + k)
-            post = estimate(w, reward=reward, method="grid", progress=False, seed=k, warn=False)
+            post = estimate(w, reward=reward, sampler="grid", progress=False, seed=k, warn=False)
             h = post.hdi(0.9)
             t_all += [a] * n
             m_all += list(post.mean)

@@ -13,9 +13,11 @@ from _windows import synthetic_windows
 
 from svo_infer.data import DataError
 from svo_infer.distributions import TruncatedNormal
-from svo_infer.inference import grid_posterior
-from svo_infer.likelihood import LaplaceLikelihood
-from svo_infer.sequential import default_track_prior, track, track_windows
+from svo_infer.grid import grid_posterior
+from svo_infer.likelihood import LaplaceLikelihood, LikelihoodSpec
+from svo_infer.priors import default_prior
+from svo_infer.samplers import HMC, NUTS, Grid
+from svo_infer.sequential import TrackResult, track, track_windows
 
 OLD, NEW = 3 * math.pi / 4, math.pi / 8
 K = 60  # windows per vehicle; α switches after K/2
@@ -64,8 +66,8 @@ def switching():
 # --------------------------------------------------------------- (a) exact = batch
 def test_exact_grid_equals_batch_posterior():
     w, _ = _series([np.full(6, OLD), np.full(4, NEW)], seed=3)
-    prior = default_track_prior()
-    tab = track_windows(w, update="exact", method="grid", progress=False)
+    prior = default_prior()
+    tab = track_windows(w, update="exact", progress=False).table
     like = LaplaceLikelihood(w, low=float(prior.low), high=float(prior.high), degree=32)
     for v, n in ((1, 6), (2, 4)):
         sel = np.flatnonzero(w.vehicle_id == v)
@@ -73,7 +75,7 @@ def test_exact_grid_equals_batch_posterior():
             idx = sel[: k + 1]
 
             def batch_loglik(a, with_grad=False, idx=idx):  # Σ_j log L_j, each evaluated directly
-                return like.exact(a.reshape(-1)[:, None].expand(-1, len(w)))[:, idx].sum(-1).reshape(a.shape)
+                return like.log_prob(a.reshape(-1)[:, None].expand(-1, len(w)))[:, idx].sum(-1).reshape(a.shape)
 
             p = TruncatedNormal(*(getattr(prior, c).reshape(1) for c in ("loc", "scale", "low", "high")))
             _, _, mean, sd = grid_posterior(batch_loglik, p, 512)
@@ -85,7 +87,7 @@ def test_exact_grid_equals_batch_posterior():
 # --------------------------------------------------------------- (b) moment matching
 def test_moment_prior_matches_previous_posterior():
     w, _ = _series([np.full(5, OLD), np.full(5, NEW)], seed=4)
-    tab = track_windows(w, update="moment", method="grid", progress=False)
+    tab = track_windows(w, update="moment", progress=False).table
     for v in (1, 2):
         t = tab[tab.vehicle_id == v].sort_values("step")
         for k in range(1, len(t)):
@@ -99,8 +101,8 @@ def test_moment_prior_matches_previous_posterior():
 
 def test_moment_hmc_within_mcse():
     w, _ = _series([np.full(3, OLD)], seed=5)
-    tab = track_windows(w, update="moment", method="hmc", num_warmup=100, num_samples=200,
-                        progress=False)
+    tab = track_windows(w, update="moment", sampler=HMC(num_warmup=100, num_samples=200),
+                        progress=False).table
     for k in range(1, 3):
         prev, cur = tab.iloc[k - 1], tab.iloc[k]
         tn = TruncatedNormal(torch.tensor(cur.prior_loc), torch.tensor(cur.prior_scale),
@@ -122,8 +124,8 @@ def _settling(inside, switch):
 def test_forget_follows_switch_and_exact_lags(switching, capsys):
     w, truth = switching
     sw = K // 2
-    f = track_windows(w, update="forget", method="grid", progress=False)
-    e = track_windows(w, update="exact", method="grid", progress=False)
+    f = track_windows(w, update="forget", progress=False).table
+    e = track_windows(w, update="exact", progress=False).table
     report = []
     for v in (1, 2):
         fm, em = f[f.vehicle_id == v], e[e.vehicle_id == v]
@@ -155,36 +157,42 @@ def test_forget_follows_switch_and_exact_lags(switching, capsys):
 def test_forget_hmc_matches_grid(switching):
     w, _ = switching
     sel = np.r_[np.arange(0, 40), np.arange(K, K + 40)]
-    g = track_windows(w[sel], update="forget", method="grid", progress=False)
-    h = track_windows(w[sel], update="forget", method="hmc", num_warmup=100, num_samples=100,
-                      progress=False)
+    g = track_windows(w[sel], update="forget", progress=False).table
+    h = track_windows(w[sel], update="forget", sampler=HMC(num_warmup=100, num_samples=100),
+                      progress=False).table
     z = (h["mean"] - g["mean"]) / h["mcse_mean"]
     assert np.sqrt(np.mean(z**2)) < 2.0
     assert (h["divergences"] == 0).all()
-    assert {"r_hat", "ess_bulk", "divergences", "update", "method"} <= set(h.columns)
+    assert {"r_hat", "ess_bulk", "divergences", "update", "sampler"} <= set(h.columns)
 
 
 def test_inflate_and_temper_modes_differ_but_both_follow(switching):
     w, truth = switching
     sel = np.arange(0, K)
-    t = track_windows(w[sel], update="forget", forget_mode="inflate", method="grid", progress=False)
+    t = track_windows(w[sel], update="forget", forget_mode="inflate", progress=False).table
     assert (t["prior_scale"].iloc[1:] > 0).all()
     last = t["mean"].to_numpy()[-5:]
     assert np.all(np.abs(last - NEW) < np.abs(last - OLD))
     # λ = 1: forget/temper is exact
-    a = track_windows(w[sel[:8]], update="forget", forget=1.0, method="grid", progress=False)
-    b = track_windows(w[sel[:8]], update="exact", method="grid", progress=False)
+    a = track_windows(w[sel[:8]], update="forget", forget=1.0, progress=False).table
+    b = track_windows(w[sel[:8]], update="exact", progress=False).table
     np.testing.assert_allclose(a["mean"], b["mean"], atol=1e-12)
 
 
-def test_return_idata_per_step(switching):
+@pytest.mark.parametrize("update", ["forget", "moment"])
+def test_track_result_posterior_per_row(switching, update):
+    """One typed result: the table and the posterior of every row, aligned (both the batched
+    and the recursive rules)."""
     w, _ = switching
     sel = np.r_[np.arange(0, 4), np.arange(K, K + 3)]
-    tab, idatas = track_windows(w[sel], update="forget", method="grid", progress=False,
-                                num_samples=20, num_chains=2, return_idata=True)
-    assert len(idatas) == 4
-    assert idatas[0].posterior["alpha"].shape[-1] == 2 and idatas[3].posterior["alpha"].shape[-1] == 1
+    res = track_windows(w[sel], update=update, sampler=Grid(num_samples=20, num_chains=2), progress=False)
+    assert isinstance(res, TrackResult)
+    tab = res.table
     assert len(tab) == 7 and list(tab.vehicle_id) == [1, 1, 1, 1, 2, 2, 2]
+    assert res.idata.posterior["alpha"].shape == (2, 20, 7)
+    np.testing.assert_allclose(res.posterior.mean, tab["mean"].to_numpy(), atol=1e-12)
+    np.testing.assert_array_equal(res.posterior.meta["end_frame"].to_numpy(), tab["end_frame"].to_numpy())
+    assert len(res.step(0)) == 2 and len(res.step(3)) == 1
 
 
 # --------------------------------------------------------------- (d) bad input + tracks
@@ -196,14 +204,14 @@ def tracks():
 
 
 def test_track_on_tracks_table(tracks):
-    tab = track(tracks, [1, 2], method="grid", progress=False, num_samples=50)
+    tab = track(tracks, [1, 2], sampler=Grid(num_samples=50), progress=False).table
     assert set(tab.vehicle_id) == {1, 2}
     assert list(dict.fromkeys(tab.vehicle_id)) == [1, 2]
     per = tab.groupby("vehicle_id").size()
     assert (per == 30 - 14).all()  # 6 s at 5 Hz = 30 frames, stride 1
     assert (np.diff(tab[tab.vehicle_id == 1]["end_frame"]) > 0).all()
     for c in ("vehicle_id", "end_frame", "t_end", "mean", "sd", "hdi_low", "hdi_high", "mean_deg",
-              "hdi_low_deg", "hdi_high_deg", "r_hat", "ess_bulk", "divergences", "update", "method"):
+              "hdi_low_deg", "hdi_high_deg", "r_hat", "ess_bulk", "divergences", "update", "sampler"):
         assert c in tab.columns
     assert (tab.hdi_low <= tab["mean"]).all() and (tab["mean"] <= tab.hdi_high).all()
 
@@ -213,7 +221,8 @@ def test_track_on_tracks_table(tracks):
     (dict(forget=0.0), r"forget \(λ\) must lie in \(0, 1\]"),
     (dict(forget=1.5), r"forget \(λ\) must lie in \(0, 1\]"),
     (dict(forget_mode="shrink"), "forget_mode must be one of"),
-    (dict(method="vi"), "method must be one of"),
+    (dict(sampler="vi"), "sampler must be"),
+    (dict(length=1), "length must be"),
 ])
 def test_bad_arguments(tracks, kw, match):
     with pytest.raises(ValueError, match=match):
@@ -222,7 +231,7 @@ def test_bad_arguments(tracks, kw, match):
 
 def test_unknown_vehicle(tracks):
     with pytest.raises(DataError, match="unknown vehicle id 77"):
-        track(tracks, [1, 77], method="grid", progress=False)
+        track(tracks, [1, 77], progress=False)
 
 
 # --------------------------------------------------------------- (e) overlapping windows
@@ -244,14 +253,14 @@ def test_overlap_weights_count_each_action_once(tracks):
     # share = count of the weighted likelihoods: the exact posterior of window k is the prior
     # times Π_j L_j^{w_j}
     sel = np.flatnonzero(w1.vehicle_id == 1)[:6]
-    share = track_windows(w1[sel], update="exact", method="grid", progress=False)
+    share = track_windows(w1[sel], update="exact", progress=False).table
     assert np.allclose(share["loglik_weight"], wt[sel])
     like = LaplaceLikelihood(w1[sel], low=-math.pi / 2, high=math.pi, degree=32)
-    prior = default_track_prior()
+    prior = default_prior()
     p = TruncatedNormal(*(getattr(prior, c).reshape(1) for c in ("loc", "scale", "low", "high")))
 
     def weighted(a, with_grad=False):
-        return (like.exact(a.reshape(-1)[:, None].expand(-1, 6)) * torch.as_tensor(wt[sel])).sum(-1).reshape(a.shape)
+        return (like.log_prob(a.reshape(-1)[:, None].expand(-1, 6)) * torch.as_tensor(wt[sel])).sum(-1).reshape(a.shape)
 
     _, _, mean, sd = grid_posterior(weighted, p, 512)
     assert share["mean"].iloc[-1] == pytest.approx(float(mean[0]), abs=1e-8)
@@ -271,8 +280,8 @@ def _merge_runs(seeds, **kw):
     out = []
     for seed in seeds:
         tr, truth = merge(seed=seed)
-        tab = track(resample(tr, hz=5), [2, 1], method="grid", reward=merge_reward(),
-                    actions="longitudinal", progress=False, **kw)
+        tab = track(resample(tr, hz=5), [2, 1], likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"),
+                    progress=False, **kw).table
         tt = truth.assign(t=truth["t"].round(3))[["vehicle_id", "t", "alpha"]]
         out.append(tab.assign(t=tab["t_end"].round(3)).merge(tt, on=["vehicle_id", "t"]))
     return out
@@ -329,7 +338,7 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
 
 
 def test_track_nuts_agrees_with_grid_on_the_merge():
-    """method="nuts" in track starts Pyro's chains at the quadrature mean: the target's first
+    """sampler="nuts" in track starts Pyro's chains at the quadrature mean: the target's first
     windows (whose log posterior also has a −15-nat local maximum at the lower bound, where a
     chain started by Pyro's default got stuck: R-hat 1.83) agree with the exact posterior."""
     from svo_infer.data import resample
@@ -337,9 +346,9 @@ def test_track_nuts_agrees_with_grid_on_the_merge():
 
     tr, _ = merge(seed=0, duration=3.6)
     tr = resample(tr, hz=5)
-    kw = dict(reward=merge_reward(), actions="longitudinal", progress=False)
-    g = track(tr, [1], method="grid", **kw)
-    n = track(tr, [1], method="nuts", num_warmup=100, num_samples=100, num_chains=2, **kw)
+    kw = dict(likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"), progress=False)
+    g = track(tr, [1], sampler="grid", **kw).table
+    n = track(tr, [1], sampler=NUTS(num_warmup=100, num_samples=100, num_chains=2), **kw).table
     assert len(n) == len(g) == 5
     z = (n["mean"] - g["mean"]).abs() / n["mcse_mean"]
     assert (z < 4).all(), z

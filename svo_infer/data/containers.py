@@ -3,22 +3,40 @@
 Both containers hold float64 torch tensors with explicit shapes and units, in the
 canonical road frame (x longitudinal toward the direction of travel, y lateral, positive
 to the driver's left; metres, seconds). Both slice along their first axis
-(``windows[i:j]``, ``windows[[0, 3]]``, boolean masks).
+(``windows[i:j]``, ``windows[[0, 3]]``, boolean masks), and both are saved to and read
+from one ``.npz`` format without pickles (:meth:`Windows.save` / :meth:`Windows.load`,
+:meth:`Clips.save` / :meth:`Clips.load`).
+
+The ``.npz`` format (version 1): one array per batched field, named as the field (tensors
+and numpy arrays with their dtype; string arrays as numpy unicode), plus ``__header__``, a
+0-d unicode array holding JSON: ``{"format": "svo_infer.container", "version": 1,
+"container": "Windows" | "Clips", "fields": {name: {"kind": "tensor" | "array", "dtype":
+..., "object": bool}}, "scalars": {"dt": ..., "report": {...}}}``. String arrays stored from
+``dtype=object`` are restored as ``object`` (``"object": true``). Read with
+``np.load(path, allow_pickle=False)``.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import uuid
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
-__all__ = ["Windows", "Clips", "STATE_LAYOUT", "ACTION_LAYOUT", "CLIP_STATE_LAYOUT"]
+__all__ = ["Windows", "Clips", "STATE_LAYOUT", "ACTION_LAYOUT", "CLIP_STATE_LAYOUT", "NPZ_VERSION"]
 
 STATE_LAYOUT = "x,y,vx,vy"  # [m, m, m/s, m/s]
 ACTION_LAYOUT = "ax,ay"  # [m/s^2, m/s^2]
 CLIP_STATE_LAYOUT = "x,y,vx,vy,ax,ay"  # [m, m, m/s, m/s, m/s^2, m/s^2]
+
+NPZ_FORMAT = "svo_infer.container"  # the ``format`` of an ``.npz`` header
+NPZ_VERSION = 1  # the ``version`` written; files of a later version are refused
+_HEADER = "__header__"
 
 
 def _index(value, idx):
@@ -81,6 +99,124 @@ class _Batched:
             else:
                 kwargs[f.name] = np.concatenate([np.asarray(v) for v in vals])
         return cls(**kwargs)
+
+    # ------------------------------------------------------------------ .npz I/O
+    def save(self, path, compress: bool = False) -> None:
+        """Write to an ``.npz`` file (the format in the module docstring; no pickles).
+
+        Parameters
+        ----------
+        path : str or PathLike
+            Target file, written as given (no suffix added) and atomically (a temporary file
+            in the same directory, then ``os.replace``).
+        compress : bool, default False
+            ``np.savez_compressed`` instead of ``np.savez`` (smaller, slower; read the same).
+        """
+        name = type(self).__name__
+        arrays, meta, scalars = {}, {}, {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not f.metadata.get("batched", True):
+                scalars[f.name] = _json_value(v)
+                continue
+            if isinstance(v, torch.Tensor):
+                a, kind = v.detach().cpu().numpy(), "tensor"
+            else:
+                a, kind = np.asarray(v), "array"
+            is_object = a.dtype == object
+            if is_object:
+                bad = [x for x in a.ravel() if not isinstance(x, str)]
+                if bad:
+                    raise TypeError(
+                        f"{name}.save: {f.name} holds non-string objects (e.g. {bad[0]!r} of "
+                        f"type {type(bad[0]).__name__}); only numbers and strings can be saved"
+                    )
+                a = a.astype(str)
+            arrays[f.name] = a
+            meta[f.name] = {"kind": kind, "dtype": a.dtype.str, "object": bool(is_object)}
+        header = {
+            "format": NPZ_FORMAT,
+            "version": NPZ_VERSION,
+            "container": name,
+            "fields": meta,
+            "scalars": scalars,
+        }
+        arrays[_HEADER] = np.array(json.dumps(header))
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+        try:
+            with open(tmp, "wb") as fh:
+                (np.savez_compressed if compress else np.savez)(fh, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    @classmethod
+    def load(cls, path):
+        """Read a file written by :meth:`save` (``allow_pickle=False``).
+
+        Every field comes back with its dtype, ``dt`` and ``report`` included. Raises
+        ``ValueError`` naming the file when it is not such a file, holds another container
+        (a ``Windows`` file read as ``Clips``), is of a later format version, or misses a
+        field.
+        """
+        name = cls.__name__
+        try:
+            z = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path}: not a {name} .npz file ({type(e).__name__}: {e})") from e
+        if not hasattr(z, "files"):  # a bare .npy array
+            raise ValueError(f"{path}: a single .npy array, not a {name} .npz file")
+        with z:
+            if _HEADER not in z.files:
+                raise ValueError(
+                    f"{path}: not a {name} .npz file written by {name}.save "
+                    f"(no {_HEADER!r} array; found {sorted(z.files)[:8]})"
+                )
+            header = json.loads(str(z[_HEADER]))
+            if header.get("format") != NPZ_FORMAT:
+                raise ValueError(
+                    f"{path}: format {header.get('format')!r}, expected {NPZ_FORMAT!r}"
+                )
+            if int(header.get("version", 0)) > NPZ_VERSION:
+                raise ValueError(
+                    f"{path}: format version {header.get('version')} is newer than "
+                    f"this svo_infer reads ({NPZ_VERSION}); upgrade svo_infer"
+                )
+            if header.get("container") != name:
+                raise ValueError(f"{path}: holds {header.get('container')}, expected {name}")
+            batched = [f for f in fields(cls) if f.metadata.get("batched", True)]
+            missing = [f.name for f in batched if f.name not in z.files]
+            if missing:
+                raise ValueError(f"{path}: {name} file misses arrays {missing}")
+            kwargs = {}
+            for f in batched:
+                a, m = z[f.name], header["fields"].get(f.name, {})
+                if m.get("object"):
+                    a = a.astype(object)
+                kwargs[f.name] = torch.from_numpy(a) if m.get("kind", "tensor") == "tensor" else a
+            for f in fields(cls):
+                if not f.metadata.get("batched", True) and f.name in header.get("scalars", {}):
+                    kwargs[f.name] = header["scalars"][f.name]
+        if "dt" in kwargs:
+            kwargs["dt"] = float(kwargs["dt"])
+        return cls(**kwargs)
+
+
+def _json_value(v):
+    """A JSON-able copy of a scalar field (numbers, strings, dicts, lists; numpy → Python)."""
+    if isinstance(v, dict):
+        return {str(k): _json_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, (np.generic, np.ndarray)):
+        return v.tolist()
+    if isinstance(v, torch.Tensor):
+        return v.tolist()
+    if v is None or isinstance(v, (str, int, float, bool)):
+        return v
+    raise TypeError(f"cannot save {type(v).__name__} {v!r} in an .npz header")
 
 
 def _merge_reports(reports):
@@ -194,7 +330,9 @@ class Windows(_Batched):
             t = torch.as_tensor(np.asarray(t))
             setattr(self, name, t)
         if tuple(t.shape) != tuple(shape):
-            raise ValueError(f"Windows.{name}: expected shape {tuple(shape)}, found {tuple(t.shape)}")
+            raise ValueError(
+                f"Windows.{name}: expected shape {tuple(shape)}, found {tuple(t.shape)}"
+            )
 
     def _length(self):
         return self.states.shape[0]
@@ -217,7 +355,9 @@ class Windows(_Batched):
         """Human-readable window labels: ``recording/vehicle@start-end``."""
         return [
             f"{r}/{v}@{a}-{b}"
-            for r, v, a, b in zip(self.recording, self.vehicle_id, self.start_frame, self.end_frame, strict=True)
+            for r, v, a, b in zip(
+                self.recording, self.vehicle_id, self.start_frame, self.end_frame, strict=True
+            )
         ]
 
 

@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .ngsim import FT, _convert
+from .ngsim import FT, ngsim_to_canonical
 from .schema import DataError
 
 __all__ = ["read_csp_mat", "write_csp_mat", "CSP_DATASETS"]
@@ -180,7 +180,7 @@ def read_csp_mat(
     raw["Location"] = [CSP_DATASETS.get(int(d), f"ds{int(d)}") for d in raw["ds"]]
     raw["v_Length"] = vehicle_length / FT
     raw["v_Width"] = vehicle_width / FT
-    out = _convert(raw, src, "csp-mat", smooth_s, path.stem)
+    out = ngsim_to_canonical(raw, src, "csp-mat", smooth_s, path.stem)
     out.attrs["filled"] = {
         "lane_id_from_nearest_frame": filled - int(no_lane.sum()),
         "lane_id_from_lateral_position": int(no_lane.sum()),

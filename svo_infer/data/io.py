@@ -10,6 +10,7 @@ import pandas as pd
 
 from .cspmat import read_csp_mat
 from .highd import HIGHD_TRACK_COLUMNS, read_highd
+from .interaction import INTERACTION_COLUMNS, read_interaction
 from .ngsim import NGSIM_COLUMNS, read_ngsim
 from .schema import DataError
 
@@ -17,29 +18,54 @@ __all__ = ["read_tracks", "describe", "format_description"]
 
 _NGSIM_KEYS = {"vehicle_id", "frame_id", "local_x", "local_y", "v_length", "v_width", "lane_id"}
 _HIGHD_KEYS = {"frame", "id", "x", "y", "width", "height", "xvelocity", "yvelocity"}
+_INTERACTION_KEYS = {"track_id", "frame_id", "timestamp_ms", "agent_type", "psi_rad"}
 
 
 def _neither(path, found):
     return DataError(
         f"{path} is neither NGSIM, HighD nor a conv-social-pooling .mat: found columns "
         f"{found}; expected NGSIM ({', '.join(NGSIM_COLUMNS[:6])}, ...), HighD NN_tracks.csv "
-        f"({', '.join(HIGHD_TRACK_COLUMNS[:6])}, ...) or a .mat with 'traj' and 'tracks'"
+        f"({', '.join(HIGHD_TRACK_COLUMNS[:6])}, ...), INTERACTION vehicle_tracks_NNN.csv "
+        f"({', '.join(INTERACTION_COLUMNS[:5])}, ...), a CommonRoad scenario (.xml) or a .mat "
+        f"with 'traj' and 'tracks'"
     )
 
 
-def read_tracks(path, **kwargs) -> pd.DataFrame:
-    """Read NGSIM (``.txt``/``.csv``), HighD (``NN_tracks.csv``) or a conv-social-pooling
-    ``.mat``, detected from the name and the columns; keyword arguments go to the reader."""
+def read_tracks(path, map_osm=None, **kwargs) -> pd.DataFrame:
+    """Read NGSIM (``.txt``/``.csv``), HighD (``NN_tracks.csv``), INTERACTION
+    (``vehicle_tracks_NNN.csv``, optionally with its lanelet2 map ``map_osm``), CommonRoad
+    (``.xml``) or a conv-social-pooling ``.mat``, detected from the name and the columns;
+    keyword arguments go to the reader."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such file")
     suffix = path.suffix.lower()
+    if map_osm is not None:
+        if suffix != ".csv":
+            raise DataError(f"{path}: map_osm is for INTERACTION vehicle_tracks_NNN.csv files")
+        kwargs["map_osm"] = map_osm
+    if suffix == ".osm":
+        raise DataError(
+            f"{path} is a lanelet2 map, not tracks: pass the vehicle_tracks_NNN.csv and this map "
+            f"as map_osm"
+        )
+    if suffix == ".xml":
+        from .commonroad import read_commonroad
+
+        return read_commonroad(path, **kwargs)
     if suffix == ".mat":
         return read_csp_mat(path, **kwargs)
     try:
         if suffix == ".csv":
             head = pd.read_csv(path, nrows=5)
             cols = [str(c).strip().lower() for c in head.columns]
+            if (
+                path.name.startswith(("vehicle_tracks", "pedestrian_tracks"))
+                or len(_INTERACTION_KEYS & set(cols)) >= 3
+            ):
+                return read_interaction(path, **kwargs)
+            if map_osm is not None:
+                raise DataError(f"{path}: map_osm is for INTERACTION vehicle_tracks_NNN.csv files")
             # most of a format's key columns present: that format's reader names what is missing
             if len(_HIGHD_KEYS & set(cols)) >= 4 and path.name.endswith("_tracks.csv"):
                 return read_highd(path, **kwargs)

@@ -35,7 +35,7 @@ def _asof(left, right, left_on, right_on, direction):
 
 
 def assign_neighbours(
-    tracks: pd.DataFrame, lane_width: float = 3.7, only_missing: bool = True
+    tracks: pd.DataFrame, lane_width: float = 3.7, only_missing: bool = True, lanes=None
 ) -> pd.DataFrame:
     """Fill the neighbour-id columns from ``lane_id`` and ``x`` at each frame.
 
@@ -53,13 +53,28 @@ def assign_neighbours(
 
     With ``only_missing`` (default) a column is computed only where it is entirely 0 within a
     recording (the format did not provide it); otherwise every column is recomputed.
+
+    ``lanes`` (optional): a lane table from a map (columns ``lane_id, s_start, s_end,
+    d_centre, width`` [m] along ``x``, optionally ``recording``; e.g. ``tracks.attrs["lanes"]``
+    of the INTERACTION and CommonRoad loaders). Then the left and right lanes of a row are
+    the lanes present at its ``x`` next to its own lane's centre (so lanes that end or merge,
+    and unequal widths, are handled) and unknown lanes are the nearest lane present
+    (:func:`svo_infer.data.lanes.lane_adjacency`). Without it (default) the rule above.
     Vectorised with :func:`pandas.merge_asof` (no loop over rows). Returns a copy.
     """
     df = tracks.copy()
     lane = df["lane_id"].to_numpy(dtype=np.int64).copy()
     unknown = lane <= 0
-    if unknown.any():
+    if lanes is not None:
+        from .lanes import lane_adjacency
+
+        lanes = lanes if isinstance(lanes, pd.DataFrame) else pd.DataFrame(lanes)
+        lane, left_lane, right_lane = lane_adjacency(df, lane, lanes, lane_width)
+    elif unknown.any():
         lane[unknown] = 1 + np.floor(-df["y"].to_numpy()[unknown] / lane_width).astype(np.int64)
+    if lanes is None:
+        left_lane, right_lane = lane - 1, lane + 1
+    adjacent = {0: lane, -1: left_lane, 1: right_lane}
     base = pd.DataFrame(
         {
             "recording": df["recording"].astype(str).to_numpy(),
@@ -77,7 +92,7 @@ def assign_neighbours(
     computed = {}
     for prefix, offset in (("", 0), ("left_", -1), ("right_", 1)):
         q = base.copy()
-        q["lane"] = base["lane"] + offset
+        q["lane"] = adjacent[offset]
         computed[f"{prefix}preceding_id"] = _asof(q, base, "front", "rear", "forward")
         computed[f"{prefix}following_id"] = _asof(q, base, "rear", "front", "backward")
         if offset:

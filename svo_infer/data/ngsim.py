@@ -30,9 +30,10 @@ import numpy as np
 import pandas as pd
 
 from .neighbours import assign_neighbours
+from .roadframe import smooth_frenet
 from .schema import DataError, finalize_tracks, validate_tracks
 
-__all__ = ["read_ngsim", "write_ngsim", "NGSIM_COLUMNS", "FT", "NGSIM_FRAME_RATE"]
+__all__ = ["read_ngsim", "write_ngsim", "ngsim_to_canonical", "NGSIM_COLUMNS", "FT", "NGSIM_FRAME_RATE"]
 
 FT = 0.3048  # [m] per foot
 NGSIM_FRAME_RATE = 10.0
@@ -98,20 +99,9 @@ def _read_raw(path: Path):
 
 
 def _smooth_segments(seg_starts, n, arrays, window_frames, dt):
-    """Savitzky-Golay on each contiguous segment; returns dict of smoothed arrays."""
-    from scipy.signal import savgol_filter  # imported here: scipy.signal costs ~0.8 s at import
-
-    out = {k: np.empty(n) for k in ("x", "y", "vx", "vy", "ax", "ay")}
-    bounds = np.append(seg_starts, n)
-    for a, b in zip(bounds[:-1], bounds[1:], strict=False):
-        m = b - a
-        w = min(window_frames, m if m % 2 else m - 1)
-        for name, v in (("x", arrays[0]), ("y", arrays[1])):
-            seg = v[a:b]
-            out[name][a:b] = savgol_filter(seg, w, 3, mode="interp")
-            out["v" + name][a:b] = savgol_filter(seg, w, 3, deriv=1, delta=dt, mode="interp")
-            out["a" + name][a:b] = savgol_filter(seg, w, 3, deriv=2, delta=dt, mode="interp")
-    return out
+    """Savitzky-Golay on each contiguous segment; returns dict of smoothed arrays (the one
+    implementation: :func:`svo_infer.data.roadframe.smooth_frenet`)."""
+    return smooth_frenet(arrays[0][:n], arrays[1][:n], seg_starts, window_frames, dt)
 
 
 def read_ngsim(
@@ -147,10 +137,17 @@ def read_ngsim(
         lines=lines,
         check_order=not sort,
     )
-    return _convert(raw, src, fmt, smooth_s, recording or path.stem)
+    return ngsim_to_canonical(raw, src, fmt, smooth_s, recording or path.stem)
 
 
-def _convert(raw, src, fmt, smooth_s, default_recording):
+def ngsim_to_canonical(raw, src, fmt, smooth_s, default_recording):
+    """NGSIM-layout rows (US DOT column names, feet, 10 Hz) → the canonical track table.
+
+    Shared by the NGSIM loaders and the conv-social-pooling ``.mat`` loader (which carries the
+    same columns). ``raw``: DataFrame with the NGSIM columns; ``src``: the file (for messages and
+    ``attrs``); ``fmt``: the ``attrs["format"]`` value; ``smooth_s``: the smoothing window [s];
+    ``default_recording``: recording name where there is no ``Location`` column.
+    """
     dropped: dict = {}
     rec = (
         raw["Location"].astype(str).to_numpy()

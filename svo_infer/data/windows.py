@@ -146,21 +146,82 @@ def _select(ix, vehicle_id, need):
     src = df.attrs.get("source", "<table>")
     if vehicle_id is None:
         return [(rc, v, rows, False) for (rc, v), rows in groups.items()]
-    req = [vehicle_id] if np.isscalar(vehicle_id) else list(vehicle_id)
+    req = _requested(vehicle_id)
     have = np.unique(ix.veh)
+    names = [str(r) for r in ix.rec_names]
     out = []
     for v in req:
+        if isinstance(v, tuple):  # (recording, id)
+            r, vid = v
+            hits = [
+                (rc, vv, rows, True)
+                for (rc, vv), rows in groups.items()
+                if vv == vid and names[rc] == r
+            ]
+            if not hits:
+                where = [names[rc] for (rc, vv) in groups if vv == vid]
+                raise DataError(
+                    f"{src}: unknown vehicle ({r!r}, {vid})"
+                    + (
+                        f"; vehicle {vid} exists in recording(s) {', '.join(where)}"
+                        if where
+                        else f"; recordings: {', '.join(names)}"
+                    )
+                )
+            out.extend(hits)
+            continue
         hits = [(rc, vv, rows, True) for (rc, vv), rows in groups.items() if vv == int(v)]
         if not hits:
             few = ", ".join(map(str, have[:10])) + (" ..." if len(have) > 10 else "")
             raise DataError(
                 f"{src}: unknown vehicle id {v}; valid ids include {few} ({len(have)} vehicles)"
             )
+        if len(hits) > 1:
+            recs = [names[h[0]] for h in hits]
+            raise DataError(
+                f"{src}: vehicle {int(v)} exists in recordings {', '.join(recs)}: pass "
+                f"(recording, id), e.g. vehicle_id=[({recs[0]!r}, {int(v)})]"
+            )
         out.extend(hits)
     return out
 
 
-def _desired(tracks, ix, desired_speed, rec_codes, vehs):
+def _requested(vehicle_id):
+    """Requested vehicles as ints (an id) or (recording, id) tuples."""
+
+    def key(v):
+        if isinstance(v, (tuple, list)) and len(v) == 2 and isinstance(v[0], str):
+            return (str(v[0]), int(v[1]))
+        return int(v)
+
+    if isinstance(vehicle_id, tuple) and len(vehicle_id) == 2 and isinstance(vehicle_id[0], str):
+        return [key(vehicle_id)]
+    if np.isscalar(vehicle_id):
+        return [key(vehicle_id)]
+    return [key(v) for v in vehicle_id]
+
+
+def _desired(tracks, ix, desired_speed, rec_codes, vehs, report=None):
+    if isinstance(desired_speed, str):
+        if desired_speed != "free-flow":
+            raise ValueError(
+                f"windows: desired_speed must be None, 'free-flow', a number or a Series, got {desired_speed!r}"
+            )
+        from .freeflow import free_flow_speed
+
+        ff = free_flow_speed(tracks)
+        keys = pd.MultiIndex.from_arrays([np.asarray(ix.rec_names[rec_codes]).astype(str), vehs])
+        got = ff.reindex(keys)
+        if report is not None:
+            report["desired_speed_fallback_windows"] = int((got["source"] != "own").sum())
+        return np.array(got["desired_speed"].to_numpy(np.float64))
+    if isinstance(desired_speed, pd.Series) and desired_speed.index.nlevels == 2:
+        keys = pd.MultiIndex.from_arrays([np.asarray(ix.rec_names[rec_codes]).astype(str), vehs])
+        vals = desired_speed.reindex(keys)
+        if vals.isna().any():
+            i = np.flatnonzero(vals.isna().to_numpy())[0]
+            raise DataError(f"windows: desired_speed has no value for vehicle {keys[i]}")
+        return np.array(vals.to_numpy(np.float64))
     if desired_speed is None:
         p85 = tracks.groupby(ix.rec_codes)["speed"].quantile(0.85)
         return np.array(p85.reindex(rec_codes).to_numpy(np.float64))
@@ -186,8 +247,10 @@ def windows(
     Parameters
     ----------
     tracks : canonical table at 5 Hz (:func:`svo_infer.data.resample` first).
-    vehicle_id : None (every vehicle), an id or a list of ids (in every recording holding it).
-        An unknown id, or a requested vehicle without ``length`` consecutive frames, raises
+    vehicle_id : None (every vehicle), an id, a ``(recording, id)`` tuple, or a list of
+        either. A bare id present in several recordings (INTERACTION restarts ids in every
+        file) raises :class:`DataError` naming them: pass ``(recording, id)``. An unknown id,
+        or a requested vehicle without ``length`` consecutive frames, raises
         :class:`DataError`. Unrequested vehicles that are too short are dropped, counted in
         ``report["vehicles_too_short"]`` and named in a warning.
     length, stride : frames per window and the step between window starts (within each
@@ -197,7 +260,11 @@ def windows(
         (``report["neighbours_truncated"]`` windows, ``report["neighbours_dropped"]``).
     desired_speed : None — per recording, the 85th percentile of ``speed`` over all rows (a
         free-flow-speed proxy, as in traffic engineering's "85th-percentile speed"); a float
-        for every window; or a pandas Series indexed by vehicle_id.
+        for every window; a pandas Series indexed by vehicle_id or by (recording,
+        vehicle_id); or ``"free-flow"`` — per driver, the 85th percentile of its own speed
+        over its free frames (no leader, or time headway above 4 s), falling back to the
+        recording's (:func:`svo_infer.data.freeflow.free_flow_speed`; windows of drivers
+        with a fallback are counted in ``report["desired_speed_fallback_windows"]``).
 
     ``states`` are ``x, y, vx, vy``; ``actions, residual =
     svo_infer.dynamics.recover_actions(states)``; ``initial_accel`` is ``ax, ay`` at the
@@ -241,7 +308,7 @@ def windows(
     )
     vehs = ix.veh[idx[:, 0]]
     ego_size = df[["length", "width"]].to_numpy(np.float64)[idx].mean(1)
-    ds = _desired(df, ix, desired_speed, rc, vehs)
+    ds = _desired(df, ix, desired_speed, rc, vehs, report)
     return Windows(
         states=states,
         actions=actions,

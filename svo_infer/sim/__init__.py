@@ -1,12 +1,20 @@
 """Simulator of drivers with known SVO (receding-horizon MaxEnt planning with the
 estimator's reward family ``R_α``) among IDM background traffic; seeded scenarios (a
 multi-lane highway and a merge shaped like the paper's case study) and writers of NGSIM and
-HighD files plus a truth table. See :mod:`svo_infer.sim.core` for the conventions."""
+HighD files plus a truth table; simulated prediction clips with true α and SVO posterior
+draws (:func:`prediction_dataset`). See :mod:`svo_infer.sim.core` for the conventions."""
 
 from .core import HORIZON, LANE_WIDTH, Vehicle, alpha_at, lane_centre, min_gap, simulate
 from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
 from .io import FORMATS, write_scenario
 from .planner import maxent_plan, plan_windows
+from .prediction import (
+    PREDICTION_ALPHAS,
+    PREDICTION_REWARD,
+    PredictionData,
+    prediction_dataset,
+    prediction_scenes,
+)
 from .scenarios import (
     DEFAULT_ALPHAS,
     MERGE_EGO,
@@ -39,4 +47,9 @@ __all__ = [
     "LANE_WIDTH",
     "HORIZON",
     "FORMATS",
+    "prediction_dataset",
+    "prediction_scenes",
+    "PredictionData",
+    "PREDICTION_ALPHAS",
+    "PREDICTION_REWARD",
 ]

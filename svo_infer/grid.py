@@ -1,0 +1,76 @@
+"""The exact one-dimensional posterior of α by quadrature on an adaptive grid.
+
+The reference for every sampler (tests compare HMC/NUTS against it) and the default
+estimator for the one-dimensional model (:class:`svo_infer.samplers.Grid`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .distributions import TruncatedNormal
+
+__all__ = ["grid_posterior", "grid_draws"]
+
+
+def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=1.0):
+    """Exact 1-D posterior by quadrature on an adaptive grid.
+
+    Stage 1 evaluates the log posterior on ``grid_size`` points over each window's support;
+    stage 2 re-grids ``grid_size`` points over the region within 40 nats of the maximum (one
+    stage-1 cell of margin on each side).
+
+    Parameters
+    ----------
+    loglik : callable ``(alpha (G, N), with_grad=False) -> (G, N)`` log-likelihood, e.g. a
+        :class:`~svo_infer.likelihood.WindowLikelihood`.
+    prior : TruncatedNormal with batch shape (N,).
+    grid_size : points per stage.
+    temper : float or (N,) power on the likelihood.
+
+    Returns
+    -------
+    grid : (N, G) α points [rad]; density : (N, G) normalised density [1/rad]; mean, sd : (N,) [rad]
+    """
+    low, high = prior.low[:, None], prior.high[:, None]
+    G = int(grid_size)
+    t = torch.linspace(0.0, 1.0, G, dtype=torch.float64)
+
+    def logpost(a):  # a (N, G)
+        at = a.T
+        return (temper * loglik(at, with_grad=False) + prior.log_density_inside(at)).T
+
+    a1 = low + (high - low) * t
+    G1 = a1.shape[1]
+    lp1 = logpost(a1)
+    keep = lp1 > lp1.max(-1, keepdim=True).values - 40.0
+    idx = torch.arange(G1)
+    first = torch.where(keep, idx, G1).min(-1).values
+    last = torch.where(keep, idx, -1).max(-1).values
+    lo = a1.gather(1, (first - 1).clamp(min=0)[:, None])
+    hi = a1.gather(1, (last + 1).clamp(max=G1 - 1)[:, None])
+    a2 = lo + (hi - lo) * t
+    lp2 = logpost(a2)
+    w = torch.exp(lp2 - lp2.max(-1, keepdim=True).values)
+    dx = (hi - lo) / (G - 1)
+    trap = torch.ones(G, dtype=torch.float64)
+    trap[0] = trap[-1] = 0.5
+    Z = (w * trap).sum(-1, keepdim=True) * dx
+    dens = w / Z
+    mean = (dens * a2 * trap).sum(-1) * dx[:, 0]
+    var = (dens * (a2 - mean[:, None]) ** 2 * trap).sum(-1) * dx[:, 0]
+    return a2, dens, mean, var.clamp(min=0).sqrt()
+
+
+def grid_draws(grid, dens, n_draws: int, generator=None):
+    """Inverse-CDF draws (N, n_draws) from a piecewise-linear density on a grid (N, G)."""
+    dx = grid[:, 1:] - grid[:, :-1]
+    cell = 0.5 * (dens[:, 1:] + dens[:, :-1]) * dx
+    cdf = torch.cat([torch.zeros_like(cell[:, :1]), torch.cumsum(cell, -1)], -1)
+    cdf = cdf / cdf[:, -1:]
+    u = torch.rand(grid.shape[0], n_draws, dtype=torch.float64, generator=generator)
+    j = torch.searchsorted(cdf.contiguous(), u).clamp(1, grid.shape[1] - 1)
+    c0, c1 = cdf.gather(1, j - 1), cdf.gather(1, j)
+    g0, g1 = grid.gather(1, j - 1), grid.gather(1, j)
+    frac = ((u - c0) / (c1 - c0).clamp(min=1e-300)).clamp(0, 1)
+    return g0 + frac * (g1 - g0)

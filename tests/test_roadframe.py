@@ -1,0 +1,221 @@
+"""Road frames: the reference line's Frenet projection, the shared Savitzky-Golay step, the
+fitted reference line, UTM and lanelet2 OSM parsing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import svo_infer.data as D
+from svo_infer.data.lanes import (
+    RoadMap,
+    lanelet2_available,
+    latlon_to_local,
+    local_to_latlon,
+    orient_lanelet,
+    read_lanelet_osm,
+)
+from svo_infer.data.roadframe import (
+    ReferenceLine,
+    fit_reference,
+    lane_peaks,
+    savgol_segments,
+    segment_starts,
+    window_frames,
+)
+from svo_infer.sim.curved import curved_reference
+
+R, C = 150.0, np.array([1000.0, 1150.0])  # circle of radius R about C, counter-clockwise
+
+
+def _arc(th):
+    return np.stack([C[0] + R * np.sin(th), C[1] - R * np.cos(th)], -1)
+
+
+def test_reference_line_on_a_circle():
+    th = np.linspace(-0.3, 1.2, 100)
+    ref = ReferenceLine(_arc(th))  # nodes every 2.3 m
+    assert ref.length == pytest.approx(R * 1.5, abs=1e-4)
+    s = np.linspace(0.0, ref.length, 300)
+    d = np.linspace(-9.0, 9.0, 300)
+    x, y = ref.to_cartesian(s, d)
+    # exact Frenet coordinates on the circle: s = R (angle - angle0), d = R - distance to C
+    ang = np.arctan2(x - C[0], C[1] - y)
+    assert np.abs(R * (ang + 0.3) - s).max() < 1e-4
+    assert np.abs(R - np.hypot(x - C[0], y - C[1]) - d).max() < 1e-5
+    s2, d2 = ref.to_frenet(x, y)
+    assert np.abs(s2 - s).max() < 1e-8 and np.abs(d2 - d).max() < 1e-8
+    assert np.abs(ref.curvature(s[5:-5]) - 1 / R).max() < 1e-4
+    assert np.abs(np.angle(np.exp(1j * (ref.heading(s) - (th[0] + s / R))))).max() < 1e-5
+    # velocities: a vehicle at constant offset d and ds/dt = v moves at (1 - d/R) v in the world
+    vx, vy = ref.velocity_to_cartesian(s, d, 20.0, 0.5)
+    assert np.abs(np.hypot(vx, vy) - np.hypot((1 - d / R) * 20.0, 0.5)).max() < 1e-3
+    vs, vd = ref.velocity_to_frenet(s, d, vx, vy)
+    assert np.abs(vs - 20.0).max() < 1e-9 and np.abs(vd - 0.5).max() < 1e-9
+
+
+def test_reference_line_beyond_ends_and_derived_lines():
+    ref = ReferenceLine([[0.0, 0.0], [10.0, 0.0]])
+    s, d = ref.to_frenet([-5.0, 15.0, 5.0], [1.0, -2.0, 0.5])
+    assert np.allclose(s, [-5.0, 15.0, 5.0]) and np.allclose(d, [1.0, -2.0, 0.5])
+    assert np.allclose(ref.to_cartesian(-5.0, 1.0), (-5.0, 1.0))
+    r = ref.reversed()
+    assert np.allclose(r.to_frenet(2.0, 1.0), (8.0, -1.0))
+    o = ref.offset(-3.0)
+    assert np.allclose(o.to_frenet(5.0, 0.0), (5.0, 3.0))
+    with pytest.raises(ValueError):
+        ReferenceLine([[1.0, 1.0], [1.0, 1.0]])
+
+
+def test_savgol_segments_is_the_ngsim_filter():
+    from scipy.signal import savgol_filter
+
+    rng = np.random.default_rng(0)
+    v = np.cumsum(rng.normal(size=60))
+    starts = segment_starts([np.r_[np.zeros(30), np.ones(30)]], np.r_[np.arange(30), np.arange(30)])
+    assert list(starts) == [0, 30]
+    p, v1, v2 = savgol_segments(v, starts, 21, 0.1)
+    assert np.array_equal(p[:30], savgol_filter(v[:30], 21, 3, mode="interp"))
+    assert np.array_equal(v1[30:], savgol_filter(v[30:], 21, 3, deriv=1, delta=0.1, mode="interp"))
+    assert np.array_equal(v2[:30], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp"))
+    assert (
+        window_frames(2.1, 10.0) == 21
+        and window_frames(1.0, 10.0) == 11
+        and window_frames(0.1, 10) == 5
+    )
+    # a gap starts a segment
+    assert list(segment_starts([np.zeros(6)], [0, 1, 2, 5, 6, 7])) == [0, 3]
+
+
+def test_lane_peaks():
+    rng = np.random.default_rng(1)
+    d = np.concatenate([c + 0.1 * rng.normal(size=400) for c in (-1.85, -5.55, -9.25)])
+    assert np.allclose(lane_peaks(d), [-1.85, -5.55, -9.25], atol=0.05)
+    assert np.allclose(lane_peaks(np.full(10, 0.3)), [0.3], atol=1e-9)
+
+
+def test_fit_reference_on_curved_lanes():
+    edge = curved_reference(300.0)
+    rng = np.random.default_rng(2)
+    s = rng.uniform(0, 300, 3000)
+    lane = rng.integers(1, 4, 3000)
+    lane[s > 150] = np.minimum(lane[s > 150], 2)  # lane 3 ends: the mix of lanes changes
+    d = -(lane - 0.5) * 3.7 + 0.05 * rng.normal(size=3000)
+    x, y = edge.to_cartesian(s, d)
+    ref, info = fit_reference(x, y, heading=edge.heading(s))
+    s2, d2 = ref.to_frenet(x, y)
+    assert np.abs(d2 - d).max() < 0.3
+    assert np.ptp(s2 - s) < 0.5
+    assert np.allclose(info["lane_centres_m"], [-1.85, -5.55, -9.25], atol=0.15)
+    assert info["rms_residual_m"] < 0.1
+    # headings against the fit reverse it
+    rev, _ = fit_reference(x, y, heading=edge.heading(s) + np.pi)
+    assert np.cos(rev.heading(0.0) - (edge.heading(300.0) + np.pi)) > 0.99
+
+
+def test_utm_matches_lanelet2():
+    lat = np.array([0.0, 0.00903, 0.01, 0.0005])
+    lon = np.array([0.0, 0.00897, 0.02, 0.0001])
+    x, y = latlon_to_local(lat, lon)
+    la, lo = local_to_latlon(x, y)
+    assert np.abs(la - lat).max() < 1e-12 and np.abs(lo - lon).max() < 1e-12
+    assert abs(x[1] - 999.0) < 5.0 and abs(y[1] - 998.5) < 5.0  # ~1 km from the origin
+    if not lanelet2_available():
+        pytest.skip("lanelet2 not installed")
+    import lanelet2
+    from lanelet2.io import Origin
+    from lanelet2.projection import UtmProjector
+
+    proj = UtmProjector(Origin(0.0, 0.0))
+    for a, b, px, py in zip(lat, lon, x, y, strict=True):
+        p = proj.forward(lanelet2.core.GPSPoint(a, b))
+        assert abs(p.x - px) < 1e-6 and abs(p.y - py) < 1e-6
+
+
+# the INTERACTION repository's own test map (.TestScenarioForScripts.osm): two lanelets sharing
+# way 11; lanelet 21's bounds run against its direction of travel
+_TEST_OSM = """<?xml version="1.0"?>
+<osm version="0.6" generator="lanelet2">
+  <node id="1" visible="true" version="1" lat="0.00000903483" lon="0.00000897435" />
+  <node id="2" visible="true" version="1" lat="0.00000903484" lon="0.00090640957" />
+  <node id="3" visible="true" version="1" lat="0.00003613932" lon="0.00000897435" />
+  <node id="4" visible="true" version="1" lat="0.00003613935" lon="0.00090640957" />
+  <node id="5" visible="true" version="1" lat="0.00006324382" lon="0.00000897435" />
+  <node id="6" visible="true" version="1" lat="0.00006324382" lon="0.00090640957" />
+  <way id="10" visible="true" version="1"><nd ref="1" /><nd ref="2" /><tag k="type" v="road_border" /></way>
+  <way id="11" visible="true" version="1"><nd ref="3" /><nd ref="4" /><tag k="subtype" v="dashed" /><tag k="type" v="line_thin" /></way>
+  <way id="12" visible="true" version="1"><nd ref="5" /><nd ref="6" /><tag k="type" v="road_border" /></way>
+  <relation id="20" visible="true" version="1">
+    <member type="way" ref="11" role="left" /><member type="way" ref="10" role="right" />
+    <tag k="subtype" v="road" /><tag k="type" v="lanelet" />
+  </relation>
+  <relation id="21" visible="true" version="1">
+    <member type="way" ref="11" role="left" /><member type="way" ref="12" role="right" />
+    <tag k="subtype" v="road" /><tag k="type" v="lanelet" />
+  </relation>
+</osm>
+"""
+
+
+@pytest.mark.parametrize("backend", ["xml", "lanelet2"])
+def test_osm_orientation_as_lanelet2(tmp_path, backend):
+    if backend == "lanelet2" and not lanelet2_available():
+        pytest.skip("lanelet2 not installed")
+    p = tmp_path / "test.osm"
+    p.write_text(_TEST_OSM)
+    lls, info = read_lanelet_osm(p, backend=backend)
+    assert info["backend"] == backend and [ll.id for ll in lls] == [20, 21]
+    a, b = lls
+    assert a.left[0] == pytest.approx([1.0, 4.0], abs=1e-5) and a.left[-1] == pytest.approx(
+        [101.0, 4.0], abs=1e-5
+    )
+    assert b.left[0] == pytest.approx([101.0, 4.0], abs=1e-5)  # reversed: drives toward -x
+    assert b.right[0] == pytest.approx([101.0, 7.0], abs=1e-5)
+    road = RoadMap(lls)
+    fwd, rev = (road.directions[k] for k in (1, -1))
+    if 20 not in fwd.lanelet_ids:  # directions are relative to the seed chain
+        fwd, rev = rev, fwd
+    assert list(fwd.lanelet_ids) == [20] and list(rev.lanelet_ids) == [21]
+    # the INTERACTION test track 1 (y = 2.5, toward +x) and 2 (y = 5.5, toward -x)
+    s, d = fwd.ref.to_frenet(50.0, 2.5)
+    assert fwd.locate(np.atleast_1d(s), np.atleast_1d(d))[0][0] == 1 and d == pytest.approx(
+        -1.5, abs=1e-5
+    )
+    s, d = rev.ref.to_frenet(50.0, 5.5)
+    assert d == pytest.approx(-1.5, abs=1e-5) and s == pytest.approx(51.0, abs=1e-4)
+    assert rev.locate(np.atleast_1d(s), np.atleast_1d(d))[0][0] == 1
+
+
+def test_osm_local_xy_tags_and_errors(tmp_path):
+    p = tmp_path / "local.osm"
+    p.write_text(
+        """<?xml version="1.0"?><osm version="0.6">
+        <node id="1"><tag k="local_x" v="0"/><tag k="local_y" v="0"/></node>
+        <node id="2"><tag k="local_x" v="50"/><tag k="local_y" v="0"/></node>
+        <node id="3"><tag k="local_x" v="0"/><tag k="local_y" v="-3.5"/></node>
+        <node id="4"><tag k="local_x" v="50"/><tag k="local_y" v="-3.5"/></node>
+        <way id="10"><nd ref="1"/><nd ref="2"/></way><way id="11"><nd ref="3"/><nd ref="4"/></way>
+        <relation id="5"><member type="way" ref="10" role="left"/><member type="way" ref="11" role="right"/>
+        <tag k="type" v="lanelet"/></relation></osm>"""
+    )
+    (ll,), info = read_lanelet_osm(p)
+    assert info["backend"] == "xml" and ll.right[-1] == pytest.approx([50.0, -3.5])
+    bad = tmp_path / "bad.osm"
+    bad.write_text(
+        '<osm><relation id="5"><member type="way" ref="10" role="left"/><tag k="type" v="lanelet"/></relation></osm>'
+    )
+    with pytest.raises(D.DataError, match="lanelet relation 5 lacks a left or right way member"):
+        read_lanelet_osm(bad)
+    empty = tmp_path / "empty.osm"
+    empty.write_text("<osm/>")
+    with pytest.raises(D.DataError, match="holds no lanelets"):
+        read_lanelet_osm(empty)
+
+
+def test_orient_lanelet():
+    L = np.array([[0.0, 0.0], [10.0, 0.0]])
+    R = np.array([[10.0, -3.0], [0.0, -3.0]])  # right bound drawn backwards
+    l2, r2 = orient_lanelet(L, R)
+    assert np.allclose(l2, L) and np.allclose(r2, R[::-1])
+    l3, r3 = orient_lanelet(L, np.array([[0.0, 3.0], [10.0, 3.0]]))  # left bound on the right
+    assert np.allclose(l3, L[::-1]) and l3[0, 0] == 10.0
