@@ -140,7 +140,7 @@ def estimate(windows, *, prior=None, reward: RewardModel | None = None,
     attrs = {"laplace": lik.laplace, "degree": lik.degree, "seed": seed,
              "sampler": json.dumps(sampler.to_dict(), default=float)}
     post = Posterior(out.draws, windows.meta, out.sample_stats, prior_draws, pparams, sampler.name,
-                     out.exact_moments, extra, attrs, grid=out.grid)
+                     out.exact_moments, extra, attrs, grid=out.grid, variables=out.variables)
     if warn and sampler.mcmc:  # grid draws are independent: no MCMC diagnostics to flag
         post.warn_if_problems(labels)
     logger.debug("estimate: %d windows with %s", N, sampler.name)

@@ -57,6 +57,8 @@ from .reward import RewardDerivatives, RewardModel, trig_combine
 __all__ = [
     "DEFAULT_DEGREE",
     "LikelihoodSpec",
+    "RationalityPrior",
+    "LikelihoodParts",
     "WindowLikelihood",
     "LaplaceLikelihood",
     "InterpolatedLikelihood",
@@ -66,6 +68,9 @@ __all__ = [
     "ACTION_SETS",
     "laplace_log_likelihood",
     "laplace_at_nodes",
+    "demo_parts",
+    "demo_parts_at_nodes",
+    "select_actions",
     "eigenvalue_floor",
 ]
 
@@ -157,13 +162,20 @@ def laplace_log_likelihood(groups, alpha: torch.Tensor, regularise=None, certifi
     -------
     ll : (P, N); ok : (P, N) bool, True where −H(α) was PD with margin.
     """
+    data, logdet, ok = demo_parts(groups, alpha, regularise, certified)
+    d = groups[1].shape[-1]
+    return data + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
+
+
+def demo_parts(groups, alpha: torch.Tensor, regularise=None, certified=None):
+    """The two α-dependent parts of the demo-mode Laplace likelihood at alpha (P, N):
+    the data term ``Q = −½ gᵀ(−H)⁻¹g`` (≤ 0) and ``L = log|−H|``, and ok (P, N)."""
     _, grad, hess = groups
-    d = grad.shape[-1]
     g = trig_combine(grad, alpha)  # (P, N, d)
     A = -trig_combine(hess, alpha)  # (P, N, d, d)
     reg = None if regularise is None else regularise.expand(alpha.shape)
     quad, logdet, ok = _quad_logdet(A, g, reg, certified)
-    return -0.5 * quad + 0.5 * logdet - 0.5 * d * _LOG2PI, ok
+    return -0.5 * quad, logdet, ok
 
 
 _DIRECT_MAX = 2048  # evaluation points up to which the direct cosine table is faster (2 cores)
@@ -369,6 +381,19 @@ def laplace_at_nodes(groups, nodes: torch.Tensor, certified: torch.Tensor | None
     return ll - 0.5 * d * _LOG2PI, ok
 
 
+def demo_parts_at_nodes(groups, nodes: torch.Tensor, certified=None, regularise=None):
+    """:func:`demo_parts` at angles shared by every window (P,): Q, L, ok, each (P, N)
+    (forward only; one matrix product forms every node's −H and g)."""
+    _, grad, hess = groups
+    N, _, d = grad.shape
+    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)  # (P, 3)
+    A = -(coef @ hess.transpose(0, 1).reshape(3, N * d * d)).reshape(len(nodes), N, d, d)
+    g = (coef @ grad.transpose(0, 1).reshape(3, N * d)).reshape(len(nodes), N, d)
+    reg = None if regularise is None else regularise.expand(len(nodes), N)
+    quad, logdet, ok = _quad_logdet(A, g, reg, certified)
+    return -0.5 * quad, logdet, ok
+
+
 def select_actions(groups, actions: str):
     """The group terms restricted to the scored action entries (``actions`` in
     :data:`ACTION_SETS`): for one axis, the sub-blocks ``g_x``, ``H_xx`` (the conditional law
@@ -381,6 +406,45 @@ def select_actions(groups, actions: str):
     value, grad, hess = groups
     idx = torch.arange(sel, grad.shape[-1], 2)
     return value, grad[..., idx], hess[..., idx[:, None], idx[None, :]]
+
+
+# ---------------------------------------------------------------------------- rationality
+@dataclass(frozen=True)
+class RationalityPrior:
+    r"""Gamma(shape, rate) prior on the rationality β > 0 of ``R = β (R_0 + cos α R_i + sin α R_g)``.
+
+    With the Laplace likelihood ``log P(u | α, β) = β Q(α) + (d/2) log β + ½ L(α) − (d/2) log 2π``
+    (:class:`LikelihoodParts`) the β integral is closed form,
+
+    .. math:: \log \int P(u|α,β)\,p(β)\,dβ = \log Γ(a + d/2) − \log Γ(a) + a \log b
+              − (a + d/2) \log(b − Q(α)) + ½ L(α) − (d/2) \log 2π,
+
+    and ``β | α, u ~ Gamma(a + d/2, b − Q(α))``. The default Gamma(2, 2) has mean 1 (the paper's
+    fixed β) and a 95 % interval of about [0.12, 2.8]: weakly informative over a factor of ten
+    in driver noise. ``β`` multiplies every weight, so it is the overall scale of the weight
+    vector θ in polar form: α its direction in the (R_i, R_g) plane, β its length.
+    """
+
+    shape: float = 2.0
+    rate: float = 2.0
+
+    def __post_init__(self):
+        if not (float(self.shape) > 0 and float(self.rate) > 0):
+            raise ValueError(f"RationalityPrior: shape and rate must be > 0, found {self.shape}, {self.rate}")
+
+    def marginal(self, data: torch.Tensor, logdet: torch.Tensor, dof: torch.Tensor) -> torch.Tensor:
+        """β-marginal log-likelihood from the parts (broadcasting)."""
+        a, b = float(self.shape), float(self.rate)
+        ad = a + 0.5 * dof
+        return (torch.lgamma(ad) - math.lgamma(a) + a * math.log(b) - ad * torch.log(b - data)
+                + 0.5 * logdet - 0.5 * dof * _LOG2PI)
+
+    def conditional(self, data: torch.Tensor, dof: torch.Tensor):
+        """(shape, rate) of the Gamma law of β given α (through its data term Q(α))."""
+        return float(self.shape) + 0.5 * dof, float(self.rate) - data
+
+    def to_dict(self) -> dict:
+        return {"shape": float(self.shape), "rate": float(self.rate)}
 
 
 # ---------------------------------------------------------------------------- specification
@@ -397,16 +461,19 @@ class LikelihoodSpec:
     actions : {"both", "longitudinal", "lateral"}
         Which action entries are scored (one axis: its conditional law given the other).
     degree : int
-        Chebyshev degree of the per-window interpolant (default :data:`DEFAULT_DEGREE`).
+        Chebyshev degree of the per-window interpolants (default :data:`DEFAULT_DEGREE`).
     newton_steps : int
         Newton iterations of the optimum expansion.
     attention : TemporalAttention, optional
         Per-step weights w_t of the reward (``attention.step_weights(windows)``).
+    rationality : RationalityPrior, optional
+        Infer the rationality β (``R = β R_α``) with this Gamma prior: the α-likelihood is then
+        the β-marginal and posteriors carry β draws. None (default) fixes β = 1 (the paper).
 
     Examples
     --------
-    >>> spec = LikelihoodSpec(actions="longitudinal")            # doctest: +SKIP
-    >>> svo.estimate(wins, likelihood=spec, sampler="grid")       # doctest: +SKIP
+    >>> spec = LikelihoodSpec(actions="longitudinal", rationality=RationalityPrior())  # doctest: +SKIP
+    >>> svo.estimate(wins, likelihood=spec, sampler="grid")                          # doctest: +SKIP
     """
 
     reward: RewardModel | None = None
@@ -415,6 +482,7 @@ class LikelihoodSpec:
     degree: int = DEFAULT_DEGREE
     newton_steps: int = 20
     attention: object = None
+    rationality: RationalityPrior | None = None
 
     def __post_init__(self):
         if self.reward is None:
@@ -431,6 +499,9 @@ class LikelihoodSpec:
             raise ValueError(f"degree must be ≥ 4, found {self.degree}")
         if int(self.newton_steps) < 1:
             raise ValueError(f"newton_steps must be ≥ 1, found {self.newton_steps}")
+        if self.rationality is not None and not isinstance(self.rationality, RationalityPrior):
+            raise TypeError(f"LikelihoodSpec: rationality must be a RationalityPrior or None, found "
+                            f"{type(self.rationality).__name__}")
 
     def replace(self, **changes) -> LikelihoodSpec:
         """A copy with some fields changed (``dataclasses.replace``)."""
@@ -449,20 +520,22 @@ class LikelihoodSpec:
         sw = step_weights if step_weights is not None else self.step_weights(windows)
         return LaplaceLikelihood(windows, self.reward, laplace=self.laplace, low=low, high=high,
                                  degree=self.degree, step_weights=sw, derivatives=derivatives,
-                                 newton_steps=self.newton_steps, actions=self.actions)
+                                 newton_steps=self.newton_steps, actions=self.actions,
+                                 rationality=self.rationality)
 
     def to_dict(self) -> dict:
         """JSON-serialisable description (batch manifests, NetCDF attrs)."""
         return {"reward": self.reward.to_dict(), "laplace": self.laplace, "actions": self.actions,
                 "degree": int(self.degree), "newton_steps": int(self.newton_steps),
-                "attention": None if self.attention is None else self.attention.state_json()}
+                "attention": None if self.attention is None else self.attention.state_json(),
+                "rationality": None if self.rationality is None else self.rationality.to_dict()}
 
 
 def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:
     """Normalise the ``likelihood=`` / ``reward=`` arguments of an entry point to a spec.
 
-    ``likelihood`` None (defaults, with ``reward``), a :class:`LikelihoodSpec`, or a reward-
-    compatible spec; giving a ``reward`` that differs from the spec's is an error.
+    ``likelihood`` None (defaults, with ``reward``) or a :class:`LikelihoodSpec`; giving a
+    ``reward`` that differs from the spec's is an error.
     """
     pre = f"{where}: " if where else ""
     if likelihood is None:
@@ -475,25 +548,98 @@ def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "")
     return likelihood
 
 
+# ---------------------------------------------------------------------------- parts
+def _composite_table(table: torch.Tensor, sequences, lam: float) -> torch.Tensor:
+    """Prefix sums ``Σ_{j≤k} λ^{k−j} t_{s_j}`` along each sequence (rows of table (N, ...))."""
+    rows = []
+    for seq in sequences:
+        seq = torch.as_tensor(np.array(seq, dtype=np.int64))
+        t = table[seq]
+        acc = t.clone()
+        for k in range(1, len(seq)):
+            acc[k] = lam * acc[k - 1] + t[k]
+        rows.append(acc)
+    return torch.cat(rows)
+
+
+@dataclass
+class LikelihoodParts:
+    """The α-dependent parts of a Laplace likelihood, per window, as Chebyshev interpolants:
+
+    ``log P(u | α, β) = β Q(α) + (dof/2) log β + ½ L(α) − (dof/2) log 2π``
+
+    data : Q(α) ≤ 0, the data term (demo: ``−½ gᵀ(−H)⁻¹g``; optimum: ``R(u) − R(u*(α))``) [nats]
+    logdet : L(α) = ``log|−H(α)|`` (the normaliser's α-dependence)
+    dof : (N,) number of scored action entries (times any likelihood power)
+
+    Every operation on likelihoods (subsets, powers, sums along a track) is linear in the parts.
+    """
+
+    data: ChebyshevLogLik
+    logdet: ChebyshevLogLik
+    dof: torch.Tensor
+
+    def __len__(self):
+        return len(self.data)
+
+    def subset(self, idx) -> LikelihoodParts:
+        return LikelihoodParts(self.data[idx], self.logdet[idx], self.dof[idx])
+
+    def scaled(self, w) -> LikelihoodParts:
+        w = torch.as_tensor(w, dtype=torch.float64)
+        return LikelihoodParts(self.data.scaled(w), self.logdet.scaled(w), self.dof * w)
+
+    def composite(self, sequences, lam: float) -> LikelihoodParts:
+        def comp(c: ChebyshevLogLik) -> ChebyshevLogLik:
+            return ChebyshevLogLik(_composite_table(c.coeffs, sequences, lam),
+                                   _composite_table(c.dcoeffs, sequences, lam), c.low, c.high,
+                                   _composite_table(c.error, sequences, lam))
+
+        return LikelihoodParts(comp(self.data), comp(self.logdet), _composite_table(self.dof, sequences, lam))
+
+    def value(self, alpha: torch.Tensor, rationality: RationalityPrior | None = None) -> torch.Tensor:
+        """log-likelihood at alpha (..., N): β = 1, or the β-marginal under ``rationality``."""
+        q = self.data(alpha, with_grad=False)
+        ld = self.logdet(alpha, with_grad=False)
+        if rationality is None:
+            return q + 0.5 * ld - 0.5 * self.dof * _LOG2PI
+        return rationality.marginal(q, ld, self.dof)
+
+
 # ---------------------------------------------------------------------------- protocol
 class WindowLikelihood:
     """The likelihood protocol: per-window ``log P(u_n | α)`` on the support [low, high].
 
-    Subclasses provide :meth:`interpolant` and set ``low, high, laplace, degree`` and
-    ``regularised`` ((N,) bool, windows evaluated with the eigenvalue floor).
+    Subclasses provide :meth:`parts` and set ``low, high, laplace, degree, rationality`` and
+    ``regularised`` ((N,) bool, windows evaluated with the eigenvalue floor). The α-likelihood
+    (β = 1, or β integrated out under ``rationality``) is interpolated from the parts.
     """
 
     low: float
     high: float
     laplace: str
     degree: int
+    rationality: RationalityPrior | None = None
     regularised: torch.Tensor
+    _interp: ChebyshevLogLik | None = None
 
     def __len__(self) -> int:
-        return len(self.interpolant())
+        return len(self.parts())
 
-    def interpolant(self) -> ChebyshevLogLik:  # pragma: no cover - abstract
+    def parts(self) -> LikelihoodParts:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def interpolant(self) -> ChebyshevLogLik:
+        """The per-window Chebyshev interpolant of the α-likelihood (built once, cached)."""
+        if self._interp is None:
+            p = self.parts()
+            nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
+            vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality)  # (P, N)
+            interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
+            # the error of the parts' interpolants carries over (the marginal is smooth in them)
+            interp.error = interp.error + p.data.error + 0.5 * p.logdet.error
+            self._interp = interp
+        return self._interp
 
     def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
         """Interpolated ``log P`` (and ``d/dα``) at alpha (..., N) [rad]."""
@@ -502,6 +648,13 @@ class WindowLikelihood:
     def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
         """``log P`` at alpha (P, N) or (N,) [rad] (the interpolant unless overridden)."""
         return self.interpolant()(torch.as_tensor(alpha, dtype=torch.float64), with_grad=False)
+
+    def beta_conditional(self, alpha: torch.Tensor):
+        """(shape, rate) of β | α, u (Gamma) at alpha (..., N); needs ``rationality``."""
+        if self.rationality is None:
+            raise ValueError("beta_conditional: this likelihood fixes β = 1 (no rationality prior)")
+        p = self.parts()
+        return self.rationality.conditional(p.data(alpha, with_grad=False), p.dof)
 
     def diagnostics(self) -> dict:
         """Regularised windows and the largest interpolation error [nats]."""
@@ -512,58 +665,52 @@ class WindowLikelihood:
             "max_interp_error": float(interp.error.max()) if len(interp) else 0.0,
         }
 
-    def _derived(self, interp: ChebyshevLogLik, regularised) -> InterpolatedLikelihood:
-        return InterpolatedLikelihood(interp, self.laplace, self.degree, regularised)
+    def _derived(self, parts: LikelihoodParts, regularised) -> InterpolatedLikelihood:
+        return InterpolatedLikelihood(parts, self.laplace, self.degree, regularised, self.rationality)
 
     def subset(self, idx) -> InterpolatedLikelihood:
         """The likelihoods of windows ``idx``."""
         idx = torch.as_tensor(np.asarray(idx, dtype=np.int64))
-        return self._derived(self.interpolant()[idx], self.regularised[idx])
+        return self._derived(self.parts().subset(idx), self.regularised[idx])
 
     def scaled(self, power) -> InterpolatedLikelihood:
         """Each window's likelihood raised to ``power`` (N,) (composite-likelihood weights)."""
-        return self._derived(self.interpolant().scaled(power), self.regularised)
+        return self._derived(self.parts().scaled(power), self.regularised)
 
     def composite(self, sequences, lam: float = 1.0) -> InterpolatedLikelihood:
         """``Σ_{j≤k} λ^{k−j} log L_{s_j}`` for every prefix k of every sequence of window indices.
 
         One row per entry of the concatenated sequences, in that order; a row is regularised
-        when any window of its prefix is.
+        when any window of its prefix is. With a rationality prior the windows of a prefix share
+        one β (a driver's noise level), integrated out in closed form.
         """
-        interp = self.interpolant()
-        rows_c, rows_d, rows_e, rows_r = [], [], [], []
-        for seq in sequences:
-            seq = torch.as_tensor(np.array(seq, dtype=np.int64))
-            c, d, e = interp.coeffs[seq], interp.dcoeffs[seq], interp.error[seq]
-            C, D, E = c.clone(), d.clone(), e.clone()
-            for k in range(1, len(seq)):
-                C[k] = lam * C[k - 1] + c[k]
-                D[k] = lam * D[k - 1] + d[k]
-                E[k] = lam * E[k - 1] + e[k]
-            rows_c.append(C)
-            rows_d.append(D)
-            rows_e.append(E)
-            rows_r.append(torch.cummax(self.regularised[seq].long(), 0).values.bool())
-        comp = ChebyshevLogLik(torch.cat(rows_c), torch.cat(rows_d), interp.low, interp.high, torch.cat(rows_e))
-        return self._derived(comp, torch.cat(rows_r))
+        reg = _composite_table(self.regularised.double(), sequences, 1.0) > 0
+        return self._derived(self.parts().composite(sequences, lam), reg)
 
 
 class InterpolatedLikelihood(WindowLikelihood):
-    """A likelihood given by its per-window interpolant (a subset, power or composite of
-    another likelihood's; see :meth:`WindowLikelihood.composite`)."""
+    """A likelihood given by its parts' interpolants (a subset, power or composite of another
+    likelihood's; see :meth:`WindowLikelihood.composite`). A bare :class:`ChebyshevLogLik` of
+    log-likelihood values is accepted too (as a data term with no log-determinant)."""
 
-    def __init__(self, interp: ChebyshevLogLik, laplace: str = "demo", degree: int | None = None,
-                 regularised: torch.Tensor | None = None):
-        self._interp = interp
-        self.low, self.high = interp.low, interp.high
+    def __init__(self, parts, laplace: str = "demo", degree: int | None = None,
+                 regularised: torch.Tensor | None = None, rationality: RationalityPrior | None = None):
+        if isinstance(parts, ChebyshevLogLik):
+            zero = ChebyshevLogLik(torch.zeros_like(parts.coeffs), torch.zeros_like(parts.dcoeffs), parts.low,
+                                   parts.high, torch.zeros_like(parts.error))
+            parts = LikelihoodParts(parts, zero, torch.zeros(len(parts), dtype=torch.float64))
+        self._parts = parts
+        self.low, self.high = parts.data.low, parts.data.high
         self.laplace = laplace
-        self.degree = int(degree if degree is not None else interp.coeffs.shape[1] - 1)
-        n = len(interp)
+        self.degree = int(degree if degree is not None else parts.data.coeffs.shape[1] - 1)
+        self.rationality = rationality
+        n = len(parts)
         self.regularised = (torch.zeros(n, dtype=torch.bool) if regularised is None
                             else torch.as_tensor(regularised, dtype=torch.bool))
+        self._interp = None
 
-    def interpolant(self) -> ChebyshevLogLik:
-        return self._interp
+    def parts(self) -> LikelihoodParts:
+        return self._parts
 
 
 class LaplaceLikelihood(WindowLikelihood):
@@ -577,25 +724,27 @@ class LaplaceLikelihood(WindowLikelihood):
     reward : RewardModel, optional (default weights)
     laplace : "demo" | "optimum"
     low, high : float, support of α [rad] for the interpolant
-    degree : int, Chebyshev degree of the interpolant (:data:`DEFAULT_DEGREE`)
+    degree : int, Chebyshev degree of the interpolants (:data:`DEFAULT_DEGREE`)
     step_weights : (N, T) optional per-step weights
     derivatives : RewardDerivatives, optional, precomputed at the demonstration
     newton_steps : int, Newton iterations of the optimum expansion
     actions : "both" | "longitudinal" | "lateral", the scored action entries
+    rationality : RationalityPrior, optional; β integrated out (None: β = 1)
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
-                 newton_steps: int = 20, actions: str = "both"):
+                 newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
-                              newton_steps=newton_steps)  # validates the options
+                              newton_steps=newton_steps, rationality=rationality)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
         self.spec = spec
         self.windows = windows
         self.reward = spec.reward
         self.laplace = laplace
+        self.rationality = rationality
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
         self.newton_steps = int(newton_steps)
@@ -603,7 +752,8 @@ class LaplaceLikelihood(WindowLikelihood):
         self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
         self.theta = self.reward.weight_vector()
         self.groups = select_actions(self.derivs.groups(self.theta), actions)
-        self._interp: ChebyshevLogLik | None = None
+        self._parts: LikelihoodParts | None = None
+        self._interp = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
         self.newton_failures = 0
 
@@ -616,18 +766,28 @@ class LaplaceLikelihood(WindowLikelihood):
         return self.groups[1].shape[-1]
 
     # ----------------------------------------------------------------- direct
+    def direct_parts(self, alpha: torch.Tensor):
+        """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad]."""
+        if self.laplace == "demo":
+            q, ld, _ = demo_parts(self.groups, alpha, self.regularised)
+            return q, ld
+        return self._optimum(alpha)
+
     def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
         """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]."""
-        squeeze = alpha.dim() == 1
         alpha = torch.as_tensor(alpha, dtype=torch.float64)
+        squeeze = alpha.dim() == 1
         alpha = alpha[None] if squeeze else alpha
-        if self.laplace == "demo":
-            ll, _ = laplace_log_likelihood(self.groups, alpha, self.regularised)
+        q, ld = self.direct_parts(alpha)
+        dof = torch.full((alpha.shape[-1],), float(self.d), dtype=torch.float64)
+        if self.rationality is None:
+            ll = q + 0.5 * ld - 0.5 * dof * _LOG2PI
         else:
-            ll = self._optimum(alpha)
+            ll = self.rationality.marginal(q, ld, dof)
         return ll[0] if squeeze else ll
 
     def _optimum(self, alpha):
+        """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)|."""
         P, N = alpha.shape
         idx = np.tile(np.arange(N), P)
         wins = self.windows[idx]
@@ -662,34 +822,36 @@ class LaplaceLikelihood(WindowLikelihood):
                 break
         _, _, H = self.reward.combined(wins, u, w, sw)
         _, logdet, _ = _quad_logdet(-H, torch.zeros_like(u), reg)
-        ll = r_demo - r_u + 0.5 * logdet - 0.5 * self.d * _LOG2PI
-        return ll.reshape(P, N)
+        return (r_demo - r_u).reshape(P, N), logdet.reshape(P, N)
 
-    # ----------------------------------------------------------------- interpolant
-    def interpolant(self) -> ChebyshevLogLik:
-        """The per-window Chebyshev interpolant (built once, cached)."""
-        if self._interp is None:
+    # ----------------------------------------------------------------- parts
+    def parts(self) -> LikelihoodParts:
+        """The per-window interpolants of Q(α) and L(α) (built once, cached)."""
+        if self._parts is None:
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
             alpha = nodes[:, None].expand(-1, len(self.windows))
-            if self.laplace == "demo":
-                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
-                lls, bads = [], []
-                with torch.no_grad():
+            with torch.no_grad():
+                if self.laplace == "demo":
+                    cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
+                    qs, lds, bads = [], [], []
                     for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
                         sl = slice(j, j + _NODE_CHUNK)
                         grp = tuple(t[sl] for t in self.groups)
-                        ll_j, ok_j = laplace_at_nodes(grp, nodes, certified=cert[:, sl])
+                        q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
                         bad_j = ~ok_j.all(0)
                         if bad_j.any():  # smooth in α: the floor at every node of such a window
-                            ll_j, _ = laplace_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
-                        lls.append(ll_j)
+                            q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                        qs.append(q_j)
+                        lds.append(ld_j)
                         bads.append(bad_j)
-                ll = torch.cat(lls, 1)
-                self.regularised = torch.cat(bads)
-            else:
-                A0 = -trig_combine(self.groups[2], alpha)
-                _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
-                self.regularised = ~ok.all(0)
-                ll = self._optimum(alpha)
-            self._interp = ChebyshevLogLik.fit(ll.T.contiguous(), self.low, self.high)
-        return self._interp
+                    q, ld = torch.cat(qs, 1), torch.cat(lds, 1)
+                    self.regularised = torch.cat(bads)
+                else:
+                    A0 = -trig_combine(self.groups[2], alpha)
+                    _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
+                    self.regularised = ~ok.all(0)
+                    q, ld = self._optimum(alpha)
+            self._parts = LikelihoodParts(ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high),
+                                          ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high),
+                                          torch.full((len(self.windows),), float(self.d), dtype=torch.float64))
+        return self._parts

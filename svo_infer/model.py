@@ -15,7 +15,7 @@ import torch.nn.functional as F
 
 from .distributions import TruncatedNormal
 
-__all__ = ["svo_model", "SVOPotential", "BoundedSVOPotential"]
+__all__ = ["svo_model", "svo_rational_model", "SVOPotential", "BoundedSVOPotential"]
 
 
 def svo_model(loglik, prior: TruncatedNormal, n: int):
@@ -83,3 +83,24 @@ class SVOPotential:
         return U, dU
 
 
+
+
+def svo_rational_model(parts, prior: TruncatedNormal, rationality, n: int):
+    """Pyro model with both sites: ``alpha[n] ~ prior``, ``beta[n] ~ Gamma(shape, rate)``, factor
+    ``β Q(α) + (dof/2) log β + ½ L(α) − (dof/2) log 2π`` from the likelihood's parts
+    (:class:`~svo_infer.likelihood.LikelihoodParts`; ``rationality``: its Gamma prior)."""
+    import math
+
+    import pyro.distributions as dist
+
+    f64 = torch.float64
+    shape = torch.tensor(float(rationality.shape), dtype=f64).expand(n)
+    rate = torch.tensor(float(rationality.rate), dtype=f64).expand(n)
+    with pyro.plate("window", n):
+        alpha = pyro.sample("alpha", prior)
+        beta = pyro.sample("beta", dist.Gamma(shape, rate))
+        q = parts.data(alpha, with_grad=False)
+        ld = parts.logdet(alpha, with_grad=False)
+        pyro.factor("irl_loglik", beta * q + 0.5 * parts.dof * torch.log(beta) + 0.5 * ld
+                    - 0.5 * parts.dof * math.log(2 * math.pi))
+    return alpha, beta

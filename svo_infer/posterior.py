@@ -102,6 +102,9 @@ class Posterior:
     exact_moments : optional (mean, sd) (N,) arrays from quadrature (grid)
     extra : dict of per-window diagnostics arrays (e.g. regularised, interp_error)
     grid : optional (points (N, G) [rad], density (N, G)) of the exact posterior (grid method)
+    variables : dict name → (chains, draws, N) draws of further posterior variables, e.g.
+        ``beta`` (the rationality, with ``LikelihoodSpec(rationality=...)``); α is the marginal
+        that tables and plots show, the others are summarised beside it (``beta_mean`` …)
     """
 
     def __init__(
@@ -116,6 +119,7 @@ class Posterior:
         extra=None,
         attrs=None,
         grid=None,
+        variables=None,
     ):
         self.draws = np.asarray(draws, dtype=np.float64)
         if self.draws.ndim != 3:
@@ -133,6 +137,10 @@ class Posterior:
         self.extra = {k: np.asarray(v) for k, v in (extra or {}).items()}
         self.attrs = dict(attrs or {})
         self.grid = grid
+        self.variables = {k: np.asarray(v, dtype=np.float64) for k, v in (variables or {}).items()}
+        for k, v in self.variables.items():
+            if v.shape != self.draws.shape:
+                raise ValueError(f"variable {k!r} has shape {v.shape}, the draws of α {self.draws.shape}")
 
     # ------------------------------------------------------------------ basics
     def __len__(self):
@@ -164,6 +172,7 @@ class Posterior:
             {k: v[sel] for k, v in self.extra.items()},
             self.attrs,
             None if self.grid is None else (self.grid[0][sel], self.grid[1][sel]),
+            {k: v[..., sel] for k, v in self.variables.items()},
         )
 
     @property
@@ -184,13 +193,7 @@ class Posterior:
         """Highest-density interval (N, 2) [rad] of the draws."""
         if not 0 < prob < 1:
             raise ValueError(f"hdi prob must be in (0, 1), found {prob}")
-        flat = np.sort(self.draws.reshape(-1, len(self)), axis=0)
-        n = flat.shape[0]
-        k = max(int(math.floor(prob * n)), 1)
-        widths = flat[k:] - flat[: n - k]
-        j = np.argmin(widths, axis=0)
-        cols = np.arange(len(self))
-        return np.stack([flat[j, cols], flat[j + k, cols]], -1)
+        return _hdi(self.draws.reshape(-1, len(self)), prob)
 
     # ------------------------------------------------------------------ ArviZ
     @cached_property
@@ -200,7 +203,7 @@ class Posterior:
         import xarray as xr
 
         coords = {"window": np.arange(len(self))}
-        dims = {"alpha": ["window"]}
+        dims = {"alpha": ["window"], **{k: ["window"] for k in self.variables}}
         stats = {}
         for k, v in self.sample_stats.items():
             stats[k] = v
@@ -214,7 +217,8 @@ class Posterior:
             const[f"prior_{k}"] = v
             dims[f"prior_{k}"] = ["window"]
         kwargs = dict(
-            posterior={"alpha": self.draws}, coords=coords, dims=dims, constant_data=const
+            posterior={"alpha": self.draws, **self.variables}, coords=coords, dims=dims,
+            constant_data=const,
         )
         if stats:
             kwargs["sample_stats"] = stats
@@ -279,6 +283,12 @@ class Posterior:
         df["mean_deg"] = np.degrees(df["mean"])
         df["hdi_low_deg"], df["hdi_high_deg"] = np.degrees(h[:, 0]), np.degrees(h[:, 1])
         df = pd.concat([df, self._diagnostics.reset_index(drop=True)], axis=1)
+        for k, v in self.variables.items():  # e.g. beta_mean, beta_sd, beta_hdi_low, beta_hdi_high
+            flat = v.reshape(-1, len(self))
+            df[f"{k}_mean"] = flat.mean(0)
+            df[f"{k}_sd"] = flat.std(0, ddof=1) if flat.shape[0] > 1 else np.nan
+            hv = _hdi(flat, hdi_prob)
+            df[f"{k}_hdi_low"], df[f"{k}_hdi_high"] = hv[:, 0], hv[:, 1]
         df["method"] = self.method
         return df
 
@@ -325,6 +335,17 @@ class Posterior:
 
 _STORE_ATTR = "svo_infer"  # posterior-group attribute: JSON of attrs and meta columns
 _META_COLUMNS = ("recording", "vehicle_id", "start_frame", "end_frame", "t_end")
+
+
+def _hdi(flat: np.ndarray, prob: float) -> np.ndarray:
+    """Shortest interval (N, 2) holding ``prob`` of the draws flat (S, N)."""
+    flat = np.sort(flat, axis=0)
+    n = flat.shape[0]
+    k = min(max(int(math.floor(prob * n)), 1), n - 1)
+    widths = flat[k:] - flat[: n - k]
+    j = np.argmin(widths, axis=0)
+    cols = np.arange(flat.shape[1])
+    return np.stack([flat[j, cols], flat[j + k, cols]], -1)
 
 
 def _json_default(v):
@@ -381,4 +402,5 @@ def load_posterior(path) -> Posterior:
     grid = None
     if "grid_alpha" in cd:
         grid = (cd["grid_alpha"].values, cd["grid_density"].values)
-    return Posterior(draws, meta, stats, prior_draws, prior_params, method, em, extra, attrs, grid)
+    variables = {k: idata.posterior[k].values for k in idata.posterior.data_vars if k != "alpha"}
+    return Posterior(draws, meta, stats, prior_draws, prior_params, method, em, extra, attrs, grid, variables)

@@ -50,6 +50,7 @@ weights θ then cost only a weighted sum (see :mod:`svo_infer.likelihood`).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,10 +63,16 @@ from .dynamics import free_response, state_jacobian
 
 __all__ = [
     "FEATURES",
+    "FEATURE_SETS",
     "FEATURE_SPECS",
     "GROUPS",
+    "PAPER_FEATURES",
+    "RESPONSE_FEATURES",
+    "Clearance",
     "Feature",
     "FeatureContext",
+    "FollowerBraking",
+    "GapAhead",
     "LocalVariable",
     "RewardDerivatives",
     "RewardModel",
@@ -73,6 +80,7 @@ __all__ = [
     "default_weights",
     "feature_groups",
     "feature_names",
+    "feature_set_name",
     "group_matrix",
     "trig_combine",
 ]
@@ -400,8 +408,185 @@ class LaneChange(Feature):
         return value, grad, hess
 
 
-#: The registry: every reward feature, in the order of :data:`FEATURES` and of the F axis.
-FEATURE_SPECS: tuple[Feature, ...] = (
+# ------------------------------------------------------------------ response reward (R_g = others')
+def _softplus(z: torch.Tensor) -> torch.Tensor:
+    """``log(1 + e^z)`` whose autograd derivatives equal ``σ(z)``, ``σ(z)(1 - σ(z))`` in float64
+    (torch's default switches to the identity above z = 20, where ``1 - σ(z)`` ≈ 2e-9)."""
+    return F.softplus(z, threshold=40.0)
+
+
+def _lane_weight(dy: torch.Tensor, sigma: float):
+    """Smooth same-lane weight ``ω = exp(-Δy²/2σ²)`` and its first two derivatives in Δy."""
+    s2 = sigma**2
+    w = torch.exp(-0.5 * dy**2 / s2)
+    return w, -w * dy / s2, w * (dy**2 / s2**2 - 1 / s2)
+
+
+def _sigmoid_gate(z: torch.Tensor, scale: float):
+    """``σ(z / scale)`` and its first two derivatives in z."""
+    b = torch.sigmoid(z / scale)
+    return b, b * (1 - b) / scale, b * (1 - b) * (1 - 2 * b) / scale**2
+
+
+def _lane_sum(m, lane, P):
+    """``φ = -Σ_k m_k ω(Δy) P(Δx, vx)`` with its derivatives in (x, y, vx).
+
+    ``lane = (ω, ω_y, ω_yy)``; ``P = (P, P_x, P_v, P_xx, P_xv, P_vv)``, each (N, T, K).
+    """
+    w, w1, w2 = lane
+    p, px, pv, pxx, pxv, pvv = P
+    mw, mw1 = m * w, m * w1
+    grad = {X: -(mw * px).sum(-1), Y: -(mw1 * p).sum(-1), VX: -(mw * pv).sum(-1)}
+    hess = {
+        (X, X): -(mw * pxx).sum(-1),
+        (Y, Y): -(m * w2 * p).sum(-1),
+        (VX, VX): -(mw * pvv).sum(-1),
+        (X, Y): -(mw1 * px).sum(-1),
+        (X, VX): -(mw * pxv).sum(-1),
+        (Y, VX): -(mw1 * pv).sum(-1),
+    }
+    return grad, hess
+
+
+class GapAhead(Feature):
+    r"""``-Σ_k ω(Δy) σ(-Δx/2 m) exp(-gap / (TAU_E vx⁺ + S0_E))``: the driver's own headway.
+
+    The time headway the ego keeps to the car(s) ahead in the lane it occupies or enters, as
+    its *own* interest (R_i): ``gap = softplus(-Δx - (L_e + L_k)/2)`` [m] is the smoothed
+    bumper gap from the ego's front to the leader's rear, ``vx⁺ = softplus(vx)`` [m/s] the
+    ego's speed, ``ω`` the same-lane weight of :class:`Headway`. Depends on x, y, vx. Each
+    term is in (0, 1]: 1 at contact, ``e^{-1}`` at the desired gap ``TAU_E vx + S0_E``.
+    Followers (Δx > 0) are gated out by ``σ(-Δx/2 m)``.
+    """
+
+    name, group, default_weight = "gap_ahead", RI, 2.0
+    components = (X, Y, VX)
+    LANE_SIGMA = 1.5  # [m] lateral width of the same-lane weight
+    GATE = 2.0  # [m] longitudinal scale of the ahead gate σ(-Δx / GATE)
+    TAU_E = 1.5  # [s] the ego's desired time headway
+    S0_E = 2.0  # [m] the ego's standstill gap
+
+    def evaluate(self, v, ctx, derivatives=True):
+        m = ctx.mask
+        dx, dy = ctx.offsets(v)
+        lane = _lane_weight(dy, self.LANE_SIGMA)
+        b, b1, b2 = _sigmoid_gate(-dx, self.GATE)  # derivatives in -Δx
+        z = -dx - ctx.half_length
+        gap = _softplus(z)
+        vp = _softplus(v.vx)[..., None]
+        c = self.TAU_E * vp + self.S0_E  # (N, T, 1) [m]
+        e = torch.exp(-gap / c)
+        value = -(m * lane[0] * b * e).sum(-1)
+        if not derivatives:
+            return value, None, None
+        sz = torch.sigmoid(z)
+        g1, g2 = -sz, sz * (1 - sz)  # d gap / dx, d² gap / dx²
+        sv = torch.sigmoid(v.vx)[..., None]
+        c1, c2 = self.TAU_E * sv, self.TAU_E * sv * (1 - sv)  # dc/dvx, d²c/dvx²
+        # e = exp(-r), r = gap / c
+        rx, rv = g1 / c, -gap * c1 / c**2
+        rxx, rxv = g2 / c, -g1 * c1 / c**2
+        rvv = -gap * (c2 / c**2 - 2 * c1**2 / c**3)
+        ex, ev = -e * rx, -e * rv
+        exx, exv, evv = e * (rx**2 - rxx), e * (rx * rv - rxv), e * (rv**2 - rvv)
+        b1, b2 = -b1, b2  # to derivatives in x
+        P = (b * e, b1 * e + b * ex, b * ev, b2 * e + 2 * b1 * ex + b * exx, b1 * ev + b * exv,
+             b * evv)  # fmt: skip
+        return (value, *_lane_sum(m, lane, P))
+
+
+class FollowerBraking(Feature):
+    r"""``-Σ_k ω(Δy) σ(Δx/2 m) (a_k / A_RESP)²``: the braking the ego's plan imposes on followers.
+
+    The neighbours' own utility (R_g) under an IDM response (Treiber et al. 2000; in the
+    spirit of Schwarting et al., PNAS 2019): each neighbour k behind the ego
+    (``σ(Δx / GATE)``) in the lane the ego occupies or enters (``ω(Δy)``) responds to the
+    ego's planned state at step t with the IDM interaction term
+
+    .. math::
+
+        a_{int,k} = -A_MAX (s^*_k / s_k)^2, \quad
+        s^*_k = S0 + \operatorname{softplus}\!\big(v_k T + v_k (v_k - vx) / (2\sqrt{A_MAX B})\big),
+        \quad s_k = \operatorname{softplus}(Δx - (L_e + L_k)/2)
+
+    (``v_k = softplus(vx_k)`` the follower's observed speed [m/s], ``vx`` the ego's planned
+    speed, ``s_k`` the smoothed bumper gap from the follower's front to the ego's rear [m];
+    the softplus in ``s*`` is IDM's ``max(0, ·)``). It is evaluated at the follower's
+    observed state (a one-step response: the follower is not re-simulated), so the feature
+    stays a function of the step's local variable (x, y, vx) and ``R_α`` stays linear in
+    (cos α, sin α). The response is saturated smoothly at the follower's braking capability,
+    ``a_k = B_MAX tanh(a_int,k / B_MAX)`` (IDM itself is unbounded as the gap closes; the
+    saturation keeps the feature and its curvature bounded, ≤ (B_MAX / A_RESP)² per
+    neighbour). Leaders are not affected in IDM; they are gated out by ``σ(Δx / GATE)``.
+    A follower at its IDM equilibrium gap (``s = s*``) gives ``(A_MAX / A_RESP)²`` = 0.25.
+    """
+
+    name, group, default_weight = "follower_braking", RG, 0.25
+    components = (X, Y, VX)
+    LANE_SIGMA = 1.5  # [m] lateral width of the same-lane weight
+    GATE = 2.0  # [m] longitudinal scale of the behind gate σ(Δx / GATE)
+    A_MAX = 1.0  # [m/s^2] IDM maximum acceleration of the follower
+    B = 1.5  # [m/s^2] IDM comfortable deceleration
+    T = 1.5  # [s] IDM desired time headway of the follower
+    S0 = 2.0  # [m] IDM standstill gap
+    B_MAX = 8.0  # [m/s^2] the follower's braking capability (saturation of the response)
+    A_RESP = 2.0  # [m/s^2] standardisation scale of the imposed braking
+    S_FLOOR = 1e-3  # [m] floor of the gap s (the response is saturated there to machine precision)
+
+    def evaluate(self, v, ctx, derivatives=True):
+        m = ctx.mask
+        dx, dy = ctx.offsets(v)
+        lane = _lane_weight(dy, self.LANE_SIGMA)
+        b, b1, b2 = _sigmoid_gate(dx, self.GATE)
+        z = dx - ctx.half_length
+        s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
+        vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
+        k1 = -vk / (2 * math.sqrt(self.A_MAX * self.B))  # dp/dvx [s]
+        p = vk * self.T + vk * (vk - v.vx[..., None]) / (2 * math.sqrt(self.A_MAX * self.B))
+        ss = self.S0 + _softplus(p)  # s* [m]
+        q = (ss / s) ** 2  # |a_int| / A_MAX
+        kappa = self.A_MAX / self.B_MAX
+        C = (self.B_MAX / self.A_RESP) ** 2
+        t = torch.tanh(kappa * q)
+        H = C * t**2  # (a_k / A_RESP)²
+        value = -(m * lane[0] * b * H).sum(-1)
+        if not derivatives:
+            return value, None, None
+        sech2 = 1 - t**2
+        h1 = 2 * C * kappa * t * sech2  # dH/dq
+        h2 = 2 * C * kappa**2 * sech2 * (1 - 3 * t**2)  # d²H/dq²
+        sz = torch.sigmoid(z)
+        free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
+        s1, s2 = free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
+        sp = torch.sigmoid(p)
+        ss1, ss2 = sp * k1, sp * (1 - sp) * k1**2  # ds*/dvx, d²s*/dvx²
+        qx = -2 * ss**2 * s1 / s**3
+        qxx = 6 * ss**2 * s1**2 / s**4 - 2 * ss**2 * s2 / s**3
+        qv = 2 * ss * ss1 / s**2
+        qvv = 2 * (ss1**2 + ss * ss2) / s**2
+        qxv = -4 * ss * ss1 * s1 / s**3
+        Hx, Hv = h1 * qx, h1 * qv
+        Hxx, Hxv, Hvv = h2 * qx**2 + h1 * qxx, h2 * qx * qv + h1 * qxv, h2 * qv**2 + h1 * qvv
+        P = (b * H, b1 * H + b * Hx, b * Hv, b2 * H + 2 * b1 * Hx + b * Hxx, b1 * Hv + b * Hxv,
+             b * Hvv)  # fmt: skip
+        return (value, *_lane_sum(m, lane, P))
+
+
+class Clearance(Proximity):
+    """``-Σ_k exp(-Δx²/2ℓx² - Δy²/2ℓy²)`` as an α-independent safety term (R_0).
+
+    The :class:`Proximity` bump (same scales ``D_X``, ``D_Y``) in the response reward:
+    keeping clear of collisions protects both the ego and the neighbour, so it is neither the
+    ego's own interest alone (R_i) nor others' (R_g), and caution does not read as either
+    prosociality or individualism.
+    """
+
+    name, group, default_weight = "clearance", R0, 6.0
+
+
+#: The paper's reward (the default registry): R_g holds the ego's own margins to neighbours
+#: frozen at their observed states.
+PAPER_FEATURES: tuple[Feature, ...] = (
     Effort(),
     Speed(),
     Accel(),
@@ -411,6 +596,37 @@ FEATURE_SPECS: tuple[Feature, ...] = (
     Headway(),
     LaneChange(),
 )
+
+#: The response reward (:meth:`RewardModel.response`): R_g is the followers' IDM braking under
+#: the ego's plan, the ego's own headway is in R_i and collision clearance in R_0.
+RESPONSE_FEATURES: tuple[Feature, ...] = (
+    Effort(),
+    Speed(),
+    Accel(),
+    Jerk(),
+    Lateral(),
+    Clearance(),
+    GapAhead(),
+    FollowerBraking(),
+)
+
+#: The registry: every reward feature, in the order of :data:`FEATURES` and of the F axis.
+FEATURE_SPECS: tuple[Feature, ...] = PAPER_FEATURES
+
+#: The named feature sets, by the name a saved model records (``"features"`` key).
+FEATURE_SETS: dict[str, tuple[Feature, ...]] = {
+    "paper": PAPER_FEATURES,
+    "response": RESPONSE_FEATURES,
+}
+
+
+def feature_set_name(features: Sequence[Feature]) -> str | None:
+    """The name in :data:`FEATURE_SETS` of a registry equal to ``features``, else None."""
+    features = tuple(features)
+    for name, specs in FEATURE_SETS.items():
+        if features == specs:
+            return name
+    return None
 
 
 def check_features(features: Sequence[Feature]) -> tuple[Feature, ...]:
@@ -533,9 +749,11 @@ class RewardModel:
     gamma : float
         Discount γ ∈ (0, 1] per step (default 0.95).
     features : sequence of Feature, optional
-        The feature registry (default :data:`FEATURE_SPECS`); the F axis of every output
-        follows its order. :meth:`save` / :meth:`load` store only weights and γ, so a model
-        with extra features is read back with ``RewardModel.from_dict(d, features=...)``.
+        The feature registry (default :data:`FEATURE_SPECS`, the paper's); the F axis of
+        every output follows its order. :data:`RESPONSE_FEATURES` (or :meth:`response`) gives
+        the response reward. :meth:`save` records the set's name (``"paper"``,
+        ``"response"``, or ``"custom"``) and its feature names; :meth:`load` rebuilds a named
+        set, a custom one is read back with ``RewardModel.from_dict(d, features=...)``.
     """
 
     # Read-only aliases of the features' standardisation scales (defined, with units, on the
@@ -589,18 +807,67 @@ class RewardModel:
             return torch.stack([torch.as_tensor(v, dtype=dtype) for v in vals])
         return torch.tensor(vals, dtype=dtype)
 
+    @classmethod
+    def paper(cls, **kw) -> RewardModel:
+        """The paper's reward (:data:`PAPER_FEATURES`, the default); ``kw`` as for the class."""
+        return cls(features=PAPER_FEATURES, **kw)
+
+    @classmethod
+    def response(cls, **kw) -> RewardModel:
+        """The response reward (:data:`RESPONSE_FEATURES`): R_g is the followers' IDM braking.
+
+        ``kw`` (``weights``, ``gamma``) as for the class; see :class:`FollowerBraking`,
+        :class:`GapAhead` and :class:`Clearance`.
+        """
+        return cls(features=RESPONSE_FEATURES, **kw)
+
+    @property
+    def feature_set(self) -> str:
+        """The name of the model's feature set in :data:`FEATURE_SETS`, or ``"custom"``."""
+        return feature_set_name(self.features) or "custom"
+
     def to_dict(self) -> dict:
+        """JSON-serialisable description: weights, γ, the feature set's name and feature names."""
         return {
             "weights": {k: float(v) for k, v in self.weights.items()},
             "gamma": float(self.gamma),
+            "features": self.feature_set,
+            "feature_names": list(self.feature_names),
             "format": "svo-infer-reward/1",
         }
 
     @classmethod
-    def from_dict(cls, d: dict, features: Sequence[Feature] = FEATURE_SPECS) -> RewardModel:
+    def from_dict(cls, d: dict, features: Sequence[Feature] | None = None) -> RewardModel:
+        """The model of :meth:`to_dict`'s output ``d``.
+
+        Parameters
+        ----------
+        d : dict
+            ``weights``, ``gamma``, ``format`` and, since the response reward, ``features``
+            (a name in :data:`FEATURE_SETS` or ``"custom"``) and ``feature_names``; a dict
+            without ``features`` (older files) is the paper set.
+        features : sequence of Feature, optional
+            The registry to rebuild with; needed only for a ``"custom"`` set. Where ``d``
+            records feature names, they must be those of this registry.
+        """
         if d.get("format") != "svo-infer-reward/1":
             raise ValueError(f"not an svo-infer reward file (format={d.get('format')!r})")
-        return cls(weights=dict(d["weights"]), gamma=float(d["gamma"]), features=tuple(features))
+        recorded = d.get("feature_names")
+        if features is None:
+            key = d.get("features", "paper")
+            if key not in FEATURE_SETS:
+                raise ValueError(
+                    f"unknown feature set {key!r} (named sets: {sorted(FEATURE_SETS)}); "
+                    f"pass the registry as features= (feature names {recorded})"
+                )
+            features = FEATURE_SETS[key]
+        features = tuple(features)
+        if recorded is not None and list(recorded) != list(feature_names(features)):
+            raise ValueError(
+                f"the file records features {list(recorded)}, the registry has "
+                f"{list(feature_names(features))}"
+            )
+        return cls(weights=dict(d["weights"]), gamma=float(d["gamma"]), features=features)
 
     def save(self, path) -> None:
         """Write the model as JSON (no pickle)."""
@@ -609,7 +876,8 @@ class RewardModel:
     @classmethod
     def load(cls, path) -> RewardModel:
         """Read a reward JSON file (:meth:`save`, ``svo-infer fit-reward``); a file that is not
-        one raises ``ValueError`` naming it and what is wrong."""
+        one raises ``ValueError`` naming it and what is wrong. The feature set is the one the
+        file names (``"features"``; files without the key are the paper set)."""
         path = Path(path)
         try:
             d = json.loads(path.read_text())

@@ -41,7 +41,7 @@ from tqdm.auto import tqdm
 from .distributions import TruncatedNormal
 from .grid import grid_draws, grid_posterior
 from .hmc import BatchedHMC, IndependenceProposal, quadrature_inverse_mass
-from .model import BoundedSVOPotential, SVOPotential, svo_model
+from .model import BoundedSVOPotential, SVOPotential, svo_model, svo_rational_model
 
 __all__ = ["Sampler", "Grid", "HMC", "PaperHMC", "NUTS", "SAMPLERS", "as_sampler", "make_sampler", "SamplerOutput"]
 
@@ -56,6 +56,21 @@ class SamplerOutput:
     extra: dict
     exact_moments: tuple | None = None
     grid: tuple | None = None
+    variables: dict = dataclasses.field(default_factory=dict)
+
+
+def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
+    """Add exact draws of the rationality β | α (Gamma, closed form) to α draws of the
+    β-marginal, when the likelihood infers β: together they are draws of the joint posterior."""
+    if getattr(loglik, "rationality", None) is None or "beta" in out.variables:
+        return out
+    C, S, N = out.draws.shape
+    shape, rate = loglik.beta_conditional(torch.as_tensor(out.draws).reshape(C * S, N))
+    rng = np.random.default_rng([int(seed), 20_261_216])
+    shape = np.broadcast_to(np.asarray(shape, dtype=np.float64), (C * S, N))
+    beta = rng.gamma(shape, 1.0 / rate.numpy())
+    out.variables["beta"] = beta.reshape(C, S, N)
+    return out
 
 
 def _positive_int(name, value, minimum=1):
@@ -128,7 +143,8 @@ class Grid(Sampler):
         C, S = int(self.num_chains), int(self.num_samples)
         grid, dens, mean, sd = grid_posterior(loglik, prior, self.size, temper)
         draws = grid_draws(grid, dens, C * S, gen).T.reshape(C, S, -1)
-        return SamplerOutput(draws.numpy(), {}, {}, (mean.numpy(), sd.numpy()), (grid.numpy(), dens.numpy()))
+        out = SamplerOutput(draws.numpy(), {}, {}, (mean.numpy(), sd.numpy()), (grid.numpy(), dens.numpy()))
+        return _with_beta(out, loglik, seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,7 +262,8 @@ class HMC(Sampler):
         extra = {"warmup_divergences": res.warmup_divergences.sum(0).numpy()}
         if self.mode_jumps:
             extra["mode_jumps"] = res.jumps.sum(0).numpy()
-        return SamplerOutput(draws.numpy(), stats, extra)
+        # with a rationality prior: HMC on α's β-marginal, then β from its exact conditional
+        return _with_beta(SamplerOutput(draws.numpy(), stats, extra), loglik, seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,21 +321,32 @@ class NUTS(Sampler):
         from pyro.infer import NUTS as PyroNUTS
         from pyro.infer.autoguide.initialization import init_to_value
 
+        rational = getattr(loglik, "rationality", None) is not None
+        if rational and not (torch.is_tensor(temper) or float(temper) == 1.0):
+            raise ValueError("NUTS: a tempered likelihood with a rationality prior is not supported")
         interp = loglik.interpolant() if hasattr(loglik, "interpolant") else loglik
+        parts = loglik.parts() if rational else None
         N = prior.batch_shape[0]
         C, S, W = int(self.num_chains), int(self.num_samples), int(self.num_warmup)
         draws = np.empty((C, S, N))
+        beta = np.empty((C, S, N)) if rational else None
         diverging = np.zeros((C, S, N), dtype=bool)
         groups = [np.arange(N)] if self.plate else [np.array([n]) for n in range(N)]
         bar = tqdm(total=len(groups) * C, desc="NUTS runs", disable=not progress, leave=False)
         for sel in groups:
-            sub = interp[torch.as_tensor(sel)]
+            idx = torch.as_tensor(sel)
             sub_prior = TruncatedNormal(prior.loc[sel], prior.scale[sel], prior.low[sel], prior.high[sel])
-            t = temper if not torch.is_tensor(temper) or temper.dim() == 0 else temper[sel]
+            if rational:  # both sites: α and β
+                model = svo_rational_model
+                args = (parts.subset(idx), sub_prior, loglik.rationality, len(sel))
+            else:
+                sub = interp[idx]
+                t = temper if not torch.is_tensor(temper) or temper.dim() == 0 else temper[sel]
 
-            def sub_loglik(alpha, sub=sub, t=t):
-                return t * sub(alpha, with_grad=False)
+                def sub_loglik(alpha, sub=sub, t=t):
+                    return t * sub(alpha, with_grad=False)
 
+                model, args = svo_model, (sub_loglik, sub_prior, len(sel))
             for c in range(C):
                 pyro.set_rng_seed(int(seed) * 7919 + c * 104729 + int(sel[0]))
                 strategy = {}
@@ -328,15 +356,18 @@ class NUTS(Sampler):
                     a0 = a0 + 0.05 * (hi - lo) * (2 * torch.rand(len(sel), dtype=torch.float64) - 1)
                     a0 = torch.minimum(torch.maximum(a0, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
                     strategy = {"init_strategy": init_to_value(values={"alpha": a0})}
-                kernel = PyroNUTS(svo_model, target_accept_prob=self.target_accept, **strategy)
+                kernel = PyroNUTS(model, target_accept_prob=self.target_accept, **strategy)
                 mcmc = MCMC(kernel, num_samples=S, warmup_steps=W, num_chains=1, disable_progbar=True)
-                mcmc.run(sub_loglik, sub_prior, len(sel))
-                draws[c, :, sel] = mcmc.get_samples()["alpha"].numpy().T
+                mcmc.run(*args)
+                smp = mcmc.get_samples()
+                draws[c, :, sel] = smp["alpha"].numpy().T
+                if rational:
+                    beta[c, :, sel] = smp["beta"].numpy().T
                 for j in mcmc.diagnostics().get("divergences", {}).get("chain 0", []):
                     diverging[c, int(j), sel] = True
                 bar.update(1)
         bar.close()
-        return SamplerOutput(draws, {"diverging": diverging}, {})
+        return SamplerOutput(draws, {"diverging": diverging}, {}, variables={"beta": beta} if rational else {})
 
 
 SAMPLERS: dict[str, type[Sampler]] = {"grid": Grid, "hmc": HMC, "paper-hmc": PaperHMC, "nuts": NUTS}

@@ -358,9 +358,10 @@ def _concat(posts: list[Posterior]) -> Posterior:
     grid = None
     if first.grid is not None:
         grid = tuple(np.concatenate([p.grid[i] for p in posts], 0) for i in range(2))
+    variables = {k: np.concatenate([p.variables[k] for p in posts], -1) for k in first.variables}
     return Posterior(cat("draws", lambda p: p.draws), pd.concat([p.meta for p in posts], ignore_index=True),
                      stats, cat("prior", lambda p: p.prior_draws), pparams, first.method, em, extra,
-                     first.attrs, grid=grid)
+                     first.attrs, grid=grid, variables=variables)
 
 
 def _warn_diagnostics(table):

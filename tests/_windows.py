@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -89,12 +91,14 @@ def with_actions(windows, u) -> Windows:
     return replace(windows, states=states, actions=actions, residual=res)
 
 
-def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False, step_weights=None):
+def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False, step_weights=None,
+                    beta=1.0):
     """Windows whose actions are drawn from the model's Laplace Gaussian at α.
 
     For each window context of ``base`` (initial state, neighbours, sizes, desired speed):
-    u* = argmax_u R_α(u) (damped Newton), A = −H(u*), u ~ N(u*, A⁻¹); the ego's states are
-    re-rolled from the same initial state with these actions.
+    u* = argmax_u R_α(u) (damped Newton), A = −H(u*), u ~ N(u*, (βA)⁻¹) (the reward scaled by
+    the rationality β; 1: the paper's model); the ego's states are re-rolled from the same
+    initial state with these actions.
     """
     from svo_infer.reward import RewardModel
 
@@ -105,6 +109,6 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False,
     g = torch.Generator().manual_seed(int(seed))
     z = torch.randn(len(base), A.shape[-1], 1, dtype=torch.float64, generator=g)
     # u = u* + L^{-T} z has covariance (L L^T)^{-1} = A^{-1}
-    u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0]
+    u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0] / math.sqrt(beta)
     out = with_actions(base, u)
     return (out, u, u_star, A) if return_opt else out

@@ -281,7 +281,7 @@ def test_mixed_directions(files, tmp_path):
     bad = _rewrite(files[0], tmp_path, f)
     with pytest.raises(
         DataError,
-        match=r"vehicle_tracks_000.csv line \d+: vehicle 5 travels in both directions \(mixed directions\)",
+        match=r"vehicle_tracks_000.csv, line \d+: vehicle 5 travels in both directions \(mixed directions\)",
     ):
         D.read_interaction(bad, files[1])
 
@@ -324,9 +324,15 @@ def test_implausible_motion_named(files, tmp_path):
     bad = _rewrite(files[0], tmp_path, f)
     with pytest.raises(
         DataError,
-        match=r"implausible motion — .*acceleration.*vehicle 6.*vehicle_tracks_000.csv line \d+",
-    ):
+        match=r"vehicle_tracks_000.csv: implausible motion — .*acceleration.*vehicle 6.*first: line \d+ \(vehicle 6, frame \d+",
+    ) as e:
         D.read_interaction(bad, files[1])
+    line, frame = map(
+        int, re.search(r"first: line (\d+) \(vehicle 6, frame (\d+)", str(e.value)).groups()
+    )
+    assert (
+        bad.read_text().splitlines()[line - 1].startswith(f"6,{frame},")
+    )  # the row named is that row
     tr = D.read_interaction(bad, files[1], check=False)
     rep = D.check_plausible(tr, errors="report")
     assert set(rep["vehicle_id"]) == {6}

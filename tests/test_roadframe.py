@@ -219,3 +219,52 @@ def test_orient_lanelet():
     assert np.allclose(l2, L) and np.allclose(r2, R[::-1])
     l3, r3 = orient_lanelet(L, np.array([[0.0, 3.0], [10.0, 3.0]]))  # left bound on the right
     assert np.allclose(l3, L[::-1]) and l3[0, 0] == 10.0
+
+
+def test_road_map_lanes_split_at_different_places():
+    from svo_infer.sim.curved import road_lanelets
+
+    edge = curved_reference(300.0)
+    l1 = road_lanelets(edge, [(1, float(a), float(a + 25)) for a in range(0, 300, 25)], first_id=1)
+    l2 = road_lanelets(
+        edge, [(2, float(a), min(a + 30.0, 300.0)) for a in range(0, 300, 30)], first_id=100
+    )
+    l3 = road_lanelets(edge, [(3, 0.0, 120.0)], first_id=200)  # a lane that ends
+    road = RoadMap(l1 + l2 + l3)
+    assert list(road.directions) == [1] and not road.ignored
+    dr = road.directions[1]
+    assert {dr.lane_of[i] for i in range(1, 13)} == {1}
+    assert {dr.lane_of[i] for i in range(100, 110)} == {2} and dr.lane_of[200] == 3
+    s = np.array([10.0, 150.0, 100.0, 130.0])
+    d = np.array([-1.85, -5.55, -9.25, -9.25])
+    s2, d2 = dr.ref.to_frenet(*edge.to_cartesian(s, d))  # the frame is the road's left edge
+    assert np.abs(s2 - s).max() < 1e-6 and np.abs(d2 - d).max() < 1e-6
+    lane, lanelet, margin = dr.locate(s2, d2, tol=1.0)
+    assert list(lane[:3]) == [1, 2, 3] and lanelet[1] in range(100, 110)
+    assert lane[3] == 0 and margin[3] < -1.0  # beyond the end of lane 3
+    table = dr.lane_table()
+    l3t = table[table["lane_id"] == 3]
+    assert l3t["s_end"].max() == pytest.approx(120.0, abs=1e-6)
+    # bounds are straight between nodes 2 m apart: chords 2 mm inside the arc at most
+    assert np.allclose(l3t["d_centre"], -9.25, atol=3e-3) and np.allclose(
+        l3t["width"], 3.7, atol=3e-3
+    )
+
+
+def test_fit_reference_two_directions_seed():
+    """Half the traffic driving the other way: the heading-based first line uses headings
+    modulo pi, so the pooled fit still follows the road."""
+    edge = curved_reference(300.0)
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0, 300, 4000)
+    back = rng.random(4000) < 0.5
+    d = np.where(back, 1.85, -1.85) + 0.05 * rng.normal(size=4000)
+    x, y = edge.to_cartesian(s, d)
+    h = edge.heading(s) + np.where(back, np.pi, 0.0)
+    ref, info = fit_reference(x, y, heading=h)
+    s2, d2 = ref.to_frenet(x, y)
+    assert np.allclose(sorted(info["lane_centres_m"]), [-5.55, -1.85], atol=0.15)
+    # half the traffic each way: the line may run either way along the road
+    sign = np.sign(np.median(np.cos(ref.heading(s2) - edge.heading(s))))
+    r = sign * d2 - d
+    assert np.abs(r - np.median(r)).max() < 0.3

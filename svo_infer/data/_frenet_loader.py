@@ -146,6 +146,11 @@ def world_to_canonical(
                 info["lanelets"] = [int(x) for x in droad.lanelet_ids]
                 info["lanelet_lanes"] = {int(k): int(v) for k, v in droad.lane_of.items()}
             else:
+                if len(rows) < _MIN_FRAMES:  # too little to fit a frame to
+                    dropped["rows_in_segments_shorter_than_5_frames"] = dropped.get(
+                        "rows_in_segments_shorter_than_5_frames", 0
+                    ) + len(rows)
+                    continue
                 ref, fit = fit_reference(P[:, 0], P[:, 1], heading=h[rows], lane_width=lane_width)
                 s, d = ref.to_frenet(P)
                 centres = np.asarray(fit["lane_centres_m"], np.float64)
@@ -244,13 +249,3 @@ def world_to_canonical(
     if check:
         check_plausible(tracks, source=source, where=where_all)
     return tracks
-
-
-def lane_table(tracks: pd.DataFrame) -> pd.DataFrame:
-    """The lane table a loader stored in ``tracks.attrs["lanes"]`` (columns ``recording`` +
-    :data:`~svo_infer.data.lanes.LANE_TABLE_COLUMNS`), for
-    :func:`~svo_infer.data.neighbours.assign_neighbours`."""
-    lanes = tracks.attrs.get("lanes")
-    if not lanes:
-        raise DataError(f"{tracks.attrs.get('source', '<table>')}: no lane table in attrs['lanes']")
-    return pd.DataFrame(lanes)

@@ -36,6 +36,7 @@ from .schema import DataError
 __all__ = ["read_commonroad", "write_commonroad", "COMMONROAD_VEHICLE_TYPES"]
 
 COMMONROAD_VEHICLE_TYPES = ("car", "truck", "bus", "taxi", "priorityVehicle")
+_NOT_FOR_VEHICLES = {"sidewalk", "crosswalk", "bicycleLane"}  # lanelet types left out
 
 
 def _import():
@@ -179,18 +180,28 @@ def read_commonroad(
         raw.loc[miss, "heading"] = np.arctan2(d["y"], d["x"]).to_numpy()[miss]
     rec = recording or str(getattr(scenario, "scenario_id", "") or "") or path.stem
     raw.insert(0, "recording", rec)
-    lanelets = [
-        Lanelet(
-            int(ll.lanelet_id),
-            np.asarray(ll.left_vertices, np.float64),
-            np.asarray(ll.right_vertices, np.float64),
-            str(next(iter(ll.lanelet_type)).value) if getattr(ll, "lanelet_type", None) else "road",
+    lanelets, skipped = [], []
+    for ll in scenario.lanelet_network.lanelets:
+        kinds = {getattr(k, "value", str(k)) for k in (getattr(ll, "lanelet_type", None) or ())}
+        if kinds and kinds <= _NOT_FOR_VEHICLES:
+            skipped.append(int(ll.lanelet_id))
+            continue
+        lanelets.append(
+            Lanelet(
+                int(ll.lanelet_id),
+                np.asarray(ll.left_vertices, np.float64),
+                np.asarray(ll.right_vertices, np.float64),
+                ",".join(sorted(kinds)) or "road",
+            )
         )
-        for ll in scenario.lanelet_network.lanelets
-    ]
     if not lanelets:
         lanelets = None
-    map_info = {"path": str(path), "backend": "commonroad-io", "n_lanelets": len(lanelets or [])}
+    map_info = {
+        "path": str(path),
+        "backend": "commonroad-io",
+        "n_lanelets": len(lanelets or []),
+        "skipped": skipped,
+    }
     return world_to_canonical(
         raw,
         source=str(path),

@@ -79,7 +79,7 @@ def _pedestrian_error(path, why):
     )
 
 
-def _read_one(path: Path, recording, other_agents, sort):
+def _read_one(path: Path, recording, other_agents, sort, name_file=False):
     if path.name.startswith("pedestrian_tracks"):
         raise _pedestrian_error(path, "a pedestrian track file")
     try:
@@ -162,7 +162,7 @@ def _read_one(path: Path, recording, other_agents, sort):
             "heading": raw["psi_rad"].to_numpy(np.float64),
             "length": raw["length"].to_numpy(np.float64),
             "width": raw["width"].to_numpy(np.float64),
-            "where": [f"{path.name} line {n}" for n in lines],
+            "where": [f"{path.name} line {n}" if name_file else f"line {n}" for n in lines],
         }
     )
     return out, 1000.0 / ms, dropped
@@ -238,7 +238,7 @@ def read_interaction(
         raise ValueError("read_interaction: recording= names one file; several were given")
     raws, rates, dropped = [], [], {}
     for p in paths:
-        r, fr, dr = _read_one(p, recording, other_agents, sort)
+        r, fr, dr = _read_one(p, recording, other_agents, sort, name_file=len(paths) > 1)
         raws.append(r)
         rates.append(fr)
         for k, v in dr.items():

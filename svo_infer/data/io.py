@@ -109,7 +109,24 @@ def describe(tracks: pd.DataFrame) -> dict:
         "rows": int(len(tracks)),
         "dropped": dict(tracks.attrs.get("dropped", {})),
         "filled": dict(tracks.attrs.get("filled", {})),
+        "road": _road_summary(tracks.attrs.get("road")),
     }
+
+
+def _road_summary(road):
+    """The road frame of the INTERACTION / CommonRoad loaders, in a few numbers."""
+    if not road:
+        return {}
+    out = {"reference": road.get("reference"), "backend": (road.get("map") or {}).get("backend")}
+    out["recordings"] = {
+        name: {
+            k: r[k]
+            for k in ("direction", "reference_length_m", "max_abs_kappa_d", "rms_residual_m")
+            if k in r
+        }
+        for name, r in road.get("recordings", {}).items()
+    }
+    return out
 
 
 def format_description(d: dict) -> str:
@@ -129,4 +146,16 @@ def format_description(d: dict) -> str:
         lines.append("  rows filtered: none")
     if d.get("filled"):
         lines.append("  values filled: " + "; ".join(f"{k}: {v}" for k, v in d["filled"].items()))
+    road = d.get("road") or {}
+    for name, r in road.get("recordings", {}).items():
+        how = (
+            f"map ({road.get('backend')})"
+            if road.get("reference") == "map"
+            else "fitted to the traffic"
+        )
+        fit = f", fit RMS {r['rms_residual_m']:.2f} m" if "rms_residual_m" in r else ""
+        lines.append(
+            f"  road frame {name}: {how}, {r.get('direction', '')} direction, reference "
+            f"{r.get('reference_length_m', 0.0):.0f} m, max |kappa d| {r.get('max_abs_kappa_d', 0.0):.3f}{fit}"
+        )
     return "\n".join(lines)

@@ -21,8 +21,8 @@ Road frame of a map (:class:`RoadMap`).
   ``> 0.5``) form one direction, those running against it (``< -0.5``) the other; the rest
   (crossing roads) are ignored and listed.
 * In each direction the reference line is the left bound of the longest chain of leftmost
-  lanelets (whose left bound is nobody's right bound in that direction): the road's left
-  edge. So ``d`` is the offset from the left edge, positive to the left, and a lane ``k``
+  lanelets (most of whose left bound — 3 of 5 points along it — lies on no right bound of
+  that direction, so lanes split at different places are handled): the road's left edge. So ``d`` is the offset from the left edge, positive to the left, and a lane ``k``
   of width ``w`` has its centre near ``d = -(k - 1/2) w`` — the NGSIM and simulator
   convention.
 * Lane numbers (1 = leftmost, NGSIM): a lanelet's lane is 1 + the number of lanelets of its
@@ -707,9 +707,15 @@ class RoadMap:
     def _edge(self, idx, succ, length, sign):
         """Left bound of the longest chain of leftmost lanelets of one direction."""
         ls = self.lanelets
-        leftmost = [
-            i for i in idx if not any(k != i and _same_line(ls[i].left, ls[k].right) for k in idx)
-        ]
+        leftmost = []
+        for i in idx:  # leftmost: most of its left bound is nobody's right bound
+            pts = _resample(ls[i].left, 5)
+            near = np.zeros(5, bool)
+            for k in idx:
+                if k != i:
+                    near |= _seg_dist(pts, ls[k].right) < _JOIN_TOL
+            if near.sum() < 3:
+                leftmost.append(i)
         if not leftmost:  # degenerate: the lanelet farthest to the left of the seed
             off = [sign * float(np.mean(self.seed.to_frenet(ls[i].left)[1])) for i in idx]
             leftmost = [idx[int(np.argmax(off))]]

@@ -398,7 +398,8 @@ def _fit_heading_line(points, heading, bin_m):
     e2 = np.array([-e1[1], e1[0]])
     u = (points - c) @ e1
     vv = (points - c) @ e2
-    rel = np.angle(np.exp(1j * (heading - th1)))
+    # heading relative to the axis, modulo pi: both directions of travel give the same slope
+    rel = np.mod(heading - th1 + 0.5 * np.pi, np.pi) - 0.5 * np.pi
     slope = np.tan(np.clip(rel, -1.3, 1.3))
     b = np.floor((u - u.min()) / bin_m).astype(np.int64)
     stats = (

@@ -1,0 +1,129 @@
+"""The rationality β (R = β R_α): the closed-form Gamma marginal against quadrature, NUTS on
+both sites against the exact posterior, and recovery of α and β on drivers of known noise."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from _windows import laplace_windows, synthetic_windows
+
+import svo_infer as svo
+from svo_infer.grid import grid_posterior
+from svo_infer.likelihood import InterpolatedLikelihood, LikelihoodSpec, RationalityPrior
+from svo_infer.priors import as_prior
+
+RAT = RationalityPrior(2.0, 2.0)
+
+
+@pytest.mark.parametrize("laplace", ["demo", "optimum"])
+def test_gamma_marginal_equals_quadrature_over_beta(laplace):
+    """log ∫ P(u | α, β) Gamma(β) dβ in closed form = numerical quadrature over β (to 1e-7)."""
+    w = synthetic_windows(4, seed=3)
+    lik = LikelihoodSpec(laplace=laplace, rationality=RAT).build(w)
+    alpha = torch.linspace(-1.4, 3.0, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
+    q, ld = lik.direct_parts(alpha)
+    d = lik.d
+    beta = torch.linspace(1e-6, 12.0, 200001, dtype=torch.float64)
+    prior = torch.distributions.Gamma(torch.tensor(2.0, dtype=torch.float64), torch.tensor(2.0, dtype=torch.float64))
+    lb = prior.log_prob(beta)
+    ll = (beta[:, None, None] * q + 0.5 * d * torch.log(beta)[:, None, None] + 0.5 * ld
+          - 0.5 * d * math.log(2 * math.pi) + lb[:, None, None])
+    m = ll.max(0).values
+    num = m + torch.log(torch.trapezoid(torch.exp(ll - m), beta, dim=0))
+    torch.testing.assert_close(lik.log_prob(alpha), num, rtol=0, atol=1e-7)
+    # β = 1 is the paper's likelihood
+    fixed = LikelihoodSpec(laplace=laplace).build(w)
+    torch.testing.assert_close(fixed.log_prob(alpha), q + 0.5 * ld - 0.5 * d * math.log(2 * math.pi))
+    # the interpolant of the marginal meets its direct value
+    assert float((lik(alpha, with_grad=False) - lik.log_prob(alpha)).abs().max()) < 1e-6
+
+
+def _exact_joint(lik, prior):
+    """Exact posterior mean and sd of α (marginal grid) and E[β], sd[β] from β | α."""
+    g, dens, mean, sd = grid_posterior(lik, prior, 2048)
+    shape, rate = lik.beta_conditional(g.T)  # (G, N)
+    w = dens.T / dens.T.sum(0)
+    eb = (w * shape / rate).sum(0)
+    eb2 = (w * shape * (shape + 1) / rate**2).sum(0)
+    return mean.numpy(), sd.numpy(), eb.numpy(), (eb2 - eb**2).sqrt().numpy()
+
+
+@pytest.mark.parametrize("sampler", [svo.Grid(), svo.HMC(), svo.NUTS(num_warmup=200, num_samples=200, num_chains=2)],
+                         ids=["grid", "hmc", "nuts-both-sites"])
+def test_joint_alpha_beta_posterior_matches_exact(sampler):
+    base = synthetic_windows(3, seed=1)
+    w = laplace_windows(base, torch.tensor([0.2, 0.9, -0.4]), seed=2, beta=0.7)
+    spec = LikelihoodSpec(laplace="optimum", rationality=RAT)
+    lik = spec.build(w)
+    prior = as_prior(None, len(w))
+    ma, sa, mb, sb = _exact_joint(lik, prior)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        post = svo.estimate(w, likelihood=lik, sampler=sampler, seed=4, progress=False, warn=False)
+    finally:
+        torch.set_num_threads(threads)
+    beta = post.variables["beta"]
+    assert beta.shape == post.draws.shape and (beta > 0).all()
+    s = post.summary()
+    assert {"beta_mean", "beta_sd", "beta_hdi_low", "beta_hdi_high"} <= set(s.columns)
+    n_eff = s["ess_bulk"].to_numpy() if sampler.mcmc else np.full(len(w), post.num_chains * post.num_draws)
+    za = (post.draws.mean((0, 1)) - ma) / (sa / np.sqrt(n_eff))
+    zb = (beta.mean((0, 1)) - mb) / (sb / np.sqrt(n_eff))
+    print(f"{sampler.name}: z(alpha) {np.round(za, 2)}, z(beta) {np.round(zb, 2)}, E[beta] {np.round(mb, 3)}")
+    assert np.abs(za).max() < 4 and np.abs(zb).max() < 4.5
+    assert "beta" in post.idata.posterior
+
+
+def test_beta_round_trips_through_netcdf(tmp_path):
+    w = synthetic_windows(3, seed=1)
+    post = svo.estimate(w, likelihood=LikelihoodSpec(rationality=RAT), progress=False, warn=False)
+    post.to_netcdf(tmp_path / "p.nc")
+    back = svo.load_posterior(tmp_path / "p.nc")
+    np.testing.assert_array_equal(back.variables["beta"], post.variables["beta"])
+
+
+TRUTHS = [(a, b) for a in (0.0, math.pi / 4) for b in (0.5, 1.0, 2.0)]
+
+
+@pytest.fixture(scope="module")
+def temperature_sites():
+    """200 windows per driver drawn from the model's Laplace Gaussian of β R_α (optimum
+    expansion); the likelihood's parts once per driver (α, β pooled over its windows)."""
+    out = {}
+    for a, b in TRUTHS:
+        base = synthetic_windows(200, seed=11)
+        w = laplace_windows(base, torch.full((200,), a), seed=5, beta=b)
+        out[(a, b)] = LikelihoodSpec(laplace="optimum").build(w).parts()
+    return out
+
+
+@pytest.mark.slow
+def test_temperature_is_not_prosociality(temperature_sites, capsys):
+    """Drivers with α ∈ {0, π/4}, β ∈ {0.5, 1, 2}: with β inferred (one β per driver, shared by
+    its 200 windows, integrated out in closed form) the pooled α is within 0.15 rad of the
+    truth and E[β] within 20 %; with β fixed at 1 (the paper) a noisy driver's α is misread."""
+    prior = as_prior(None, 1)
+    lines, fixed_err = [], []
+    for (a, b), parts in temperature_sites.items():
+        n = len(parts)
+        res = {}
+        for name, rat in (("fixed", None), ("inferred", RAT)):
+            pooled = InterpolatedLikelihood(parts, "optimum", rationality=rat).composite([np.arange(n)]).subset([n - 1])
+            g, dens, mean, sd = grid_posterior(pooled, prior, 1024)
+            eb = None
+            if rat is not None:
+                shape, rate = pooled.beta_conditional(g.T)
+                eb = float((dens[0] * (shape / rate)[:, 0]).sum() / dens[0].sum())
+            res[name] = (float(mean[0]), float(sd[0]), eb)
+        lines.append(f"α {a:.3f}, β {b}: β fixed → α {res['fixed'][0]:.3f} ± {res['fixed'][1]:.3f}; β inferred → "
+                     f"α {res['inferred'][0]:.3f} ± {res['inferred'][1]:.3f}, E[β] {res['inferred'][2]:.3f}")
+        fixed_err.append(abs(res["fixed"][0] - a))
+        assert abs(res["inferred"][0] - a) <= 0.15, lines[-1]
+        assert abs(res["inferred"][2] / b - 1) <= 0.2, lines[-1]
+    with capsys.disabled():
+        print("\n" + "\n".join(lines))
+    assert max(fixed_err) > 1.0  # the paper's model reads the noisy individualist as 'martyr'
