@@ -32,7 +32,13 @@ from .data import (
 from .distributions import TruncatedNormal, fit_truncated_normal
 from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
-from .likelihood import ChebyshevLogLik, LaplaceLikelihood, LikelihoodSpec, WindowLikelihood
+from .likelihood import (
+    ChebyshevLogLik,
+    LaplaceLikelihood,
+    LikelihoodSpec,
+    RationalityPrior,
+    WindowLikelihood,
+)
 from .population import PopulationFit, fit_population
 from .posterior import (
     SVO_CLASSES,
@@ -84,6 +90,7 @@ __all__ = [
     "RewardModel",
     "FEATURES",
     "LikelihoodSpec",
+    "RationalityPrior",
     "WindowLikelihood",
     "LaplaceLikelihood",
     "ChebyshevLogLik",

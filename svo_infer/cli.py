@@ -16,10 +16,10 @@ from pathlib import Path
 __all__ = ["main", "build_parser"]
 
 
-def _load_tracks(path, hz=5.0):
+def _load_tracks(path, hz=5.0, map_osm=None):
     from .data import read_tracks, resample
 
-    tracks = read_tracks(path)
+    tracks = read_tracks(path, map_osm=map_osm)
     if abs(float(tracks.attrs.get("frame_rate", hz)) - hz) > 1e-9:
         tracks = resample(tracks, hz=hz)
     return tracks
@@ -44,10 +44,21 @@ def _reward(path):
 
 
 def _likelihood(args):
-    """The LikelihoodSpec of the common options (--reward, --actions)."""
-    from .likelihood import LikelihoodSpec
+    """The LikelihoodSpec of the common options (--reward, --actions, --laplace, --scoring,
+    --rationality)."""
+    from .likelihood import LikelihoodSpec, RationalityPrior
 
-    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions)
+    rationality = None
+    if getattr(args, "rationality", None):
+        try:
+            shape, rate = (float(v) for v in args.rationality.split(","))
+        except ValueError:
+            raise SystemExit(f"svo-infer: --rationality takes SHAPE,RATE of the Gamma prior on β, e.g. 2,2; "
+                             f"found {args.rationality!r}") from None
+        rationality = RationalityPrior(shape, rate)
+    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions,
+                          laplace=getattr(args, "laplace", "demo"), scoring=getattr(args, "scoring", "window"),
+                          rationality=rationality)
 
 
 def _sampler(args):
@@ -62,7 +73,7 @@ def _cmd_inspect(args):
     from .data import describe, format_description, read_tracks
 
     for path in args.paths:
-        tracks = read_tracks(path)
+        tracks = read_tracks(path, map_osm=args.map)
         print(format_description(describe(tracks)))
     return 0
 
@@ -72,7 +83,7 @@ def _cmd_estimate(args):
     from .inference import estimate
     from .plots import plot_posterior
 
-    tracks = _load_tracks(args.path)
+    tracks = _load_tracks(args.path, map_osm=args.map)
     wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.length, stride=args.stride)
     fr = _frames(args.frames)
     if fr is not None:
@@ -102,7 +113,7 @@ def _cmd_track(args):
     from .plots import plot_case_study
     from .sequential import track
 
-    tracks = _load_tracks(args.path)
+    tracks = _load_tracks(args.path, map_osm=args.map)
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
     result = track(tracks, ids, length=args.length, stride=args.stride, update=args.update,
                    forget=args.forget, overlap=args.overlap, likelihood=_likelihood(args),
@@ -145,8 +156,18 @@ def _cmd_batch(args):
         client = Client(args.scheduler)
     elif args.workers:
         client = local_client(args.workers, threads_per_worker=1)
+    sources = args.paths
+    if args.map:  # INTERACTION files with their lanelet2 map: read here, estimated as windows
+        from .data import windows as build_windows
+
+        sources = []
+        for path in args.paths:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sources.append(build_windows(_load_tracks(path, map_osm=args.map), length=args.length,
+                                             stride=args.stride))
     try:
-        table = estimate_dataset(args.paths, args.out, length=args.length, stride=args.stride,
+        table = estimate_dataset(sources, args.out, length=args.length, stride=args.stride,
                                  chunk_size=args.chunk_size, likelihood=_likelihood(args),
                                  sampler=_sampler(args), seed=args.seed, progress=not args.quiet,
                                  client=client, skip_bad=args.skip_bad)
@@ -179,6 +200,20 @@ def _cmd_batch(args):
     rhat = int((table["r_hat"] > 1.01).sum())
     print(f"diagnostics: {div} window(s) with divergences, {rhat} with R-hat > 1.01"
           + (" (grid: exact quadrature, no MCMC)" if args.sampler == "grid" else ""))
+    return 0
+
+
+def _cmd_validate(args):
+    from .data import read_tracks
+    from .validate import validate_merges
+
+    tables = [read_tracks(p, map_osm=args.map) for p in args.paths]  # events at the file's rate
+    report = validate_merges(tables, likelihood=_likelihood(args), length=args.length, stride=args.stride,
+                             early_s=args.early_s, compare=not args.no_compare, k_folds=args.folds,
+                             seed=args.seed, progress=not args.quiet, distance=args.distance)
+    print(report.text())
+    paths = report.save(args.out)
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
 
 
@@ -236,6 +271,14 @@ def _add_likelihood(p):
     p.add_argument("--actions", choices=["both", "longitudinal"], default="both",
                    help="score all actions, or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")
+    p.add_argument("--laplace", choices=["demo", "optimum"], default="demo",
+                   help="where log Z is Laplace-expanded: at the demonstration (default) or at the optimum")
+    p.add_argument("--scoring", choices=["window", "first-action"], default="window",
+                   help="window: all of a window's actions (the paper); first-action: drivers re-plan, each "
+                        "recorded action scored once as the first action of its plan")
+    p.add_argument("--rationality", default=None, metavar="SHAPE,RATE",
+                   help="infer the rationality β (R = β R_α) with a Gamma(SHAPE, RATE) prior, e.g. 2,2 "
+                        "(default: β fixed at 1, the paper)")
 
 
 def _add_sampler(p):
@@ -260,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     dsub = data.add_subparsers(dest="data_command", required=True)
     ins = dsub.add_parser("inspect", help="what a NGSIM / HighD / .mat file holds")
     ins.add_argument("paths", nargs="+")
+    ins.add_argument("--map", default=None, help="lanelet2 .osm map of INTERACTION vehicle_tracks_NNN.csv files")
     ins.set_defaults(func=_cmd_inspect)
 
     est = sub.add_parser("estimate", help="SVO posterior of one vehicle's windows")
@@ -268,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--frames", default=None, help="A:B, keep windows within these frame numbers")
     est.add_argument("--stride", type=int, default=1)
     est.add_argument("--out", required=True)
+    est.add_argument("--map", default=None, help="lanelet2 .osm map of an INTERACTION vehicle_tracks_NNN.csv")
     _add_sampler(est)
     est.set_defaults(func=_cmd_estimate)
 
@@ -281,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="share: overlapping windows count every action once (default); count: the paper's product")
     tr.add_argument("--truth", default=None, help="truth.csv (vehicle_id, t, alpha) to draw, if known")
     tr.add_argument("--out", required=True)
+    tr.add_argument("--map", default=None, help="lanelet2 .osm map of an INTERACTION vehicle_tracks_NNN.csv")
     _add_sampler(tr)
     tr.set_defaults(func=_cmd_track)
 
@@ -292,8 +338,28 @@ def build_parser() -> argparse.ArgumentParser:
     ba.add_argument("--stride", type=int, default=5)
     ba.add_argument("--chunk-size", type=int, default=512, help="windows per batched estimate")
     ba.add_argument("--skip-bad", action="store_true", help="report and skip unreadable files")
+    ba.add_argument("--map", default=None, help="lanelet2 .osm map of INTERACTION vehicle_tracks_NNN.csv files "
+                    "(they are then read and windowed before the batch, and named <windows> in its manifest)")
     _add_sampler(ba)
     ba.set_defaults(func=_cmd_batch)
+
+    va = sub.add_parser("validate", help="merge events and how well the lag vehicles' SVO predicts who yields")
+    va.add_argument("paths", nargs="+", metavar="FILE",
+                    help="track files (INTERACTION vehicle_tracks_NNN.csv, CommonRoad .xml, NGSIM, HighD); "
+                         "their events are pooled")
+    va.add_argument("--map", default=None, help="lanelet2 .osm map of INTERACTION files")
+    va.add_argument("--out", required=True, help="directory for events.csv, vehicles.csv, validity.json, validity.png")
+    va.add_argument("--stride", type=int, default=1, help="stride of the lag vehicles' windows [frames at 5 Hz]")
+    va.add_argument("--early-s", type=float, default=2.0,
+                    help="[s] span of the window ends at the interaction start (default 2)")
+    va.add_argument("--distance", type=float, default=40.0,
+                    help="[m] longitudinal distance within which merging and lag vehicle interact (default 40)")
+    va.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
+    va.add_argument("--no-compare", action="store_true", help="skip the merging vs non-merging comparison")
+    va.add_argument("--seed", type=int, default=0)
+    _add_likelihood(va)
+    va.add_argument("--quiet", action="store_true", help="no progress lines")
+    va.set_defaults(func=_cmd_validate)
 
     fr = sub.add_parser("fit-reward", help="learn the reward weights by marginal likelihood (train/val/test by vehicle)")
     fr.add_argument("paths", nargs="+", help="NGSIM / HighD NN_tracks.csv / .mat files")

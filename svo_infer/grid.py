@@ -10,7 +10,7 @@ import torch
 
 from .distributions import TruncatedNormal
 
-__all__ = ["grid_posterior", "grid_draws"]
+__all__ = ["grid_posterior", "grid_draws", "information"]
 
 
 def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=1.0):
@@ -74,3 +74,40 @@ def grid_draws(grid, dens, n_draws: int, generator=None):
     g0, g1 = grid.gather(1, j - 1), grid.gather(1, j)
     frac = ((u - c0) / (c1 - c0).clamp(min=1e-300)).clamp(0, 1)
     return g0 + frac * (g1 - g0)
+
+
+def information(loglik, prior: TruncatedNormal, grid_size: int = 128) -> dict:
+    """How much a window's data say about α, by quadrature on a uniform grid over the support.
+
+    ``kl_prior``: KL(posterior ‖ prior) [nats], all the information about α.
+    ``kl_normaliser``: KL(p_L ‖ prior) of the "posterior" ``p_L ∝ prior · exp(½ L(α))`` that the
+    log-determinant of the Laplace normaliser alone gives (no actions enter it).
+    ``kl_data``: KL(posterior ‖ p_L), what the data term (the scored actions) adds to it — small
+    values mean α is read from the normaliser's shape, not from the driver's actions.
+
+    Parameters
+    ----------
+    loglik : a :class:`~svo_infer.likelihood.WindowLikelihood` (needs ``parts()``).
+    prior : TruncatedNormal (N,).
+
+    Returns
+    -------
+    dict of (N,) arrays.
+    """
+    low, high = prior.low[:, None], prior.high[:, None]
+    t = torch.linspace(0.0, 1.0, int(grid_size), dtype=torch.float64)
+    a = (low + (high - low) * t).T  # (G, N)
+    lp = prior.log_density_inside(a)
+    ll = loglik(a, with_grad=False)
+    half_logdet = 0.5 * loglik.parts().logdet(a, with_grad=False)
+
+    def normalised(logw):
+        w = torch.exp(logw - logw.max(0).values)
+        return w / w.sum(0)
+
+    post, pl, pr = normalised(lp + ll), normalised(lp + half_logdet), normalised(lp)
+
+    def kl(p, q):
+        return (p * (torch.log(p.clamp(min=1e-300)) - torch.log(q.clamp(min=1e-300)))).sum(0).clamp(min=0)
+
+    return {"kl_prior": kl(post, pr).numpy(), "kl_normaliser": kl(pl, pr).numpy(), "kl_data": kl(post, pl).numpy()}

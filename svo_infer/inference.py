@@ -6,10 +6,12 @@ import json
 import logging
 import warnings
 
+import numpy as np
 import pyro
 import torch
 
 from .distributions import TruncatedNormal
+from .grid import information
 from .likelihood import LikelihoodSpec, WindowLikelihood, as_spec
 from .posterior import Posterior
 from .priors import as_prior, default_prior
@@ -21,10 +23,12 @@ __all__ = ["estimate", "default_prior", "IdentifiabilityWarning", "build_likelih
 logger = logging.getLogger(__name__)
 
 IDENTIFIABLE_RANGE = 1e-6  # [nats] a log-likelihood varying less than this over α is flat
+WEAK_DATA_KL = 0.1  # [nats] windows whose data term adds less information than this are flagged
 
 
 class IdentifiabilityWarning(UserWarning):
-    """The likelihood is (numerically) constant in α on some windows."""
+    """α is not identified on some windows: the likelihood is constant in α, or the scored
+    actions add less than ``WEAK_DATA_KL`` nats to what the Laplace normaliser alone says."""
 
 
 def _check_windows(windows):
@@ -133,8 +137,16 @@ def estimate(windows, *, prior=None, reward: RewardModel | None = None,
     else:
         prior_draws = prior.sample((S,))[None].numpy()
     out = sampler.run(lik, prior, seed=seed, progress=progress, temper=temper)
+    info = information(lik, prior)
+    if warn:
+        weak = info["kl_data"] < WEAK_DATA_KL
+        if weak.any():
+            names = ", ".join(labels[i] for i in np.flatnonzero(weak)[:8])
+            warnings.warn(f"α weakly identified on {int(weak.sum())} of {N} window(s): their actions add less than "
+                          f"{WEAK_DATA_KL} nats to what the Laplace normaliser alone says (KL columns kl_data, "
+                          f"kl_normaliser, kl_prior of the summary): {names}", IdentifiabilityWarning, stacklevel=2)
     extra = {"regularised": lik.regularised.numpy(), "interp_error": lik.interpolant().error.numpy(),
-             **out.extra}
+             **info, **out.extra}
     pparams = {"loc": prior.loc.numpy(), "scale": prior.scale.numpy(), "low": prior.low.numpy(),
                "high": prior.high.numpy()}
     attrs = {"laplace": lik.laplace, "degree": lik.degree, "seed": seed,

@@ -161,6 +161,9 @@ def _demo_spec(likelihood, reward, where) -> LikelihoodSpec:
     if spec.laplace != "demo":
         raise ValueError(f"{where}: only laplace='demo' is supported here (the optimum expansion would need "
                          f"gradients through the Newton solution u*(α)); found {spec.laplace!r}")
+    if spec.rationality is not None or spec.scoring != "window":
+        raise ValueError(f"{where}: reward learning uses the window likelihood with β = 1; a rationality prior or "
+                         f"scoring={spec.scoring!r} is not supported here yet")
     return spec
 
 

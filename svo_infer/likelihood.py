@@ -76,6 +76,7 @@ __all__ = [
 
 DEFAULT_DEGREE = 32  # Chebyshev degree of the per-window interpolant (error ≈ 1e-11 nats, docs/model.md)
 LAPLACE_MODES = ("demo", "optimum")
+SCORINGS = ("window", "first-action")
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
 # Which action entries are scored: all, or the conditional law of one axis given the other
 # (u = [ax_0, ay_0, ax_1, ...]: even entries longitudinal, odd lateral).
@@ -134,6 +135,28 @@ def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | No
         quad[bad] = (proj.pow(2) / lt).sum(-1)
         logdet[bad] = torch.log(lt).sum(-1)
     return quad, logdet, ok
+
+
+def _floored_solve(A: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """``A⁻¹g`` for A (…, d, d) by Cholesky where A is PD with margin, else with the
+    eigenvalue floor (batched eigh only for those: it is 10–20× slower than Cholesky)."""
+    return (_floored_inverse(A) @ g[..., None])[..., 0]
+
+
+def _floored_inverse(A: torch.Tensor) -> torch.Tensor:
+    """``A⁻¹`` (…, d, d): Cholesky where PD with margin ``_MARGIN · REG_FLOOR``, the eigenvalue
+    floor elsewhere."""
+    d = A.shape[-1]
+    eye = torch.eye(d, dtype=A.dtype)
+    _, info = torch.linalg.cholesky_ex(A - _MARGIN * REG_FLOOR * eye)
+    ok = info == 0
+    out = torch.empty_like(A)
+    if ok.any():
+        out[ok] = torch.cholesky_inverse(torch.linalg.cholesky(A[ok]))
+    if (~ok).any():
+        lam, V = torch.linalg.eigh(A[~ok])
+        out[~ok] = (V / eigenvalue_floor(lam)[..., None, :]) @ V.transpose(-1, -2)
+    return out
 
 
 def _weyl_lower_bound(hess_groups: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
@@ -469,6 +492,11 @@ class LikelihoodSpec:
     rationality : RationalityPrior, optional
         Infer the rationality β (``R = β R_α``) with this Gamma prior: the α-likelihood is then
         the β-marginal and posteriors carry β draws. None (default) fixes β = 1 (the paper).
+    scoring : {"window", "first-action"}
+        ``"window"``: the likelihood of all of a window's actions (the paper). ``"first-action"``:
+        drivers re-plan — the recorded action at a window's first step is the first action of a
+        plan made there, scored by the first-action marginal of the window's Laplace Gaussian,
+        so stride-1 windows along a track count every action exactly once (no overlap weights).
 
     Examples
     --------
@@ -483,6 +511,7 @@ class LikelihoodSpec:
     newton_steps: int = 20
     attention: object = None
     rationality: RationalityPrior | None = None
+    scoring: str = "window"
 
     def __post_init__(self):
         if self.reward is None:
@@ -493,8 +522,8 @@ class LikelihoodSpec:
             raise ValueError(f"laplace must be one of {LAPLACE_MODES}, found {self.laplace!r}")
         if self.actions not in ACTION_SETS:
             raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {self.actions!r}")
-        if self.actions != "both" and self.laplace != "demo":
-            raise ValueError("actions='longitudinal'/'lateral' needs laplace='demo'")
+        if self.scoring not in SCORINGS:
+            raise ValueError(f"scoring must be one of {SCORINGS}, found {self.scoring!r}")
         if int(self.degree) < 4:
             raise ValueError(f"degree must be ≥ 4, found {self.degree}")
         if int(self.newton_steps) < 1:
@@ -521,14 +550,15 @@ class LikelihoodSpec:
         return LaplaceLikelihood(windows, self.reward, laplace=self.laplace, low=low, high=high,
                                  degree=self.degree, step_weights=sw, derivatives=derivatives,
                                  newton_steps=self.newton_steps, actions=self.actions,
-                                 rationality=self.rationality)
+                                 rationality=self.rationality, scoring=self.scoring)
 
     def to_dict(self) -> dict:
         """JSON-serialisable description (batch manifests, NetCDF attrs)."""
         return {"reward": self.reward.to_dict(), "laplace": self.laplace, "actions": self.actions,
                 "degree": int(self.degree), "newton_steps": int(self.newton_steps),
                 "attention": None if self.attention is None else self.attention.state_json(),
-                "rationality": None if self.rationality is None else self.rationality.to_dict()}
+                "rationality": None if self.rationality is None else self.rationality.to_dict(),
+                "scoring": self.scoring}
 
 
 def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:
@@ -728,16 +758,20 @@ class LaplaceLikelihood(WindowLikelihood):
     step_weights : (N, T) optional per-step weights
     derivatives : RewardDerivatives, optional, precomputed at the demonstration
     newton_steps : int, Newton iterations of the optimum expansion
-    actions : "both" | "longitudinal" | "lateral", the scored action entries
+    actions : "both" | "longitudinal" | "lateral", the scored action entries (one axis: its
+        conditional law given the other; at the optimum, the conditional optimum)
     rationality : RationalityPrior, optional; β integrated out (None: β = 1)
+    scoring : "window" | "first-action" (see :class:`LikelihoodSpec`)
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
-                 newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None):
+                 newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None,
+                 scoring: str = "window"):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
-                              newton_steps=newton_steps, rationality=rationality)  # validates the options
+                              newton_steps=newton_steps, rationality=rationality,
+                              scoring=scoring)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
         self.spec = spec
@@ -745,6 +779,7 @@ class LaplaceLikelihood(WindowLikelihood):
         self.reward = spec.reward
         self.laplace = laplace
         self.rationality = rationality
+        self.scoring = scoring
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
         self.newton_steps = int(newton_steps)
@@ -752,6 +787,9 @@ class LaplaceLikelihood(WindowLikelihood):
         self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
         self.theta = self.reward.weight_vector()
         self.groups = select_actions(self.derivs.groups(self.theta), actions)
+        full_d = self.derivs.grad.shape[-1]
+        sel = ACTION_SETS[actions]
+        self._entries = torch.arange(full_d) if sel is None else torch.arange(sel, full_d, 2)
         self._parts: LikelihoodParts | None = None
         self._interp = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
@@ -762,16 +800,40 @@ class LaplaceLikelihood(WindowLikelihood):
 
     @property
     def d(self) -> int:
-        """Number of action entries the likelihood scores (28 for both, 14 for one axis)."""
+        """Number of action entries a window's plan has in the scored set (28 for both, 14 for
+        one axis)."""
         return self.groups[1].shape[-1]
+
+    @property
+    def dof(self) -> int:
+        """Scored entries per window: ``d`` (window scoring) or the first action's (2 or 1)."""
+        if self.scoring == "window":
+            return self.d
+        return 2 if self.actions == "both" else 1
 
     # ----------------------------------------------------------------- direct
     def direct_parts(self, alpha: torch.Tensor):
         """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad]."""
         if self.laplace == "demo":
-            q, ld, _ = demo_parts(self.groups, alpha, self.regularised)
-            return q, ld
+            if self.scoring == "window":
+                q, ld, _ = demo_parts(self.groups, alpha, self.regularised)
+                return q, ld
+            _, grad, hess = self.groups
+            g = trig_combine(grad, alpha)
+            A = -trig_combine(hess, alpha)
+            # the plan's Gaussian at the demonstration: mean u + A⁻¹g, covariance A⁻¹
+            return self._first_action_parts(A, -torch.linalg.solve(A, g[..., None])[..., 0])
         return self._optimum(alpha)
+
+    def _first_action_parts(self, A: torch.Tensor, resid: torch.Tensor):
+        """Q, L of the first action's marginal: resid (…, d) = observed − plan mean, A (…, d, d)
+        the plan's precision (−H) on the scored entries."""
+        k = self.dof
+        S = _floored_inverse(A)[..., :k, :k]
+        r = resid[..., :k]
+        L = torch.linalg.cholesky(S)
+        z = torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0]
+        return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
     def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
         """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]."""
@@ -779,7 +841,7 @@ class LaplaceLikelihood(WindowLikelihood):
         squeeze = alpha.dim() == 1
         alpha = alpha[None] if squeeze else alpha
         q, ld = self.direct_parts(alpha)
-        dof = torch.full((alpha.shape[-1],), float(self.d), dtype=torch.float64)
+        dof = torch.full((alpha.shape[-1],), float(self.dof), dtype=torch.float64)
         if self.rationality is None:
             ll = q + 0.5 * ld - 0.5 * dof * _LOG2PI
         else:
@@ -787,7 +849,9 @@ class LaplaceLikelihood(WindowLikelihood):
         return ll[0] if squeeze else ll
 
     def _optimum(self, alpha):
-        """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)|."""
+        """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)| (window
+        scoring) or the first action's marginal parts. Newton runs over the scored entries (the
+        conditional optimum given the others, for one axis)."""
         P, N = alpha.shape
         idx = np.tile(np.arange(N), P)
         wins = self.windows[idx]
@@ -795,33 +859,42 @@ class LaplaceLikelihood(WindowLikelihood):
         sw = None if self.step_weights is None else self.step_weights[idx]
         u_demo = wins.flat_actions()
         w = self.reward.angle_weights(a)  # (P·N, F)
+        e = self._entries
 
-        def r_of(u):
-            return (self.reward.values(wins, u, sw) * w).sum(-1)
+        def r_at(ws, u, wt, sw_):
+            return (self.reward.values(ws, u, sw_) * wt).sum(-1)
 
-        r_demo = r_of(u_demo)
+        r_demo = r_at(wins, u_demo, w, sw)
         u = u_demo.clone()
         reg = self.regularised[idx]
-        r_u = r_demo
+        r_u = r_demo.clone()
+        active = np.arange(len(a))  # Newton continues only where it has not converged
         for _ in range(self.newton_steps):
-            _, g, H = self.reward.combined(wins, u, w, sw)
-            lam, V = torch.linalg.eigh(-H)
-            step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / eigenvalue_floor(lam))[..., None]
-            step = step[..., 0]
-            t = torch.ones_like(a)
+            wa, ua, wta = wins[active], u[active], w[active]
+            swa = None if sw is None else sw[active]
+            _, g, H = self.reward.combined(wa, ua, wta, swa)
+            step = torch.zeros_like(ua)
+            step[:, e] = _floored_solve(-H[:, e][:, :, e], g[:, e])
+            t = torch.ones(len(active), dtype=u.dtype)
+            ra = r_u[active]
             for _ls in range(8):  # backtracking: accept the largest step that does not lower R
-                cand = u + t[:, None] * step
-                r_c = r_of(cand)
-                better = r_c >= r_u - 1e-12
+                r_c = r_at(wa, ua + t[:, None] * step, wta, swa)
+                better = r_c >= ra - 1e-12
                 if better.all():
                     break
                 t = torch.where(better, t, 0.5 * t)
-            u = u + t[:, None] * step
-            r_u = r_of(u)
-            if step.abs().max() < 1e-9:
+            u[active] = ua + t[:, None] * step
+            r_u[active] = r_at(wa, u[active], wta, swa)
+            moving = (step.abs().max(-1).values >= 1e-9).numpy()
+            active = active[moving]
+            if len(active) == 0:
                 break
         _, _, H = self.reward.combined(wins, u, w, sw)
-        _, logdet, _ = _quad_logdet(-H, torch.zeros_like(u), reg)
+        A = -H[:, e][:, :, e]
+        if self.scoring == "first-action":
+            q, ld = self._first_action_parts(A, (u_demo - u)[:, e])
+            return q.reshape(P, N), ld.reshape(P, N)
+        _, logdet, _ = _quad_logdet(A, torch.zeros_like(u[:, e]), reg)
         return (r_demo - r_u).reshape(P, N), logdet.reshape(P, N)
 
     # ----------------------------------------------------------------- parts
@@ -831,7 +904,7 @@ class LaplaceLikelihood(WindowLikelihood):
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
             alpha = nodes[:, None].expand(-1, len(self.windows))
             with torch.no_grad():
-                if self.laplace == "demo":
+                if self.laplace == "demo" and self.scoring == "window":
                     cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
                     qs, lds, bads = [], [], []
                     for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
@@ -850,8 +923,8 @@ class LaplaceLikelihood(WindowLikelihood):
                     A0 = -trig_combine(self.groups[2], alpha)
                     _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
                     self.regularised = ~ok.all(0)
-                    q, ld = self._optimum(alpha)
+                    q, ld = self.direct_parts(alpha)
             self._parts = LikelihoodParts(ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high),
                                           ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high),
-                                          torch.full((len(self.windows),), float(self.d), dtype=torch.float64))
+                                          torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
         return self._parts

@@ -37,6 +37,28 @@ lane_change    R_g    ``-(vy / SIGMA_VY)^2 Σ_k exp(-Δx² / 2 L_LC²)``  latera
 ``gap⁺ = softplus(Δx - (L_e + L_k)/2)``; ``v_k⁺ = softplus(vx_k)``; ``τ = TAU``, ``s0 = S0``.
 Sums over ``k`` run over the neighbours present at the frame the action reaches.
 
+This is the paper's reward, :data:`PAPER_FEATURES` (= :data:`FEATURE_SPECS`, the default). Its
+R_g holds the ego's *own* margins to neighbours frozen at their observed states, so caution
+reads as prosociality. The response reward, :data:`RESPONSE_FEATURES`
+(:meth:`RewardModel.response`), makes R_g the neighbours' own utility under a response model
+and moves the ego's safety to R_i / R_0 (DESIGN.md, "Safety is not prosociality"):
+
+================  =====  ===================================================================
+name              group  per-step value
+================  =====  ===================================================================
+effort..lateral   R_0/i  as above (effort R_0; speed, accel, jerk, lateral R_i)
+clearance         R_0    the proximity bump, α-independent (:class:`Clearance`)
+gap_ahead         R_i    ``-Σ_k ω(Δy) (1 - β(Δx)) exp(-gap_k / (TAU_E vx⁺ + S0_E))``  own
+                         headway to leaders (:class:`GapAhead`)
+follower_braking  R_g    ``-Σ_k ω(Δy) β(Δx) (a_k / A_RESP)²``, ``a_k`` the follower's
+                         saturated IDM interaction term against the ego's planned x, vx
+                         (:class:`FollowerBraking`)
+================  =====  ===================================================================
+
+``β`` is a C² smoothstep gate that a neighbour is behind the ego (exactly 1 behind the ego's
+rear, 0 ahead of its front). Each registry is a tuple of :class:`Feature` instances; a saved
+model records which (:meth:`RewardModel.to_dict`).
+
 The features form the ordered registry :data:`FEATURE_SPECS`; :data:`FEATURES`, :data:`GROUPS`,
 :func:`default_weights` and the bookkeeping of :meth:`RewardModel.derivatives` are derived from
 it, so a new feature is one :class:`Feature` subclass plus one entry in the registry (or in a
@@ -422,10 +444,22 @@ def _lane_weight(dy: torch.Tensor, sigma: float):
     return w, -w * dy / s2, w * (dy**2 / s2**2 - 1 / s2)
 
 
-def _sigmoid_gate(z: torch.Tensor, scale: float):
-    """``σ(z / scale)`` and its first two derivatives in z."""
-    b = torch.sigmoid(z / scale)
-    return b, b * (1 - b) / scale, b * (1 - b) * (1 - 2 * b) / scale**2
+def _behind_gate(dx: torch.Tensor, half_length: torch.Tensor):
+    """The C² gate ``β(Δx)`` that a neighbour is behind the ego, with its derivatives in Δx.
+
+    ``β = S((Δx + ℓ) / 2ℓ)`` with ``ℓ = (L_e + L_k)/2`` [m] and ``S(t) = 6t⁵ - 15t⁴ + 10t³``
+    on [0, 1] (0 below, 1 above): exactly 1 once the neighbour's front is behind the ego's
+    rear (Δx ≥ ℓ), exactly 0 once its rear is ahead of the ego's front (Δx ≤ -ℓ), monotone
+    over the overlap in between (0.5 with the centres level); ``1 - β`` is the ahead gate.
+    Unlike a logistic gate it has no tail, so a saturated response is neither leaked to
+    leaders nor made non-monotone in the gap to a follower.
+    """
+    width = (2 * half_length).clamp_min(1.0)  # [m]
+    t = ((dx + half_length) / width).clamp(0.0, 1.0)
+    g = t**3 * (10 - 15 * t + 6 * t**2)
+    g1 = 30 * t**2 * (1 - t) ** 2 / width
+    g2 = 60 * t * (1 - t) * (1 - 2 * t) / width**2
+    return g, g1, g2
 
 
 def _lane_sum(m, lane, P):
@@ -449,20 +483,21 @@ def _lane_sum(m, lane, P):
 
 
 class GapAhead(Feature):
-    r"""``-Σ_k ω(Δy) σ(-Δx/2 m) exp(-gap / (TAU_E vx⁺ + S0_E))``: the driver's own headway.
+    r"""``-Σ_k ω(Δy) (1 - β(Δx)) exp(-gap / (TAU_E vx⁺ + S0_E))``: the driver's own headway.
 
     The time headway the ego keeps to the car(s) ahead in the lane it occupies or enters, as
     its *own* interest (R_i): ``gap = softplus(-Δx - (L_e + L_k)/2)`` [m] is the smoothed
     bumper gap from the ego's front to the leader's rear, ``vx⁺ = softplus(vx)`` [m/s] the
-    ego's speed, ``ω`` the same-lane weight of :class:`Headway`. Depends on x, y, vx. Each
-    term is in (0, 1]: 1 at contact, ``e^{-1}`` at the desired gap ``TAU_E vx + S0_E``.
-    Followers (Δx > 0) are gated out by ``σ(-Δx/2 m)``.
+    ego's speed, ``ω(Δy) = exp(-Δy²/2 LANE_SIGMA²)`` the same-lane weight of
+    :class:`Headway` and ``1 - β`` the ahead gate (:func:`_behind_gate`: exactly 1 for a
+    neighbour wholly ahead, exactly 0 for one wholly behind). Depends on x, y, vx. Each term
+    is in (0, 1]: 1 at contact, ``e^{-1}`` at the desired gap ``TAU_E vx + S0_E``; with
+    ``R_i`` it makes keeping a gap ahead, and braking in a queue, self-interested.
     """
 
     name, group, default_weight = "gap_ahead", RI, 2.0
     components = (X, Y, VX)
     LANE_SIGMA = 1.5  # [m] lateral width of the same-lane weight
-    GATE = 2.0  # [m] longitudinal scale of the ahead gate σ(-Δx / GATE)
     TAU_E = 1.5  # [s] the ego's desired time headway
     S0_E = 2.0  # [m] the ego's standstill gap
 
@@ -470,7 +505,8 @@ class GapAhead(Feature):
         m = ctx.mask
         dx, dy = ctx.offsets(v)
         lane = _lane_weight(dy, self.LANE_SIGMA)
-        b, b1, b2 = _sigmoid_gate(-dx, self.GATE)  # derivatives in -Δx
+        g, g1, g2 = _behind_gate(dx, ctx.half_length)
+        b, b1, b2 = 1 - g, -g1, -g2  # the ahead gate and its derivatives in x
         z = -dx - ctx.half_length
         gap = _softplus(z)
         vp = _softplus(v.vx)[..., None]
@@ -480,51 +516,53 @@ class GapAhead(Feature):
         if not derivatives:
             return value, None, None
         sz = torch.sigmoid(z)
-        g1, g2 = -sz, sz * (1 - sz)  # d gap / dx, d² gap / dx²
+        q1, q2 = -sz, sz * (1 - sz)  # d gap / dx, d² gap / dx²
         sv = torch.sigmoid(v.vx)[..., None]
         c1, c2 = self.TAU_E * sv, self.TAU_E * sv * (1 - sv)  # dc/dvx, d²c/dvx²
         # e = exp(-r), r = gap / c
-        rx, rv = g1 / c, -gap * c1 / c**2
-        rxx, rxv = g2 / c, -g1 * c1 / c**2
+        rx, rv = q1 / c, -gap * c1 / c**2
+        rxx, rxv = q2 / c, -q1 * c1 / c**2
         rvv = -gap * (c2 / c**2 - 2 * c1**2 / c**3)
         ex, ev = -e * rx, -e * rv
         exx, exv, evv = e * (rx**2 - rxx), e * (rx * rv - rxv), e * (rv**2 - rvv)
-        b1, b2 = -b1, b2  # to derivatives in x
         P = (b * e, b1 * e + b * ex, b * ev, b2 * e + 2 * b1 * ex + b * exx, b1 * ev + b * exv,
              b * evv)  # fmt: skip
         return (value, *_lane_sum(m, lane, P))
 
 
 class FollowerBraking(Feature):
-    r"""``-Σ_k ω(Δy) σ(Δx/2 m) (a_k / A_RESP)²``: the braking the ego's plan imposes on followers.
+    r"""``-Σ_k ω(Δy) β(Δx) (a_k / A_RESP)²``: the braking the ego's plan imposes on followers.
 
-    The neighbours' own utility (R_g) under an IDM response (Treiber et al. 2000; in the
-    spirit of Schwarting et al., PNAS 2019): each neighbour k behind the ego
-    (``σ(Δx / GATE)``) in the lane the ego occupies or enters (``ω(Δy)``) responds to the
-    ego's planned state at step t with the IDM interaction term
+    The neighbours' own utility (R_g) under an IDM response (Treiber, Hennecke & Helbing
+    2000; in the spirit of Schwarting et al., PNAS 2019): each neighbour k behind the ego
+    (the C² gate ``β``, :func:`_behind_gate`) in the lane the ego occupies or enters
+    (``ω(Δy) = exp(-Δy²/2 LANE_SIGMA²)``) responds to the ego's planned state at step t with
+    the IDM interaction term
 
     .. math::
 
-        a_{int,k} = -A_MAX (s^*_k / s_k)^2, \quad
-        s^*_k = S0 + \operatorname{softplus}\!\big(v_k T + v_k (v_k - vx) / (2\sqrt{A_MAX B})\big),
-        \quad s_k = \operatorname{softplus}(Δx - (L_e + L_k)/2)
+        a_{int,k} = -A_{MAX} (s^*_k / s_k)^2, \qquad
+        s^*_k = S0 + \operatorname{softplus}\big(v_k T + v_k (v_k - v_x) / (2\sqrt{A_{MAX} B})\big),
+        \qquad s_k = \operatorname{softplus}(Δx - (L_e + L_k)/2)
 
-    (``v_k = softplus(vx_k)`` the follower's observed speed [m/s], ``vx`` the ego's planned
-    speed, ``s_k`` the smoothed bumper gap from the follower's front to the ego's rear [m];
-    the softplus in ``s*`` is IDM's ``max(0, ·)``). It is evaluated at the follower's
-    observed state (a one-step response: the follower is not re-simulated), so the feature
-    stays a function of the step's local variable (x, y, vx) and ``R_α`` stays linear in
-    (cos α, sin α). The response is saturated smoothly at the follower's braking capability,
-    ``a_k = B_MAX tanh(a_int,k / B_MAX)`` (IDM itself is unbounded as the gap closes; the
-    saturation keeps the feature and its curvature bounded, ≤ (B_MAX / A_RESP)² per
-    neighbour). Leaders are not affected in IDM; they are gated out by ``σ(Δx / GATE)``.
-    A follower at its IDM equilibrium gap (``s = s*``) gives ``(A_MAX / A_RESP)²`` = 0.25.
+    (``v_k = softplus(vx_k)`` the follower's observed speed [m/s], ``v_x`` the ego's planned
+    speed, ``s_k`` [m] the smoothed bumper gap from the follower's front to the ego's rear,
+    floored at ``S_FLOOR``; the softplus in ``s*`` is IDM's ``max(0, ·)``), saturated smoothly
+    at the follower's braking capability, ``a_k = B_MAX tanh(a_int,k / B_MAX)`` [m/s²].
+
+    It is evaluated at the follower's observed state (a one-step response: the follower is
+    not re-simulated), so the feature stays a function of the step's local variable
+    (x, y, vx) and ``R_α`` stays linear in (cos α, sin α). IDM itself is unbounded as the gap
+    closes; the saturation bounds the feature (≥ -(B_MAX / A_RESP)² = -16 per neighbour) and
+    its curvature, which is what keeps ``-H(α)`` positive definite: the default weight is
+    chosen so that ``θ (B_MAX / A_RESP)² = 4``. Leaders are not affected in IDM (``β = 0``).
+    A follower at its IDM equilibrium gap (``s = s*``, no closing speed) gives
+    ``(B_MAX tanh(A_MAX / B_MAX) / A_RESP)²`` ≈ 0.247.
     """
 
     name, group, default_weight = "follower_braking", RG, 0.25
     components = (X, Y, VX)
     LANE_SIGMA = 1.5  # [m] lateral width of the same-lane weight
-    GATE = 2.0  # [m] longitudinal scale of the behind gate σ(Δx / GATE)
     A_MAX = 1.0  # [m/s^2] IDM maximum acceleration of the follower
     B = 1.5  # [m/s^2] IDM comfortable deceleration
     T = 1.5  # [s] IDM desired time headway of the follower
@@ -537,7 +575,7 @@ class FollowerBraking(Feature):
         m = ctx.mask
         dx, dy = ctx.offsets(v)
         lane = _lane_weight(dy, self.LANE_SIGMA)
-        b, b1, b2 = _sigmoid_gate(dx, self.GATE)
+        b, b1, b2 = _behind_gate(dx, ctx.half_length)
         z = dx - ctx.half_length
         s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
         vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
@@ -575,10 +613,10 @@ class FollowerBraking(Feature):
 class Clearance(Proximity):
     """``-Σ_k exp(-Δx²/2ℓx² - Δy²/2ℓy²)`` as an α-independent safety term (R_0).
 
-    The :class:`Proximity` bump (same scales ``D_X``, ``D_Y``) in the response reward:
-    keeping clear of collisions protects both the ego and the neighbour, so it is neither the
-    ego's own interest alone (R_i) nor others' (R_g), and caution does not read as either
-    prosociality or individualism.
+    The :class:`Proximity` bump (same scales ``D_X`` [m], ``D_Y`` [m], default weight 6) in the
+    response reward: keeping clear of a collision protects the ego and the neighbour alike,
+    so it is neither the ego's own interest alone (R_i) nor others' (R_g), and caution reads
+    as neither prosociality nor individualism.
     """
 
     name, group, default_weight = "clearance", R0, 6.0
@@ -661,7 +699,8 @@ def default_weights(features: Sequence[Feature] = FEATURE_SPECS) -> dict[str, fl
     """Documented default feature weights θ (dimensionless; features are standardised).
 
     Each feature's ``default_weight``: effort 5 (R_0); speed 4, accel 1, jerk 0.25, lateral 1
-    (R_i); proximity 6, headway 2, lane_change 1 (R_g).
+    (R_i); proximity 6, headway 2, lane_change 1 (R_g). In :data:`RESPONSE_FEATURES`:
+    clearance 6 (R_0), gap_ahead 2 (R_i), follower_braking 0.25 (R_g).
     """
     return {f.name: float(f.default_weight) for f in features}
 
@@ -732,8 +771,6 @@ def group_matrix(
     for j, f in enumerate(features):
         G[f.group, j] = weights[j]
     return G
-
-
 
 
 # ---------------------------------------------------------------------------- the model
@@ -954,7 +991,6 @@ class RewardModel:
             phi[..., j] = value
             _scatter(g[..., j, :], h[..., j, :, :], grad, hess)
         return phi, g, h
-
 
     def derivatives(
         self, windows, u: torch.Tensor | None = None, step_weights=None

@@ -237,7 +237,9 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     lik = build_likelihood(wins, likelihood, reward, low, high, where="track")
     lik.interpolant()  # the expensive part: once for all windows
     seqs = _sequences(wins)
-    weights = overlap_weights(wins, seqs, overlap)
+    first_action = getattr(lik, "scoring", "window") == "first-action"
+    # first-action scoring counts each window's own first action: every action once, no weights
+    weights = None if first_action else overlap_weights(wins, seqs, overlap)
     scored = lik if weights is None else lik.scaled(weights)
     diag = lik.diagnostics()
     if diag["n_regularised"]:
@@ -315,7 +317,7 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     table["update"] = update
     table["forget"] = lam if update == "forget" else 1.0
     table["forget_mode"] = forget_mode if update == "forget" else ""
-    table["overlap"] = overlap
+    table["overlap"] = "first-action" if first_action else overlap
     table["loglik_weight"] = (np.ones(len(wins)) if weights is None else weights.numpy())[table["_row"].to_numpy()]
     table["sd_deg"] = np.degrees(table["sd"])
     table = table.rename(columns={"method": "sampler"})

@@ -127,3 +127,45 @@ def test_temperature_is_not_prosociality(temperature_sites, capsys):
     with capsys.disabled():
         print("\n" + "\n".join(lines))
     assert max(fixed_err) > 1.0  # the paper's model reads the noisy individualist as 'martyr'
+
+
+# --------------------------------------------------------------- drivers who re-plan
+@pytest.mark.parametrize("laplace, actions", [("demo", "both"), ("demo", "longitudinal"), ("optimum", "both")])
+def test_first_action_likelihood_is_the_plans_first_action_marginal(laplace, actions):
+    """scoring="first-action": log N(a_0; m_0(α), [A(α)⁻¹]_00) of the window's Laplace Gaussian
+    (demo: m = u + A⁻¹g at the demonstration; optimum: m = u*(α), A = −H(u*)), checked against
+    scipy's multivariate normal on an independent Newton solution."""
+    import scipy.stats
+    from _windows import _optimum_actions
+
+    w = synthetic_windows(3, seed=4)
+    spec = LikelihoodSpec(laplace=laplace, actions=actions, scoring="first-action")
+    lik = spec.build(w)
+    alpha = torch.tensor([-0.8, 0.3, 1.9], dtype=torch.float64)
+    got = lik.log_prob(alpha[:, None].expand(-1, len(w)))
+    rm = spec.reward
+    u = w.flat_actions()
+    e = torch.arange(u.shape[1]) if actions == "both" else torch.arange(0, u.shape[1], 2)
+    k = 2 if actions == "both" else 1
+    for i, a in enumerate(alpha):
+        aa = a.expand(len(w))
+        if laplace == "demo":
+            from svo_infer.reward import trig_combine
+
+            _, g, h = rm.derivatives(w).groups(rm.weight_vector())
+            A = -trig_combine(h, aa[None])[0][:, e][:, :, e]
+            m = u[:, e] + torch.linalg.solve(A, trig_combine(g, aa[None])[0][:, e, None])[..., 0]
+        else:  # the independent Newton solver optimises all entries
+            ustar, A, _ = _optimum_actions(rm, w, aa)
+            m = ustar
+        cov = torch.linalg.inv(A)
+        for n in range(len(w)):
+            ref = scipy.stats.multivariate_normal(m[n, :k].numpy(), cov[n, :k, :k].numpy()).logpdf(u[n, e][:k].numpy())
+            assert float(got[i, n]) == pytest.approx(float(ref), abs=1e-6)
+
+
+def test_track_with_first_action_scoring_counts_each_action_once():
+    w = synthetic_windows(6, seed=2)
+    spec = LikelihoodSpec(scoring="first-action")
+    res = svo.track_windows(w, update="exact", likelihood=spec, progress=False)
+    assert (res.table["overlap"] == "first-action").all() and (res.table["loglik_weight"] == 1.0).all()

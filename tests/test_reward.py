@@ -11,10 +11,13 @@ from _windows import synthetic_windows, with_actions
 
 from svo_infer.reward import (
     AX,
+    FEATURE_SETS,
     FEATURE_SPECS,
     FEATURES,
     GROUPS,
     LOCAL_DIM,
+    PAPER_FEATURES,
+    RESPONSE_FEATURES,
     RG,
     RI,
     VX,
@@ -51,10 +54,15 @@ def _rich_windows(n=4, seed=0):
     return w
 
 
+#: every registered feature of both named sets, once each (the paper's and the response's)
+ALL_FEATURES = tuple({f.name: f for f in PAPER_FEATURES + RESPONSE_FEATURES}.values())
+
+
+@pytest.mark.parametrize("features", ["paper", "response"])
 @pytest.mark.parametrize("gamma", [0.95, 1.0])
-def test_derivatives_match_autograd(gamma):
+def test_derivatives_match_autograd(gamma, features):
     w = _rich_windows(4)
-    rm = RewardModel(gamma=gamma)
+    rm = RewardModel(gamma=gamma, features=FEATURE_SETS[features])
     g = torch.Generator().manual_seed(7)
     u = w.flat_actions() + 0.5 * torch.randn(len(w), w.action_dim, generator=g, dtype=torch.float64)
     sw = 0.5 + torch.rand(len(w), w.horizon - 1, generator=g, dtype=torch.float64)
@@ -69,7 +77,7 @@ def test_derivatives_match_autograd(gamma):
         )  # (F, N, d)
         torch.testing.assert_close(D.grad, J.permute(1, 0, 2), rtol=1e-9, atol=1e-10)
         n = len(w)
-        for f, name in enumerate(FEATURES):
+        for f, name in enumerate(rm.feature_names):
             Hf = torch.autograd.functional.hessian(
                 lambda x, f=f, sw=step_weights: rm.values(w, x, sw)[:, f].sum(), u
             )
@@ -204,7 +212,7 @@ def _random_local(w, seed=0):
     return y + scale * torch.randn(y.shape, generator=g, dtype=torch.float64)
 
 
-@pytest.mark.parametrize("feature", FEATURE_SPECS, ids=FEATURES)
+@pytest.mark.parametrize("feature", ALL_FEATURES, ids=[f.name for f in ALL_FEATURES])
 def test_feature_derivatives_match_autograd(feature):
     """Each registered feature's analytic gradient and Hessian w.r.t. y_t equal autograd's."""
     w = _rich_windows(4, seed=2)

@@ -11,7 +11,7 @@ from α:
   A prosocial F (sin α > 0) slightly behind M therefore drops back and opens the gap M needs
   (F yields); an individualistic F (α ≈ 0) holds its speed, and a competitive F (sin α < 0)
   stays close to M, so M has to brake for the end of its lane and merge behind F.
-* M's gap acceptance (every step from ``t = 0.6 s`` while M is on the ramp): M starts a
+* M's gap acceptance (every step from ``t = earliest_s`` = 3 s while M is on the ramp): M starts a
   minimum-jerk lane change of ``lane_change_s`` seconds into lane 2 when the bumper gap to the
   nearest lane-2 vehicle ahead is at least ``2 + 0.3 v_M + 1.0 max(0, v_M - v_ahead)`` [m]
   and the gap to the nearest one behind at least ``2 + 0.3 v_behind + 1.5 max(0, v_behind -
@@ -61,16 +61,33 @@ from .core import (
     _windows_for,
     lane_centre,
 )
-from .idm import IDM_DEFAULTS, idm_accel, leaders
+from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
 from .planner import maxent_plan
 from .scenarios import merge_reward
 
-__all__ = ["merge_pairs", "curved_merge_pairs", "PAIR_ROLES"]
+__all__ = ["merge_pairs", "curved_merge_pairs", "pairs_reward", "PAIR_ROLES", "PROXIMITY_SCALE"]
 
 PAIR_ROLES = {"lag": 1, "merging": 2, "leader": 3, "follower": 4}  # id = 10 k + role
 _LEADER_DX = 45.0  # [m] P ahead of F
 _FOLLOWER_DX = -60.0  # [m] B behind F
-_T_MIN_LC = 0.6  # [s] earliest lane-change decision
+
+
+PROXIMITY_SCALE = 25.0  # the lag drivers' proximity weight: the merge reward's × 25
+
+
+def pairs_reward():
+    """The lag drivers' reward: :func:`~svo_infer.sim.merge_reward` (default weights × 5) with
+    the ``proximity`` weight × :data:`PROXIMITY_SCALE` (6 × 5 × 25 = 750, against effort 25).
+
+    With the merge reward alone a prosocial F beside M drops back by less than 1 m in 7 s
+    (effort, weight 25 per (m/s²)², outweighs the proximity gradient), too little for any
+    merge to depend on α; with this weight an F at α = 1.4 rad opens a 6 m gap in 6 s while an
+    F at α = 0 holds its speed. Give the estimator the same reward (``reward.json``)."""
+    from ..reward import RewardModel
+
+    w = dict(merge_reward().weights)
+    w["proximity"] *= PROXIMITY_SCALE
+    return RewardModel(weights=w)
 
 
 def _front_gap_needed(v_m, v_a):
@@ -83,16 +100,42 @@ def _rear_gap_needed(v_m, v_b):
     return 2.0 + 0.3 * v_b + 1.5 * max(0.0, v_b - v_m)
 
 
+def _safety_cap_each(a_planned, v, gap, dv, safety):
+    """The simulator's safety layer (:mod:`svo_infer.sim.idm`) per driver: (a, hit mask)."""
+    if safety is None:
+        return a_planned, np.zeros(len(a_planned), bool)
+    a_safe = idm_accel(v, np.inf, gap, dv, safety, free_term=False)
+    hit = a_planned > a_safe + 1e-9
+    return np.where(hit, a_safe, a_planned), hit
+
+
+def _lane_table(recording, n_pairs, spacing, ramp_end, S):
+    """The lanes as a lane table (``attrs["lanes"]``, as the map loaders give): lanes 1 and 2
+    along the whole road, lane 3 from 40 m behind each pair's F to its ramp's end."""
+    lo, hi = float(S[..., 0].min()) - 50.0, float(S[..., 0].max()) + 50.0
+    rows = [(1, lo, hi), (2, lo, hi)]
+    rows += [(3, p * spacing - 40.0, float(ramp_end[p])) for p in range(n_pairs)]
+    return {
+        "recording": [recording] * len(rows),
+        "lane_id": [r[0] for r in rows],
+        "s_start": [r[1] for r in rows],
+        "s_end": [r[2] for r in rows],
+        "d_centre": [float(lane_centre(r[0])) for r in rows],
+        "width": [LANE_WIDTH] * len(rows),
+        "lanelet_id": [0] * len(rows),
+    }
+
+
 def merge_pairs(
     n_pairs: int = 12,
     seed: int = 0,
     *,
     alpha_dependent: bool = True,
     alpha_range=(-math.pi / 4, math.pi / 2),
-    dx_range=(-6.0, 10.0),
+    dx_range=(-4.0, 14.0),
     dv_range=(-1.0, 1.0),
     speed: float = 12.0,
-    ramp_length: float = 130.0,
+    ramp_length: float = 200.0,
     spacing: float = 250.0,
     duration: float = 22.0,
     lane_change_s: float = 3.0,
@@ -102,6 +145,10 @@ def merge_pairs(
     reward=None,
     commit: int = HORIZON,
     newton_steps: int = 3,
+    earliest_s: float = 3.0,
+    notice_s: float = 0.6,
+    safety_params=None,
+    antithetic: bool = True,
     recording: str = "merges",
 ):
     """Simulate ``n_pairs`` independent on-ramp merges (module docstring).
@@ -114,6 +161,10 @@ def merge_pairs(
     alpha_range : (low, high) [rad] of F's SVO, drawn uniformly (default −π/4 to π/2).
     dx_range : (low, high) [m] of M's initial offset ``x_M − x_F`` (positive: M ahead).
     dv_range : (low, high) [m/s] of M's initial speed minus F's.
+    antithetic : pairs ``2j`` and ``2j + 1`` share ``Δx0, Δv0`` and have α and its mirror
+        ``low + high − α`` (default): α is then uncorrelated with the kinematics in every
+        sample, so a kinematic effect cannot pass for an SVO effect (with independent draws
+        and 30 pairs, chance correlations gave the control an AUC of the true α of 0.68–0.73).
     speed : F's (and P's, B's) initial and desired speed [m/s].
     ramp_length : [m] lane 3 ends this far ahead of F's initial position.
     spacing : [m] between pairs.
@@ -122,14 +173,24 @@ def merge_pairs(
     wall_m : [m] within this distance of the ramp's end M brakes for it (IDM, standing obstacle).
     hz : output rate [Hz] (10, the INTERACTION and NGSIM rate).
     noise, reward, commit, newton_steps : as :func:`svo_infer.sim.simulate` (reward default
-        :func:`~svo_infer.sim.merge_reward`; ``commit`` default 14).
+        :func:`pairs_reward`; ``commit`` default 14: F executes each sampled plan for 14 steps,
+        2.8 s, unless it notices its M's lane change first).
+    earliest_s : [s] M's earliest lane-change decision (so that at least one 3 s window of F
+        ends before every crossing).
+    notice_s : [s] after M's lane-change decision F replans (and, in the control, starts to
+        see M and the others).
+    safety_params : the safety layer of F (:func:`svo_infer.sim.simulate`): None, the
+        defaults; a dict; False, none. Its interventions are counted in
+        ``attrs["safety_interventions"]`` and, before each pair's crossing,
+        ``attrs["safety_interventions_before_crossing"]``.
     recording : recording name.
 
     Returns
     -------
     tracks : canonical table (:func:`svo_infer.sim.simulate`'s conventions; ``attrs`` also
-        hold ``alpha_dependent``, ``ramp_ends`` (pair -> x [m]) and ``collisions`` (vehicle
-        steps with overlapping bodies; 0 expected)).
+        hold ``alpha_dependent``, ``ramp_ends`` (pair -> x [m]), ``collisions`` (vehicle
+        steps with overlapping bodies; 0 expected) and ``lanes`` (the lane table, as the map
+        loaders give it: lane 3 in pieces, one per on-ramp)).
     truth : the MaxEnt drivers' α, one row per driver and frame (as ``simulate``).
     pairs : DataFrame, one row per pair: ``pair, lag_id, merging_id, leader_id,
         follower_id, alpha`` [rad] (F's), ``dx0`` [m], ``dv0`` [m/s], ``ramp_end`` [m],
@@ -138,12 +199,16 @@ def merge_pairs(
     """
     if n_pairs < 1:
         raise ValueError(f"merge_pairs: n_pairs must be ≥ 1, found {n_pairs}")
-    reward = merge_reward() if reward is None else reward
+    reward = pairs_reward() if reward is None else reward
     rng = np.random.default_rng(seed)
     rng_t = torch.Generator().manual_seed(int(seed))
     alphas = rng.uniform(*alpha_range, size=n_pairs)
     dx0 = rng.uniform(*dx_range, size=n_pairs)
     dv0 = rng.uniform(*dv_range, size=n_pairs)
+    if antithetic:  # pairs 2j, 2j+1: the same kinematics, α and its mirror in alpha_range
+        m = n_pairs // 2 * 2
+        dx0[1:m:2], dv0[1:m:2] = dx0[0:m:2], dv0[0:m:2]
+        alphas[1:m:2] = alpha_range[0] + alpha_range[1] - alphas[0:m:2]
     vehicles, pair_of, role_of = [], [], []
     ramp_end = np.zeros(n_pairs)
     for k in range(n_pairs):
@@ -183,7 +248,11 @@ def merge_pairs(
     S[0, :, 1] = [float(lane_centre(v.lane)) for v in vehicles]
     a_prev = np.zeros((M, 2))
     u_plan = torch.zeros(len(ctrl), 2 * T, dtype=torch.float64)
-    u_exec = u_plan
+    u_exec = u_plan.clone()
+    age = np.full(len(ctrl), commit, np.int64)  # steps of the current plan executed
+    interventions = early_hits = 0
+    safety = None if safety_params is False else dict(
+        SAFETY_DEFAULTS if safety_params is None else safety_params)
     t_decide = np.full(n_pairs, np.nan)
     t_cross = np.full(n_pairs, np.nan)
     crossed = np.zeros(n_pairs, bool)
@@ -196,7 +265,7 @@ def merge_pairs(
         for i in mergers:
             p = pair_of[i]
             v = vehicles[i]
-            if v.lane_changes or t < _T_MIN_LC - 1e-9:
+            if v.lane_changes or t < earliest_s - 1e-9:
                 continue
             same = lane2_ix[(pair_of[lane2_ix] == p) & (np.abs(s[lane2_ix, 1] - y2) < 0.5 * LANE_WIDTH)]
             dxs = s[same, 0] - s[i, 0]
@@ -224,23 +293,33 @@ def merge_pairs(
             if s[i, 1] < boundary and wall < wall_m:
                 a_wall = idm_accel(s[i, 2], v0[i], max(wall, 0.1), s[i, 2], idm_p)
                 ax[i] = min(ax[i], float(a_wall))
-        if k % commit:
-            ax[ctrl] = u_exec[:, 2 * (k % commit)].numpy()
-        else:
-            u0 = torch.cat([u_plan[:, 2:], u_plan[:, -2:]], dim=1)
-            lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, LANE_WIDTH) for i in ctrl])
+        # F replans when its plan is used up (``commit`` steps) or when it notices its M's lane
+        # change (``notice_s`` after M's decision, when M's lateral speed shows in F's
+        # constant-velocity prediction)
+        noticed = np.isfinite(t_decide) & (np.abs(t - (t_decide + notice_s)) < 0.5 * dt)
+        due = (age >= commit) | noticed[pair_of[ctrl]]
+        if due.any():
+            rows = np.flatnonzero(due)
+            cr = ctrl[rows]
+            u0 = torch.cat([u_plan[rows, 2:], u_plan[rows, -2:]], dim=1)
+            lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, LANE_WIDTH) for i in cr])
             u0[:, 1::2] = torch.as_tensor(lat)
             seen = s
-            if not alpha_dependent:  # the control: M is out of sight until it crosses
+            if not alpha_dependent:  # the control: F sees nobody until it notices its M
                 seen = s.copy()
-                hide = mergers[~crossed[pair_of[mergers]]]
-                seen[hide, 0] = -1e9
-            win = _windows_for(seen, ctrl, L, W, v0, a_prev, u0, T, dt, 8, ids)
-            alpha = torch.as_tensor(alphas[pair_of[ctrl]], dtype=torch.float64)
+                aware = np.isfinite(t_decide) & (t + 1e-9 >= t_decide + notice_s)
+                seen[(role_of != "lag") & ~aware[pair_of], 0] = -1e9
+            win = _windows_for(seen, cr, L, W, v0, a_prev, u0, T, dt, 8, ids)
+            alpha = torch.as_tensor(alphas[pair_of[cr]], dtype=torch.float64)
             u_s, u_opt, _ = maxent_plan(reward, win, alpha, u0, newton_steps=newton_steps,
                                         noise=noise, generator=rng_t)
-            u_plan, u_exec = u_opt, u_s
-            ax[ctrl] = u_s[:, 0].numpy()
+            u_plan[rows], u_exec[rows] = u_opt, u_s
+            age[rows] = 0
+        a_c = u_exec[torch.as_tensor(np.arange(len(ctrl))), torch.as_tensor(2 * age)].numpy().copy()
+        ax[ctrl], hit = _safety_cap_each(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+        interventions += int(hit.sum())
+        early_hits += int((hit & ~crossed[pair_of[ctrl]]).sum())
+        age += 1
         ax = np.maximum(ax, -s[:, 2] / dt)  # no reversing
         A[k, :, 0], A[k, :, 1] = ax, ay
         nxt = s.copy()
@@ -273,12 +352,14 @@ def merge_pairs(
         noise=float(noise),
         sim_dt=float(dt),
         horizon=T,
-        safety_interventions=0,
+        safety_interventions=int(interventions),
+        safety_interventions_before_crossing=int(early_hits),
         controlled=[int(ids[i]) for i in ctrl],
         reward=reward.to_dict(),
         alpha_dependent=bool(alpha_dependent),
         ramp_ends={int(k): float(ramp_end[k]) for k in range(n_pairs)},
         collisions=int(collisions),
+        lanes=_lane_table(recording, n_pairs, spacing, ramp_end, S),
     )
     truth = _truth(vehicles, ctrl, tracks, dt)
     yielded = np.zeros(n_pairs, bool)
@@ -306,7 +387,7 @@ def merge_pairs(
     return tracks, truth, pairs
 
 
-def curved_merge_pairs(n_pairs: int = 12, seed: int = 0, *, radius: float = 1500.0,
+def curved_merge_pairs(n_pairs: int = 12, seed: int = 0, *, radius: float = 5000.0,
                        margin: float = 30.0, ramp_start: float = -40.0, **kwargs) -> dict:
     """:func:`merge_pairs` on a curved road, with lanelets (lanes 1 and 2 over the whole road,
     one on-ramp lanelet chain of lane 3 per pair, from ``ramp_start`` metres behind F's initial
@@ -314,7 +395,8 @@ def curved_merge_pairs(n_pairs: int = 12, seed: int = 0, *, radius: float = 1500
     :func:`svo_infer.data.write_commonroad`.
 
     ``radius`` [m] of the arc (:func:`svo_infer.sim.curved.curved_reference`); the road is
-    gentle enough (default 1.5 km) that a 3 km road does not come near itself. Returns a dict:
+    gentle enough (default 5 km) that the road (``n_pairs`` × 250 m) does not come near
+    itself (40 pairs: 10 km, turning by 2 rad). Returns a dict:
     ``tracks, truth, pairs`` (as :func:`merge_pairs`, straight simulator frame), ``world``
     (:func:`~svo_infer.sim.curved.to_world`), ``lanelets``, ``reference``, ``s0`` (the arc
     length of simulator ``x = 0``; loaders' ``x`` = simulator ``x + s0``).
