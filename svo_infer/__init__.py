@@ -30,6 +30,7 @@ from .data import (
     windows,
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
+from .events import merges
 from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
 from .likelihood import (
@@ -52,6 +53,7 @@ from .priors import default_prior
 from .reward import FEATURES, RewardModel
 from .samplers import HMC, NUTS, Grid, PaperHMC, Sampler
 from .sequential import TrackResult, track, track_windows
+from .validate import ValidityReport, validate_merges
 
 __version__ = "0.1.0"
 
@@ -122,4 +124,8 @@ __all__ = [
     # population
     "fit_population",
     "PopulationFit",
+    # merge events and the validity of SVO for them
+    "merges",
+    "validate_merges",
+    "ValidityReport",
 ]

@@ -7,12 +7,13 @@ the target lane whose order relative to the merging vehicle was at stake.
 Definitions (all distances along ``x``, centre to centre, in metres; times in seconds):
 
 * **merging vehicle M** and **crossing**: M's ``lane_id`` changes from ``from_lane`` to an
-  adjacent ``to_lane`` (``|to − from| = 1``) between two consecutive frames, M had been in
+  adjacent ``to_lane`` (``|to − from| = 1``, both known: ``lane_id ≥ 1``) between two
+  consecutive frames, M had been in
   ``from_lane`` for at least ``min_dwell_s`` and stays in ``to_lane`` for at least
   ``min_dwell_s`` (observed at every frame of both), and its lateral position
-  moves by at least ``min_lateral_m`` toward the new lane over ``min_dwell_s`` either side (so a
-  lane renumbering — a lane added on the left — or flicker at a boundary is not a lane
-  change). ``lane_id`` is the lane holding the vehicle's centre in every loader, so
+  moves by at least ``min_lateral_m`` over ``min_dwell_s`` either side (so a lane renumbering —
+  a lane added on the left — or flicker at a boundary is not a lane change; the direction is
+  not checked, as HighD numbers the lanes of its two directions from opposite sides). ``lane_id`` is the lane holding the vehicle's centre in every loader, so
   ``t_cross``, the first frame in ``to_lane``, is when M's centre crosses the lane boundary.
 * **kind**: ``"on_ramp"`` when ``from_lane`` ends within ``ramp_m`` (200 m) ahead of M at the
   crossing, else ``"lane_change"``. Where the lane ends comes from the map's lane table
@@ -43,7 +44,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["merges", "EVENT_COLUMNS", "OUTCOMES"]
+__all__ = ["merges", "bare_table", "EVENT_COLUMNS", "OUTCOMES"]
 
 OUTCOMES = ("yield", "merge_behind", "none")
 EVENT_COLUMNS = [
@@ -68,6 +69,18 @@ EVENT_COLUMNS = [
     "start_censored",
     "lane_end",
 ]
+
+
+_SMALL_ATTRS = ("source", "format", "frame_rate", "source_frame_rate", "frame_step", "dropped")
+
+
+def bare_table(tracks: pd.DataFrame) -> pd.DataFrame:
+    """The table (not copied) with only its small ``attrs`` (``source, format, frame_rate,
+    source_frame_rate, frame_step, dropped``): pandas deep-copies ``attrs`` on every
+    operation, and a map loader's (reference vertices, lane tables) make that cost seconds."""
+    out = pd.DataFrame(tracks, copy=False)
+    out.attrs = {k: tracks.attrs[k] for k in _SMALL_ATTRS if k in tracks.attrs}
+    return out
 
 
 def _lane_ends(tracks: pd.DataFrame, rec: str):
@@ -130,7 +143,7 @@ def merges(
         the crossing do not count).
     ref_s : [s] look-back before the crossing over which the lag vehicle is chosen.
     min_dwell_s : [s] time in the old lane before, and the new lane after, a lane change.
-    min_lateral_m : [m] lateral motion toward the new lane over ``min_dwell_s`` either side.
+    min_lateral_m : [m] lateral motion over ``min_dwell_s`` either side of the crossing.
     ramp_m : [m] a lane change is an on-ramp merge when its lane ends within this distance.
 
     Returns
@@ -142,18 +155,21 @@ def merges(
     duration_s`` [s], ``dx_start, dx_cross`` [m], ``dv_start, dv_cross`` [m/s] (M minus F),
     ``outcome`` (:data:`OUTCOMES`), ``yielded`` (boolean; NA without a partner),
     ``start_censored``, ``lane_end`` [m] (where ``from_lane`` ends ahead of M; inf: it
-    continues). Sorted by recording and crossing time.
+    continues; NaN: unknown). Sorted by recording and crossing time.
     """
     for c in ("recording", "vehicle_id", "frame", "t", "x", "y", "vx", "lane_id"):
         if c not in tracks.columns:
-            raise ValueError(f"merges: the track table has no column {c!r} (a canonical table is needed)")
+            raise ValueError(
+                f"merges: the track table has no column {c!r} (a canonical table is needed)"
+            )
     fr = float(tracks.attrs.get("frame_rate", 0.0)) or float(
         1.0 / np.median(np.diff(np.unique(tracks["t"].to_numpy())))
     )
     dwell = max(1, int(round(min_dwell_s * fr)))
     n_ref = max(1, int(round(ref_s * fr)))
     rows = []
-    for rec, g in tracks.groupby("recording", sort=True):
+    bare = bare_table(tracks)
+    for rec, g in bare.groupby("recording", sort=True):
         rec = str(rec)
         g = g.sort_values(["vehicle_id", "frame"], kind="stable")
         ends = _lane_ends(tracks, rec) or _lane_ends_from_data(g, ramp_m)
@@ -167,7 +183,7 @@ def merges(
             change = np.flatnonzero((lane[1:] != lane[:-1]) & (np.diff(frames) == step)) + 1
             for i in change:
                 a, b = int(lane[i - 1]), int(lane[i])
-                if abs(b - a) != 1 or i < dwell:
+                if abs(b - a) != 1 or min(a, b) < 1 or i < dwell:
                     continue
                 if not (lane[i - dwell : i] == a).all():
                     continue
@@ -176,18 +192,28 @@ def merges(
                     continue
                 if not (np.diff(frames[i - dwell : i + dwell]) == step).all():
                     continue
-                lat = (y[min(i + dwell, len(y) - 1)] - y[i - dwell]) * (-1.0 if b > a else 1.0)
-                if lat < min_lateral_m:
+                if abs(y[i + dwell - 1] - y[i - dwell]) < min_lateral_m:
                     continue
                 rows.append(
-                    _event(rec, vid, d, i, a, b, by_frame, by_veh, distance, n_ref, step, ends,
-                           ramp_m)
+                    _event(
+                        rec, vid, d, i, a, b, by_frame, by_veh, distance, n_ref, step, ends, ramp_m
+                    )
                 )
     out = pd.DataFrame(rows, columns=EVENT_COLUMNS)
     if len(out):
-        out = out.sort_values(["recording", "t_cross", "merging_id"], kind="stable").reset_index(drop=True)
+        out = out.sort_values(["recording", "t_cross", "merging_id"], kind="stable").reset_index(
+            drop=True
+        )
     out["yielded"] = out["yielded"].astype("boolean")
-    for c in ("merging_id", "lag_id", "other_id", "from_lane", "to_lane", "frame_start", "frame_cross"):
+    for c in (
+        "merging_id",
+        "lag_id",
+        "other_id",
+        "from_lane",
+        "to_lane",
+        "frame_start",
+        "frame_cross",
+    ):
         out[c] = out[c].astype("int64")
     out["start_censored"] = out["start_censored"].astype(bool)
     out.attrs = {
@@ -237,9 +263,21 @@ def _event(rec, vid, d, i, a, b, by_frame, by_veh, distance, n_ref, step, ends, 
         "lane_end": float(lane_end) if lane_end is not None else np.nan,
     }
     if not cands:
-        return {**base, "lag_id": 0, "other_id": 0, "frame_start": fc, "t_start": base["t_cross"],
-                "duration_s": 0.0, "dx_start": np.nan, "dv_start": np.nan, "dx_cross": np.nan,
-                "dv_cross": np.nan, "outcome": "none", "yielded": pd.NA, "start_censored": False}
+        return {
+            **base,
+            "lag_id": 0,
+            "other_id": 0,
+            "frame_start": fc,
+            "t_start": base["t_cross"],
+            "duration_s": 0.0,
+            "dx_start": np.nan,
+            "dv_start": np.nan,
+            "dx_cross": np.nan,
+            "dv_cross": np.nan,
+            "outcome": "none",
+            "yielded": pd.NA,
+            "start_censored": False,
+        }
     window = frames[max(0, i - n_ref) : i + 1]
     best, best_d = cands[0], np.inf
     for c in cands:

@@ -63,7 +63,7 @@ import pandas as pd
 from scipy import stats
 from scipy.special import expit
 
-from .events import merges
+from .events import bare_table, merges
 
 __all__ = [
     "ValidityReport",
@@ -164,8 +164,9 @@ def _folds(y, k, rng):
     return f
 
 
-def cross_validate(X_sets: dict, y, *, k_folds: int = 5, repeats: int = 20, ridge: float = 1.0,
-                   seed: int = 0) -> dict:
+def cross_validate(
+    X_sets: dict, y, *, k_folds: int = 5, repeats: int = 20, ridge: float = 1.0, seed: int = 0
+) -> dict:
     """Repeated stratified k-fold cross-validation of logistic models on the same folds.
 
     Parameters
@@ -183,8 +184,10 @@ def cross_validate(X_sets: dict, y, *, k_folds: int = 5, repeats: int = 20, ridg
     y = np.asarray(y, bool)
     k = int(min(k_folds, y.sum(), (~y).sum()))
     if k < 2:
-        raise ValueError(f"cross_validate: need at least 2 events of each outcome (have {int(y.sum())} "
-                         f"and {int((~y).sum())})")
+        raise ValueError(
+            f"cross_validate: need at least 2 events of each outcome (have {int(y.sum())} "
+            f"and {int((~y).sum())})"
+        )
     rng = np.random.default_rng(seed)
     out = {name: {"prob": np.zeros(len(y)), "loss": np.zeros(len(y))} for name in X_sets}
     for _ in range(int(repeats)):
@@ -258,22 +261,33 @@ class ValidityReport:
             if n:
                 L.append(f"  left out: {n} event(s): {why}")
         L.append("SVO of the lag vehicle F -> outcome (yielded)  [AUC: 0.5 = no information]")
-        names = {"pre": "windows ending before the crossing", "early": "windows at the interaction start"}
+        names = {
+            "pre": "windows ending before the crossing",
+            "early": "windows at the interaction start",
+        }
         for key in ("pre", "early"):
             m = self.metrics.get(key, {})
-            L.append(f"  {key:<5} ({names[key]}): n = {m.get('n', 0)} ({m.get('n_yield', 0)} yield, "
-                     f"{m.get('n_merge_behind', 0)} merge behind)")
+            L.append(
+                f"  {key:<5} ({names[key]}): n = {m.get('n', 0)} ({m.get('n_yield', 0)} yield, "
+                f"{m.get('n_merge_behind', 0)} merge behind)"
+            )
             if m.get("reason"):
                 L.append(f"        {m['reason']}")
                 continue
-            L.append(f"        AUC SVO alone          {m['auc_svo']:.3f}  (95 % bootstrap {m['auc_svo_low']:.3f}–"
-                     f"{m['auc_svo_high']:.3f}; Mann–Whitney p = {m['p_mannwhitney']:.3g})")
-            L.append(f"        AUC kinematic baseline {m['auc_base']:.3f}  (logistic on dx_start, dv_start; "
-                     f"{m['k_folds']}-fold CV × {self.settings.get('repeats', 20)})")
+            L.append(
+                f"        AUC SVO alone          {m['auc_svo']:.3f}  (95 % bootstrap {m['auc_svo_low']:.3f}–"
+                f"{m['auc_svo_high']:.3f}; Mann–Whitney p = {m['p_mannwhitney']:.3g})"
+            )
+            L.append(
+                f"        AUC kinematic baseline {m['auc_base']:.3f}  (logistic on dx_start, dv_start; "
+                f"{m['k_folds']}-fold CV × {self.settings.get('repeats', 20)})"
+            )
             L.append(f"        AUC baseline + SVO     {m['auc_full']:.3f}")
-            L.append(f"        held-out log-loss [nats/event]: null {m['logloss_null']:.3f}, baseline "
-                     f"{m['logloss_base']:.3f}, baseline + SVO {m['logloss_full']:.3f}; gain of SVO "
-                     f"{m['gain']:+.3f} ± {m['gain_se']:.3f}")
+            L.append(
+                f"        held-out log-loss [nats/event]: null {m['logloss_null']:.3f}, baseline "
+                f"{m['logloss_base']:.3f}, baseline + SVO {m['logloss_full']:.3f}; gain of SVO "
+                f"{m['gain']:+.3f} ± {m['gain_se']:.3f}"
+            )
         cm = self.comparison
         if cm.get("n_merging", 0) and cm.get("n_non_merging", 0):
             L.append(
@@ -288,6 +302,7 @@ class ValidityReport:
 
     def to_dict(self) -> dict:
         """Metrics, comparison, counts and settings (JSON-serialisable)."""
+
         def clean(v):
             if isinstance(v, dict):
                 return {str(k): clean(x) for k, x in v.items()}
@@ -299,16 +314,26 @@ class ValidityReport:
                 return [clean(x) for x in v]
             return v
 
-        return clean({"metrics": self.metrics, "comparison": self.comparison, "counts": self.counts,
-                      "settings": self.settings})
+        return clean(
+            {
+                "metrics": self.metrics,
+                "comparison": self.comparison,
+                "counts": self.counts,
+                "settings": self.settings,
+            }
+        )
 
     def save(self, directory) -> dict:
         """Write ``events.csv``, ``vehicles.csv``, ``validity.json`` and ``validity.png`` into
         ``directory``; returns their paths."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        paths = {"events": d / "events.csv", "vehicles": d / "vehicles.csv",
-                 "report": d / "validity.json", "figure": d / "validity.png"}
+        paths = {
+            "events": d / "events.csv",
+            "vehicles": d / "vehicles.csv",
+            "report": d / "validity.json",
+            "figure": d / "validity.png",
+        }
         self.events.to_csv(paths["events"], index=False)
         self.vehicles.to_csv(paths["vehicles"], index=False)
         paths["report"].write_text(json.dumps(self.to_dict(), indent=2))
@@ -333,15 +358,24 @@ class ValidityReport:
                 continue
             known = ev["yielded"].notna()
             yielded = ev["yielded"].fillna(False).astype(bool)
-            for k, (mask, colour) in enumerate(((known & yielded, "tab:green"),
-                                                (known & ~yielded, "tab:red"))):
+            for k, (mask, colour) in enumerate(
+                ((known & yielded, "tab:green"), (known & ~yielded, "tab:red"))
+            ):
                 v = ev.loc[mask, col].dropna().to_numpy()
                 xpos = 2 * j + k
                 if len(v):
                     ax1.boxplot([v], positions=[xpos], widths=0.6, showfliers=False)
-                    ax1.scatter(xpos + 0.12 * rng.standard_normal(len(v)), v, s=12, color=colour, alpha=0.7,
-                                zorder=3)
-        ax1.set_xticks(range(4), ["pre\nyield", "pre\nmerge behind", "early\nyield", "early\nmerge behind"])
+                    ax1.scatter(
+                        xpos + 0.12 * rng.standard_normal(len(v)),
+                        v,
+                        s=12,
+                        color=colour,
+                        alpha=0.7,
+                        zorder=3,
+                    )
+        ax1.set_xticks(
+            range(4), ["pre\nyield", "pre\nmerge behind", "early\nyield", "early\nmerge behind"]
+        )
         ax1.set_ylabel("lag vehicle's SVO α [rad] (pooled posterior mean)")
         ax1.axhline(0.0, color="0.7", lw=0.8)
         ax1.axhline(math.pi / 4, color="0.7", lw=0.8, ls="--")
@@ -359,8 +393,14 @@ class ValidityReport:
             for grp, colour in (("merging", "tab:blue"), ("non_merging", "tab:orange")):
                 v = veh.loc[veh["group"] == grp, "alpha"].dropna()
                 if len(v):
-                    ax3.hist(v, bins=bins, alpha=0.55, color=colour, density=True,
-                             label=f"{grp.replace('_', '-')} (n={len(v)}, mean {v.mean():.2f})")
+                    ax3.hist(
+                        v,
+                        bins=bins,
+                        alpha=0.55,
+                        color=colour,
+                        density=True,
+                        label=f"{grp.replace('_', '-')} (n={len(v)}, mean {v.mean():.2f})",
+                    )
             ax3.legend(fontsize=7)
         ax3.set_xlabel("SVO α [rad] (pooled posterior mean)")
         ax3.set_ylabel("density")
@@ -409,8 +449,15 @@ def _pooled(wins, lik, sets, prior, seed):
         scored = scored.scaled(overlap_weights(sub, seqs, "share"))
     comp = scored.composite(seqs, 1.0)
     last = bounds[1:] - 1
-    post = estimate(sub[last], prior=prior, likelihood=comp.subset(last),
-                    sampler=Grid(num_chains=2, num_samples=50), seed=seed, progress=False, warn=False)
+    post = estimate(
+        sub[last],
+        prior=prior,
+        likelihood=comp.subset(last),
+        sampler=Grid(num_chains=2, num_samples=50),
+        seed=seed,
+        progress=False,
+        warn=False,
+    )
     mean[live] = post.mean
     sd[live] = post.sd
     return mean, sd
@@ -483,12 +530,25 @@ def validate_merges(
     else:
         evs = [events]
     if len(evs) != len(tables):
-        raise ValueError(f"validate_merges: {len(evs)} event table(s) for {len(tables)} track table(s)")
+        raise ValueError(
+            f"validate_merges: {len(evs)} event table(s) for {len(tables)} track table(s)"
+        )
     p0 = as_prior(prior, scalar=True, where="validate_merges")
     spec = as_spec(likelihood, reward, where="validate_merges")
-    opts = dict(length=int(length), stride=int(stride), early_s=float(early_s), desired_speed=desired_speed,
-                compare=bool(compare), compare_stride=int(compare_stride), seed=int(seed), progress=progress)
-    parts = [_estimate_table(t, e, spec, p0, opts, merge_options) for t, e in zip(tables, evs, strict=True)]
+    opts = dict(
+        length=int(length),
+        stride=int(stride),
+        early_s=float(early_s),
+        desired_speed=desired_speed,
+        compare=bool(compare),
+        compare_stride=int(compare_stride),
+        seed=int(seed),
+        progress=progress,
+    )
+    parts = [
+        _estimate_table(t, e, spec, p0, opts, merge_options)
+        for t, e in zip(tables, evs, strict=True)
+    ]
     events = pd.concat([p[0] for p in parts], ignore_index=True)
     vehicles = pd.concat([p[1] for p in parts], ignore_index=True)
     counts: dict = {}
@@ -502,7 +562,9 @@ def validate_merges(
                 counts[k] = counts.get(k, 0) + v
     metrics, roc = {}, {}
     for key in ("pre", "early"):
-        metrics[key], curves = _metrics(events, f"alpha_{key}", k_folds, repeats, ridge, n_boot, seed)
+        metrics[key], curves = _metrics(
+            events, f"alpha_{key}", k_folds, repeats, ridge, n_boot, seed
+        )
         for name, curve in curves.items():
             if name == "baseline":  # the kinematic baseline: drawn once (from the pre events)
                 roc.setdefault("kinematic baseline (CV)", curve)
@@ -510,17 +572,34 @@ def validate_merges(
                 roc[f"{name} ({key})"] = curve
     settings = {
         **{k: v for k, v in opts.items() if k not in ("progress", "desired_speed")},
-        "desired_speed": desired_speed if isinstance(desired_speed, (str, float, int, type(None))) else "given",
-        "k_folds": int(k_folds), "repeats": int(repeats), "ridge": float(ridge), "n_boot": int(n_boot),
+        "desired_speed": desired_speed
+        if isinstance(desired_speed, (str, float, int, type(None)))
+        else "given",
+        "k_folds": int(k_folds),
+        "repeats": int(repeats),
+        "ridge": float(ridge),
+        "n_boot": int(n_boot),
         "distance": float(merge_options.get("distance", 40.0)),
         "merge_options": {k: float(v) for k, v in merge_options.items()},
-        "prior": {"loc": float(p0.loc), "scale": float(p0.scale), "low": float(p0.low), "high": float(p0.high)},
+        "prior": {
+            "loc": float(p0.loc),
+            "scale": float(p0.scale),
+            "low": float(p0.low),
+            "high": float(p0.high),
+        },
         "likelihood": {"laplace": spec.laplace, "actions": spec.actions},
         "pooling": "exact posterior of each window set (overlap='share'); its mean",
         "files": [str(t.attrs.get("source", "")) for t in tables],
     }
-    return ValidityReport(events=events, metrics=metrics, vehicles=vehicles, comparison=_comparison(vehicles),
-                          counts=counts, settings=settings, _roc=roc)
+    return ValidityReport(
+        events=events,
+        metrics=metrics,
+        vehicles=vehicles,
+        comparison=_comparison(vehicles),
+        counts=counts,
+        settings=settings,
+        _roc=roc,
+    )
 
 
 def _estimate_table(tracks, events, spec, p0, opts, merge_options):
@@ -536,7 +615,8 @@ def _estimate_table(tracks, events, spec, p0, opts, merge_options):
         events = merges(tracks, **merge_options)
     events = events.copy()
     fr = float(tracks.attrs.get("frame_rate", 5.0))
-    t5 = tracks if abs(fr - 5.0) < 1e-9 else resample(tracks, hz=5)
+    bare = bare_table(tracks)  # pandas copies attrs on every operation: keep only the small ones
+    t5 = bare if abs(fr - 5.0) < 1e-9 else resample(bare, hz=5)
     counts = {
         "events": int(len(events)),
         "on_ramp": int((events["kind"] == "on_ramp").sum()),
@@ -547,30 +627,58 @@ def _estimate_table(tracks, events, spec, p0, opts, merge_options):
         "none": int((events["outcome"] == "none").sum()),
     }
     lagged = (events["lag_id"] > 0).to_numpy()
-    lag_keys = [(str(r), int(v)) for r, v in zip(events["recording"], events["lag_id"], strict=True)]
+    lag_keys = [
+        (str(r), int(v)) for r, v in zip(events["recording"], events["lag_id"], strict=True)
+    ]
     need = {k for k, m in zip(lag_keys, lagged, strict=True) if m}
-    need |= {(str(r), int(v)) for r, v in zip(events["recording"], events["merging_id"], strict=True)}
+    need |= {
+        (str(r), int(v)) for r, v in zip(events["recording"], events["merging_id"], strict=True)
+    }
     ok = _runs_ok(t5, need, length) if need else set()
-    for c in ("alpha_pre", "sd_pre", "n_pre", "alpha_early", "sd_early", "n_early", "alpha_pre_wmean",
-              "alpha_merging", "sd_merging", "n_merging"):
+    for c in (
+        "alpha_pre",
+        "sd_pre",
+        "n_pre",
+        "alpha_early",
+        "sd_early",
+        "n_early",
+        "alpha_pre_wmean",
+        "alpha_merging",
+        "sd_merging",
+        "n_merging",
+    ):
         events[c] = np.nan
     if opts["progress"]:
-        print(f"validate: {tracks.attrs.get('source', '')}: {len(events)} event(s); windows of "
-              f"{len(ok)} vehicle(s)")
+        print(
+            f"validate: {tracks.attrs.get('source', '')}: {len(events)} event(s); windows of "
+            f"{len(ok)} vehicle(s)"
+        )
     sets = {"pre": [], "early": [], "merging": []}
     wins = None
     if ok:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            wins = make_windows(t5, vehicle_id=sorted(ok), length=length, stride=stride,
-                                desired_speed=opts["desired_speed"])
+            wins = make_windows(
+                t5,
+                vehicle_id=sorted(ok),
+                length=length,
+                stride=stride,
+                desired_speed=opts["desired_speed"],
+            )
         rec = np.asarray(wins.recording).astype(str)
         vid = np.asarray(wins.vehicle_id)
         t_end = np.asarray(wins.t_end, np.float64)
-        rows_of = {(str(k[0]), int(k[1])): np.asarray(v) for k, v in
-                   pd.Series(np.arange(len(wins))).groupby([rec, vid]).apply(np.asarray).items()}
-    first_cross = {(str(k[0]), int(k[1])): float(v) for k, v in
-                   events.groupby(["recording", "merging_id"])["t_cross"].min().items()}
+        rows_of = {
+            (str(k[0]), int(k[1])): np.asarray(v)
+            for k, v in pd.Series(np.arange(len(wins)))
+            .groupby([rec, vid])
+            .apply(np.asarray)
+            .items()
+        }
+    first_cross = {
+        (str(k[0]), int(k[1])): float(v)
+        for k, v in events.groupby(["recording", "merging_id"])["t_cross"].min().items()
+    }
     empty = np.zeros(0, np.int64)
     for e, lag_key in zip(events.itertuples(index=False), lag_keys, strict=True):
         for key in sets:
@@ -591,10 +699,16 @@ def _estimate_table(tracks, events, spec, p0, opts, merge_options):
         inside = te[(te >= e.t_start - _EPS_T) & (te <= e.t_cross + _EPS_T)]
         if len(inside):
             e0 = inside.min()
-            sets["early"][-1] = rows[_select(te, e0 - 2 * _EPS_T, min(e0 + opts["early_s"], e.t_cross))]
-    vehicles = pd.DataFrame(columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"])
+            sets["early"][-1] = rows[
+                _select(te, e0 - 2 * _EPS_T, min(e0 + opts["early_s"], e.t_cross))
+            ]
+    vehicles = pd.DataFrame(
+        columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
+    )
     if wins is not None:
-        used = np.unique(np.concatenate([np.concatenate(v) for v in sets.values()])).astype(np.int64)
+        used = np.unique(np.concatenate([np.concatenate(v) for v in sets.values()])).astype(
+            np.int64
+        )
         if len(used):
             if opts["progress"]:
                 print(f"validate: likelihood of {len(used)} window(s)")
@@ -603,8 +717,15 @@ def _estimate_table(tracks, events, spec, p0, opts, merge_options):
             wu = wins[used]
             lik = spec.build(wu, low, high)
             lik.interpolant()
-            per = estimate(wu, prior=p0, likelihood=lik, sampler=Grid(num_chains=2, num_samples=20),
-                           seed=seed, progress=False, warn=False).mean
+            per = estimate(
+                wu,
+                prior=p0,
+                likelihood=lik,
+                sampler=Grid(num_chains=2, num_samples=20),
+                seed=seed,
+                progress=False,
+                warn=False,
+            ).mean
             for key in sets:
                 idx = [pos[x] for x in sets[key]]
                 m, sd = _pooled(wu, lik, idx, p0, seed)
@@ -612,23 +733,41 @@ def _estimate_table(tracks, events, spec, p0, opts, merge_options):
                 events[f"sd_{key}"] = sd
                 events[f"n_{key}"] = [len(x) for x in idx]
                 if key == "pre":
-                    events["alpha_pre_wmean"] = [float(per[x].mean()) if len(x) else np.nan for x in idx]
+                    events["alpha_pre_wmean"] = [
+                        float(per[x].mean()) if len(x) else np.nan for x in idx
+                    ]
     if opts["compare"]:
-        vehicles = _compare(t5, events, length, opts["compare_stride"], opts["desired_speed"], spec, p0,
-                            low, high, seed, opts["progress"])
+        vehicles = _compare(
+            t5,
+            events,
+            length,
+            opts["compare_stride"],
+            opts["desired_speed"],
+            spec,
+            p0,
+            low,
+            high,
+            seed,
+            opts["progress"],
+        )
     short = sum(1 for k, m in zip(lag_keys, lagged, strict=True) if m and k not in ok)
     counts["left_out"] = {
         "no lag vehicle within the interaction distance": int((~lagged).sum()),
         "the lag vehicle's track is shorter than one window": int(short),
         "no window of the lag vehicle ends before the crossing": int(
-            (lagged & events["alpha_pre"].isna().to_numpy()).sum() - short),
+            (lagged & events["alpha_pre"].isna().to_numpy()).sum() - short
+        ),
     }
     return events, vehicles, counts
 
 
 def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
-    ev = events[events["yielded"].notna() & events[col].notna()
-                & events["dx_start"].notna() & events["dv_start"].notna()]
+    ev = events[
+        events["yielded"].notna()
+        & events[col].notna()
+        & events["dx_start"].notna()
+        & events["dv_start"].notna()
+    ]
     y = ev["yielded"].astype(bool).to_numpy()
     a = ev[col].to_numpy(np.float64)
     m = {"n": int(len(ev)), "n_yield": int(y.sum()), "n_merge_behind": int((~y).sum())}
@@ -641,8 +780,14 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     m["p_mannwhitney"] = float(stats.mannwhitneyu(a[y], a[~y], alternative="two-sided").pvalue)
     Xb = ev[["dx_start", "dv_start"]].to_numpy(np.float64)
     Xf = np.c_[Xb, a]
-    cv = cross_validate({"null": np.zeros((len(y), 0)), "baseline": Xb, "full": Xf}, y, k_folds=k_folds,
-                        repeats=repeats, ridge=ridge, seed=seed)
+    cv = cross_validate(
+        {"null": np.zeros((len(y), 0)), "baseline": Xb, "full": Xf},
+        y,
+        k_folds=k_folds,
+        repeats=repeats,
+        ridge=ridge,
+        seed=seed,
+    )
     m["k_folds"] = int(cv["k"])
     m["auc_base"] = auc(cv["baseline"]["prob"], y)
     m["auc_full"] = auc(cv["full"]["prob"], y)
@@ -653,9 +798,11 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     m["gain_se"] = float(d.std(ddof=1) / math.sqrt(len(d)))
     full = fit_logistic(Xf, y, ridge)
     m["coef_alpha"] = float(full["coef"][-1] / full["sd"][-1])
-    curves = {"SVO alone": (*roc_curve(a, y), m["auc_svo"]),
-              "baseline": (*roc_curve(cv["baseline"]["prob"], y), m["auc_base"]),
-              "baseline + SVO (CV)": (*roc_curve(cv["full"]["prob"], y), m["auc_full"])}
+    curves = {
+        "SVO alone": (*roc_curve(a, y), m["auc_svo"]),
+        "baseline": (*roc_curve(cv["baseline"]["prob"], y), m["auc_base"]),
+        "baseline + SVO (CV)": (*roc_curve(cv["full"]["prob"], y), m["auc_full"]),
+    }
     return m, curves
 
 
@@ -667,19 +814,36 @@ def _compare(t5, events, length, stride, desired_speed, spec, p0, low, high, see
     rows = []
     merging = events.dropna(subset=["alpha_merging"]).drop_duplicates(["recording", "merging_id"])
     for _, e in merging.iterrows():
-        rows.append((str(e["recording"]), int(e["merging_id"]), "merging", float(e["alpha_merging"]),
-                     float(e["sd_merging"]), int(e["n_merging"])))
+        rows.append(
+            (
+                str(e["recording"]),
+                int(e["merging_id"]),
+                "merging",
+                float(e["alpha_merging"]),
+                float(e["sd_merging"]),
+                int(e["n_merging"]),
+            )
+        )
+    if not rows:  # no merging vehicle to compare with
+        return pd.DataFrame(
+            rows, columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
+        )
     changed = set()
     for (rec, vid), g in t5.groupby(["recording", "vehicle_id"], sort=False):
         if g["lane_id"].nunique() > 1:
             changed.add((str(rec), int(vid)))
-    keys = {(str(r), int(v)) for r, v in t5[["recording", "vehicle_id"]].drop_duplicates().itertuples(index=False)}
+    keys = {
+        (str(r), int(v))
+        for r, v in t5[["recording", "vehicle_id"]].drop_duplicates().itertuples(index=False)
+    }
     keys -= changed
     ok = sorted(_runs_ok(t5, keys, length))
     if ok:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            w = make_windows(t5, vehicle_id=ok, length=length, stride=stride, desired_speed=desired_speed)
+            w = make_windows(
+                t5, vehicle_id=ok, length=length, stride=stride, desired_speed=desired_speed
+            )
         if progress:
             print(f"validate: {len(ok)} non-merging vehicle(s), {len(w)} window(s)")
         lik = spec.build(w, low, high)
@@ -689,7 +853,9 @@ def _compare(t5, events, length, stride, desired_speed, spec, p0, low, high, see
         m, s = _pooled(w, lik, list(groups.to_numpy()), p0, seed)
         for (r, v), mm, ss, idx in zip(groups.index, m, s, groups.to_numpy(), strict=True):
             rows.append((str(r), int(v), "non_merging", float(mm), float(ss), int(len(idx))))
-    return pd.DataFrame(rows, columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"])
+    return pd.DataFrame(
+        rows, columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
+    )
 
 
 def _comparison(veh: pd.DataFrame) -> dict:
@@ -698,8 +864,12 @@ def _comparison(veh: pd.DataFrame) -> dict:
     out = {"n_merging": int(len(a)), "n_non_merging": int(len(b))}
     if len(a) and len(b):
         res = stats.mannwhitneyu(a, b, alternative="two-sided")
-        out.update(mean_merging=float(a.mean()), mean_non_merging=float(b.mean()),
-                   median_merging=float(np.median(a)), median_non_merging=float(np.median(b)),
-                   u=float(res.statistic), p_mannwhitney=float(res.pvalue))
+        out.update(
+            mean_merging=float(a.mean()),
+            mean_non_merging=float(b.mean()),
+            median_merging=float(np.median(a)),
+            median_non_merging=float(np.median(b)),
+            u=float(res.statistic),
+            p_mannwhitney=float(res.pvalue),
+        )
     return out
-

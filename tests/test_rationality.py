@@ -169,3 +169,40 @@ def test_track_with_first_action_scoring_counts_each_action_once():
     spec = LikelihoodSpec(scoring="first-action")
     res = svo.track_windows(w, update="exact", likelihood=spec, progress=False)
     assert (res.table["overlap"] == "first-action").all() and (res.table["loglik_weight"] == 1.0).all()
+
+
+@pytest.mark.slow
+def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
+    """60 receding-horizon drivers of the simulator (its defaults: commit=1, safety layer on),
+    α ~ U[−π/4, π/2], one α per track of 42 windows: the first-action likelihood's 90 % bands
+    hold the truth on ≥ 85 % of tracks, the window likelihood's (overlap="share") do not.
+    Spearman(mean, truth) is printed: the issue's target 0.8 is not met (see docs/model.md)."""
+    import sys
+    from pathlib import Path
+
+    from scipy.stats import spearmanr
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_receding import drivers
+
+    from svo_infer.sim import simulate
+
+    vehicles, ids = drivers(60)
+    tracks, truth = simulate(vehicles, duration=0.2 * 55, hz=5, seed=1)
+    assert tracks.attrs["safety_interventions"] > 0
+    alpha = truth.groupby("vehicle_id")["alpha"].first()
+    wins = svo.windows(tracks, vehicle_id=ids, stride=1, desired_speed=30.0)
+    out = {}
+    for name, kw in (("window", {}), ("first-action", {"scoring": "first-action"})):
+        res = svo.track_windows(wins, update="exact", likelihood=LikelihoodSpec(actions="longitudinal", **kw),
+                                progress=False)
+        tab = res.table.groupby("vehicle_id").tail(1).copy()
+        tab["truth"] = tab["vehicle_id"].map(alpha)
+        cov = float(((tab.hdi_low <= tab.truth) & (tab.truth <= tab.hdi_high)).mean())
+        out[name] = (cov, float(spearmanr(tab["mean"], tab["truth"]).statistic))
+    with capsys.disabled():
+        print(f"\nreceding-horizon drivers, 60 tracks: coverage / Spearman — window {out['window']}, "
+              f"first-action {out['first-action']}")
+    assert len(tab) == 60
+    assert out["first-action"][0] >= 0.85
+    assert out["window"][0] < 0.85

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._frenet_loader import world_to_canonical
+from .frenet_loader import world_to_canonical
 from .lanes import Lanelet
 from .schema import DataError
 
@@ -268,12 +268,12 @@ def write_commonroad(
     from commonroad.scenario.state import CustomState, InitialState, KSState
     from commonroad.scenario.trajectory import Trajectory
 
-    from .lanes import _same_line, _successors
+    from .lanes import lanelet_successors, same_line
 
     scenario = Scenario(
         dt=float(dt), scenario_id=ScenarioID.from_benchmark_id(scenario_id, "2020a")
     )
-    succ = _successors(lanelets)
+    succ = lanelet_successors(lanelets)
     pred: dict = {i: [] for i in range(len(lanelets))}
     for i, js in enumerate(succ):
         for j in js:
@@ -283,15 +283,15 @@ def write_commonroad(
         for k, other in enumerate(lanelets):
             if k == i:
                 continue
-            if adj_l is None and _same_line(ll.left, other.right):
+            if adj_l is None and same_line(ll.left, other.right):
                 adj_l = k
-            if adj_r is None and _same_line(ll.right, other.left):
+            if adj_r is None and same_line(ll.right, other.left):
                 adj_r = k
         left, right = np.asarray(ll.left, np.float64), np.asarray(ll.right, np.float64)
         n = max(len(left), len(right))
-        from .lanes import _resample
+        from .lanes import resample_polyline
 
-        L, R = _resample(left, n), _resample(right, n)
+        L, R = resample_polyline(left, n), resample_polyline(right, n)
         scenario.add_objects(
             CRLanelet(
                 L,

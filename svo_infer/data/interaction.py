@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._frenet_loader import world_to_canonical
+from .frenet_loader import world_to_canonical
 from .lanes import read_lanelet_osm, write_lanelet_osm
 from .schema import DataError, validate_tracks
 

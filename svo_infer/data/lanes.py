@@ -57,6 +57,9 @@ __all__ = [
     "local_to_latlon",
     "lanelet2_available",
     "lane_adjacency",
+    "lanelet_successors",
+    "same_line",
+    "resample_polyline",
     "NO_LANE",
 ]
 
@@ -81,7 +84,7 @@ class Lanelet:
         """(M, 2) centreline [m]: both bounds resampled at the same arc-length fractions
         (at most ``step`` apart) and averaged."""
         n = max(len(self.left), len(self.right), int(np.ceil(self.length / step)) + 1, 2)
-        return 0.5 * (_resample(self.left, n) + _resample(self.right, n))
+        return 0.5 * (resample_polyline(self.left, n) + resample_polyline(self.right, n))
 
     @property
     def length(self) -> float:
@@ -93,7 +96,7 @@ def _plen(p):
     return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
 
 
-def _resample(p, n):
+def resample_polyline(p, n):
     """``n`` points at equal arc-length fractions along polyline ``p``."""
     p = np.asarray(p, np.float64)
     c = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
@@ -487,12 +490,13 @@ def _seg_dist(points, poly):
     return np.sqrt(((points[:, None, :] - foot) ** 2).sum(-1)).min(1)
 
 
-def _same_line(p, q, tol=0.1):
+def same_line(p, q, tol=0.1):
     """Whether polyline ``p`` lies on polyline ``q`` (5 points along p within ``tol``)."""
-    return bool((_seg_dist(_resample(p, 5), q) < tol).all())
+    return bool((_seg_dist(resample_polyline(p, 5), q) < tol).all())
 
 
-def _successors(lanelets):
+def lanelet_successors(lanelets):
+    """Successor lanelet indices of each lanelet (its bounds' ends meet the other's starts)."""
     ends_l = np.array([ll.left[-1] for ll in lanelets])
     ends_r = np.array([ll.right[-1] for ll in lanelets])
     st_l = np.array([ll.left[0] for ll in lanelets])
@@ -557,7 +561,7 @@ class DirectionRoad:
         rng = []
         for ll in self.lanelets:
             n = max(len(ll.left), len(ll.right), int(np.ceil(ll.length / 1.0)) + 1, 2)
-            Lr, Rr = _resample(ll.left, n), _resample(ll.right, n)
+            Lr, Rr = resample_polyline(ll.left, n), resample_polyline(ll.right, n)
             sc, _ = ref.to_frenet(0.5 * (Lr + Rr))
             sl, dl = ref.to_frenet(Lr)
             sr, dr = ref.to_frenet(Rr)
@@ -679,7 +683,7 @@ class RoadMap:
         self.source = source
         self.lanelets = lanelets
         length = [ll.length for ll in lanelets]
-        succ = _successors(lanelets)
+        succ = lanelet_successors(lanelets)
         chain = _longest_chain(range(len(lanelets)), succ, length)
         self.seed = ReferenceLine(_join([lanelets[i].centreline() for i in chain]))
         groups: dict = {1: [], -1: []}
@@ -709,7 +713,7 @@ class RoadMap:
         ls = self.lanelets
         leftmost = []
         for i in idx:  # leftmost: most of its left bound is nobody's right bound
-            pts = _resample(ls[i].left, 5)
+            pts = resample_polyline(ls[i].left, 5)
             near = np.zeros(5, bool)
             for k in idx:
                 if k != i:

@@ -28,10 +28,20 @@ both in lane 2 at ``speed``. ``α ~ U(alpha_range)``, ``Δx0 ~ U(dx_range)``, ``
 U(dv_range)``, all drawn from ``seed``. Pairs are ``spacing`` (250) metres apart, beyond the
 planners' 80 m range, so they do not interact.
 
-Control (``alpha_dependent=False``): F does not perceive M before M's centre crosses into lane 2
-(M is left out of F's planning neighbours until then; afterwards F sees it like any other
-vehicle): F's actions, and so the outcome, cannot depend on how F's α weighs M. Everything else
-— the draws of α, Δx0, Δv0 and M's rules — is the same.
+Two controls, in which the outcome does not depend on α (``mode``):
+
+* ``"blind"``: F perceives nobody (M, P, B are left out of its planning neighbours) until it
+  notices M's lane change (``notice_s`` after M's decision; then it sees everyone), so before
+  the decision F's actions cannot depend on how its α weighs the others. The outcome still
+  depends on F's actions — its MaxEnt noise, and its speed tracking, whose weight is cos α —
+  through M's gap acceptance, and a driver who happens to drop back beside M lets M in.
+* ``"coin"``: F as in ``"blind"``; M's side is a coin flip (``intent``): M speeds up by
+  ``coin_dv`` (4 m/s) and accepts only a gap ahead of F, or slows down by 4 m/s (−1 m/s²)
+  and accepts only a gap behind F. The outcome is the coin: it depends neither on α nor on
+  anything F does.
+
+Everything else — the draws of α, Δx0, Δv0 (the same for every mode and seed) and M's rules —
+is the same.
 
 Drivers execute every sampled plan for a whole window (``commit = 14``, as
 :func:`svo_infer.sim.merge`) with the merge reward (:func:`~svo_infer.sim.merge_reward`, the
@@ -65,8 +75,16 @@ from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
 from .planner import maxent_plan
 from .scenarios import merge_reward
 
-__all__ = ["merge_pairs", "curved_merge_pairs", "pairs_reward", "PAIR_ROLES", "PROXIMITY_SCALE"]
+__all__ = [
+    "merge_pairs",
+    "curved_merge_pairs",
+    "pairs_reward",
+    "MODES",
+    "PAIR_ROLES",
+    "PROXIMITY_SCALE",
+]
 
+MODES = ("svo", "blind", "coin")
 PAIR_ROLES = {"lag": 1, "merging": 2, "leader": 3, "follower": 4}  # id = 10 k + role
 _LEADER_DX = 45.0  # [m] P ahead of F
 _FOLLOWER_DX = -60.0  # [m] B behind F
@@ -130,7 +148,7 @@ def merge_pairs(
     n_pairs: int = 12,
     seed: int = 0,
     *,
-    alpha_dependent: bool = True,
+    mode: str = "svo",
     alpha_range=(-math.pi / 4, math.pi / 2),
     dx_range=(-4.0, 14.0),
     dv_range=(-1.0, 1.0),
@@ -149,6 +167,7 @@ def merge_pairs(
     notice_s: float = 0.6,
     safety_params=None,
     antithetic: bool = True,
+    coin_dv: float = 4.0,
     recording: str = "merges",
 ):
     """Simulate ``n_pairs`` independent on-ramp merges (module docstring).
@@ -157,10 +176,12 @@ def merge_pairs(
     ----------
     n_pairs : number of merges (pairs of a lag driver F and a merging vehicle M).
     seed : seeds the draws of α, Δx0, Δv0 and the planners' MaxEnt noise.
-    alpha_dependent : False gives the control (F blind to M until M crosses into lane 2).
+    mode : ``"svo"`` (F sees M and the outcome follows from its α), ``"blind"`` or ``"coin"``
+        (the controls; module docstring).
     alpha_range : (low, high) [rad] of F's SVO, drawn uniformly (default −π/4 to π/2).
     dx_range : (low, high) [m] of M's initial offset ``x_M − x_F`` (positive: M ahead).
     dv_range : (low, high) [m/s] of M's initial speed minus F's.
+    coin_dv : [m/s] in mode ``"coin"``, M's speed change to make the coin's gap.
     antithetic : pairs ``2j`` and ``2j + 1`` share ``Δx0, Δv0`` and have α and its mirror
         ``low + high − α`` (default): α is then uncorrelated with the kinematics in every
         sample, so a kinematic effect cannot pass for an SVO effect (with independent draws
@@ -188,37 +209,50 @@ def merge_pairs(
     Returns
     -------
     tracks : canonical table (:func:`svo_infer.sim.simulate`'s conventions; ``attrs`` also
-        hold ``alpha_dependent``, ``ramp_ends`` (pair -> x [m]), ``collisions`` (vehicle
+        hold ``mode``, ``ramp_ends`` (pair -> x [m]), ``collisions`` (vehicle
         steps with overlapping bodies; 0 expected) and ``lanes`` (the lane table, as the map
         loaders give it: lane 3 in pieces, one per on-ramp)).
     truth : the MaxEnt drivers' α, one row per driver and frame (as ``simulate``).
     pairs : DataFrame, one row per pair: ``pair, lag_id, merging_id, leader_id,
         follower_id, alpha`` [rad] (F's), ``dx0`` [m], ``dv0`` [m/s], ``ramp_end`` [m],
         ``t_decide`` [s] (M's lane-change decision, NaN if none), ``t_cross`` [s] (M's centre
-        crosses into lane 2), ``yielded`` (F behind M at ``t_cross``), ``alpha_dependent``.
+        crosses into lane 2), ``yielded`` (F behind M at ``t_cross``), ``mode``, ``intent``
+        (``"ahead"``/``"behind"``: the coin, in mode ``"coin"``; else ``""``).
     """
     if n_pairs < 1:
         raise ValueError(f"merge_pairs: n_pairs must be ≥ 1, found {n_pairs}")
+    if mode not in MODES:
+        raise ValueError(f"merge_pairs: mode must be one of {MODES}, found {mode!r}")
     reward = pairs_reward() if reward is None else reward
     rng = np.random.default_rng(seed)
     rng_t = torch.Generator().manual_seed(int(seed))
     alphas = rng.uniform(*alpha_range, size=n_pairs)
     dx0 = rng.uniform(*dx_range, size=n_pairs)
     dv0 = rng.uniform(*dv_range, size=n_pairs)
+    coin = rng.random(n_pairs) < 0.5
     if antithetic:  # pairs 2j, 2j+1: the same kinematics, α and its mirror in alpha_range
         m = n_pairs // 2 * 2
-        dx0[1:m:2], dv0[1:m:2] = dx0[0:m:2], dv0[0:m:2]
+        dx0[1:m:2], dv0[1:m:2], coin[1:m:2] = dx0[0:m:2], dv0[0:m:2], coin[0:m:2]
         alphas[1:m:2] = alpha_range[0] + alpha_range[1] - alphas[0:m:2]
+    intent = np.where(coin, "ahead", "behind") if mode == "coin" else np.full(n_pairs, "")
     vehicles, pair_of, role_of = [], [], []
     ramp_end = np.zeros(n_pairs)
     for k in range(n_pairs):
         base = k * spacing
         ramp_end[k] = base + ramp_length
         specs = [
-            Vehicle(10 * k + 1, x=base, vx=speed, lane=2, desired_speed=speed,
-                    controller="maxent", alpha=float(alphas[k])),
-            Vehicle(10 * k + 2, x=base + dx0[k], vx=speed + dv0[k], lane=3,
-                    desired_speed=speed + dv0[k]),
+            Vehicle(
+                10 * k + 1,
+                x=base,
+                vx=speed,
+                lane=2,
+                desired_speed=speed,
+                controller="maxent",
+                alpha=float(alphas[k]),
+            ),
+            Vehicle(
+                10 * k + 2, x=base + dx0[k], vx=speed + dv0[k], lane=3, desired_speed=speed + dv0[k]
+            ),
             Vehicle(10 * k + 3, x=base + _LEADER_DX, vx=speed, lane=2, desired_speed=speed),
             Vehicle(10 * k + 4, x=base + _FOLLOWER_DX, vx=speed, lane=2, desired_speed=speed),
         ]
@@ -251,8 +285,11 @@ def merge_pairs(
     u_exec = u_plan.clone()
     age = np.full(len(ctrl), commit, np.int64)  # steps of the current plan executed
     interventions = early_hits = 0
-    safety = None if safety_params is False else dict(
-        SAFETY_DEFAULTS if safety_params is None else safety_params)
+    safety = (
+        None
+        if safety_params is False
+        else dict(SAFETY_DEFAULTS if safety_params is None else safety_params)
+    )
     t_decide = np.full(n_pairs, np.nan)
     t_cross = np.full(n_pairs, np.nan)
     crossed = np.zeros(n_pairs, bool)
@@ -267,10 +304,15 @@ def merge_pairs(
             v = vehicles[i]
             if v.lane_changes or t < earliest_s - 1e-9:
                 continue
-            same = lane2_ix[(pair_of[lane2_ix] == p) & (np.abs(s[lane2_ix, 1] - y2) < 0.5 * LANE_WIDTH)]
+            same = lane2_ix[
+                (pair_of[lane2_ix] == p) & (np.abs(s[lane2_ix, 1] - y2) < 0.5 * LANE_WIDTH)
+            ]
             dxs = s[same, 0] - s[i, 0]
             ok = True
             ahead, behind = same[dxs > 0], same[dxs <= 0]
+            lag = 4 * p  # F's index
+            if mode == "coin" and (lag in ahead) != (intent[p] == "behind"):
+                continue  # the coin's side of F only
             if len(ahead):
                 j = ahead[np.argmin(s[ahead, 0])]
                 gap = s[j, 0] - s[i, 0] - 0.5 * (L[i] + L[j])
@@ -287,6 +329,15 @@ def merge_pairs(
         ax = np.zeros(M)
         ay = np.array([_plan_lateral_actions(v, t, 1, dt, LANE_WIDTH)[0] for v in vehicles])
         ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
+        if mode == "coin":  # M makes the coin's gap: faster (ahead) or slower (behind) by coin_dv
+            for i in mergers:
+                p = pair_of[i]
+                if vehicles[i].lane_changes:
+                    continue
+                if intent[p] == "ahead":
+                    ax[i] = float(idm_accel(s[i, 2], v0[i] + coin_dv, gap[i], dv[i], idm_p))
+                else:
+                    ax[i] = -1.0 if s[i, 2] > v0[i] - coin_dv else 0.0
         for i in mergers:  # the end of the ramp, a standing obstacle while M is on it
             p = pair_of[i]
             wall = ramp_end[p] - s[i, 0] - 0.5 * L[i]
@@ -305,14 +356,15 @@ def merge_pairs(
             lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, LANE_WIDTH) for i in cr])
             u0[:, 1::2] = torch.as_tensor(lat)
             seen = s
-            if not alpha_dependent:  # the control: F sees nobody until it notices its M
+            if mode != "svo":  # the controls: F sees nobody until it notices its M
                 seen = s.copy()
                 aware = np.isfinite(t_decide) & (t + 1e-9 >= t_decide + notice_s)
                 seen[(role_of != "lag") & ~aware[pair_of], 0] = -1e9
             win = _windows_for(seen, cr, L, W, v0, a_prev, u0, T, dt, 8, ids)
             alpha = torch.as_tensor(alphas[pair_of[cr]], dtype=torch.float64)
-            u_s, u_opt, _ = maxent_plan(reward, win, alpha, u0, newton_steps=newton_steps,
-                                        noise=noise, generator=rng_t)
+            u_s, u_opt, _ = maxent_plan(
+                reward, win, alpha, u0, newton_steps=newton_steps, noise=noise, generator=rng_t
+            )
             u_plan[rows], u_exec[rows] = u_opt, u_s
             age[rows] = 0
         a_c = u_exec[torch.as_tensor(np.arange(len(ctrl))), torch.as_tensor(2 * age)].numpy().copy()
@@ -334,7 +386,8 @@ def merge_pairs(
                 crossed[p] = True
                 t_cross[p] = t + dt
         ov = (np.abs(nxt[:, None, 1] - nxt[None, :, 1]) < 0.5 * (W[:, None] + W[None, :])) & (
-            np.abs(nxt[:, None, 0] - nxt[None, :, 0]) < 0.5 * (L[:, None] + L[None, :]))
+            np.abs(nxt[:, None, 0] - nxt[None, :, 0]) < 0.5 * (L[:, None] + L[None, :])
+        )
         np.fill_diagonal(ov, False)
         collisions += int(ov.sum() // 2)
         S[k + 1] = nxt
@@ -356,7 +409,7 @@ def merge_pairs(
         safety_interventions_before_crossing=int(early_hits),
         controlled=[int(ids[i]) for i in ctrl],
         reward=reward.to_dict(),
-        alpha_dependent=bool(alpha_dependent),
+        mode=mode,
         ramp_ends={int(k): float(ramp_end[k]) for k in range(n_pairs)},
         collisions=int(collisions),
         lanes=_lane_table(recording, n_pairs, spacing, ramp_end, S),
@@ -381,14 +434,22 @@ def merge_pairs(
             "t_decide": t_decide,
             "t_cross": t_cross,
             "yielded": yielded,
-            "alpha_dependent": bool(alpha_dependent),
+            "mode": mode,
+            "intent": intent,
         }
     )
     return tracks, truth, pairs
 
 
-def curved_merge_pairs(n_pairs: int = 12, seed: int = 0, *, radius: float = 5000.0,
-                       margin: float = 30.0, ramp_start: float = -40.0, **kwargs) -> dict:
+def curved_merge_pairs(
+    n_pairs: int = 12,
+    seed: int = 0,
+    *,
+    radius: float = 5000.0,
+    margin: float = 30.0,
+    ramp_start: float = -40.0,
+    **kwargs,
+) -> dict:
     """:func:`merge_pairs` on a curved road, with lanelets (lanes 1 and 2 over the whole road,
     one on-ramp lanelet chain of lane 3 per pair, from ``ramp_start`` metres behind F's initial
     position to the ramp's end), for :func:`svo_infer.data.write_interaction` and
