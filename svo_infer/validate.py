@@ -47,6 +47,16 @@ ending at or before its (first) crossing, against that of every vehicle without 
 over all its windows (stride ``compare_stride``), with means, medians and a two-sided
 Mann–Whitney test.
 
+Reading it. An SVO estimate is read off the driver's behaviour, and behaviour settles the
+order: a lag driver who happens to drop back beside M lets M in and looks prosocial. So the AUC
+of SVO alone, and even its gain over the kinematic baseline, measure how much the estimated SVO
+tells about the outcome, not that a stable trait causes it. On the simulator
+(:mod:`svo_infer.sim.merges`, seed 0, 40 merges per file): yielding driven by α — AUC 0.83 /
+0.84 (pre / early), gain +0.28 / +0.31 nats per event; the outcome a coin flip — AUC 0.51 /
+0.50, gain −0.03; lag drivers blind to M until its lane change, so that the outcome depends on
+their noise but not on α — AUC 0.81 / 0.70, gain +0.08 / +0.05. The ``early`` windows leak less
+of the manoeuvre than ``pre``; neither removes it.
+
 No scikit-learn: AUC, ROC, the logistic regression and the folds are numpy/scipy.
 """
 

@@ -179,6 +179,22 @@ def test_interaction_files_roles_and_outcomes(scenario, tmp_path):
     assert np.allclose(ev.set_index("merging_id")["lane_end"], ends.loc[ev["merging_id"]], atol=1.0)
 
 
+def test_cli_map_option(scenario, tmp_path, capsys):
+    """``--map`` reaches read_tracks(path, map_osm=...) (here: ``data inspect``)."""
+    from svo_infer.cli import main
+
+    csv, osm = D.write_interaction(
+        scenario["world"],
+        tmp_path / "vehicle_tracks_001.csv",
+        tmp_path / "map.osm",
+        scenario["lanelets"],
+    )
+    assert main(["data", "inspect", str(csv), "--map", str(osm)]) == 0
+    assert "map (" in capsys.readouterr().out
+    assert main(["data", "inspect", str(csv)]) == 0
+    assert "fitted to the traffic" in capsys.readouterr().out
+
+
 def test_commonroad_file_roles_and_outcomes(scenario, tmp_path):
     pytest.importorskip("commonroad")
     xml = D.write_commonroad(

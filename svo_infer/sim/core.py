@@ -57,6 +57,12 @@ __all__ = [
     "alpha_at",
     "simulate",
     "min_gap",
+    # building blocks of simulate, shared with other scenario runners (sim.merges)
+    "lateral_state",
+    "plan_lateral_actions",
+    "planning_windows",
+    "tracks_output",
+    "truth_table",
 ]
 
 LANE_WIDTH = 3.7  # [m]
@@ -112,7 +118,7 @@ def alpha_at(alpha, t):
     return vals[np.clip(k, 0, len(vals) - 1)]
 
 
-def _lateral(v: Vehicle, t, lane_width):
+def lateral_state(v: Vehicle, t, lane_width):
     """Prescribed y, vy, ay at times t (arrays)."""
     t = np.asarray(t, dtype=np.float64)
     y = np.full(t.shape, float(lane_centre(v.lane, lane_width)))
@@ -130,10 +136,10 @@ def _lateral(v: Vehicle, t, lane_width):
     return y, vy, ay
 
 
-def _plan_lateral_actions(v: Vehicle, t0, T, dt, lane_width):
+def plan_lateral_actions(v: Vehicle, t0, T, dt, lane_width):
     """Piecewise-constant lateral actions over the horizon that carry the path's vy between
     knots: ``ay_k = (vy(t0 + (k+1) dt) − vy(t0 + k dt)) / dt``."""
-    _, vy, _ = _lateral(v, t0 + dt * np.arange(T + 1), lane_width)
+    _, vy, _ = lateral_state(v, t0 + dt * np.arange(T + 1), lane_width)
     return np.diff(vy) / dt
 
 
@@ -197,7 +203,7 @@ def simulate(
     S[0, :, 0] = [v.x for v in vehicles]
     S[0, :, 2] = [v.vx for v in vehicles]
     for i, v in enumerate(vehicles):
-        y, vy, _ = _lateral(v, np.array([0.0]), lane_width)
+        y, vy, _ = lateral_state(v, np.array([0.0]), lane_width)
         S[0, i, 1], S[0, i, 3] = y[0], vy[0]
     a_prev = np.zeros((M, 2))
     u_plan = torch.zeros(len(ctrl), 2 * T, dtype=torch.float64)
@@ -216,7 +222,7 @@ def simulate(
         ax = np.zeros(M)
         ay = np.zeros(M)
         for i, v in enumerate(vehicles):
-            ay[i] = _plan_lateral_actions(v, t, 1, dt, lane_width)[0]
+            ay[i] = plan_lateral_actions(v, t, 1, dt, lane_width)[0]
         if len(idm_ix):
             ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
         if len(ctrl) and k % commit:  # keep executing the committed sample of the last plan
@@ -226,9 +232,9 @@ def simulate(
         elif len(ctrl):
             # warm start: the previous plan shifted by one step; lateral actions prescribed
             u0 = torch.cat([u_plan[:, 2:], u_plan[:, -2:]], dim=1)
-            lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, lane_width) for i in ctrl])
+            lat = np.stack([plan_lateral_actions(vehicles[i], t, T, dt, lane_width) for i in ctrl])
             u0[:, 1::2] = torch.as_tensor(lat)
-            win = _windows_for(s, ctrl, L, W, v0, a_prev, u0, T, dt, max_neighbours, ids)
+            win = planning_windows(s, ctrl, L, W, v0, a_prev, u0, T, dt, max_neighbours, ids)
             alpha = torch.as_tensor(
                 np.array([alpha_at(vehicles[i].alpha, t) for i in ctrl]), dtype=torch.float64
             )
@@ -247,12 +253,12 @@ def simulate(
         nxt[:, 0] = s[:, 0] + s[:, 2] * dt + 0.5 * ax * dt * dt
         nxt[:, 2] = s[:, 2] + ax * dt
         for i, v in enumerate(vehicles):  # lateral state from the prescribed path
-            y, vy, _ = _lateral(v, np.array([t + dt]), lane_width)
+            y, vy, _ = lateral_state(v, np.array([t + dt]), lane_width)
             nxt[i, 1], nxt[i, 3] = y[0], vy[0]
         S[k + 1] = nxt
         a_prev = A[k].copy()
 
-    tracks = _output(vehicles, S, A, dt, hz, lane_width, recording)
+    tracks = tracks_output(vehicles, S, A, dt, hz, lane_width, recording)
     tracks = assign_neighbours(tracks, lane_width=lane_width, only_missing=False)
     tracks = finalize_tracks(
         tracks,
@@ -269,7 +275,7 @@ def simulate(
         controlled=[int(ids[i]) for i in ctrl],
         reward=reward.to_dict(),
     )
-    truth = _truth(vehicles, ctrl, tracks, dt)
+    truth = truth_table(vehicles, ctrl, tracks, dt)
     return tracks, truth
 
 
@@ -282,7 +288,7 @@ def _safety_cap(a_planned, v, gap, dv, safety):
     return np.where(hit, a_safe, a_planned), int(hit.sum())
 
 
-def _windows_for(s, ctrl, L, W, v0, a_prev, u0, T, dt, K, ids):
+def planning_windows(s, ctrl, L, W, v0, a_prev, u0, T, dt, K, ids):
     """Planning windows of the controlled drivers with constant-velocity neighbour predictions."""
     n = len(ctrl)
     dx = s[None, :, 0] - s[ctrl, None, 0]  # (n, M)
@@ -324,7 +330,9 @@ def _windows_for(s, ctrl, L, W, v0, a_prev, u0, T, dt, K, ids):
     )
 
 
-def _output(vehicles, S, A, dt, hz, lane_width, recording):
+def tracks_output(vehicles, S, A, dt, hz, lane_width, recording):
+    """The canonical track table of a simulation: states S and actions A per step, resampled to
+    ``hz`` [Hz], lanes and neighbours assigned."""
     K = A.shape[0]
     n_out = int(math.floor(K * dt * hz + 1e-9)) + 1
     frames = np.arange(n_out)
@@ -336,7 +344,7 @@ def _output(vehicles, S, A, dt, hz, lane_width, recording):
         x = S[k, i, 0] + S[k, i, 2] * tau + 0.5 * A[k, i, 0] * tau**2
         vx = S[k, i, 2] + A[k, i, 0] * tau
         ax = A[k, i, 0]
-        y, vy, ay = _lateral(v, t, lane_width)
+        y, vy, ay = lateral_state(v, t, lane_width)
         lane = 1 + np.floor(-y / lane_width).astype(np.int64)
         rows.append(
             pd.DataFrame(
@@ -361,7 +369,8 @@ def _output(vehicles, S, A, dt, hz, lane_width, recording):
     return pd.concat(rows, ignore_index=True)
 
 
-def _truth(vehicles, ctrl, tracks, dt):
+def truth_table(vehicles, ctrl, tracks, dt):
+    """The true α of the controlled drivers ``ctrl`` at every output frame of ``tracks``."""
     out = []
     for i in ctrl:
         v = vehicles[i]

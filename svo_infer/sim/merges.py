@@ -43,10 +43,21 @@ Two controls, in which the outcome does not depend on α (``mode``):
 Everything else — the draws of α, Δx0, Δv0 (the same for every mode and seed) and M's rules —
 is the same.
 
-Drivers execute every sampled plan for a whole window (``commit = 14``, as
-:func:`svo_infer.sim.merge`) with the merge reward (:func:`~svo_infer.sim.merge_reward`, the
-default weights × 5) and no safety layer; the estimator should be given that reward and
-``actions="longitudinal"`` (the lateral motion is scripted).
+F executes every sampled plan for a whole window (``commit = 14``, as
+:func:`svo_infer.sim.merge`), replanning early only when it notices M's lane change, with the
+reward :func:`pairs_reward` (the merge reward, default weights × 5, with proximity × 25) and the
+simulator's IDM safety layer (its interventions are counted; before the crossings they are rare:
+2–8 vehicle steps in 40 merges). Give the estimator that reward and ``actions="longitudinal"``
+(the lateral motion is scripted).
+
+Measured (seed 0, 40 merges written as INTERACTION files with their map, read back;
+``svo-infer validate``; tests/test_validate.py): mode ``"svo"``, AUC of the lag drivers' SVO
+0.83 (windows before the crossing) and 0.84 (at the interaction start), kinematic baseline 0.83,
+held-out log-loss gain of SVO +0.28 ± 0.06 nats per event; ``"coin"``, AUC 0.51 / 0.50, gain
+−0.03 ± 0.01; ``"blind"``, AUC 0.81 / 0.70 and gain +0.075 ± 0.027 / +0.052 ± 0.029 although the
+outcome does not depend on α: the estimate reads F's realised behaviour (a driver who happened
+to drop back beside M, which let M in, looks prosocial), so predictive validity alone cannot
+tell a trait from the manoeuvre that settles the order.
 """
 
 from __future__ import annotations
@@ -64,12 +75,12 @@ from .core import (
     HORIZON,
     LANE_WIDTH,
     Vehicle,
-    _lateral,
-    _output,
-    _plan_lateral_actions,
-    _truth,
-    _windows_for,
     lane_centre,
+    lateral_state,
+    plan_lateral_actions,
+    planning_windows,
+    tracks_output,
+    truth_table,
 )
 from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
 from .planner import maxent_plan
@@ -327,7 +338,7 @@ def merge_pairs(
         lead, gap = leaders(s[:, 0], s[:, 1], L, W)
         dv = np.where(lead >= 0, s[:, 2] - s[np.maximum(lead, 0), 2], 0.0)
         ax = np.zeros(M)
-        ay = np.array([_plan_lateral_actions(v, t, 1, dt, LANE_WIDTH)[0] for v in vehicles])
+        ay = np.array([plan_lateral_actions(v, t, 1, dt, LANE_WIDTH)[0] for v in vehicles])
         ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
         if mode == "coin":  # M makes the coin's gap: faster (ahead) or slower (behind) by coin_dv
             for i in mergers:
@@ -353,14 +364,14 @@ def merge_pairs(
             rows = np.flatnonzero(due)
             cr = ctrl[rows]
             u0 = torch.cat([u_plan[rows, 2:], u_plan[rows, -2:]], dim=1)
-            lat = np.stack([_plan_lateral_actions(vehicles[i], t, T, dt, LANE_WIDTH) for i in cr])
+            lat = np.stack([plan_lateral_actions(vehicles[i], t, T, dt, LANE_WIDTH) for i in cr])
             u0[:, 1::2] = torch.as_tensor(lat)
             seen = s
             if mode != "svo":  # the controls: F sees nobody until it notices its M
                 seen = s.copy()
                 aware = np.isfinite(t_decide) & (t + 1e-9 >= t_decide + notice_s)
                 seen[(role_of != "lag") & ~aware[pair_of], 0] = -1e9
-            win = _windows_for(seen, cr, L, W, v0, a_prev, u0, T, dt, 8, ids)
+            win = planning_windows(seen, cr, L, W, v0, a_prev, u0, T, dt, 8, ids)
             alpha = torch.as_tensor(alphas[pair_of[cr]], dtype=torch.float64)
             u_s, u_opt, _ = maxent_plan(
                 reward, win, alpha, u0, newton_steps=newton_steps, noise=noise, generator=rng_t
@@ -378,7 +389,7 @@ def merge_pairs(
         nxt[:, 0] = s[:, 0] + s[:, 2] * dt + 0.5 * ax * dt * dt
         nxt[:, 2] = s[:, 2] + ax * dt
         for i, v in enumerate(vehicles):
-            y, vy, _ = _lateral(v, np.array([t + dt]), LANE_WIDTH)
+            y, vy, _ = lateral_state(v, np.array([t + dt]), LANE_WIDTH)
             nxt[i, 1], nxt[i, 3] = y[0], vy[0]
         for i in mergers:
             p = pair_of[i]
@@ -393,7 +404,7 @@ def merge_pairs(
         S[k + 1] = nxt
         a_prev = A[k].copy()
 
-    tracks = _output(vehicles, S, A, dt, hz, LANE_WIDTH, recording)
+    tracks = tracks_output(vehicles, S, A, dt, hz, LANE_WIDTH, recording)
     tracks = assign_neighbours(tracks, lane_width=LANE_WIDTH, only_missing=False)
     tracks = finalize_tracks(
         tracks,
@@ -414,7 +425,7 @@ def merge_pairs(
         collisions=int(collisions),
         lanes=_lane_table(recording, n_pairs, spacing, ramp_end, S),
     )
-    truth = _truth(vehicles, ctrl, tracks, dt)
+    truth = truth_table(vehicles, ctrl, tracks, dt)
     yielded = np.zeros(n_pairs, bool)
     for p in range(n_pairs):
         if np.isfinite(t_cross[p]):
