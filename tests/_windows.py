@@ -97,7 +97,7 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False,
 
     For each window context of ``base`` (initial state, neighbours, sizes, desired speed):
     u* = argmax_u R_α(u) (damped Newton), A = −H(u*), u ~ N(u*, (βA)⁻¹) (the reward scaled by
-    the rationality β; 1: the paper's model); the ego's states are re-rolled from the same
+    the rationality β, a number or (N,); 1: the paper's model); the ego's states are re-rolled from the same
     initial state with these actions.
     """
     from svo_infer.reward import RewardModel
@@ -109,6 +109,7 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False,
     g = torch.Generator().manual_seed(int(seed))
     z = torch.randn(len(base), A.shape[-1], 1, dtype=torch.float64, generator=g)
     # u = u* + L^{-T} z has covariance (L L^T)^{-1} = A^{-1}
-    u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0] / math.sqrt(beta)
+    scale = torch.as_tensor(beta, dtype=torch.float64).reshape(-1, 1).expand(len(base), 1).sqrt()
+    u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0] / scale
     out = with_actions(base, u)
     return (out, u, u_star, A) if return_opt else out

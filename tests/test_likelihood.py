@@ -153,9 +153,11 @@ def _is_log_z(rm, w1, alpha, n_samples, seed, nu=6.0, inflate=1.3):
     return log_z, se, ess
 
 
-def test_log_z_against_importance_sampling():
-    """Laplace log Z(α) on the real reward vs importance sampling (30k draws) on 3 windows × 4 α."""
-    rm = RewardModel()
+@pytest.mark.parametrize("features", ["paper", "response"])
+def test_log_z_against_importance_sampling(features):
+    """Laplace log Z(α) on the real reward (the paper's features and the response reward) vs
+    importance sampling (30k draws, d = 28) on 3 windows × 4 α."""
+    rm = RewardModel() if features == "paper" else RewardModel.response()
     w = synthetic_windows(3, seed=5)
     u = w.flat_actions()
     errs_o, errs_d = [], []
@@ -175,7 +177,10 @@ def test_log_z_against_importance_sampling():
     errs_o, errs_d = np.abs(errs_o), np.abs(errs_d)
     print(f"max |log Z error|: optimum {errs_o.max():.4f}, demo {errs_d.max():.4f} nats")
     assert errs_o.max() < 0.05
-    assert errs_d.max() < 0.15
+    if features == "paper":
+        assert errs_d.max() < 0.15
+    else:  # measured 0.74 nats on the response reward (docs/model.md): the optimum is the accurate one
+        assert errs_d.max() > errs_o.max()
 
 
 def test_chebyshev_interpolant_matches_exact():

@@ -206,3 +206,26 @@ def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
     assert len(tab) == 60
     assert out["first-action"][0] >= 0.85
     assert out["window"][0] < 0.85
+
+
+@pytest.mark.slow
+def test_sbc_of_the_joint_alpha_beta_posterior(runslow):
+    """Simulation-based calibration on data drawn from the model: α ~ TN prior, β ~ Gamma(2, 2),
+    one window each from the Laplace Gaussian of β R_α; ranks of α and of β among exact joint
+    posterior draws (α by quadrature of its β-marginal, β | α Gamma) are uniform (χ² p > 0.01)."""
+    import scipy.stats
+
+    R, L = (600 if runslow else 200), 99
+    g = torch.Generator().manual_seed(7)
+    alpha = svo.default_prior().icdf(torch.rand(R, generator=g, dtype=torch.float64))
+    beta = torch.distributions.Gamma(torch.tensor(2.0, dtype=torch.float64),
+                                     torch.tensor(2.0, dtype=torch.float64)).sample((R,))
+    w = laplace_windows(synthetic_windows(R, seed=8), alpha, seed=9, beta=beta)
+    post = svo.estimate(w, likelihood=LikelihoodSpec(laplace="optimum", rationality=RAT),
+                        sampler=svo.Grid(num_chains=1, num_samples=L), seed=1, progress=False, warn=False)
+    for name, draws, truth in (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta)):
+        ranks = (draws.reshape(-1, R) < truth.numpy()[None]).sum(0)
+        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
+        p = scipy.stats.chisquare(counts).pvalue
+        print(f"SBC joint {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
+        assert p > 0.01
