@@ -14,6 +14,7 @@ posterior, with ArviZ diagnostics.
 
 from .attention import TemporalAttention
 from .batch import estimate_dataset
+from .constraints import ConstraintRule
 from .data import (
     Clips,
     DataError,
@@ -93,6 +94,7 @@ __all__ = [
     "FEATURES",
     "LikelihoodSpec",
     "RationalityPrior",
+    "ConstraintRule",
     "WindowLikelihood",
     "LaplaceLikelihood",
     "ChebyshevLogLik",

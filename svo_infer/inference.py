@@ -147,6 +147,8 @@ def estimate(windows, *, prior=None, reward: RewardModel | None = None,
                           f"kl_normaliser, kl_prior of the summary): {names}", IdentifiabilityWarning, stacklevel=2)
     extra = {"regularised": lik.regularised.numpy(), "interp_error": lik.interpolant().error.numpy(),
              **info, **out.extra}
+    if getattr(lik, "censor_reasons", None):  # constrained first actions left out of the likelihood
+        extra.update({k: v.numpy() for k, v in lik.censor_reasons.items()})
     pparams = {"loc": prior.loc.numpy(), "scale": prior.scale.numpy(), "low": prior.low.numpy(),
                "high": prior.high.numpy()}
     attrs = {"laplace": lik.laplace, "degree": lik.degree, "seed": seed,

@@ -52,6 +52,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from .constraints import ConstraintRule
 from .reward import RewardDerivatives, RewardModel, trig_combine
 
 __all__ = [
@@ -497,6 +498,10 @@ class LikelihoodSpec:
         drivers re-plan — the recorded action at a window's first step is the first action of a
         plan made there, scored by the first-action marginal of the window's Laplace Gaussian,
         so stride-1 windows along a track count every action exactly once (no overlap weights).
+    censor : ConstraintRule, optional
+        Leave out of the likelihood the windows whose first recorded action sits at a physical
+        or safety bound (:mod:`svo_infer.constraints`): their likelihood power is 0, they are
+        counted in ``censored``. Needs ``scoring="first-action"`` (one action per window).
 
     Examples
     --------
@@ -512,6 +517,7 @@ class LikelihoodSpec:
     attention: object = None
     rationality: RationalityPrior | None = None
     scoring: str = "window"
+    censor: ConstraintRule | None = None
 
     def __post_init__(self):
         if self.reward is None:
@@ -524,6 +530,9 @@ class LikelihoodSpec:
             raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {self.actions!r}")
         if self.scoring not in SCORINGS:
             raise ValueError(f"scoring must be one of {SCORINGS}, found {self.scoring!r}")
+        if self.censor is not None and self.scoring != "first-action":
+            raise ValueError("censor= leaves out single recorded actions: it needs scoring='first-action' (with "
+                             "window scoring a censored step would sit inside other windows' plans)")
         if int(self.degree) < 4:
             raise ValueError(f"degree must be ≥ 4, found {self.degree}")
         if int(self.newton_steps) < 1:
@@ -550,7 +559,7 @@ class LikelihoodSpec:
         return LaplaceLikelihood(windows, self.reward, laplace=self.laplace, low=low, high=high,
                                  degree=self.degree, step_weights=sw, derivatives=derivatives,
                                  newton_steps=self.newton_steps, actions=self.actions,
-                                 rationality=self.rationality, scoring=self.scoring)
+                                 rationality=self.rationality, scoring=self.scoring, censor=self.censor)
 
     def to_dict(self) -> dict:
         """JSON-serialisable description (batch manifests, NetCDF attrs)."""
@@ -558,7 +567,8 @@ class LikelihoodSpec:
                 "degree": int(self.degree), "newton_steps": int(self.newton_steps),
                 "attention": None if self.attention is None else self.attention.state_json(),
                 "rationality": None if self.rationality is None else self.rationality.to_dict(),
-                "scoring": self.scoring}
+                "scoring": self.scoring,
+                "censor": None if self.censor is None else self.censor.to_dict()}
 
 
 def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:
@@ -762,16 +772,18 @@ class LaplaceLikelihood(WindowLikelihood):
         conditional law given the other; at the optimum, the conditional optimum)
     rationality : RationalityPrior, optional; β integrated out (None: β = 1)
     scoring : "window" | "first-action" (see :class:`LikelihoodSpec`)
+    censor : ConstraintRule, optional (see :class:`LikelihoodSpec`); ``censored`` (N,) bool and
+        ``censor_reasons`` hold what it found
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
                  newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None,
-                 scoring: str = "window"):
+                 scoring: str = "window", censor=None):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
                               newton_steps=newton_steps, rationality=rationality,
-                              scoring=scoring)  # validates the options
+                              scoring=scoring, censor=censor)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
         self.spec = spec
@@ -794,6 +806,8 @@ class LaplaceLikelihood(WindowLikelihood):
         self._interp = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
         self.newton_failures = 0
+        self.censor_reasons = {} if censor is None else censor.flags(windows)
+        self.censored = self.censor_reasons.get("censored", torch.zeros(len(windows), dtype=torch.bool))
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -846,7 +860,15 @@ class LaplaceLikelihood(WindowLikelihood):
             ll = q + 0.5 * ld - 0.5 * dof * _LOG2PI
         else:
             ll = self.rationality.marginal(q, ld, dof)
+        ll = torch.where(self.censored, torch.zeros_like(ll), ll)  # censored: likelihood power 0
         return ll[0] if squeeze else ll
+
+    def diagnostics(self) -> dict:
+        """Regularised and censored windows and the largest interpolation error [nats]."""
+        out = super().diagnostics()
+        out["censored"] = np.flatnonzero(self.censored.numpy()).tolist()
+        out["n_censored"] = int(self.censored.sum())
+        return out
 
     def _optimum(self, alpha):
         """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)| (window
@@ -924,7 +946,10 @@ class LaplaceLikelihood(WindowLikelihood):
                     _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
                     self.regularised = ~ok.all(0)
                     q, ld = self.direct_parts(alpha)
-            self._parts = LikelihoodParts(ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high),
-                                          ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high),
-                                          torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
+            parts = LikelihoodParts(ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high),
+                                    ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high),
+                                    torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
+            if self.censored.any():  # constrained actions carry no evidence about the preference
+                parts = parts.scaled((~self.censored).double())
+            self._parts = parts
         return self._parts

@@ -283,7 +283,7 @@ class Posterior:
         df["mean_deg"] = np.degrees(df["mean"])
         df["hdi_low_deg"], df["hdi_high_deg"] = np.degrees(h[:, 0]), np.degrees(h[:, 1])
         df = pd.concat([df, self._diagnostics.reset_index(drop=True)], axis=1)
-        for k in ("kl_prior", "kl_normaliser", "kl_data"):  # the information report [nats]
+        for k in ("kl_prior", "kl_normaliser", "kl_data", "censored"):  # information report [nats]; censoring
             if k in self.extra:
                 df[k] = self.extra[k]
         for k, v in self.variables.items():  # e.g. beta_mean, beta_sd, beta_hdi_low, beta_hdi_high

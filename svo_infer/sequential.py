@@ -318,6 +318,9 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     table["forget"] = lam if update == "forget" else 1.0
     table["forget_mode"] = forget_mode if update == "forget" else ""
     table["overlap"] = "first-action" if first_action else overlap
+    censored = getattr(lik, "censored", None)
+    if censored is not None and bool(censored.any()):
+        table["censored"] = censored.numpy()[table["_row"].to_numpy()]
     table["loglik_weight"] = (np.ones(len(wins)) if weights is None else weights.numpy())[table["_row"].to_numpy()]
     table["sd_deg"] = np.degrees(table["sd"])
     table = table.rename(columns={"method": "sampler"})
