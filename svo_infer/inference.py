@@ -12,7 +12,7 @@ import torch
 
 from .distributions import TruncatedNormal
 from .grid import information
-from .likelihood import LikelihoodSpec, WindowLikelihood, as_spec
+from .likelihood import INTERP_TOL, MAX_DEGREE, LikelihoodSpec, WindowLikelihood, as_spec
 from .posterior import Posterior
 from .priors import as_prior, default_prior
 from .reward import RewardModel
@@ -69,6 +69,12 @@ def _warn_likelihood(lik: WindowLikelihood, labels, stacklevel=3):
         warnings.warn(f"{int(flat.sum())} window(s) have a likelihood constant in α (features "
                       f"constant on the window; α is unidentifiable, posterior = prior): {names}",
                       IdentifiabilityWarning, stacklevel=stacklevel)
+    rough = interp.error > INTERP_TOL
+    if rough.any():
+        names = ", ".join(labels[i] for i in torch.nonzero(rough)[:, 0][:8].tolist())
+        warnings.warn(f"{int(rough.sum())} window(s) have an estimated interpolation error above {INTERP_TOL} nats "
+                      f"even at degree {MAX_DEGREE} (max {float(interp.error.max()):.3g}): {names}",
+                      stacklevel=stacklevel)
     diag = lik.diagnostics()
     if diag["n_regularised"]:
         names = ", ".join(labels[i] for i in diag["regularised"][:8])

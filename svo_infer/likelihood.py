@@ -76,6 +76,8 @@ __all__ = [
 ]
 
 DEFAULT_DEGREE = 32  # Chebyshev degree of the per-window interpolant (error ≈ 1e-11 nats, docs/model.md)
+MAX_DEGREE = 128  # windows whose interpolation error exceeds INTERP_TOL are refitted up to this degree
+INTERP_TOL = 1e-3  # [nats] target interpolation error of a window's likelihood
 LAPLACE_MODES = ("demo", "optimum")
 SCORINGS = ("window", "first-action")
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
@@ -589,6 +591,15 @@ def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "")
 
 
 # ---------------------------------------------------------------------------- parts
+def _pad(f: ChebyshevLogLik, degree: int) -> ChebyshevLogLik:
+    """The same interpolants as a coefficient table of ``degree`` (zeros above their own)."""
+    extra = degree + 1 - f.coeffs.shape[1]
+    if extra <= 0:
+        return f
+    z = f.coeffs.new_zeros(f.coeffs.shape[0], extra)
+    return ChebyshevLogLik(torch.cat([f.coeffs, z], 1), torch.cat([f.dcoeffs, z], 1), f.low, f.high, f.error.clone())
+
+
 def _composite_table(table: torch.Tensor, sequences, lam: float) -> torch.Tensor:
     """Prefix sums ``Σ_{j≤k} λ^{k−j} t_{s_j}`` along each sequence (rows of table (N, ...))."""
     rows = []
@@ -673,7 +684,7 @@ class WindowLikelihood:
         """The per-window Chebyshev interpolant of the α-likelihood (built once, cached)."""
         if self._interp is None:
             p = self.parts()
-            nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
+            nodes = ChebyshevLogLik.nodes(self.low, self.high, p.data.coeffs.shape[1] - 1)
             vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality)  # (P, N)
             interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
             # the error of the parts' interpolants carries over (the marginal is smooth in them)
@@ -920,36 +931,68 @@ class LaplaceLikelihood(WindowLikelihood):
         return (r_demo - r_u).reshape(P, N), logdet.reshape(P, N)
 
     # ----------------------------------------------------------------- parts
+    def _node_values(self, nodes: torch.Tensor):
+        """Q, L (P, N) at shared nodes (P,) and the regularised windows (N,)."""
+        alpha = nodes[:, None].expand(-1, len(self.windows))
+        with torch.no_grad():
+            if self.laplace == "demo" and self.scoring == "window":
+                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
+                qs, lds, bads = [], [], []
+                for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
+                    sl = slice(j, j + _NODE_CHUNK)
+                    grp = tuple(t[sl] for t in self.groups)
+                    q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
+                    bad_j = ~ok_j.all(0)
+                    if bad_j.any():  # smooth in α: the floor at every node of such a window
+                        q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                    qs.append(q_j)
+                    lds.append(ld_j)
+                    bads.append(bad_j)
+                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads)
+            A0 = -trig_combine(self.groups[2], alpha)
+            _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
+            self.regularised = ~ok.all(0)
+            q, ld = self.direct_parts(alpha)
+            return q, ld, self.regularised
+
+    def _sub(self, idx, degree: int) -> LaplaceLikelihood:
+        """The likelihood of windows ``idx`` at another interpolation degree (same derivatives)."""
+        sw = None if self.step_weights is None else self.step_weights[idx]
+        return LaplaceLikelihood(self.windows[idx], self.reward, laplace=self.laplace, low=self.low, high=self.high,
+                                 degree=degree, step_weights=sw, derivatives=self.derivs[idx],
+                                 newton_steps=self.newton_steps, actions=self.actions,
+                                 rationality=self.rationality, scoring=self.scoring)
+
     def parts(self) -> LikelihoodParts:
-        """The per-window interpolants of Q(α) and L(α) (built once, cached)."""
+        """The per-window interpolants of Q(α) and L(α) (built once, cached).
+
+        The degree adapts per window: windows whose estimated interpolation error exceeds
+        :data:`INTERP_TOL` nats at ``degree`` are refitted at twice the degree, up to
+        :data:`MAX_DEGREE` (``degree_used`` (N,) records it; coefficient tables are padded with
+        zeros to the largest degree used)."""
         if self._parts is None:
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
-            alpha = nodes[:, None].expand(-1, len(self.windows))
-            with torch.no_grad():
-                if self.laplace == "demo" and self.scoring == "window":
-                    cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
-                    qs, lds, bads = [], [], []
-                    for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
-                        sl = slice(j, j + _NODE_CHUNK)
-                        grp = tuple(t[sl] for t in self.groups)
-                        q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
-                        bad_j = ~ok_j.all(0)
-                        if bad_j.any():  # smooth in α: the floor at every node of such a window
-                            q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
-                        qs.append(q_j)
-                        lds.append(ld_j)
-                        bads.append(bad_j)
-                    q, ld = torch.cat(qs, 1), torch.cat(lds, 1)
-                    self.regularised = torch.cat(bads)
-                else:
-                    A0 = -trig_combine(self.groups[2], alpha)
-                    _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
-                    self.regularised = ~ok.all(0)
-                    q, ld = self.direct_parts(alpha)
-            parts = LikelihoodParts(ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high),
-                                    ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high),
-                                    torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
+            q, ld, self.regularised = self._node_values(nodes)
+            fq = ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high)
+            fl = ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high)
+            self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
+            deg = self.degree
+            todo = torch.nonzero(fq.error + 0.5 * fl.error > INTERP_TOL)[:, 0]
+            while len(todo) and deg < MAX_DEGREE:
+                deg = min(2 * deg, MAX_DEGREE)
+                sub = self._sub(todo.numpy(), deg)
+                q2, ld2, reg2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, deg))
+                gq = ChebyshevLogLik.fit(q2.T.contiguous(), self.low, self.high)
+                gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
+                fq, fl = (_pad(f, deg) for f in (fq, fl))
+                for f, g in ((fq, gq), (fl, gl)):
+                    f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
+                self.regularised[todo] = reg2
+                self.degree_used[todo] = deg
+                todo = todo[(gq.error + 0.5 * gl.error) > INTERP_TOL]
+            parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
             if self.censored.any():  # constrained actions carry no evidence about the preference
                 parts = parts.scaled((~self.censored).double())
             self._parts = parts
         return self._parts
+

@@ -250,3 +250,23 @@ def test_chebyshev_direct_and_clenshaw_paths_agree():
     nodes = ChebyshevLogLik.nodes(-math.pi / 2, math.pi, 32)
     ll_n, _ = interp(nodes[:, None].expand(-1, n).contiguous())
     torch.testing.assert_close(ll_n, vals.T, rtol=0, atol=1e-10)
+
+
+def test_interpolation_degree_adapts_per_window_to_the_error_target():
+    """Started at a low degree, windows whose estimated error exceeds INTERP_TOL are refitted at
+    higher degrees until they meet it; the interpolant then agrees with direct evaluation."""
+    from svo_infer.likelihood import INTERP_TOL, LikelihoodSpec
+
+    w = synthetic_windows(12, seed=2)
+    lik = LikelihoodSpec(degree=6).build(w)
+    parts = lik.parts()
+    used = lik.degree_used
+    assert (used > 6).any() and parts.data.coeffs.shape[1] == int(used.max()) + 1
+    assert float((parts.data.error + 0.5 * parts.logdet.error).max()) <= INTERP_TOL
+    g = torch.Generator().manual_seed(0)
+    a = LOW + (HIGH - LOW) * torch.rand(25, len(w), generator=g, dtype=torch.float64)
+    assert float((lik(a, with_grad=False) - lik.log_prob(a)).abs().max()) <= INTERP_TOL
+    # windows that met the target at the start keep their coefficients (zeros above)
+    low = torch.nonzero(used == 6)[:, 0]
+    if len(low):
+        assert (parts.data.coeffs[low, 7:] == 0).all()
