@@ -528,7 +528,7 @@ def sample_paths(kernel: HMMKernel, n_tracks: int, length: int, generator=None) 
 
 
 # ---------------------------------------------------------------------------- tracks
-def _meta(wins) -> "pd.DataFrame":
+def _meta(wins) -> pd.DataFrame:
     import pandas as pd
 
     return pd.DataFrame({"recording": np.asarray(wins.recording).astype(str),
