@@ -32,6 +32,7 @@ from .data import (
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
 from .events import merges
+from .hmm import AlphaGrid, HMMKernel, HMMPosterior, alpha_grid, fit_rho, forward_backward
 from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
 from .likelihood import (
@@ -116,6 +117,13 @@ __all__ = [
     "track",
     "track_windows",
     "TrackResult",
+    # α(t) as a hidden Markov chain (track(..., update="hmm"))
+    "AlphaGrid",
+    "alpha_grid",
+    "HMMKernel",
+    "HMMPosterior",
+    "forward_backward",
+    "fit_rho",
     # batch
     "estimate_dataset",
     # learning

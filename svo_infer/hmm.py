@@ -87,8 +87,12 @@ class AlphaGrid:
         return self.log_prior.exp()
 
 
-def alpha_grid(prior: TruncatedNormal | None = None, size: int = 192, low: float | None = None,
-               high: float | None = None) -> AlphaGrid:
+def alpha_grid(
+    prior: TruncatedNormal | None = None,
+    size: int = 192,
+    low: float | None = None,
+    high: float | None = None,
+) -> AlphaGrid:
     """A grid of ``size`` points on ``[low, high]`` with the prior's masses.
 
     Parameters
@@ -203,10 +207,18 @@ def _prep(log_emission, mask, gaps):
     if le.ndim != 3:
         raise ValueError(f"log_emission must be (B, T, G), found {tuple(le.shape)}")
     B, T, _ = le.shape
-    m = torch.ones(B, T, dtype=torch.bool) if mask is None else torch.as_tensor(mask, dtype=torch.bool)
+    m = (
+        torch.ones(B, T, dtype=torch.bool)
+        if mask is None
+        else torch.as_tensor(mask, dtype=torch.bool)
+    )
     if m.shape != (B, T):
         raise ValueError(f"mask must be (B, T) = {(B, T)}, found {tuple(m.shape)}")
-    n = torch.ones(B, T, dtype=torch.long) if gaps is None else torch.as_tensor(gaps, dtype=torch.long)
+    n = (
+        torch.ones(B, T, dtype=torch.long)
+        if gaps is None
+        else torch.as_tensor(gaps, dtype=torch.long)
+    )
     if n.shape != (B, T):
         raise ValueError(f"gaps must be (B, T) = {(B, T)}, found {tuple(n.shape)}")
     n = torch.where(m, n, torch.ones_like(n))
@@ -216,8 +228,9 @@ def _prep(log_emission, mask, gaps):
     return le, m, n
 
 
-def forward_backward(log_emission, kernel: HMMKernel, mask=None, gaps=None,
-                     smooth: bool = True) -> HMMPosterior:
+def forward_backward(
+    log_emission, kernel: HMMKernel, mask=None, gaps=None, smooth: bool = True
+) -> HMMPosterior:
     """Exact filtering and smoothing of α_t on the grid, batched over tracks.
 
     Parameters
@@ -276,7 +289,9 @@ def _tabulated_dist(G: int):
         support = constraints.real_vector
 
         def __init__(self):
-            super().__init__(batch_shape=torch.Size([G]), event_shape=torch.Size([G]), validate_args=False)
+            super().__init__(
+                batch_shape=torch.Size([G]), event_shape=torch.Size([G]), validate_args=False
+            )
 
         def log_prob(self, value):  # value (..., 1, G) → (..., G): state g's entry g
             v = value.expand(*value.shape[:-2], G, G)
@@ -285,7 +300,9 @@ def _tabulated_dist(G: int):
     return _Tabulated()
 
 
-def discrete_hmm_log_likelihood(log_emission, kernel: HMMKernel, mask=None, gaps=None) -> torch.Tensor:
+def discrete_hmm_log_likelihood(
+    log_emission, kernel: HMMKernel, mask=None, gaps=None
+) -> torch.Tensor:
     """Track log marginal likelihoods (B,) [nats] by :class:`pyro.distributions.DiscreteHMM`.
 
     Same arguments as :func:`forward_backward`. The first step's law is the grid prior (a first
@@ -331,8 +348,12 @@ def fit_rho(loglik_of_rho, bounds=(1e-6, 0.5), xatol: float = 1e-4) -> dict:
     from scipy.optimize import minimize_scalar
 
     lo, hi = (_logit(float(b)) for b in bounds)
-    res = minimize_scalar(lambda x: -float(loglik_of_rho(1 / (1 + math.exp(-x)))), bounds=(lo, hi),
-                          method="bounded", options={"xatol": xatol})
+    res = minimize_scalar(
+        lambda x: -float(loglik_of_rho(1 / (1 + math.exp(-x)))),
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": xatol},
+    )
     x = float(res.x)
     rho = 1 / (1 + math.exp(-x))
     # the bounded search never evaluates the bounds; compare them explicitly
@@ -341,7 +362,12 @@ def fit_rho(loglik_of_rho, bounds=(1e-6, 0.5), xatol: float = 1e-4) -> dict:
         cand.append((float(b), float(loglik_of_rho(float(b)))))
     best = max(cand, key=lambda c: c[1])
     at_bound = best[0] in (float(bounds[0]), float(bounds[1])) or min(x - lo, hi - x) < 10 * xatol
-    return {"rho": best[0], "loglik": best[1], "at_bound": bool(at_bound), "nfev": int(res.nfev) + 2}
+    return {
+        "rho": best[0],
+        "loglik": best[1],
+        "at_bound": bool(at_bound),
+        "nfev": int(res.nfev) + 2,
+    }
 
 
 # ---------------------------------------------------------------------------- β quadrature
@@ -362,8 +388,17 @@ def _beta_nodes(lo, hi, K):
     return u, torch.log(h * w)
 
 
-def beta_forward_backward(Q, L, dof, kernel: HMMKernel, rationality, mask=None, gaps=None,
-                          n_beta: int = 48, smooth: bool = True) -> dict:
+def beta_forward_backward(
+    Q,
+    L,
+    dof,
+    kernel: HMMKernel,
+    rationality,
+    mask=None,
+    gaps=None,
+    n_beta: int = 48,
+    smooth: bool = True,
+) -> dict:
     """HMM over α_t with one β per track integrated out by quadrature in log β.
 
     Parameters
@@ -389,7 +424,11 @@ def beta_forward_backward(Q, L, dof, kernel: HMMKernel, rationality, mask=None, 
     B, T, G = Q.shape
     a, r = float(rationality.shape), float(rationality.rate)
     K = int(n_beta)
-    m = torch.ones(B, T, dtype=torch.bool) if mask is None else torch.as_tensor(mask, dtype=torch.bool)
+    m = (
+        torch.ones(B, T, dtype=torch.bool)
+        if mask is None
+        else torch.as_tensor(mask, dtype=torch.bool)
+    )
     mk = m[:, None].expand(B, K, T).reshape(B * K, T)
     nk = None if gaps is None else torch.as_tensor(gaps)[:, None].expand(B, K, T).reshape(B * K, T)
 
@@ -428,8 +467,15 @@ def beta_forward_backward(Q, L, dof, kernel: HMMKernel, rationality, mask=None, 
     beta = torch.exp(u)
     bm = (w * beta).sum(-1)
     bsd = ((w * (beta - bm[:, None]) ** 2).sum(-1)).clamp(min=0).sqrt()
-    return {"filtered": filtered, "smoothed": smoothed, "loglik": loglik, "beta_mean": bm, "beta_sd": bsd,
-            "beta_nodes": beta, "beta_weights": w}
+    return {
+        "filtered": filtered,
+        "smoothed": smoothed,
+        "loglik": loglik,
+        "beta_mean": bm,
+        "beta_sd": bsd,
+        "beta_nodes": beta,
+        "beta_weights": w,
+    }
 
 
 # ---------------------------------------------------------------------------- summaries
@@ -458,15 +504,17 @@ def _modes(dens: np.ndarray, mass: np.ndarray, pts: np.ndarray, share: float):
         peaks = np.array([int(np.argmax(dens))])
     cuts = [0]
     for p, q in zip(peaks[:-1], peaks[1:], strict=True):
-        cuts.append(int(p + np.argmin(dens[p:q + 1])))
+        cuts.append(int(p + np.argmin(dens[p : q + 1])))
     cuts.append(G)
-    masses = np.array([mass[cuts[k]:cuts[k + 1]].sum() for k in range(len(peaks))])
+    masses = np.array([mass[cuts[k] : cuts[k + 1]].sum() for k in range(len(peaks))])
     masses = masses / masses.sum()
     keep = masses >= share
     return pts[peaks[keep]], masses[keep]
 
 
-def summarise_marginals(mass, grid: AlphaGrid, hdi_prob: float = 0.9, mode_share: float = 0.1) -> dict:
+def summarise_marginals(
+    mass, grid: AlphaGrid, hdi_prob: float = 0.9, mode_share: float = 0.1
+) -> dict:
     """Summaries of grid marginals.
 
     Parameters
@@ -509,9 +557,16 @@ def summarise_marginals(mass, grid: AlphaGrid, hdi_prob: float = 0.9, mode_share
         mstr.append("; ".join(f"{a:.3f} ({s:.2f})" for a, s in zip(mpts, mmass, strict=True)))
         mp.append(mpts)
         mm.append(mmass)
-    out.update(hdi_low=np.array(lows), hdi_high=np.array(highs), hdi_set=np.array(sets, dtype=object),
-               hdi_n=np.array(nint), n_modes=np.array(nm), modes=np.array(mstr, dtype=object),
-               mode_points=mp, mode_masses=mm)
+    out.update(
+        hdi_low=np.array(lows),
+        hdi_high=np.array(highs),
+        hdi_set=np.array(sets, dtype=object),
+        hdi_n=np.array(nint),
+        n_modes=np.array(nm),
+        modes=np.array(mstr, dtype=object),
+        mode_points=mp,
+        mode_masses=mm,
+    )
     return out
 
 
@@ -528,18 +583,36 @@ def sample_paths(kernel: HMMKernel, n_tracks: int, length: int, generator=None) 
 
 
 # ---------------------------------------------------------------------------- tracks
-def _meta(wins) -> pd.DataFrame:
+def _meta(wins):
     import pandas as pd
 
-    return pd.DataFrame({"recording": np.asarray(wins.recording).astype(str),
-                         "vehicle_id": np.asarray(wins.vehicle_id),
-                         "start_frame": np.asarray(wins.start_frame), "end_frame": np.asarray(wins.end_frame),
-                         "t_end": np.asarray(wins.t_end, np.float64)})
+    return pd.DataFrame(
+        {
+            "recording": np.asarray(wins.recording).astype(str),
+            "vehicle_id": np.asarray(wins.vehicle_id),
+            "start_frame": np.asarray(wins.start_frame),
+            "end_frame": np.asarray(wins.end_frame),
+            "t_end": np.asarray(wins.t_end, np.float64),
+        }
+    )
 
 
-def track_hmm(wins, lik, seqs, prior: TruncatedNormal, *, rho=None, tau: float = 0.0,
-              hdi_prob: float = 0.9, grid_size: int = 192, mode_share: float = 0.1, n_beta: int = 48,
-              rho_bounds=(1e-6, 0.5), n_draws: int = 1000, seed: int = 0):
+def track_hmm(
+    wins,
+    lik,
+    seqs,
+    prior: TruncatedNormal,
+    *,
+    rho=None,
+    tau: float = 0.0,
+    hdi_prob: float = 0.9,
+    grid_size: int = 192,
+    mode_share: float = 0.1,
+    n_beta: int = 48,
+    rho_bounds=(1e-6, 0.5),
+    n_draws: int = 1000,
+    seed: int = 0,
+):
     """The ``update="hmm"`` rule of :func:`~svo_infer.sequential.track_windows`.
 
     Parameters
@@ -568,9 +641,11 @@ def track_hmm(wins, lik, seqs, prior: TruncatedNormal, *, rho=None, tau: float =
     from .posterior import Posterior
 
     if getattr(lik, "scoring", None) != "first-action":
-        raise ValueError("track: update='hmm' needs a first-action likelihood (each step's emission is the "
-                         "likelihood of that step's new action): use LikelihoodSpec(scoring='first-action'); "
-                         f"found scoring={getattr(lik, 'scoring', None)!r}")
+        raise ValueError(
+            "track: update='hmm' needs a first-action likelihood (each step's emission is the "
+            "likelihood of that step's new action): use LikelihoodSpec(scoring='first-action'); "
+            f"found scoring={getattr(lik, 'scoring', None)!r}"
+        )
     grid = alpha_grid(prior, grid_size)
     G = len(grid)
     N = len(wins)
@@ -586,10 +661,12 @@ def track_hmm(wins, lik, seqs, prior: TruncatedNormal, *, rho=None, tau: float =
     gaps = torch.ones(B, T, dtype=torch.long)
     t_end = np.asarray(wins.t_end, np.float64)
     for b, s in enumerate(seqs):
-        idx[b, : len(s)] = torch.as_tensor(s)
+        idx[b, : len(s)] = torch.as_tensor(np.array(s, np.int64))
         mask[b, : len(s)] = True
         if len(s) > 1:
-            gaps[b, 1: len(s)] = torch.as_tensor(np.maximum(np.rint(np.diff(t_end[s]) / wins.dt), 1).astype(np.int64))
+            gaps[b, 1 : len(s)] = torch.as_tensor(
+                np.maximum(np.rint(np.diff(t_end[s]) / wins.dt), 1).astype(np.int64)
+            )
     if tau > 0 and bool((gaps[mask] != 1).any()):
         raise ValueError("track: update='hmm' with tau > 0 needs stride-1 windows without gaps")
     Q, L, D = q[idx], ld[idx], dof[idx]
@@ -625,6 +702,8 @@ def track_hmm(wins, lik, seqs, prior: TruncatedNormal, *, rho=None, tau: float =
     fs = summarise_marginals(filt, grid, hdi_prob, mode_share)
     tab = _meta(wins)
     tab["step"] = step_of
+    # the scored (first) action of a window is at its first frame
+    tab["t_action"] = t_end - (int(wins.actions.shape[1])) * float(wins.dt)
     for k in ("mean", "sd", "hdi_low", "hdi_high"):
         tab[k] = ss[k]
     tab["mean_deg"] = np.degrees(ss["mean"])
@@ -652,22 +731,53 @@ def track_hmm(wins, lik, seqs, prior: TruncatedNormal, *, rho=None, tau: float =
     tab["sampler"] = "hmm-grid"
     tab["_row"] = np.arange(N)
     w = grid.weights.numpy()
-    marg = {"grid": grid.points.numpy(), "weights": w, "filtered": filt / w, "smoothed": smooth / w,
-            "smoothed_modes": ss["mode_points"], "smoothed_mode_masses": ss["mode_masses"],
-            "filtered_modes": fs["mode_points"], "filtered_mode_masses": fs["mode_masses"]}
-    attrs = {"rho": rho_v, "tau": float(tau), "rho_learned": rho is None,
-             "rho_at_bound": None if fit is None else fit["at_bound"], "rho_bounds": tuple(rho_bounds),
-             "loglik": {f"{tab['recording'][s[0]]}/{tab['vehicle_id'][s[0]]}": float(ll[b])
-                        for b, s in enumerate(seqs)},
-             "loglik_total": float(ll.sum()), "grid_size": G, "mode_share": float(mode_share),
-             "rationality": None if rat is None else rat.to_dict(),
-             "rho_method": "scipy.optimize.minimize_scalar(bounded) on logit rho" if rho is None else "given"}
+    marg = {
+        "grid": grid.points.numpy(),
+        "weights": w,
+        "filtered": filt / w,
+        "smoothed": smooth / w,
+        "smoothed_modes": ss["mode_points"],
+        "smoothed_mode_masses": ss["mode_masses"],
+        "filtered_modes": fs["mode_points"],
+        "filtered_mode_masses": fs["mode_masses"],
+    }
+    attrs = {
+        "rho": rho_v,
+        "tau": float(tau),
+        "rho_learned": rho is None,
+        "rho_at_bound": None if fit is None else fit["at_bound"],
+        "rho_bounds": tuple(rho_bounds),
+        "loglik": {
+            f"{tab['recording'][s[0]]}/{tab['vehicle_id'][s[0]]}": float(ll[b])
+            for b, s in enumerate(seqs)
+        },
+        "loglik_total": float(ll.sum()),
+        "grid_size": G,
+        "mode_share": float(mode_share),
+        "rationality": None if rat is None else rat.to_dict(),
+        "rho_method": "scipy.optimize.minimize_scalar(bounded) on logit rho"
+        if rho is None
+        else "given",
+    }
     gen = torch.Generator().manual_seed(int(seed))
     pts = grid.points[None].expand(N, G)
     draws = grid_draws(pts, torch.as_tensor(smooth / w), 2 * int(n_draws), gen).numpy()
     draws = draws.T.reshape(2, int(n_draws), N)
-    post = Posterior(draws, _meta(wins), {}, None, {"loc": np.full(N, float(prior.loc)),
-                     "scale": np.full(N, float(prior.scale)), "low": np.full(N, float(prior.low)),
-                     "high": np.full(N, float(prior.high))}, "hmm", (ss["mean"], ss["sd"]), {},
-                     {"update": "hmm"}, grid=(pts.numpy(), smooth / w))
+    post = Posterior(
+        draws,
+        _meta(wins),
+        {},
+        None,
+        {
+            "loc": np.full(N, float(prior.loc)),
+            "scale": np.full(N, float(prior.scale)),
+            "low": np.full(N, float(prior.low)),
+            "high": np.full(N, float(prior.high)),
+        },
+        "hmm",
+        (ss["mean"], ss["sd"]),
+        {},
+        {"update": "hmm"},
+        grid=(pts.numpy(), smooth / w),
+    )
     return pd.DataFrame(tab), marg, attrs, post

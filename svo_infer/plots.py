@@ -29,6 +29,7 @@ __all__ = [
     "plot_road_snapshot",
     "plot_case_study",
     "plot_posterior",
+    "plot_svo_heatmap",
     "SVO_REFERENCES",
     "DPI",
 ]
@@ -356,3 +357,74 @@ def plot_posterior(idata_or_draws, path=None, var_name: str = "alpha", max_windo
         row[0].set_xlabel(f"{var_name} [rad]", fontsize=8)
         row[1].set_xlabel("draw", fontsize=8)
     return _save(fig, path)
+
+
+# ---------------------------------------------------------------------- HMM heat map
+def plot_svo_heatmap(result, path=None, vehicles=None, which: Sequence[str] = ("smoothed", "filtered"),
+                     truth: pd.DataFrame | None = None, time_col: str = "t_action") -> Figure:
+    """Density heat map over (time, α) of the ``update="hmm"`` grid marginals, one row of
+    panels per vehicle and one column per marginal in ``which``, with the modes drawn on it.
+
+    :param result: :class:`~svo_infer.sequential.TrackResult` of ``track(..., update="hmm")``
+        (needs ``result.marginals``).
+    :param path: where to save the PNG (optional).
+    :param vehicles: ids to draw (default: all, in the table's order).
+    :param which: ``"smoothed"`` (α_t given the whole track) and/or ``"filtered"`` (given the
+        actions up to t).
+    :param truth: optional DataFrame ``vehicle_id, t, alpha`` [s, rad], drawn as a white line.
+    :param time_col: the table's time column [s] (default the time of the scored action).
+    Colour: density [1/rad] on a square-root scale; dots: modes, sized by their mass.
+    """
+    from matplotlib.colors import PowerNorm
+
+    marg = getattr(result, "marginals", None)
+    if not marg:
+        raise ValueError("plot_svo_heatmap needs a TrackResult of track(..., update='hmm')")
+    table = result.table
+    tcol = time_col if time_col in table.columns else "t_end"
+    vehicles = _vehicle_list(table, vehicles, "SVO table")
+    which = [which] if isinstance(which, str) else list(which)
+    for w in which:
+        if w not in ("smoothed", "filtered"):
+            raise ValueError(f"plot_svo_heatmap: which must name 'smoothed' or 'filtered', found {w!r}")
+    grid = np.asarray(marg["grid"])
+    fig = Figure(figsize=(5.2 * len(which), 2.6 * len(vehicles) + 0.4), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(vehicles), len(which), squeeze=False))
+    vmax = max(float(np.nanmax(marg[w])) for w in which)
+    norm = PowerNorm(0.5, vmin=0.0, vmax=vmax)
+    mesh = None
+    for i, v in enumerate(vehicles):
+        rows = np.flatnonzero(table["vehicle_id"].to_numpy() == v)
+        rows = rows[np.argsort(table[tcol].to_numpy()[rows], kind="stable")]
+        t = table[tcol].to_numpy(float)[rows]
+        for j, w in enumerate(which):
+            ax = axes[i, j]
+            dt = np.median(np.diff(t)) if len(t) > 1 else 0.2
+            mesh = ax.pcolormesh(np.r_[t - dt / 2, t[-1] + dt / 2], _edges(grid), marg[w][rows].T,
+                                 norm=norm, cmap="magma", shading="flat", rasterized=True)
+            pts = marg[f"{w}_modes"]
+            mass = marg[f"{w}_mode_masses"]
+            for k, r in enumerate(rows):
+                ax.scatter(np.full(len(pts[r]), t[k]), pts[r], s=4 + 16 * np.asarray(mass[r]),
+                           color="cyan", linewidths=0, zorder=3)
+            if truth is not None:
+                tr = truth[truth["vehicle_id"] == v].sort_values("t")
+                ax.plot(tr["t"], tr["alpha"], color="white", ls="--", lw=1.2, label="truth")
+            for angle, _ in SVO_REFERENCES:
+                ax.axhline(angle, color="0.7", lw=0.5, ls=":")
+            ax.set_ylim(grid[0], grid[-1])
+            ax.set_xlim(t[0] - dt / 2, t[-1] + dt / 2)
+            ax.set_title(f"vehicle {v}: {w}", fontsize=9)
+            ax.set_xlabel("time of the scored action [s]" if tcol == "t_action" else "window end [s]")
+            ax.set_ylabel("SVO α [rad]")
+    attrs = table.attrs
+    if "rho" in attrs:
+        fig.suptitle(f"α(t) hidden Markov chain: ρ = {attrs['rho']:.3g}/step, τ = {attrs.get('tau', 0):.3g} "
+                     f"rad/step; dots = modes ≥ {attrs.get('mode_share', 0.1):.0%}", fontsize=9)
+    fig.colorbar(mesh, ax=axes, label="density [1/rad]", shrink=0.8)
+    return _save(fig, path)
+
+
+def _edges(x: np.ndarray) -> np.ndarray:
+    mid = 0.5 * (x[1:] + x[:-1])
+    return np.r_[x[0] - (mid[0] - x[0]), mid, x[-1] + (x[-1] - mid[-1])]

@@ -77,7 +77,7 @@ from .samplers import Sampler, as_sampler
 
 __all__ = ["track", "track_windows", "TrackResult", "UPDATES", "FORGET_MODES", "OVERLAPS", "overlap_weights"]
 
-UPDATES = ("exact", "moment", "forget")
+UPDATES = ("exact", "moment", "forget", "hmm")
 OVERLAPS = ("share", "count")
 FORGET_MODES = ("temper", "inflate")
 _MAX_VAR_FRACTION = 0.99  # carried variance cap, fraction of the TN maximum for that mean (fits are
@@ -93,10 +93,15 @@ class TrackResult:
         :func:`track`'s docstring); ``table.attrs`` holds ``seconds`` and ``hdi_prob``.
     posterior : :class:`~svo_infer.posterior.Posterior` whose window k is the table's row k
         (the sequential posterior at that window); ``idata`` is its ArviZ InferenceData.
+    marginals : only for ``update="hmm"`` (:mod:`svo_infer.hmm`): dict with ``grid`` (G,) α
+        [rad], ``weights`` (G,) cell weights [rad], ``filtered`` and ``smoothed`` (N_rows, G)
+        densities [1/rad] in the table's row order, ``smoothed_modes`` / ``filtered_modes``
+        (lists of arrays of mode positions [rad]) and their ``*_mode_masses``; None otherwise.
     """
 
     table: pd.DataFrame
     posterior: Posterior
+    marginals: dict | None = None
 
     @property
     def idata(self):
@@ -162,7 +167,8 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
           forget_mode: str = "temper", overlap: str = "share", hdi_prob: float = 0.9,
           prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
           likelihood: LikelihoodSpec | None = None, sampler: Sampler | str = "grid",
-          seed: int = 0, progress: bool = True) -> TrackResult:
+          seed: int = 0, progress: bool = True, rho: float | None = None, tau: float = 0.0,
+          grid_size: int = 192, mode_share: float = 0.1) -> TrackResult:
     """Sequential SVO posterior along the tracks of ``vehicle_ids``.
 
     Parameters
@@ -186,6 +192,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
     reward, likelihood : the likelihood (:class:`~svo_infer.likelihood.LikelihoodSpec`).
     sampler : :class:`~svo_infer.samplers.Sampler` or name (default ``"grid"``, exact).
     seed, progress : as in :func:`~svo_infer.estimate`.
+    rho, tau, grid_size, mode_share : ``update="hmm"`` only (:func:`track_windows`).
 
     Returns
     -------
@@ -216,17 +223,32 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
                         desired_speed=desired_speed)
     return track_windows(wins, update=update, forget=forget, forget_mode=forget_mode, overlap=overlap,
                          hdi_prob=hdi_prob, prior=prior, reward=reward, likelihood=likelihood,
-                         sampler=sampler, seed=seed, progress=progress)
+                         sampler=sampler, seed=seed, progress=progress, rho=rho, tau=tau,
+                         grid_size=grid_size, mode_share=mode_share)
 
 
 def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_mode: str = "temper",
                   overlap: str = "share", hdi_prob: float = 0.9, prior: TruncatedNormal | None = None,
                   reward: RewardModel | None = None,
                   likelihood: LikelihoodSpec | WindowLikelihood | None = None,
-                  sampler: Sampler | str = "grid", seed: int = 0, progress: bool = True) -> TrackResult:
+                  sampler: Sampler | str = "grid", seed: int = 0, progress: bool = True,
+                  rho: float | None = None, tau: float = 0.0, grid_size: int = 192,
+                  mode_share: float = 0.1) -> TrackResult:
     """:func:`track` on prebuilt :class:`~svo_infer.data.Windows` (grouped into sequences by
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
-    ``likelihood`` may also be a prebuilt likelihood of exactly these windows."""
+    ``likelihood`` may also be a prebuilt likelihood of exactly these windows.
+
+    ``update="hmm"`` (:mod:`svo_infer.hmm`): α_t is a hidden Markov chain on a ``grid_size``-point
+    grid of the prior's support, kernel ``(1 − ρ) K_τ + ρ p_0`` (stay/switch to a fresh prior
+    draw, optional reflected random walk of scale ``tau`` [rad/step]); exact filtering and
+    smoothing; ``rho=None`` learns ρ by the tracks' summed marginal likelihood. Needs
+    first-action scoring (``likelihood=None`` uses the default spec with
+    ``scoring="first-action"``; another scoring raises ValueError); ``sampler``, ``forget``,
+    ``forget_mode`` and ``overlap`` are not used. The table's ``mean, sd, hdi_*`` are of the
+    smoothed marginal, ``filt_*`` of the filtered one, plus ``map, hdi_set, hdi_n, n_modes,
+    modes`` (modes holding ≥ ``mode_share``), ``track_loglik``, ``rho, tau``; ``table.attrs``
+    holds ``rho, tau, loglik`` (per track) and the rest of the fit; ``result.marginals`` the
+    grid densities."""
     t0 = time.perf_counter()
     lam = _check_args(update, forget, forget_mode, hdi_prob, overlap)
     sampler = as_sampler(sampler, "track")
@@ -234,6 +256,8 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
         raise ValueError("track: no windows")
     p0 = as_prior(prior, scalar=True, where="track")
     low, high = float(p0.low), float(p0.high)
+    if update == "hmm":
+        return _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode_share, seed, t0)
     lik = build_likelihood(wins, likelihood, reward, low, high, where="track")
     lik.interpolant()  # the expensive part: once for all windows
     seqs = _sequences(wins)
@@ -342,6 +366,43 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     if sampler.mcmc:
         _warn_diagnostics(table)
     return TrackResult(table=table, posterior=posterior)
+
+
+def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode_share, seed, t0):
+    """The ``update="hmm"`` branch of :func:`track_windows` (see :mod:`svo_infer.hmm`)."""
+    from .hmm import track_hmm
+    from .likelihood import as_spec
+
+    if likelihood is None:
+        likelihood = as_spec(None, reward, "track").replace(scoring="first-action")
+        reward = None
+    if isinstance(likelihood, LikelihoodSpec) and likelihood.scoring != "first-action":
+        raise ValueError("track: update='hmm' needs LikelihoodSpec(scoring='first-action') (each step's "
+                         f"emission is the likelihood of its new action), found scoring={likelihood.scoring!r}")
+    lik = build_likelihood(wins, likelihood, reward, float(p0.low), float(p0.high), where="track")
+    seqs = _sequences(wins)
+    table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rho, tau=tau, hdi_prob=hdi_prob,
+                                         grid_size=grid_size, mode_share=mode_share, seed=seed)
+    table["update"] = "hmm"
+    table["forget"] = 1.0
+    table["forget_mode"] = ""
+    table["overlap"] = "first-action"
+    table["loglik_weight"] = 1.0
+    first = {key: i for i, key in enumerate(
+        dict.fromkeys(zip(np.asarray(wins.recording).astype(str)[[s[0] for s in seqs]],
+                          np.asarray(wins.vehicle_id)[[s[0] for s in seqs]], strict=True)))}
+    table["_o"] = [first[(str(r), v)] for r, v in zip(table["recording"], table["vehicle_id"], strict=True)]
+    table = table.sort_values(["_o", "end_frame"], kind="stable").reset_index(drop=True)
+    pos = table["_row"].to_numpy()
+    table = table.drop(columns=["_row", "_o"])
+    for k in ("filtered", "smoothed"):
+        marg[k] = marg[k][pos]
+    for k in ("smoothed_modes", "smoothed_mode_masses", "filtered_modes", "filtered_mode_masses"):
+        marg[k] = [marg[k][i] for i in pos]
+    table.attrs.update(attrs)
+    table.attrs["seconds"] = time.perf_counter() - t0
+    table.attrs["hdi_prob"] = float(hdi_prob)
+    return TrackResult(table=table, posterior=post[pos], marginals=marg)
 
 
 def _concat(posts: list[Posterior]) -> Posterior:

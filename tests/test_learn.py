@@ -209,7 +209,15 @@ def test_population_recovers_mu_sigma(informative_reward):
     mu, sigma = 0.5, 0.35
     reward = informative_reward  # the 10× reward: informative windows
     w, _, _ = _site(30, reward, seed=3, prior=TruncatedNormal(mu, sigma, -math.pi / 2, math.pi))
-    fit = fit_population(w, reward=reward, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=2), seed=0)
+    # 4 chains (the project's default): with 2 × 300 draws R-hat itself is too noisy to judge at
+    # 1.01 (a clean-clone run gave 1.0108 on a correct fit); one torch thread: NUTS trajectories
+    # are chaotic and multi-threaded reductions made the draws differ between runs
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        fit = fit_population(w, reward=reward, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=4), seed=0)
+    finally:
+        torch.set_num_threads(threads)
     post = fit.idata.posterior
     for name, truth in (("mu_pop", mu), ("sigma_pop", sigma)):
         lo, hi = np.quantile(post[name].values.ravel(), [0.05, 0.95])
@@ -218,7 +226,7 @@ def test_population_recovers_mu_sigma(informative_reward):
         assert lo <= truth <= hi
         assert rhat <= 1.01
     assert int(fit.idata.sample_stats["diverging"].sum()) == 0
-    assert post["alpha"].shape == (2, 300, 30)
+    assert post["alpha"].shape == (4, 300, 30)
     assert {"mean", "sd", "hdi_low", "hdi_high"} <= set(fit.windows.columns)
     idata, summary = fit
     assert "r_hat" in summary.columns

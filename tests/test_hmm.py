@@ -1,0 +1,274 @@
+"""Tests of the α(t) hidden Markov chain (svo_infer.hmm) against brute force and truth."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import chisquare
+
+import svo_infer as svo
+from svo_infer.distributions import TruncatedNormal
+from svo_infer.hmm import (
+    HMMKernel,
+    alpha_grid,
+    beta_forward_backward,
+    discrete_hmm_log_likelihood,
+    fit_rho,
+    forward_backward,
+    sample_paths,
+    summarise_marginals,
+)
+
+F64 = torch.float64
+
+
+def _brute(grid, kernel, le, upto=None):
+    """Enumerate all G^T paths: log evidence, smoothed and filtered masses of one track."""
+    T, G = le.shape
+    P = torch.tensor(list(itertools.product(range(G), repeat=T)))
+    logM = kernel.matrix().log()
+    lj = grid.log_prior[P[:, 0]] + sum(logM[P[:, t - 1], P[:, t]] for t in range(1, T))
+    cum = torch.stack([le[t, P[:, t]] for t in range(T)], 0).cumsum(0)  # (T, paths)
+    ev = torch.logsumexp(lj + cum[-1], 0)
+    sm = torch.stack(
+        [
+            torch.zeros(G, dtype=F64).index_add(0, P[:, t], torch.softmax(lj + cum[-1], 0))
+            for t in range(T)
+        ]
+    )
+    fi = torch.stack(
+        [
+            torch.zeros(G, dtype=F64).index_add(0, P[:, t], torch.softmax(lj + cum[t], 0))
+            for t in range(T)
+        ]
+    )
+    return ev, fi, sm
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.5])
+def test_forward_backward_equals_enumeration(tau):
+    grid = alpha_grid(TruncatedNormal(0.2, 0.7, -math.pi / 2, math.pi), 5)
+    kernel = HMMKernel(grid, 0.15, tau)
+    gen = torch.Generator().manual_seed(1)
+    path = sample_paths(kernel, 3, 6, gen)
+    y = grid.points[path] + 0.4 * torch.randn(3, 6, generator=gen, dtype=F64)
+    le = -0.5 * ((y[..., None] - grid.points) / 0.4) ** 2  # Gaussian log-likelihood table
+    mask = torch.ones(3, 6, dtype=torch.bool)
+    mask[2, 4:] = False  # a shorter track, padded
+    post = forward_backward(le, kernel, mask)
+    for b in range(3):
+        T = int(mask[b].sum())
+        ev, fi, sm = _brute(grid, kernel, le[b, :T])
+        assert abs(float(post.loglik[b] - ev)) < 1e-8
+        assert float((post.filtered[b, :T] - fi).abs().max()) < 1e-8
+        assert float((post.smoothed[b, :T] - sm).abs().max()) < 1e-8
+    assert torch.allclose(
+        discrete_hmm_log_likelihood(le, kernel, mask), post.loglik, atol=1e-8, rtol=0
+    )
+
+
+def test_gaps_equal_missing_observations():
+    """A gap of n steps (stride > 1) equals n − 1 steps with flat emissions."""
+    grid = alpha_grid(None, 5, -1.0, 1.0)
+    kernel = HMMKernel(grid, 0.2)
+    le = torch.randn(2, 4, 5, generator=torch.Generator().manual_seed(3), dtype=F64)
+    gaps = torch.tensor([[1, 3, 1, 2], [1, 1, 1, 1]])
+    post = forward_backward(le, kernel, gaps=gaps)
+    full = torch.zeros(1, 8, 5, dtype=F64)
+    full[0, [0, 3, 4, 6]] = le[0]
+    ref = forward_backward(full, kernel)
+    assert abs(float(post.loglik[0] - ref.loglik[0])) < 1e-10
+    assert torch.allclose(post.smoothed[0], ref.smoothed[0, [0, 3, 4, 6]], atol=1e-10)
+    assert torch.allclose(
+        discrete_hmm_log_likelihood(le, kernel, gaps=gaps), post.loglik, atol=1e-8
+    )
+
+
+def test_discrete_hmm_gradient_in_rho():
+    grid = alpha_grid(None, 6, -1.0, 1.0)
+    le = torch.randn(4, 7, 6, generator=torch.Generator().manual_seed(0), dtype=F64)
+    rho = torch.tensor(0.3, dtype=F64, requires_grad=True)
+    ll = discrete_hmm_log_likelihood(le, HMMKernel(grid, rho)).sum()
+    (g,) = torch.autograd.grad(ll, rho)
+    h = 1e-6
+    num = (
+        forward_backward(le, HMMKernel(grid, 0.3 + h)).loglik.sum()
+        - forward_backward(le, HMMKernel(grid, 0.3 - h)).loglik.sum()
+    ) / (2 * h)
+    assert abs(float(g) - float(num)) < 1e-5
+
+
+def _simulate(rho, n_tracks, T, G, sigma, seed):
+    grid = alpha_grid(TruncatedNormal(0.3, 0.8, -math.pi / 2, math.pi), G)
+    kernel = HMMKernel(grid, rho)
+    gen = torch.Generator().manual_seed(seed)
+    path = sample_paths(kernel, n_tracks, T, gen)
+    y = grid.points[path] + sigma * torch.randn(n_tracks, T, generator=gen, dtype=F64)
+    le = -0.5 * ((y[..., None] - grid.points) / sigma) ** 2 - math.log(
+        sigma * math.sqrt(2 * math.pi)
+    )
+    return grid, path, le
+
+
+@pytest.mark.parametrize("rho", [0.03, 0.15])
+def test_rho_learned_within_factor_two(rho):
+    grid, _, le = _simulate(rho, 150, 40, 32, 0.4, seed=int(rho * 1000))
+    fit = fit_rho(
+        lambda r: float(forward_backward(le, HMMKernel(grid, r), smooth=False).loglik.sum())
+    )
+    assert rho / 2 < fit["rho"] < 2 * rho
+    assert not fit["at_bound"]
+
+
+def test_sbc_smoothed_marginal_uniform():
+    grid, path, le = _simulate(0.1, 2000, 15, 24, 0.5, seed=11)
+    post = forward_backward(le, HMMKernel(grid, 0.1))
+    gen = np.random.default_rng(0)
+    t = gen.integers(0, 15, size=2000)
+    p = post.smoothed[np.arange(2000), t].numpy()  # (n, G)
+    s = path[np.arange(2000), t].numpy()
+    cdf = np.cumsum(p, -1)
+    below = np.where(s > 0, cdf[np.arange(2000), s - 1], 0.0)
+    u = below + gen.uniform(size=2000) * p[np.arange(2000), s]  # randomised PIT of a discrete law
+    counts = np.histogram(u, bins=10, range=(0, 1))[0]
+    assert chisquare(counts).pvalue > 0.01
+    # and the filtered marginal at the last step
+    pf = post.filtered[:, -1].numpy()
+    s = path[:, -1].numpy()
+    cdf = np.cumsum(pf, -1)
+    below = np.where(s > 0, cdf[np.arange(2000), s - 1], 0.0)
+    u = below + gen.uniform(size=2000) * pf[np.arange(2000), s]
+    assert chisquare(np.histogram(u, bins=10, range=(0, 1))[0]).pvalue > 0.01
+
+
+def test_beta_quadrature_matches_dense_integral():
+    """One β per track: the two-stage log-β quadrature equals a dense β integral."""
+    grid = alpha_grid(None, 5, -1.0, 1.0)
+    kernel = HMMKernel(grid, 0.2)
+    gen = torch.Generator().manual_seed(5)
+    B, T = 2, 12
+    Q = -torch.rand(B, T, 5, generator=gen, dtype=F64) * 3
+    L = torch.randn(B, T, 5, generator=gen, dtype=F64)
+    dof = torch.ones(B, T, dtype=F64)
+    rat = svo.RationalityPrior(2.0, 2.0)
+    out = beta_forward_backward(Q, L, dof, kernel, rat, n_beta=48)
+    beta = torch.linspace(1e-4, 12, 20001, dtype=F64)
+    lls, sms = [], []
+    for b_ in beta[::10]:  # dense trapezoid on β (coarser for the marginals)
+        le = b_ * Q + 0.5 * torch.log(b_) + 0.5 * L - 0.5 * math.log(2 * math.pi)
+        p = forward_backward(le, kernel)
+        lls.append(p.loglik)
+        sms.append(p.smoothed)
+    bb = beta[::10]
+    lw = torch.stack(lls, -1) + torch.distributions.Gamma(2.0, 2.0).log_prob(bb)
+    ref = torch.logsumexp(lw, -1) + math.log(float(bb[1] - bb[0]))
+    assert torch.allclose(out["loglik"], ref, atol=1e-4)
+    w = torch.softmax(lw, -1)
+    sm = (w[:, None, None, :] * torch.stack(sms, -1)).sum(-1)
+    assert float((out["smoothed"] - sm).abs().max()) < 1e-4
+
+
+def test_summaries_hdi_set_and_modes():
+    grid = alpha_grid(None, 201, -1.0, 1.0)
+    a = grid.points
+    dens = 0.6 * torch.exp(-0.5 * ((a + 0.5) / 0.08) ** 2) + 0.4 * torch.exp(
+        -0.5 * ((a - 0.5) / 0.08) ** 2
+    )
+    mass = (dens * grid.weights)[None]
+    s = summarise_marginals(mass, grid, 0.9, 0.1)
+    assert s["n_modes"][0] == 2 and s["hdi_n"][0] == 2
+    assert np.allclose(s["mode_points"][0], [-0.5, 0.5], atol=0.011)
+    assert np.allclose(s["mode_masses"][0], [0.6, 0.4], atol=0.01)
+    assert "∪" in s["hdi_set"][0]
+    assert s["hdi_low"][0] < -0.6 and s["hdi_high"][0] > 0.6
+    assert abs(s["mean"][0] - (-0.1)) < 0.01
+
+
+@pytest.fixture(scope="module")
+def merge_tracks():
+    return svo.resample(svo.read_tracks(svo.sample_data_path("merge/ngsim_merge.txt")), hz=5)
+
+
+def _spec(**kw):
+    reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
+    return svo.LikelihoodSpec(reward=reward, actions="longitudinal", scoring="first-action", **kw)
+
+
+def test_track_hmm_on_merge(merge_tracks, tmp_path):
+    res = svo.track(
+        merge_tracks, [2, 1], update="hmm", likelihood=_spec(), progress=False, grid_size=96
+    )
+    t = res.table
+    assert list(pd_unique(t["vehicle_id"])) == [2, 1]
+    assert (t.groupby("vehicle_id")["step"].diff().dropna() == 1).all()
+    for k in (
+        "mean",
+        "sd",
+        "map",
+        "hdi_low",
+        "hdi_high",
+        "hdi_set",
+        "modes",
+        "filt_mean",
+        "filt_hdi_set",
+    ):
+        assert k in t.columns
+    assert 1e-6 <= t.attrs["rho"] <= 0.5 and set(t.attrs["loglik"]) == {
+        "ngsim_merge/2",
+        "ngsim_merge/1",
+    }
+    m = res.marginals
+    assert m["smoothed"].shape == (len(t), 96) and m["filtered"].shape == (len(t), 96)
+    assert np.allclose((m["smoothed"] * m["weights"]).sum(-1), 1.0)
+    assert np.allclose((m["smoothed"] * m["weights"]) @ m["grid"], t["mean"].to_numpy())
+    assert len(res.posterior) == len(t) and res.step(0) is not None
+    # the last step's filtered marginal is the smoothed one
+    last = t.groupby("vehicle_id").tail(1).index
+    assert np.allclose(m["filtered"][last], m["smoothed"][last])
+    # given ρ: same rows, same attrs
+    res2 = svo.track(
+        merge_tracks,
+        [2],
+        update="hmm",
+        likelihood=_spec(),
+        progress=False,
+        grid_size=96,
+        rho=0.05,
+        tau=0.02,
+    )
+    assert res2.table.attrs["rho"] == 0.05 and res2.table.attrs["tau"] == 0.02
+    from svo_infer.plots import plot_svo_heatmap
+
+    fig = plot_svo_heatmap(res, path=tmp_path / "heat.png")
+    assert (tmp_path / "heat.png").stat().st_size > 1000
+    assert len(fig.axes) >= 2
+
+
+def test_track_hmm_with_rationality(merge_tracks):
+    res = svo.track(
+        merge_tracks,
+        [2],
+        update="hmm",
+        likelihood=_spec(rationality=svo.RationalityPrior()),
+        progress=False,
+        grid_size=64,
+        rho=0.05,
+    )
+    t = res.table
+    assert (t["beta_mean"] > 0).all() and np.isfinite(t.attrs["loglik_total"])
+
+
+def test_track_hmm_rejects_window_scoring(merge_tracks):
+    spec = _spec().replace(scoring="window")
+    with pytest.raises(ValueError, match="first-action"):
+        svo.track(merge_tracks, [2], update="hmm", likelihood=spec, progress=False)
+
+
+def pd_unique(s):
+    import pandas as pd
+
+    return pd.unique(s)
