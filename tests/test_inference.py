@@ -284,13 +284,36 @@ def test_constant_features_warn_identifiability():
     pr = default_prior()
     np.testing.assert_allclose(post.mean, float(pr.mean), atol=1e-3)
     np.testing.assert_allclose(post.sd, float(pr.stddev), rtol=1e-3)
-    # only the R_g weights zero: R_g constant but α still identified through cos α — no warning
+    # only the R_g weights zero: R_g constant but α still identified through cos α — no
+    # "constant in α" warning (the weak-identification warning may name windows whose actions
+    # add little to the normaliser; it is a different message, checked below)
     import warnings
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", IdentifiabilityWarning)
-        estimate(w, reward=RewardModel(weights={"proximity": 0.0, "headway": 0.0, "lane_change": 0.0}),
-                 sampler="grid", progress=False)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", IdentifiabilityWarning)
+        post = estimate(w, reward=RewardModel(weights={"proximity": 0.0, "headway": 0.0, "lane_change": 0.0}),
+                        sampler="grid", progress=False)
+    msgs = [str(r.message) for r in rec if issubclass(r.category, IdentifiabilityWarning)]
+    assert not any("constant in α" in m for m in msgs), msgs
+    weak = post.summary()["kl_data"].to_numpy() < 0.1
+    assert any("weakly identified" in m for m in msgs) == bool(weak.any())
+
+
+def test_weak_identification_is_reported():
+    """Windows whose actions add < 0.1 nats to the normaliser's pull are named; informative ones
+    (10× reward, drawn from the model) are not."""
+    import warnings
+
+    w, _ = informative_windows(6, seed=3)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", IdentifiabilityWarning)
+        post = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
+    s = post.summary()
+    assert (s["kl_data"] > 0.1).all() and (s["kl_prior"] > s["kl_normaliser"]).all()
+    assert not [r for r in rec if "weakly identified" in str(r.message)]
+    flat = RewardModel(weights={k: 1e-4 * v for k, v in default_weights().items() if k != "effort"})
+    with pytest.warns(IdentifiabilityWarning, match="weakly identified"):
+        estimate(w, reward=flat, sampler="grid", progress=False)
 
 
 @pytest.mark.parametrize("sampler", [HMC(num_warmup=50, num_samples=50), Grid(num_samples=50)])
