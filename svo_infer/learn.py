@@ -44,6 +44,7 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,11 +56,16 @@ from .likelihood import LikelihoodSpec, as_spec, laplace_at_nodes, select_action
 from .priors import as_prior
 from .reward import FEATURES, RewardModel, group_matrix
 
-__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE"]
+__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE", "IDENTIFIABLE", "REGULARISED_WARN"]
 
 logger = logging.getLogger(__name__)
 
 LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_change")
+#: the weights learned by default: those recovered on simulated drivers (docs/model.md, "Reward
+#: learning"); accel is collinear with effort (−75 % on 1,000 windows), headway and lane_change
+#: poorly determined (+109 % / −59 % across seeds)
+IDENTIFIABLE = ("speed", "jerk", "lateral", "proximity")
+REGULARISED_WARN = 0.05  # warn when more than this share of (node, window) pairs needs the eigenvalue floor
 
 
 @dataclass
@@ -78,6 +84,9 @@ class FitResult:
     n_val : number of validation windows (multiply the per-window figures by it for totals).
     likelihood : the fitted :class:`~svo_infer.likelihood.LikelihoodSpec` (fitted reward, the
         same expansion and scored actions, the fitted attention), for ``estimate``/``track``.
+    intervals : DataFrame of the learned weights with 90 % intervals from the Laplace
+        approximation of the training objective in log θ (``feature, weight, sd_log, low_90,
+        high_90``); the attention and γ held at their fitted values.
     """
 
     reward: RewardModel
@@ -90,6 +99,7 @@ class FitResult:
     n_val: int = 0
     extra: dict = field(default_factory=dict)
     likelihood: LikelihoodSpec | None = None  # the fitted spec: use it as estimate(..., likelihood=)
+    intervals: pd.DataFrame | None = None  # feature, weight, sd_log, low_90, high_90
 
     def step_weights(self, windows):
         """Per-step weights (N, T) of the fitted attention (None without attention)."""
@@ -156,6 +166,47 @@ def _marginal(groups, nodes, logw, actions="both"):
     return torch.logsumexp(ll + logw[:, None], 0), 1.0 - ok.double().mean()
 
 
+def _weight_intervals(eta, names, n, batch_loss, D, feats, batch_size) -> pd.DataFrame:
+    """90 % intervals of the learned weights: the inverse Hessian of the total training NLL in
+    log θ (a Laplace approximation; flat directions give wide intervals)."""
+    if len(names) == 0:
+        return pd.DataFrame(columns=["feature", "weight", "sd_log", "low_90", "high_90"])
+    e0 = eta.detach().clone()
+
+    def total(e):
+        with torch.no_grad():
+            eta.copy_(e)
+        out = 0.0
+        for a in range(0, n, max(int(batch_size), 64)):
+            idx = torch.arange(a, min(a + max(int(batch_size), 64), n))
+            loss, _ = batch_loss(D, feats, idx)
+            out = out + loss * len(idx)
+        return out
+
+    k = len(e0)
+    H = torch.zeros(k, k, dtype=torch.float64)
+    for i in range(k):  # Hessian by differences of analytic gradients (the objective is smooth in log θ)
+        h = 1e-4
+        grads = []
+        for sgn in (1.0, -1.0):
+            e = e0.clone()
+            e[i] += sgn * h
+            eta.grad = None
+            total(e).backward()
+            grads.append(eta.grad.detach().clone())
+        H[i] = (grads[0] - grads[1]) / (2 * h)
+    with torch.no_grad():
+        eta.copy_(e0)
+    eta.grad = None
+    H = 0.5 * (H + H.T)
+    lam, V = torch.linalg.eigh(H)
+    cov = (V / lam.clamp(min=1e-9)) @ V.T
+    sd = cov.diagonal().clamp(min=0).sqrt()
+    w = torch.exp(e0)
+    return pd.DataFrame({"feature": names, "weight": w.numpy(), "sd_log": sd.numpy(),
+                         "low_90": torch.exp(e0 - 1.645 * sd).numpy(), "high_90": torch.exp(e0 + 1.645 * sd).numpy()})
+
+
 def _demo_spec(likelihood, reward, where) -> LikelihoodSpec:
     spec = as_spec(likelihood, reward, where)
     if spec.laplace != "demo":
@@ -199,10 +250,10 @@ def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, re
 
 # ---------------------------------------------------------------------------- fit
 def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = None,
-               reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=LEARNABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
+               reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=IDENTIFIABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
                lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
                grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
-               optimizer: str = "adam", lbfgs_iter: int = 10) -> FitResult:
+               optimizer: str = "adam", lbfgs_iter: int = 10, weight_bounds=(0.01, 100.0)) -> FitResult:
     """Learn the reward's feature weights by maximising the marginal likelihood.
 
     Parameters
@@ -214,8 +265,13 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     likelihood : LikelihoodSpec, the likelihood whose reward is learned (demo expansion; its
         ``actions`` are honoured, e.g. ``"longitudinal"``; its attention, if any, is the
         starting attention). ``FitResult.likelihood`` is the fitted spec.
-    learn : feature names whose weights are learned (default: all but ``effort`` — see the
-        module docs for why effort is fixed).
+    learn : feature names whose weights are learned (default :data:`IDENTIFIABLE`: speed,
+        jerk, lateral, proximity — the ones recovered on simulated drivers; any of
+        :data:`LEARNABLE`, or ``effort``, may be named).
+    weight_bounds : (low, high) factors bounding each learned weight relative to its starting
+        value (default ×0.01 … ×100; None: unbounded); weights that end at a bound are listed in
+        ``extra["at_bound"]``. (A real on-ramp recording drove jerk from 0.25 to 401 fitting the
+        position smoothing — the bound makes that visible instead of silent.)
     learn_gamma : also learn the discount γ ∈ (0, 1).
     attention : None/False (w_t = 1), True (a fresh :class:`~svo_infer.attention.TemporalAttention`
         with context inputs) or a TemporalAttention module, trained jointly (``lr_attention``
@@ -270,6 +326,18 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     eta = torch.log(theta0[learn_mask]).clone().requires_grad_(True)
     g0 = min(max(float(reward0.gamma), 1e-3), 1 - 1e-3)
     eta_g = torch.tensor(math.log(g0 / (1 - g0)), dtype=torch.float64, requires_grad=learn_gamma)
+
+    if weight_bounds is not None:
+        lo_f, hi_f = (float(v) for v in weight_bounds)
+        if not 0 < lo_f < 1 < hi_f:
+            raise ValueError(f"fit_reward: weight_bounds must be (low < 1 < high) factors, found {weight_bounds!r}")
+        eta_lo = eta.detach() + math.log(lo_f)
+        eta_hi = eta.detach() + math.log(hi_f)
+
+    def clamp_eta():
+        if weight_bounds is not None:
+            with torch.no_grad():
+                eta.copy_(torch.minimum(torch.maximum(eta, eta_lo), eta_hi))
 
     def theta_of():
         th = theta0.clone()
@@ -343,6 +411,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
                 return torch.tensor(total, dtype=torch.float64)
 
             opt.step(closure)
+            clamp_eta()
             tot = evaluate(dtr, feats_tr, n_tr)[0] * n_tr
         for a in range(0, n_tr, bs) if optimizer == "adam" else ():
             idx = perm[a:a + bs]
@@ -350,6 +419,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
             loss, _ = batch_loss(dtr, feats_tr, idx)
             loss.backward()
             opt.step()
+            clamp_eta()
             tot += float(loss.detach()) * len(idx)
         va, reg = evaluate(dva, feats_va, n_va)
         rows.append({"epoch": ep, "train_nll": tot / n_tr, "val_nll": va, "regularised": reg,
@@ -373,10 +443,26 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         attention.eval()
     th = theta_of().detach()
     fitted = RewardModel(weights={n: float(v) for n, v in zip(FEATURES, th, strict=True)}, gamma=float(gamma_of()))
+    names = [n for n in FEATURES if n in learn]
+    at_bound = []
+    if weight_bounds is not None:
+        at_bound = [n for n, e, lo_, hi_ in zip(names, eta.detach(), eta_lo, eta_hi, strict=True)
+                    if e <= lo_ + 1e-9 or e >= hi_ - 1e-9]
+        if at_bound:
+            warnings.warn(f"fit_reward: weights at their bound (×{lo_f:g} … ×{hi_f:g} of the start): {at_bound}",
+                          stacklevel=2)
+    reg_share = float(rows[best_epoch]["regularised"])
+    if reg_share > REGULARISED_WARN:
+        warnings.warn(f"fit_reward: {100 * reg_share:.0f} % of (node, window) evaluations needed the eigenvalue floor "
+                      f"(−H(α) not positive definite) at the fitted weights: the likelihood there is a regularised "
+                      f"stand-in, not the MaxEnt law", stacklevel=2)
+    intervals = _weight_intervals(eta, names, n_tr, batch_loss, dtr, feats_tr, batch_size)
     return FitResult(
         reward=fitted, history=pd.DataFrame(rows), val_loglik_default=-va0, val_loglik_fitted=-best,
         attention_state=attention.state_json() if attention is not None else None, attention=attention,
         best_epoch=best_epoch, n_val=n_va,
-        extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid)},
+        extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid),
+               "at_bound": at_bound, "regularised": reg_share},
+        intervals=intervals,
         likelihood=spec.replace(reward=fitted, attention=attention),
     )

@@ -265,3 +265,19 @@ def test_one_likelihood_for_learning_and_estimation(actions):
         res = fit_reward(w[np.arange(4)], w[np.arange(4, 5)], likelihood=spec, learn=("speed",), epochs=2,
                          grid=16, progress=False)
         assert res.likelihood.actions == "longitudinal" and res.likelihood.reward is res.reward
+
+
+def test_fit_reward_reports_intervals_and_bounds(recovery):
+    """90 % intervals from the Laplace approximation in log θ: finite, around the fitted value,
+    wider for the weakly identified jerk than for speed; weights that hit their bound are named."""
+    res, tr, va = recovery
+    iv = res.intervals.set_index("feature")
+    print(iv.assign(truth=[TRUE_W[k] for k in iv.index]).round(3).to_string())
+    assert list(iv.index) == [k for k in res.reward.weights if k in LEARN]
+    assert ((iv["low_90"] < iv["weight"]) & (iv["weight"] < iv["high_90"])).all()
+    assert iv.loc["jerk", "sd_log"] > iv.loc["speed", "sd_log"]
+    with pytest.warns(UserWarning, match="at their bound"):
+        tight = fit_reward(tr, va, learn=("speed",), weight_bounds=(0.9, 1.1), optimizer="lbfgs", epochs=2,
+                           patience=1, grid=16, progress=False)
+    assert tight.extra["at_bound"] == ["speed"]  # the truth is 2× the start
+    assert tight.reward.weights["speed"] == pytest.approx(1.1 * default_weights()["speed"])
