@@ -70,10 +70,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
-from scipy.special import expit
 
 from .events import bare_table, merges
+
+
+def _expit(z):
+    """The logistic function, overflow-free (0.5 (1 + tanh(z/2)))."""
+    return 0.5 * (1.0 + np.tanh(0.5 * np.asarray(z)))
 
 __all__ = [
     "ValidityReport",
@@ -97,6 +100,8 @@ def auc(score, label) -> float:
     n1, n0 = int(y.sum()), int((~y).sum())
     if n1 == 0 or n0 == 0:
         return math.nan
+    from scipy import stats  # lazy: scipy.stats costs ~0.6 s at import
+
     r = stats.rankdata(s)
     return float((r[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
 
@@ -141,7 +146,7 @@ def fit_logistic(X, y, ridge: float = 1.0, max_iter: int = 100):
     w[0] = math.log(ybar / (1 - ybar))
     converged = False
     for _ in range(max_iter):
-        p = expit(Z @ w)
+        p = _expit(Z @ w)
         g = Z.T @ (y - p) - pen * w
         H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(pen) + 1e-9 * np.eye(len(w))
         step = np.linalg.solve(H, g)
@@ -156,7 +161,7 @@ def predict_logistic(model: dict, X) -> np.ndarray:
     """Probabilities of label 1 under a :func:`fit_logistic` model."""
     X = np.asarray(X, np.float64).reshape(len(X), -1)
     Z = np.c_[np.ones(len(X)), (X - model["mean"]) / model["sd"]]
-    return expit(Z @ model["coef"])
+    return _expit(Z @ model["coef"])
 
 
 def _log_loss(p, y):
@@ -787,6 +792,8 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     rng = np.random.default_rng(seed)
     m["auc_svo"] = auc(a, y)
     m["auc_svo_low"], m["auc_svo_high"] = _boot_auc(a, y, int(n_boot), rng)
+    from scipy import stats
+
     m["p_mannwhitney"] = float(stats.mannwhitneyu(a[y], a[~y], alternative="two-sided").pvalue)
     Xb = ev[["dx_start", "dv_start"]].to_numpy(np.float64)
     Xf = np.c_[Xb, a]
@@ -873,6 +880,8 @@ def _comparison(veh: pd.DataFrame) -> dict:
     b = veh.loc[veh["group"] == "non_merging", "alpha"].dropna().to_numpy(np.float64)
     out = {"n_merging": int(len(a)), "n_non_merging": int(len(b))}
     if len(a) and len(b):
+        from scipy import stats
+
         res = stats.mannwhitneyu(a, b, alternative="two-sided")
         out.update(
             mean_merging=float(a.mean()),
