@@ -87,7 +87,10 @@ def main(argv=None):
         ),
         ("forget (first-action)", dict(update="forget", likelihood=fa)),
         ("hmm (first-action, learned rho)", dict(update="hmm", likelihood=fa)),
-    ]:
+        ("hmm (first-action, learned rho, capped steps censored)",
+         dict(update="hmm", likelihood=fa.replace(censor=svo.ConstraintRule()))),
+        ("hmm (first-action, learned rho, tau)", dict(update="hmm", likelihood=fa, tau=None)),
+    ][: 4 if args.quick else None]:
         t0 = time.time()
         res = svo.track_windows(wins, progress=False, **kw)
         tab = res.table.copy()
@@ -115,6 +118,32 @@ def main(argv=None):
         else:
             ls = float("nan")
         extra = f", rho {res.table.attrs.get('rho'):.3f}" if "rho" in res.table.attrs else ""
+        if "tau" in res.table.attrs:
+            extra += f", tau {res.table.attrs['tau']:.3f}"
+        if res.marginals is not None:  # the online (filtered) marginal, comparable with forget
+            fd = np.asarray(res.marginals["filtered"])
+            fls = np.mean([np.log(max(np.interp(tr, g, d), 1e-12)) for tr, d in zip(tab.truth, fd, strict=False)])
+            fcov = ((tab.filt_hdi_low <= tab.truth) & (tab.truth <= tab.filt_hdi_high)).mean()
+            extra += f"; filtered: coverage {fcov:.2f}, log score {fls:.2f}"
+            lo, hi = tab.filt_hdi_low.to_numpy(), tab.filt_hdi_high.to_numpy()
+        else:
+            lo, hi = tab.hdi_low.to_numpy(), tab.hdi_high.to_numpy()
+        # settling: seconds after the switch until the (filtered / online) band holds the new α for good
+        settle = []
+        tt = np.asarray(tcol, float)
+        for v in ids:
+            rows = np.flatnonzero(tab.vehicle_id.to_numpy() == v)
+            ts = sched[v][1][0]
+            after = rows[tt[rows] >= ts - 1e-9]
+            ok = (lo[after] <= tab.truth.to_numpy()[after]) & (tab.truth.to_numpy()[after] <= hi[after])
+            if len(after) == 0:
+                continue
+            bad = np.flatnonzero(~ok)
+            settle.append(0.0 if len(bad) == 0 else (tt[after][bad[-1]] - ts + 0.2 if bad[-1] + 1 < len(after)
+                                                    else np.inf))
+        settle = np.asarray(settle)
+        extra += (f"; settling median {np.median(settle):.1f} s, never settled {np.isinf(settle).sum()}"
+                  f"/{len(settle)}")
         print(
             f"{name}: coverage {cov:.2f}, log score {ls:.2f}, RMSE {rmse:.2f} ({time.time() - t0:.1f}s){extra}",
             flush=True,

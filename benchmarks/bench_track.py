@@ -26,22 +26,38 @@ def main(argv=None):
     torch.set_num_threads(2)
     tracks = svo.resample(svo.read_tracks(SAMPLE), hz=5)
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
-    runs = [("forget", "grid"), ("forget", "hmc"), ("exact", "hmc"), ("moment", "hmc")]
+    window = svo.LikelihoodSpec(reward=reward, actions="longitudinal")
+    first = window.replace(scoring="first-action")
+    # (label, update, sampler, likelihood, extra options)
+    runs = [("forget", "forget", "grid", window, {}),
+            ("hmm (ρ learned)", "hmm", "grid", first, {}),
+            ("hmm (ρ, τ learned)", "hmm", "grid", first, {"tau": None}),
+            ("forget", "forget", "hmc", window, {}),
+            ("exact", "exact", "hmc", window, {}),
+            ("moment", "moment", "hmc", window, {})]
     if args.quick:
-        runs = runs[:2]
-    kw = dict(likelihood=svo.LikelihoodSpec(reward=reward, actions="longitudinal"), progress=False)
-    svo.track(tracks, [2, 1], sampler="grid", **kw)  # warm-up
-    print("| update | sampler | windows | seconds | windows/s | max R-hat | divergences |")
-    print("|---|---|---|---|---|---|---|")
-    for update, method in runs:
+        runs = runs[:4]
+    svo.track(tracks, [2, 1], update="forget", sampler="grid", likelihood=window, progress=False)  # warm-up
+    svo.track(tracks, [2, 1], likelihood=first, progress=False)
+    print("| update | sampler | scoring | windows | seconds | windows/s | × forget-grid | max R-hat | divergences |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    base = None
+    for label, update, method, spec, extra in runs:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            tab = svo.track(tracks, [2, 1], update=update, sampler=method, **kw).table
+            tab = svo.track(tracks, [2, 1], update=update, sampler=method, likelihood=spec, progress=False,
+                            **extra).table
         dt = time.perf_counter() - t0
-        rh = "—" if method == "grid" else f"{tab.r_hat.max():.3f}"
-        dv = "—" if method == "grid" else f"{int(tab.divergences.sum())}"
-        print(f"| {update} | {method} | {len(tab)} | {dt:.2f} | {len(tab) / dt:.0f} | {rh} | {dv} |", flush=True)
+        base = dt if base is None else base
+        mcmc = method != "grid" and update != "hmm"
+        rh = f"{tab.r_hat.max():.3f}" if mcmc else "—"
+        dv = f"{int(tab.divergences.sum())}" if mcmc else "—"
+        what = "exact (grid HMM)" if update == "hmm" else method
+        print(f"| {label} | {what} | {spec.scoring} | {len(tab)} | {dt:.2f} | {len(tab) / dt:.0f} | "
+              f"{dt / base:.2f} | {rh} | {dv} |", flush=True)
+    print("\nhmm: filter + smoother on a 192-point α grid with ρ learned by the marginal likelihood (and τ "
+          "where stated); × forget-grid: time relative to the first row, the previous default, in this run.")
     print("\nDefaults: HMC 4 chains × (200 warm-up + 200 draws), 10 leapfrog steps, all windows in one "
           "batched run (forget/exact); moment: one batched run per step (67 steps), later steps start "
           "from the previous mean and step size with 50 warm-up iterations. Pyro NUTS runs one window "

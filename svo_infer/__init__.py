@@ -32,7 +32,7 @@ from .data import (
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
 from .events import merges
-from .hmm import AlphaGrid, HMMKernel, HMMPosterior, alpha_grid, fit_rho, forward_backward
+from .hmm import AlphaGrid, HMMKernel, HMMPosterior, alpha_grid, fit_rho, fit_rho_tau, forward_backward
 from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
 from .likelihood import (
@@ -124,6 +124,7 @@ __all__ = [
     "HMMPosterior",
     "forward_backward",
     "fit_rho",
+    "fit_rho_tau",
     # batch
     "estimate_dataset",
     # learning

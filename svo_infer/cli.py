@@ -56,9 +56,14 @@ def _likelihood(args):
             raise SystemExit(f"svo-infer: --rationality takes SHAPE,RATE of the Gamma prior on β, e.g. 2,2; "
                              f"found {args.rationality!r}") from None
         rationality = RationalityPrior(shape, rate)
-    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions,
-                          laplace=getattr(args, "laplace", "demo"), scoring=getattr(args, "scoring", "window"),
-                          rationality=rationality)
+    opts = {}
+    if getattr(args, "laplace", None):
+        opts["laplace"] = args.laplace
+    scoring = getattr(args, "scoring", None)
+    if scoring is None:  # the update rule's own: the HMM's emissions are first actions
+        scoring = "first-action" if getattr(args, "update", None) == "hmm" else "window"
+    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions, scoring=scoring,
+                          rationality=rationality, **opts)
 
 
 def _sampler(args):
@@ -115,9 +120,21 @@ def _cmd_track(args):
 
     tracks = _load_tracks(args.path, map_osm=args.map)
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
+    hmm_opts = {}
+    if args.update == "hmm":
+        try:
+            hmm_opts["rho"] = None if args.rho in (None, "learn") else float(args.rho)
+            hmm_opts["tau"] = None if args.tau == "learn" else float(args.tau)
+        except ValueError:
+            raise SystemExit(f"svo-infer track: --rho and --tau take a number or 'learn'; found "
+                             f"--rho {args.rho!r} --tau {args.tau!r}") from None
+        if hmm_opts["tau"] is None and hmm_opts["rho"] is not None:
+            raise SystemExit("svo-infer track: --tau learn needs --rho learned too (they are fitted jointly)")
+    elif args.rho is not None:
+        raise SystemExit(f"svo-infer track: --rho applies to --update hmm only, found --update {args.update}")
     result = track(tracks, ids, length=args.length, stride=args.stride, update=args.update,
                    forget=args.forget, overlap=args.overlap, likelihood=_likelihood(args),
-                   sampler=_sampler(args), seed=args.seed, progress=not args.quiet)
+                   sampler=_sampler(args), seed=args.seed, progress=not args.quiet, **hmm_opts)
     table = result.table
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,13 +148,25 @@ def _cmd_track(args):
 
         truth = pd.read_csv(truth_path)
         truth = truth[truth["vehicle_id"].isin(ids)]
+    what = "hmm-grid" if args.update == "hmm" else args.sampler
     plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png",
-                    title=f"SVO along {Path(args.path).name} (update={args.update}, sampler={args.sampler})")
+                    title=f"SVO along {Path(args.path).name} (update={args.update}, sampler={what})")
+    figures = [out / "svo_track.png"]
+    if result.marginals is not None:
+        from .plots import plot_svo_heatmap
+
+        plot_svo_heatmap(result, out / "svo_heatmap.png", vehicles=ids, truth=truth)
+        figures.append(out / "svo_heatmap.png")
     if not args.quiet:
         for vid, g in table.groupby("vehicle_id"):
             print(f"vehicle {vid}: {len(g)} windows, mean α from {g['mean'].iloc[0]:.2f} to "
                   f"{g['mean'].iloc[-1]:.2f} rad (range {g['mean'].min():.2f}–{g['mean'].max():.2f})")
-        print(f"wrote {out / 'svo_track.csv'} and the figure {out / 'svo_track.png'}")
+        if args.update == "hmm":
+            a = table.attrs
+            print(f"hmm: ρ = {a['rho']:.4g}/step{' (learned)' if a.get('rho_learned') else ''}, τ = "
+                  f"{a['tau']:.3g} rad/step{' (learned)' if a.get('tau_learned') else ''}, "
+                  f"log marginal likelihood {a['loglik_total']:.2f} nats")
+        print(f"wrote {out / 'svo_track.csv'} and the figures {', '.join(str(f) for f in figures)}")
     return 0
 
 
@@ -271,11 +300,13 @@ def _add_likelihood(p):
     p.add_argument("--actions", choices=["both", "longitudinal"], default="both",
                    help="score all actions, or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")
-    p.add_argument("--laplace", choices=["demo", "optimum"], default="demo",
-                   help="where log Z is Laplace-expanded: at the demonstration (default) or at the optimum")
-    p.add_argument("--scoring", choices=["window", "first-action"], default="window",
+    p.add_argument("--laplace", choices=["demo", "optimum"], default=None,
+                   help="where log Z is Laplace-expanded: at the demonstration or at the optimum "
+                        "(default: LikelihoodSpec's)")
+    p.add_argument("--scoring", choices=["window", "first-action"], default=None,
                    help="window: all of a window's actions (the paper); first-action: drivers re-plan, each "
-                        "recorded action scored once as the first action of its plan")
+                        "recorded action scored once as the first action of its plan (default: first-action "
+                        "for track --update hmm, window otherwise)")
     p.add_argument("--rationality", default=None, metavar="SHAPE,RATE",
                    help="infer the rationality β (R = β R_α) with a Gamma(SHAPE, RATE) prior, e.g. 2,2 "
                         "(default: β fixed at 1, the paper)")
@@ -319,7 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("track", help="sequential SVO along vehicles' tracks, with the case-study figure")
     tr.add_argument("path")
     tr.add_argument("--vehicles", required=True, help="comma-separated ids, e.g. 45,46")
-    tr.add_argument("--update", choices=["forget", "moment", "exact"], default="forget")
+    tr.add_argument("--update", choices=["hmm", "forget", "exact", "moment", "paper"], default="hmm",
+                    help="hmm: α(t) as a hidden Markov chain, exact filter + smoother, switch rate learned "
+                         "(default); forget / exact / moment: window-posterior updates; paper: Algorithm 1")
+    tr.add_argument("--rho", default=None,
+                    help="hmm: switch probability per step (default: learned by marginal likelihood)")
+    tr.add_argument("--tau", default="0",
+                    help="hmm: random-walk scale [rad/step] (default 0; 'learn' fits it with ρ)")
     tr.add_argument("--stride", type=int, default=1)
     tr.add_argument("--forget", type=float, default=0.9, help="λ of the forget rule (memory 1/(1-λ) windows)")
     tr.add_argument("--overlap", choices=["share", "count"], default="share",

@@ -55,6 +55,8 @@ __all__ = [
     "forward_backward",
     "discrete_hmm_log_likelihood",
     "fit_rho",
+    "fit_rho_tau",
+    "TAU_CANDIDATES",
     "beta_forward_backward",
     "summarise_marginals",
     "sample_paths",
@@ -136,6 +138,16 @@ def _reflected_walk(grid: AlphaGrid, tau: float) -> torch.Tensor:
     return k / k.sum(-1, keepdim=True)
 
 
+def _walk_of(grid: AlphaGrid, tau: float) -> torch.Tensor:
+    """:func:`_reflected_walk`, memoised on the grid (a ρ search re-uses each τ's matrix)."""
+    cache = grid.__dict__.setdefault("_walks", {})
+    if tau not in cache:
+        if len(cache) > 32:
+            cache.clear()
+        cache[tau] = _reflected_walk(grid, tau)
+    return cache[tau]
+
+
 class HMMKernel:
     """The transition ``T = (1 − ρ) K_τ + ρ 1 πᵀ`` on an :class:`AlphaGrid`.
 
@@ -152,7 +164,7 @@ class HMMKernel:
         self.tau = float(tau)
         if self.tau < 0 or not math.isfinite(self.tau):
             raise ValueError(f"HMMKernel: tau must be ≥ 0, found {tau!r}")
-        self.walk = None if self.tau == 0 else _reflected_walk(grid, self.tau)
+        self.walk = None if self.tau == 0 else _walk_of(grid, self.tau)
 
     def rho_n(self, n: torch.Tensor) -> torch.Tensor:
         """Switch probability over n steps (τ = 0): ``1 − (1 − ρ)^n``."""
@@ -368,6 +380,59 @@ def fit_rho(loglik_of_rho, bounds=(1e-6, 0.5), xatol: float = 1e-4) -> dict:
         "at_bound": bool(at_bound),
         "nfev": int(res.nfev) + 2,
     }
+
+
+TAU_CANDIDATES = (0.0, 0.01, 0.02, 0.04, 0.08, 0.16)  # [rad/step] the search grid of fit_rho_tau
+
+
+def fit_rho_tau(loglik_of, taus=TAU_CANDIDATES, rho_bounds=(1e-6, 0.5), xatol: float = 1e-4) -> dict:
+    """(ρ, τ) maximising a summed log marginal likelihood: ρ by :func:`fit_rho` at each τ of
+    ``taus`` [rad/step], then τ refined by a bounded search on log τ between the best grid
+    value's neighbours (ρ re-fitted at each τ).
+
+    Parameters
+    ----------
+    loglik_of : callable (ρ, τ) → summed track log marginal likelihood [nats].
+    taus : increasing τ grid [rad/step]; 0 (no random walk) may be one of them.
+
+    Returns
+    -------
+    dict ``rho``, ``tau``, ``loglik``, ``at_bound`` (ρ or τ at an end of its range), ``nfev``,
+    ``profile`` (list of (τ, ρ̂(τ), loglik) over the grid).
+    """
+    from scipy.optimize import minimize_scalar
+
+    taus = [float(t) for t in taus]
+    if not taus or any(t < 0 for t in taus) or sorted(taus) != taus:
+        raise ValueError(f"fit_rho_tau: taus must be an increasing list of values ≥ 0, found {taus!r}")
+    nfev = 0
+    cache: dict[float, dict] = {}
+
+    def at(t):
+        nonlocal nfev
+        if t not in cache:
+            f = fit_rho(lambda r: loglik_of(r, t), bounds=rho_bounds, xatol=xatol)
+            nfev += f["nfev"]
+            cache[t] = f
+        return cache[t]
+
+    prof = [(t, at(t)["rho"], at(t)["loglik"]) for t in taus]
+    k = max(range(len(taus)), key=lambda i: prof[i][2])
+    best_t = taus[k]
+    if len(taus) > 1:
+        lo = taus[k - 1] if k > 0 else taus[0]
+        hi = taus[k + 1] if k + 1 < len(taus) else taus[-1]
+        lo = max(lo, 1e-4)  # log scale: the τ = 0 end stands for "no walk" and is already scored
+        if hi > lo:
+            res = minimize_scalar(lambda x: -at(math.exp(x))["loglik"], bounds=(math.log(lo), math.log(hi)),
+                                  method="bounded", options={"xatol": 0.05})
+            t = math.exp(float(res.x))
+            if at(t)["loglik"] > at(best_t)["loglik"]:
+                best_t = t
+    f = at(best_t)
+    at_bound = f["at_bound"] or (len(taus) > 1 and best_t >= taus[-1] * (1 - 1e-9) and taus[-1] > 0)
+    return {"rho": f["rho"], "tau": best_t, "loglik": f["loglik"], "at_bound": bool(at_bound),
+            "nfev": nfev, "profile": prof}
 
 
 # ---------------------------------------------------------------------------- β quadrature
@@ -623,7 +688,8 @@ def track_hmm(
     seqs : list of (T_b,) window indices per track in time order.
     prior : scalar TruncatedNormal, the law of α_0 and of every switch.
     rho : switch probability per step, or None to learn it (:func:`fit_rho`).
-    tau : random-walk scale [rad/step] (0: stay/switch only).
+    tau : random-walk scale [rad/step] (0: stay/switch only; None: learned with ρ by
+        :func:`fit_rho_tau`, which needs ``rho=None``).
     hdi_prob, mode_share : see :func:`summarise_marginals`.
     grid_size : G.
     n_beta : β nodes per stage (with a rationality prior).
@@ -667,13 +733,15 @@ def track_hmm(
             gaps[b, 1 : len(s)] = torch.as_tensor(
                 np.maximum(np.rint(np.diff(t_end[s]) / wins.dt), 1).astype(np.int64)
             )
-    if tau > 0 and bool((gaps[mask] != 1).any()):
-        raise ValueError("track: update='hmm' with tau > 0 needs stride-1 windows without gaps")
+    if (tau is None or tau > 0) and bool((gaps[mask] != 1).any()):
+        raise ValueError("track: update='hmm' with tau > 0 (or learned) needs stride-1 windows without gaps")
+    if tau is not None and not (math.isfinite(float(tau)) and float(tau) >= 0):
+        raise ValueError(f"track: tau must be ≥ 0 [rad/step] or None (learned), found {tau!r}")
     Q, L, D = q[idx], ld[idx], dof[idx]
     rat = getattr(lik, "rationality", None)
 
-    def run(r, smooth):
-        k = HMMKernel(grid, r, tau)
+    def run(r, smooth, t=None):
+        k = HMMKernel(grid, r, tau_v if t is None else t)
         if rat is None:
             le = Q + 0.5 * L - 0.5 * D[..., None] * _LOG2PI
             p = forward_backward(le, k, mask, gaps, smooth=smooth)
@@ -681,7 +749,14 @@ def track_hmm(
         return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth)
 
     fit = None
-    if rho is None:
+    tau_v = None if tau is None else float(tau)
+    if tau is None:
+        if rho is not None:
+            raise ValueError("track: learning tau (tau=None) needs rho=None too (they are fitted jointly)")
+        with torch.no_grad():
+            fit = fit_rho_tau(lambda r, t: float(run(r, False, t)["loglik"].sum()), rho_bounds=rho_bounds)
+        rho_v, tau_v = fit["rho"], fit["tau"]
+    elif rho is None:
         with torch.no_grad():
             fit = fit_rho(lambda r: float(run(r, False)["loglik"].sum()), bounds=rho_bounds)
         rho_v = fit["rho"]
@@ -725,7 +800,7 @@ def track_hmm(
         tab["beta_mean"] = res["beta_mean"].numpy()[track_of]
         tab["beta_sd"] = res["beta_sd"].numpy()[track_of]
     tab["rho"] = rho_v
-    tab["tau"] = float(tau)
+    tab["tau"] = tau_v
     tab["prior_loc"], tab["prior_scale"] = float(prior.loc), float(prior.scale)
     tab["prior_clamped"] = False
     tab["sampler"] = "hmm-grid"
@@ -743,8 +818,10 @@ def track_hmm(
     }
     attrs = {
         "rho": rho_v,
-        "tau": float(tau),
+        "tau": tau_v,
         "rho_learned": rho is None,
+        "tau_learned": tau is None,
+        "tau_profile": None if tau is not None else fit["profile"],
         "rho_at_bound": None if fit is None else fit["at_bound"],
         "rho_bounds": tuple(rho_bounds),
         "loglik": {
@@ -755,7 +832,8 @@ def track_hmm(
         "grid_size": G,
         "mode_share": float(mode_share),
         "rationality": None if rat is None else rat.to_dict(),
-        "rho_method": "scipy.optimize.minimize_scalar(bounded) on logit rho"
+        "rho_method": ("fit_rho_tau: fit_rho per tau on TAU_CANDIDATES, then bounded search on log tau"
+                       if tau is None else "scipy.optimize.minimize_scalar(bounded) on logit rho")
         if rho is None
         else "given",
     }

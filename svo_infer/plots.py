@@ -100,6 +100,12 @@ def _degree_axis(ax: Axes):
 
 
 # ---------------------------------------------------------------------- SVO trace
+def _time_col(table: pd.DataFrame) -> str:
+    """The time an SVO row belongs to: the scored action's time (``t_action``, first-action
+    scoring: the HMM's α_t) when the table has it, else the window's end (``t_end``)."""
+    return "t_action" if "t_action" in table.columns else "t_end"
+
+
 def plot_svo_trace(
     table: pd.DataFrame,
     vehicles=None,
@@ -112,7 +118,8 @@ def plot_svo_trace(
     """Posterior SVO per vehicle along time, with its credible band.
 
     :param table: tidy DataFrame, one row per vehicle per window: ``vehicle_id``,
-        ``t_end`` [s], ``mean`` [rad] and the two ``hdi_cols`` [rad] (``sd`` is not used).
+        ``t_end`` [s], ``mean`` [rad] and the two ``hdi_cols`` [rad] (``sd`` is not used); drawn
+        at ``t_action`` [s] (the scored action's time) when the table has that column.
     :param vehicles: ids to draw (default: all, in order of appearance).
     :param truth: optional DataFrame ``vehicle_id, t, alpha`` [s, rad], drawn dashed in
         the vehicle's colour.
@@ -121,14 +128,15 @@ def plot_svo_trace(
     """
     lo_col, hi_col = hdi_cols
     _require(table, ["vehicle_id", "t_end", "mean", lo_col, hi_col], "SVO table")
+    tcol = _time_col(table)
     if truth is not None:
         _require(truth, ["vehicle_id", "t", "alpha"], "truth")
     vehicles = _vehicle_list(table, vehicles, "SVO table")
     colours = colours or _colours(vehicles)
     fig, ax = _new_axes(ax)
     for v in vehicles:
-        rows = table[table["vehicle_id"] == v].sort_values("t_end")
-        t = rows["t_end"].to_numpy(float)
+        rows = table[table["vehicle_id"] == v].sort_values(tcol)
+        t = rows[tcol].to_numpy(float)
         c = colours[v]
         ax.fill_between(
             t, rows[lo_col].to_numpy(float), rows[hi_col].to_numpy(float),
@@ -155,7 +163,7 @@ def plot_svo_trace(
     pad = 0.05 * (hi_lim - lo_lim)
     ax.set_ylim(lo_lim - pad, hi_lim + pad)
     ax.set_ylabel("SVO α [rad]")
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel("time of the scored action [s]" if tcol == "t_action" else "window end [s]")
     _degree_axis(ax)
     handles, labels = ax.get_legend_handles_labels()
     keep = [i for i, lab in enumerate(labels) if not lab.endswith(" band")]
@@ -300,8 +308,9 @@ def plot_case_study(
     ax_speed = fig.add_subplot(gs[2], sharex=ax_svo)
     plot_road_snapshot(tracks, vehicles, ax=ax_road, colours=colours)
     plot_svo_trace(table, vehicles, truth=truth, ax=ax_svo, colours=colours)
-    t_lo = float(table["t_end"].min())
-    t_hi = float(table["t_end"].max())
+    tcol = _time_col(table)
+    t_lo = float(table[tcol].min())
+    t_hi = float(table[tcol].max())
     sub = tracks[tracks["vehicle_id"].isin(vehicles)]
     t_lo = min(t_lo, float(sub["t"].min()))
     t_hi = max(t_hi, float(sub["t"].max()))

@@ -1,17 +1,31 @@
 r"""Sequential SVO updates along tracks: each window's posterior is the next window's prior.
 
 Windows of H frames slide along each vehicle's track (default stride one frame); step k is a
-vehicle's k-th window (in time order). Three update rules (DESIGN.md, "Sequential updates"):
+vehicle's k-th window (in time order). Update rules (DESIGN.md, "Sequential updates"):
 
+``hmm`` (default)
+    α(t) is a hidden Markov chain on a grid of the prior's support (:mod:`svo_infer.hmm`):
+    at each step the driver keeps its α with probability 1 − ρ or redraws it from the prior
+    (optionally plus a reflected random walk of scale τ); each step's emission is the
+    first-action likelihood of that step's new action, so every action counts once. Exact
+    forward filtering (the posterior of α_t given the actions up to t), backward smoothing
+    (given the whole track) and the track's marginal likelihood, from which ρ (and τ) are
+    learned. Measured on 24 switching receding-horizon tracks (docs/model.md): 90 % coverage
+    0.88, against 0.77 for ``forget``, and 3× faster.
 ``exact``
     ``p_k(α) ∝ p_0(α) · Π_{j≤k} L_j(α)`` — the product of all window likelihoods so far.
 ``moment``
     The paper's Algorithm 1, step 3: the posterior of step k is summarised by its mean and
     variance, a truncated normal on the prior support with those moments
     (:func:`~svo_infer.distributions.fit_truncated_normal`) is the prior of step k + 1.
+``paper``
+    The paper's Algorithm 1 as published, for reproduction: ``moment`` with every window's
+    likelihood counted in full (``overlap="count"``, whole-window scoring).
 ``forget``
-    Like the others, but old evidence is discounted by λ = ``forget`` ∈ (0, 1] so that SVO that
-    changes within an episode can be followed. Two modes:
+    Like ``exact``/``moment``, but old evidence is discounted by λ = ``forget`` ∈ (0, 1] so
+    that SVO that changes within an episode can be followed — a heuristic, not a model (the
+    steady-state evidence is Σ λ^j/14 ≈ 0.71 of one window at λ = 0.9, so its bands are wider
+    than one window's). Two modes:
 
     * ``forget_mode="temper"`` (default): exponential forgetting of the likelihood product,
       ``p_k(α) ∝ p_0(α) · Π_{j≤k} L_j(α)^{λ^{k−j}}``, i.e. ``p_k ∝ p_0 · (p_{k−1}/p_0)^λ · L_k``
@@ -24,11 +38,12 @@ vehicle's k-th window (in time order). Three update rules (DESIGN.md, "Sequentia
 
     ``forget=1`` gives ``exact`` (temper) or ``moment`` (inflate).
 
-Why ``forget``/``temper`` is the default: the true SVO of a merging driver changes within an
-episode (the paper's case study); ``exact`` and ``moment`` weight the first window as much as
-the last, so after a switch their mean stays near the old α for about as many windows as
-preceded the switch (tests/test_sequential.py measures it). Tempering is also *exact* — no
-moment approximation accumulates — and is cheap:
+Why ``hmm`` is the default: the true SVO of a merging driver changes within an episode (the
+paper's case study); ``exact`` and ``moment`` weight the first window as much as the last, so
+after a switch their mean stays near the old α for about as many windows as preceded the
+switch (tests/test_sequential.py measures it); ``forget`` follows switches but its λ is not
+learned and its bands are not calibrated; the HMM is a model of the switching, calibrated on
+the simulator's switching drivers, and its ρ is learned from the data.
 
 Implementation. Every window's ``log L_j(α)`` is a Chebyshev series on the prior support
 (:class:`~svo_infer.likelihood.ChebyshevLogLik`), so products of likelihoods are sums of
@@ -77,7 +92,7 @@ from .samplers import Sampler, as_sampler
 
 __all__ = ["track", "track_windows", "TrackResult", "UPDATES", "FORGET_MODES", "OVERLAPS", "overlap_weights"]
 
-UPDATES = ("exact", "moment", "forget", "hmm")
+UPDATES = ("hmm", "forget", "exact", "moment", "paper")
 OVERLAPS = ("share", "count")
 FORGET_MODES = ("temper", "inflate")
 _MAX_VAR_FRACTION = 0.99  # carried variance cap, fraction of the TN maximum for that mean (fits are
@@ -163,7 +178,7 @@ def _sequences(wins):
 
 
 def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 1,
-          desired_speed=None, update: str = "forget", forget: float = 0.9,
+          desired_speed=None, update: str = "hmm", forget: float = 0.9,
           forget_mode: str = "temper", overlap: str = "share", hdi_prob: float = 0.9,
           prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
           likelihood: LikelihoodSpec | None = None, sampler: Sampler | str = "grid",
@@ -179,7 +194,9 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
         :class:`~svo_infer.data.DataError`).
     length, stride : frames per window (H = 15) and the step between window starts [frames].
     desired_speed : passed to :func:`~svo_infer.data.windows`.
-    update : ``"forget"`` (default), ``"exact"`` or ``"moment"`` (see the module docstring).
+    update : ``"hmm"`` (default: α(t) as a hidden Markov chain, exact filter and smoother,
+        :mod:`svo_infer.hmm`), ``"forget"``, ``"exact"``, ``"moment"`` or ``"paper"`` (the
+        paper's Algorithm 1: ``moment`` with ``overlap="count"``); see the module docstring.
     forget : λ ∈ (0, 1] of the ``forget`` rule (0.9: a memory of ~10 new actions with ``share``).
     forget_mode : ``"temper"`` (default; exponential forgetting of the likelihood product) or
         ``"inflate"`` (carried variance × 1/λ).
@@ -192,7 +209,9 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
     reward, likelihood : the likelihood (:class:`~svo_infer.likelihood.LikelihoodSpec`).
     sampler : :class:`~svo_infer.samplers.Sampler` or name (default ``"grid"``, exact).
     seed, progress : as in :func:`~svo_infer.estimate`.
-    rho, tau, grid_size, mode_share : ``update="hmm"`` only (:func:`track_windows`).
+    rho, tau, grid_size, mode_share : ``update="hmm"`` only (:func:`track_windows`): switch
+        probability per step (None: learned), random-walk scale [rad/step] (0: none; None:
+        learned), grid points, the mass a reported mode must hold.
 
     Returns
     -------
@@ -227,7 +246,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
                          grid_size=grid_size, mode_share=mode_share)
 
 
-def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_mode: str = "temper",
+def track_windows(wins, *, update: str = "hmm", forget: float = 0.9, forget_mode: str = "temper",
                   overlap: str = "share", hdi_prob: float = 0.9, prior: TruncatedNormal | None = None,
                   reward: RewardModel | None = None,
                   likelihood: LikelihoodSpec | WindowLikelihood | None = None,
@@ -241,7 +260,8 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     ``update="hmm"`` (:mod:`svo_infer.hmm`): α_t is a hidden Markov chain on a ``grid_size``-point
     grid of the prior's support, kernel ``(1 − ρ) K_τ + ρ p_0`` (stay/switch to a fresh prior
     draw, optional reflected random walk of scale ``tau`` [rad/step]); exact filtering and
-    smoothing; ``rho=None`` learns ρ by the tracks' summed marginal likelihood. Needs
+    smoothing; ``rho=None`` learns ρ and ``tau=None`` learns τ by the tracks' summed marginal
+    likelihood (:func:`svo_infer.hmm.fit_rho`, :func:`svo_infer.hmm.fit_rho_tau`). Needs
     first-action scoring (``likelihood=None`` uses the default spec with
     ``scoring="first-action"``; another scoring raises ValueError); ``sampler``, ``forget``,
     ``forget_mode`` and ``overlap`` are not used. The table's ``mean, sd, hdi_*`` are of the
@@ -251,6 +271,12 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
     grid densities."""
     t0 = time.perf_counter()
     lam = _check_args(update, forget, forget_mode, hdi_prob, overlap)
+    label = update
+    if update == "paper":  # Algorithm 1: moment-matched TN prior, every window counted in full
+        if isinstance(likelihood, LikelihoodSpec) and likelihood.scoring != "window":
+            raise ValueError("track: update='paper' scores whole windows (the paper's likelihood); found "
+                             f"scoring={likelihood.scoring!r}")
+        update, overlap = "moment", "count"
     sampler = as_sampler(sampler, "track")
     if len(wins) == 0:
         raise ValueError("track: no windows")
@@ -338,10 +364,12 @@ def track_windows(wins, *, update: str = "forget", forget: float = 0.9, forget_m
         bar.close()
         table = pd.concat(parts, ignore_index=True)
 
-    table["update"] = update
+    table["update"] = label
     table["forget"] = lam if update == "forget" else 1.0
     table["forget_mode"] = forget_mode if update == "forget" else ""
     table["overlap"] = "first-action" if first_action else overlap
+    if first_action:  # the scored (first) action of a window is at its first frame
+        table["t_action"] = table["t_end"] - int(wins.actions.shape[1]) * float(wins.dt)
     censored = getattr(lik, "censored", None)
     if censored is not None and bool(censored.any()):
         table["censored"] = censored.numpy()[table["_row"].to_numpy()]

@@ -65,13 +65,34 @@ def test_track_uses_reward_file(merge_sample, tmp_path):
     outs = {}
     for name, extra in (("default", []), ("sample", ["--reward", reward])):
         out = tmp_path / name
-        rc = main(["track", path, "--vehicles", "1", "--method", "grid", "--actions", "longitudinal",
-                   "--out", str(out), "--quiet"] + extra)
+        rc = main(["track", path, "--vehicles", "1", "--update", "forget", "--method", "grid", "--actions",
+                   "longitudinal", "--out", str(out), "--quiet"] + extra)
         assert rc == 0
         outs[name] = pd.read_csv(out / "svo_track.csv")
     assert (outs["default"]["overlap"] == "share").all()
     # 5× weights: the first windows (the target yielding, α = 3π/4) are far sharper
     assert (outs["sample"]["sd"].iloc[:10] < 0.5 * outs["default"]["sd"].iloc[:10]).all()
+
+
+def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
+    """`svo-infer track` defaults to the HMM (first-action scoring, ρ learned): the table has the
+    smoothed and filtered summaries, the heat map is written, ρ is printed; bad --rho/--tau are
+    refused with a message naming them."""
+    path, reward = merge_sample
+    out = tmp_path / "hmm"
+    assert main(["track", path, "--vehicles", "2,1", "--actions", "longitudinal", "--reward", reward,
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "ρ = " in printed and "(learned)" in printed and "svo_heatmap.png" in printed
+    tab = pd.read_csv(out / "svo_track.csv")
+    assert (tab["update"] == "hmm").all() and (tab["overlap"] == "first-action").all()
+    assert {"filt_mean", "hdi_set", "modes", "t_action"} <= set(tab.columns)
+    assert (out / "svo_heatmap.png").stat().st_size > 10_000 and (out / "svo_track.png").exists()
+    for bad, match in ((["--rho", "often"], "--rho"), (["--rho", "0.1", "--tau", "learn"], "--tau learn"),
+                       (["--update", "forget", "--rho", "0.1"], "--rho applies")):
+        with pytest.raises(SystemExit, match=match):
+            main(["track", path, "--vehicles", "1", "--actions", "longitudinal", "--out", str(out), "--quiet"]
+                 + bad)
 
 
 def test_estimate_uses_reward_file_and_rejects_bad_ones(merge_sample, tmp_path, capsys):

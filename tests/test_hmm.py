@@ -6,6 +6,7 @@ import itertools
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from scipy.stats import chisquare
@@ -18,6 +19,7 @@ from svo_infer.hmm import (
     beta_forward_backward,
     discrete_hmm_log_likelihood,
     fit_rho,
+    fit_rho_tau,
     forward_backward,
     sample_paths,
     summarise_marginals,
@@ -102,9 +104,9 @@ def test_discrete_hmm_gradient_in_rho():
     assert abs(float(g) - float(num)) < 1e-5
 
 
-def _simulate(rho, n_tracks, T, G, sigma, seed):
+def _simulate(rho, n_tracks, T, G, sigma, seed, tau=0.0):
     grid = alpha_grid(TruncatedNormal(0.3, 0.8, -math.pi / 2, math.pi), G)
-    kernel = HMMKernel(grid, rho)
+    kernel = HMMKernel(grid, rho, tau)
     gen = torch.Generator().manual_seed(seed)
     path = sample_paths(kernel, n_tracks, T, gen)
     y = grid.points[path] + sigma * torch.randn(n_tracks, T, generator=gen, dtype=F64)
@@ -122,6 +124,24 @@ def test_rho_learned_within_factor_two(rho):
     )
     assert rho / 2 < fit["rho"] < 2 * rho
     assert not fit["at_bound"]
+
+
+@pytest.mark.parametrize("rho,tau", [(0.02, 0.05), (0.1, 0.12)])
+def test_rho_and_tau_learned_within_factor_two(rho, tau):
+    """Paths drawn from the stay/switch + random-walk kernel: (ρ, τ) by marginal likelihood
+    (fit_rho_tau) within a factor 2 of the truth; the τ = 0 model scores worse."""
+    grid, _, le = _simulate(rho, 120, 40, 64, 0.25, seed=int(tau * 1000), tau=tau)
+
+    def ll(r, t):
+        return float(forward_backward(le, HMMKernel(grid, r, t), smooth=False).loglik.sum())
+
+    fit = fit_rho_tau(ll)
+    assert rho / 2 < fit["rho"] < 2 * rho, fit
+    assert tau / 2 < fit["tau"] < 2 * tau, fit
+    assert not fit["at_bound"]
+    assert fit["loglik"] > fit["profile"][0][2] + 5  # the profile's τ = 0 entry
+    with pytest.raises(ValueError, match="increasing"):
+        fit_rho_tau(ll, taus=(0.1, 0.05))
 
 
 def test_sbc_smoothed_marginal_uniform():
@@ -260,6 +280,59 @@ def test_track_hmm_with_rationality(merge_tracks):
     )
     t = res.table
     assert (t["beta_mean"] > 0).all() and np.isfinite(t.attrs["loglik_total"])
+
+
+def _switch_time(res, vid, threshold=math.pi / 2):
+    """The time of the scored action after which the smoothed P(α > threshold) stays < 0.5."""
+    t, m = res.table, res.marginals
+    rows = np.flatnonzero(t["vehicle_id"].to_numpy() == vid)
+    p_high = (m["smoothed"][rows] * m["weights"] * (m["grid"] > threshold)).sum(-1)
+    ta = t["t_action"].to_numpy()[rows]
+    k = len(ta)
+    while k > 0 and p_high[k - 1] < 0.5:
+        k -= 1
+    return float(ta[k]) if k < len(ta) else math.nan, ta, p_high
+
+
+def _first_change(truth, vid, col):
+    g = truth[truth["vehicle_id"] == vid].sort_values("t")
+    return float(g["t"][g[col].diff().fillna(0) != 0].min())
+
+
+def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
+    """The bundled merge (the target yields with α = 3π/4, then α = π/8 from t = 6 s): the
+    smoother reads the yielding phase above π/2 and finds its end. Its drivers execute each plan
+    for 14 steps (commit = 14), so the behaviour changes at the first plan drawn after the switch
+    (``alpha_plan``, 8.4 s): the smoothed switch is within 1.5 s of that, and 2 s after the
+    preference switch (the receding-horizon model's misspecification here, docs/model.md). With
+    receding-horizon drivers (commit = 1, the model's own) it is within 1.5 s of the switch."""
+    from svo_infer.data import resample
+    from svo_infer.sim import merge
+
+    truth = pd.read_csv(svo.sample_data_path("merge/truth.csv"))
+    res = svo.track(merge_tracks, [2, 1], likelihood=_spec(), progress=False)
+    assert (res.table["update"] == "hmm").all()  # the default
+    ts, ta, p_high = _switch_time(res, 1)
+    plan = _first_change(truth, 1, "alpha_plan")
+    pref = _first_change(truth, 1, "alpha")
+    assert (pref, plan) == (6.0, 8.4)
+    assert abs(ts - plan) <= 1.5, (ts, plan)
+    assert (p_high[ta < pref - 0.5] > 0.9).all()  # the yielding phase: confidently above π/2
+    assert (p_high[ta > plan + 1.0] < 0.1).all()
+    tr, tru = merge(seed=1, commit=1)
+    res1 = svo.track(resample(tr, hz=5), [1], likelihood=_spec(), progress=False)
+    ts1, _, _ = _switch_time(res1, 1)
+    assert abs(ts1 - _first_change(tru, 1, "alpha")) <= 1.5, ts1
+
+
+def test_update_paper_is_moment_with_every_window_counted(merge_tracks):
+    spec = _spec().replace(scoring="window")
+    a = svo.track(merge_tracks, [1], update="paper", likelihood=spec, progress=False).table
+    b = svo.track(merge_tracks, [1], update="moment", overlap="count", likelihood=spec, progress=False).table
+    assert (a["update"] == "paper").all() and (a["overlap"] == "count").all()
+    assert np.allclose(a["mean"], b["mean"], atol=1e-12) and np.allclose(a["sd"], b["sd"], atol=1e-12)
+    with pytest.raises(ValueError, match="update='paper' scores whole windows"):
+        svo.track(merge_tracks, [1], update="paper", likelihood=_spec(), progress=False)
 
 
 def test_track_hmm_rejects_window_scoring(merge_tracks):

@@ -308,9 +308,9 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
     5 s of each switch, after which the 90 % band holds the truth in ≥ 80 % of windows;
     exact lags; counting overlapping windows in full (the paper) is overconfident."""
     seeds = (0, 1, 2)
-    forget = _merge_runs(seeds)
+    forget = _merge_runs(seeds, update="forget")
     exact = _merge_runs(seeds, update="exact")
-    count = _merge_runs(seeds, overlap="count")
+    count = _merge_runs(seeds, update="forget", overlap="count")
     report = []
     for f, e, c, seed in zip(forget, exact, count, seeds, strict=True):
         for v, sw in MERGE_SWITCH.items():
@@ -346,7 +346,8 @@ def test_track_nuts_agrees_with_grid_on_the_merge():
 
     tr, _ = merge(seed=0, duration=3.6)
     tr = resample(tr, hz=5)
-    kw = dict(likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"), progress=False)
+    kw = dict(likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"), progress=False,
+              update="forget")
     g = track(tr, [1], sampler="grid", **kw).table
     n = track(tr, [1], sampler=NUTS(num_warmup=100, num_samples=100, num_chains=2), **kw).table
     assert len(n) == len(g) == 5

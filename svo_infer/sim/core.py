@@ -178,9 +178,12 @@ def simulate(
         ``seed``, ``noise``, ``sim_dt``, ``horizon``, ``safety_interventions`` (vehicle-steps
         where the safety layer lowered a planned acceleration), ``hessians_floored``,
         ``controlled`` (ids of the MaxEnt drivers) and ``reward`` (the reward model as a dict).
-    truth : ``DataFrame(vehicle_id, t, frame, alpha, alpha_deg, desired_speed)``, one row per
-        MaxEnt driver per output frame; ``alpha`` is the angle the action in force at ``t``
-        was planned with. Join it to estimates on ``(vehicle_id, t)``.
+    truth : ``DataFrame(vehicle_id, t, frame, alpha, alpha_deg, alpha_plan, desired_speed)``,
+        one row per MaxEnt driver per output frame; ``alpha`` is the driver's SVO at ``t`` (its
+        preference), ``alpha_plan`` the angle the action in force at ``t`` was planned with
+        (they differ for ``commit > 1``: a plan drawn before a switch runs to its end, so the
+        behaviour changes at the first replanning after the switch). Join it to estimates on
+        ``(vehicle_id, t)``.
     """
     reward = reward or RewardModel()
     rng_t = torch.Generator().manual_seed(int(seed))
@@ -275,7 +278,7 @@ def simulate(
         controlled=[int(ids[i]) for i in ctrl],
         reward=reward.to_dict(),
     )
-    truth = truth_table(vehicles, ctrl, tracks, dt)
+    truth = truth_table(vehicles, ctrl, tracks, dt, commit)
     return tracks, truth
 
 
@@ -369,15 +372,18 @@ def tracks_output(vehicles, S, A, dt, hz, lane_width, recording):
     return pd.concat(rows, ignore_index=True)
 
 
-def truth_table(vehicles, ctrl, tracks, dt):
-    """The true α of the controlled drivers ``ctrl`` at every output frame of ``tracks``."""
+def truth_table(vehicles, ctrl, tracks, dt, commit: int = 1):
+    """The true α of the controlled drivers ``ctrl`` at every output frame of ``tracks``:
+    ``alpha`` (the preference at the frame's simulation step) and ``alpha_plan`` (the α at the
+    step where the plan in force was drawn: steps that are multiples of ``commit``)."""
     out = []
     for i in ctrl:
         v = vehicles[i]
         sub = tracks[tracks["vehicle_id"] == v.vehicle_id]
         t = sub["t"].to_numpy()
-        t_step = np.floor(t / dt + 1e-9) * dt
-        a = alpha_at(v.alpha, t_step)
+        k = np.floor(t / dt + 1e-9)
+        a = alpha_at(v.alpha, k * dt)
+        a_plan = alpha_at(v.alpha, np.floor(k / commit) * commit * dt)
         out.append(
             pd.DataFrame(
                 {
@@ -386,13 +392,14 @@ def truth_table(vehicles, ctrl, tracks, dt):
                     "frame": sub["frame"].to_numpy(),
                     "alpha": a,
                     "alpha_deg": np.degrees(a),
+                    "alpha_plan": a_plan,
                     "desired_speed": v.desired_speed,
                 }
             )
         )
     if not out:
         return pd.DataFrame(
-            columns=["vehicle_id", "t", "frame", "alpha", "alpha_deg", "desired_speed"]
+            columns=["vehicle_id", "t", "frame", "alpha", "alpha_deg", "alpha_plan", "desired_speed"]
         )
     return pd.concat(out, ignore_index=True)
 
