@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(BIN)/svo-infer data inspect svo_infer/sample_data/highd/01_tracks.csv
 	$(BIN)/svo-infer track svo_infer/sample_data/merge/ngsim_merge.txt --vehicles 2,1 --sampler grid \
 		--actions longitudinal --reward svo_infer/sample_data/merge/reward.json --out demo_out/merge
-	@echo "demo: the merge case-study figure is demo_out/merge/svo_track.png"
+	@echo "demo: the merge case-study figure is demo_out/merge/svo_track.png, the (time, α) heat map demo_out/merge/svo_heatmap.png"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
