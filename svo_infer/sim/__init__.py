@@ -23,6 +23,7 @@ from .scenarios import (
     highway,
     merge,
     merge_reward,
+    queue,
 )
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "simulate",
     "highway",
     "merge",
+    "queue",
     "merge_reward",
     "MERGE_REWARD_SCALE",
     "write_scenario",

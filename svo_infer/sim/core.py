@@ -70,6 +70,16 @@ HORIZON = 14  # planned actions (the estimator's window: H = 15 frames)
 _RANGE_X, _RANGE_Y = 80.0, 6.0  # [m] neighbour range of a planner
 
 
+SCRIPT_TAU = 1.0  # [s] time constant of a scripted vehicle's speed tracking
+SCRIPT_ACCEL, SCRIPT_BRAKE = 1.5, 3.0  # [m/s²] its acceleration and braking limits
+
+
+def scripted_accel(v: Vehicle, t: float, speed: float) -> float:
+    """A scripted vehicle's acceleration [m/s²] at time t [s] and speed [m/s]."""
+    target = float(alpha_at(v.speed_profile, np.array([t]))[0])
+    return float(np.clip((target - speed) / SCRIPT_TAU, -SCRIPT_BRAKE, SCRIPT_ACCEL))
+
+
 def lane_centre(lane, lane_width: float = LANE_WIDTH):
     """Lateral position [m] of the centre of lane ``lane`` (1 = leftmost; y positive left)."""
     return -(np.asarray(lane, dtype=np.float64) - 0.5) * lane_width
@@ -83,9 +93,13 @@ class Vehicle:
     x, vx : initial longitudinal position of the centre [m] and speed [m/s].
     lane : initial lane (1 = leftmost).
     desired_speed : [m/s] (IDM's v0; the MaxEnt speed-tracking target).
-    controller : ``"maxent"`` or ``"idm"``.
+    controller : ``"maxent"``, ``"idm"`` or ``"scripted"`` (follows ``speed_profile``).
     alpha : SVO [rad] of a MaxEnt driver: a float, or a list of ``(t_start, alpha)`` pairs
         (piecewise constant; the first pair should start at 0).
+    speed_profile : a ``"scripted"`` vehicle's target speed [m/s], a list of ``(t_start [s],
+        v [m/s])`` pairs (piecewise constant), tracked with time constant
+        :data:`SCRIPT_TAU` and accelerations within [−:data:`SCRIPT_BRAKE`, :data:`SCRIPT_ACCEL`]
+        (a leader that brakes and accelerates: stop-and-go).
     lane_changes : list of ``(t_start [s], duration [s], to_lane)``.
     length, width : [m].
     """
@@ -100,10 +114,16 @@ class Vehicle:
     lane_changes: list = field(default_factory=list)
     length: float = 4.5
     width: float = 1.8
+    speed_profile: list | None = None
 
     def __post_init__(self):
-        if self.controller not in ("maxent", "idm"):
-            raise ValueError(f"Vehicle {self.vehicle_id}: controller must be 'maxent' or 'idm'")
+        if self.controller not in ("maxent", "idm", "scripted"):
+            raise ValueError(f"Vehicle {self.vehicle_id}: controller must be 'maxent', 'idm' or 'scripted', "
+                             f"found {self.controller!r}")
+        if (self.controller == "scripted") != (self.speed_profile is not None):
+            raise ValueError(f"Vehicle {self.vehicle_id}: a speed_profile is given exactly for a 'scripted' "
+                             f"controller (found controller={self.controller!r}, speed_profile="
+                             f"{self.speed_profile!r})")
 
 
 def alpha_at(alpha, t):
@@ -201,6 +221,7 @@ def simulate(
     v0 = np.array([v.desired_speed for v in vehicles])
     ctrl = np.flatnonzero([v.controller == "maxent" for v in vehicles])
     idm_ix = np.flatnonzero([v.controller == "idm" for v in vehicles])
+    script_ix = np.flatnonzero([v.controller == "scripted" for v in vehicles])
     S = np.zeros((K_steps + 1, M, 4))  # knots: x, y, vx, vy
     A = np.zeros((K_steps, M, 2))
     S[0, :, 0] = [v.x for v in vehicles]
@@ -228,6 +249,8 @@ def simulate(
             ay[i] = plan_lateral_actions(v, t, 1, dt, lane_width)[0]
         if len(idm_ix):
             ax[idm_ix] = idm_accel(s[idm_ix, 2], v0[idm_ix], gap[idm_ix], dv[idm_ix], idm_p)
+        for i in script_ix:
+            ax[i] = scripted_accel(vehicles[i], t, s[i, 2])
         if len(ctrl) and k % commit:  # keep executing the committed sample of the last plan
             a_c = u_exec[:, 2 * (k % commit)].numpy().copy()
             ax[ctrl], hits = _safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)

@@ -1,4 +1,5 @@
-"""Seeded scenarios: a multi-lane highway and a merge shaped like the paper's case study.
+"""Seeded scenarios: a multi-lane highway, a merge shaped like the paper's case study, and queues
+behind a slow or stop-and-go leader (:func:`queue`).
 
 Both return ``(tracks, truth)`` from :func:`svo_infer.sim.core.simulate`.
 """
@@ -12,8 +13,8 @@ import numpy as np
 from ..reward import RewardModel, default_weights
 from .core import Vehicle, simulate
 
-__all__ = ["highway", "merge", "merge_reward", "DEFAULT_ALPHAS", "MERGE_TARGET", "MERGE_EGO",
-           "MERGE_REWARD_SCALE"]
+__all__ = ["highway", "merge", "queue", "QUEUE_LEADERS", "merge_reward", "DEFAULT_ALPHAS", "MERGE_TARGET",
+           "MERGE_EGO", "MERGE_REWARD_SCALE"]
 
 DEFAULT_ALPHAS = (-math.pi / 4, 0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4)
 MERGE_TARGET = 1  # the slow driver who yields, then re-accelerates
@@ -194,3 +195,66 @@ def merge(
         safety_params=safety_params,
         **sim_kwargs,
     )
+
+
+QUEUE_LEADERS = ("slow", "stop-and-go")
+
+
+def queue(
+    n_drivers: int = 8,
+    seed: int = 0,
+    *,
+    leader: str = "stop-and-go",
+    alpha: float = 0.0,
+    duration: float = 24.0,
+    hz: float = 5.0,
+    speed: float = 14.0,
+    desired_speed: float = 30.0,
+    low: float = 4.0,
+    period: float = 8.0,
+    gap: float = 25.0,
+    follower: bool = True,
+    **sim_kwargs,
+):
+    """Drivers in a queue behind a leader they cannot pass (the caution cases of docs/model.md).
+
+    ``n_drivers`` groups, 800 m apart on lane 2: a MaxEnt driver (ids 1, 4, 7, …; SVO ``alpha``
+    [rad], desired speed ``desired_speed`` [m/s], starting at ``speed``) ``gap`` m behind its
+    leader (ids 2, 5, …) and, with ``follower``, an IDM follower ``gap`` m behind it (ids 3, 6,
+    …; desired speed ``desired_speed``). The leader is:
+
+    * ``"slow"``: an IDM car at constant desired speed ``speed`` (the driver wants to go faster);
+    * ``"stop-and-go"``: a scripted car whose target speed alternates between ``speed`` and
+      ``low`` every ``period``/2 s (it brakes at up to 3 m/s² and accelerates at up to
+      1.5 m/s²), the group's phase shifted by ``period``·j/``n_drivers``.
+
+    Receding-horizon drivers (``commit=1``) with the safety layer on (the simulator's defaults;
+    ``sim_kwargs`` go to :func:`~svo_infer.sim.simulate`). An individualistic driver (α = 0)
+    here keeps its distance for its own sake: its braking is caution, not prosociality.
+    """
+    if leader not in QUEUE_LEADERS:
+        raise ValueError(f"queue: leader must be one of {QUEUE_LEADERS}, found {leader!r}")
+    if n_drivers < 1:
+        raise ValueError(f"queue: n_drivers must be ≥ 1, found {n_drivers!r}")
+    vehicles = []
+    for j in range(int(n_drivers)):
+        x0 = 800.0 * j
+        vid = 3 * j + 1
+        vehicles.append(Vehicle(vid, x=x0, vx=speed, lane=2, desired_speed=desired_speed,
+                                controller="maxent", alpha=float(alpha)))
+        if leader == "slow":
+            vehicles.append(Vehicle(vid + 1, x=x0 + gap, vx=speed, lane=2, desired_speed=speed))
+        else:
+            shift = period * j / n_drivers
+            prof = [(0.0, speed)]
+            t = period / 2 - shift % (period / 2)
+            on_low = True
+            while t < duration:
+                prof.append((t, low if on_low else speed))
+                on_low = not on_low
+                t += period / 2
+            vehicles.append(Vehicle(vid + 1, x=x0 + gap, vx=speed, lane=2, desired_speed=speed,
+                                    controller="scripted", speed_profile=prof))
+        if follower:
+            vehicles.append(Vehicle(vid + 2, x=x0 - gap, vx=speed, lane=2, desired_speed=desired_speed))
+    return simulate(vehicles, duration, hz=hz, seed=seed, name=f"queue-{leader}", **sim_kwargs)
