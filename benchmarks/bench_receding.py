@@ -42,24 +42,31 @@ def main(argv=None):
     p.add_argument("--tracks", type=int, default=60)
     p.add_argument("--optimum", action="store_true", help="also the optimum expansion (10× slower)")
     p.add_argument("--quick", action="store_true", help="20 tracks")
+    p.add_argument("--duration", type=float, default=11.0, help="seconds per track (default 11: 42 windows)")
+    p.add_argument("--cases", default=None, help="comma-separated case numbers to run (default all)")
     args = p.parse_args(argv)
     if args.quick:
         args.tracks = 20
     warnings.simplefilter("ignore")
     torch.set_num_threads(1)
     vehicles, ids = drivers(args.tracks)
-    tracks, truth = simulate(vehicles, duration=0.2 * 55, hz=5, seed=1)
+    tracks, truth = simulate(vehicles, duration=args.duration, hz=5, seed=1)
     alpha = truth.groupby("vehicle_id")["alpha"].first()
     wins = svo.windows(tracks, vehicle_id=ids, stride=1, desired_speed=30.0)
     print(f"{args.tracks} tracks, {len(wins)} windows, safety interventions {tracks.attrs['safety_interventions']}\n")
     rat = svo.RationalityPrior()
     cases = [("window, overlap=share", dict()),
              ("first-action, demo", dict(scoring="first-action")),
-             ("first-action, demo, β inferred", dict(scoring="first-action", rationality=rat))]
+             ("first-action, demo, β inferred", dict(scoring="first-action", rationality=rat)),
+             ("first-action, demo, capped steps censored", dict(scoring="first-action", censor=svo.ConstraintRule())),
+             ("first-action, demo, β inferred, censored", dict(scoring="first-action", rationality=rat,
+                                                               censor=svo.ConstraintRule()))]
     if args.optimum:
         cases += [("first-action, optimum", dict(scoring="first-action", laplace="optimum")),
                   ("first-action, optimum, β inferred", dict(scoring="first-action", laplace="optimum",
                                                              rationality=rat))]
+    if args.cases:
+        cases = [cases[int(i)] for i in args.cases.split(",")]
     print("| likelihood | 90 % coverage | Spearman | RMSE [rad] | median sd | seconds |\n|---|---|---|---|---|---|")
     for name, kw in cases:
         t = time.perf_counter()
@@ -71,7 +78,8 @@ def main(argv=None):
         cov = ((tab.hdi_low <= tab.truth) & (tab.truth <= tab.hdi_high)).mean()
         rho = spearmanr(tab["mean"], tab["truth"]).statistic
         rmse = float(np.sqrt(((tab["mean"] - tab.truth) ** 2).mean()))
-        print(f"| {name} | {cov:.2f} | {rho:.2f} | {rmse:.2f} | {tab['sd'].median():.2f} | {dt:.1f} |", flush=True)
+        cens = f" ({float(res.table['censored'].mean()):.0%} of steps censored)" if "censored" in res.table else ""
+        print(f"| {name}{cens} | {cov:.2f} | {rho:.2f} | {rmse:.2f} | {tab['sd'].median():.2f} | {dt:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -305,7 +305,8 @@ def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
     for 14 steps (commit = 14), so the behaviour changes at the first plan drawn after the switch
     (``alpha_plan``, 8.4 s): the smoothed switch is within 1.5 s of that, and 2 s after the
     preference switch (the receding-horizon model's misspecification here, docs/model.md). With
-    receding-horizon drivers (commit = 1, the model's own) it is within 1.5 s of the switch."""
+    receding-horizon drivers and the safety layer (the simulator's defaults; the model's own
+    assumption) it is within 1.5 s of the switch and the yielding driver reads above π/8."""
     from svo_infer.data import resample
     from svo_infer.sim import merge
 
@@ -319,10 +320,14 @@ def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
     assert abs(ts - plan) <= 1.5, (ts, plan)
     assert (p_high[ta < pref - 0.5] > 0.9).all()  # the yielding phase: confidently above π/2
     assert (p_high[ta > plan + 1.0] < 0.1).all()
-    tr, tru = merge(seed=1, commit=1)
+    # the simulator's defaults for drivers: receding horizon (commit=1) and the safety layer on
+    tr, tru = merge(seed=1, commit=1, safety_params=None)
     res1 = svo.track(resample(tr, hz=5), [1], likelihood=_spec(), progress=False)
-    ts1, _, _ = _switch_time(res1, 1)
-    assert abs(ts1 - _first_change(tru, 1, "alpha")) <= 1.5, ts1
+    ts1, ta1, _ = _switch_time(res1, 1)
+    switch = _first_change(tru, 1, "alpha")
+    assert abs(ts1 - switch) <= 1.5, ts1
+    yielding = res1.table[ta1 < switch - 0.5]
+    assert (yielding["hdi_low"] > math.pi / 8).all()  # reads above π/8 while it yields
 
 
 def test_update_paper_is_moment_with_every_window_counted(merge_tracks):
