@@ -252,9 +252,11 @@ def _cmd_fit_reward(args):
     from .learn import fit_reward, marginal_log_likelihood
 
     vehicles = [int(v) for v in args.vehicles.split(",") if v.strip()] if args.vehicles else None
-    parts = []
+    parts, smoothing = [], []
     for path in args.paths:
         tracks = _load_tracks(path)
+        if tracks.attrs.get("smooth_s") is not None:
+            smoothing.append(float(tracks.attrs["smooth_s"]))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore" if args.quiet else "default")
             parts.append(build_windows(tracks, vehicle_id=vehicles, length=args.length, stride=args.stride))
@@ -270,7 +272,8 @@ def _cmd_fit_reward(args):
         attention = TemporalAttention(inputs=args.attention_inputs)
     start = _likelihood(args)
     res = fit_reward(train, val, likelihood=start, epochs=args.epochs, attention=attention, seed=args.seed,
-                     batch_size=args.batch_size, progress=not args.quiet)
+                     batch_size=args.batch_size, progress=not args.quiet,
+                     smoothing_s=max(smoothing) if smoothing else None)
     held = test if len(test) else val
     ll0 = float(marginal_log_likelihood(held, likelihood=start).sum())
     ll1 = float(marginal_log_likelihood(held, likelihood=res.likelihood).sum())

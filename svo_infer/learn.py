@@ -56,7 +56,8 @@ from .likelihood import LikelihoodSpec, as_spec, laplace_at_nodes, select_action
 from .priors import as_prior
 from .reward import FEATURES, RewardModel, group_matrix
 
-__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE", "IDENTIFIABLE", "REGULARISED_WARN"]
+__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE", "IDENTIFIABLE", "REGULARISED_WARN",
+           "SMOOTHING_STEPS", "SMOOTHED_FEATURES"]
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +66,8 @@ LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_
 #: learning"); accel is collinear with effort (−75 % on 1,000 windows), headway and lane_change
 #: poorly determined (+109 % / −59 % across seeds)
 IDENTIFIABLE = ("speed", "jerk", "lateral", "proximity")
+SMOOTHING_STEPS = 3  # fit_reward: smoothing wider than this many window steps hides jerk and accel
+SMOOTHED_FEATURES = ("jerk", "accel")  # differences of the actions on the smoothing's time scale
 REGULARISED_WARN = 0.05  # warn when more than this share of (node, window) pairs needs the eigenvalue floor
 
 
@@ -253,7 +256,8 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
                reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=IDENTIFIABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
                lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
                grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
-               optimizer: str = "adam", lbfgs_iter: int = 10, weight_bounds=(0.01, 100.0)) -> FitResult:
+               optimizer: str = "adam", lbfgs_iter: int = 10, weight_bounds=(0.01, 100.0),
+               smoothing_s: float | None = None) -> FitResult:
     """Learn the reward's feature weights by maximising the marginal likelihood.
 
     Parameters
@@ -272,6 +276,15 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         value (default ×0.01 … ×100; None: unbounded); weights that end at a bound are listed in
         ``extra["at_bound"]``. (A real on-ramp recording drove jerk from 0.25 to 401 fitting the
         position smoothing — the bound makes that visible instead of silent.)
+    smoothing_s : the width [s] of the filter the positions were smoothed with before
+        differencing (NGSIM: 2.1 s, INTERACTION/CommonRoad: 1.0 s; the loaders record it as
+        ``tracks.attrs["smooth_s"]``, which the CLI passes). Features that are differences of
+        the actions on time scales below it — ``jerk`` (a third difference over 3 steps) and
+        ``accel`` — then describe the filter, not the driver (on a real on-ramp recording the
+        jerk weight went ×1,600 fitting the smoothing), so they are not learned when
+        ``smoothing_s`` exceeds :data:`SMOOTHING_STEPS` window steps: they keep their starting
+        weights, with a warning, and are listed in ``extra["not_learned_smoothing"]``. None
+        (default): the data are taken as unsmoothed.
     learn_gamma : also learn the discount γ ∈ (0, 1).
     attention : None/False (w_t = 1), True (a fresh :class:`~svo_infer.attention.TemporalAttention`
         with context inputs) or a TemporalAttention module, trained jointly (``lr_attention``
@@ -300,6 +313,20 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     unknown = set(learn) - set(FEATURES)
     if unknown:
         raise ValueError(f"fit_reward: unknown features {sorted(unknown)}; known: {FEATURES}")
+    smoothed_out = []
+    if smoothing_s is not None:
+        sm = float(smoothing_s)
+        if not (math.isfinite(sm) and sm >= 0):
+            raise ValueError(f"fit_reward: smoothing_s must be a width ≥ 0 [s], found {smoothing_s!r}")
+        dt = float(windows_train.dt)
+        if sm > SMOOTHING_STEPS * dt:
+            smoothed_out = [n for n in SMOOTHED_FEATURES if n in learn]
+            if smoothed_out:
+                warnings.warn(f"fit_reward: not learning {smoothed_out}: the positions were smoothed over "
+                              f"{sm:g} s (> {SMOOTHING_STEPS} steps of {dt:g} s), so these features describe "
+                              f"the filter, not the driver; they keep their starting weights "
+                              f"(smoothing_s=None learns them anyway)", stacklevel=2)
+                learn = tuple(n for n in learn if n not in smoothed_out)
     if len(windows_train) == 0 or len(windows_val) == 0:
         raise ValueError("fit_reward: need at least one training and one validation window")
     torch.manual_seed(int(seed))
@@ -462,7 +489,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         attention_state=attention.state_json() if attention is not None else None, attention=attention,
         best_epoch=best_epoch, n_val=n_va,
         extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid),
-               "at_bound": at_bound, "regularised": reg_share},
+               "at_bound": at_bound, "regularised": reg_share, "not_learned_smoothing": smoothed_out},
         intervals=intervals,
         likelihood=spec.replace(reward=fitted, attention=attention),
     )

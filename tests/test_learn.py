@@ -281,3 +281,19 @@ def test_fit_reward_reports_intervals_and_bounds(recovery):
                            patience=1, grid=16, progress=False)
     assert tight.extra["at_bound"] == ["speed"]  # the truth is 2× the start
     assert tight.reward.weights["speed"] == pytest.approx(1.1 * default_weights()["speed"])
+
+
+def test_smoothed_positions_keep_jerk_and_accel_unlearned(recovery):
+    """Positions smoothed over more than 3 window steps (NGSIM's 2.1 s): jerk is not learned
+    (it would fit the filter), with a warning; at 0.4 s it is."""
+    _, tr, va = recovery
+    kw = dict(learn=("speed", "jerk"), optimizer="lbfgs", epochs=2, patience=1, grid=16, progress=False)
+    with pytest.warns(UserWarning, match=r"not learning \['jerk'\].*smoothed over 2.1 s"):
+        res = fit_reward(tr, va, smoothing_s=2.1, **kw)
+    assert res.extra["not_learned_smoothing"] == ["jerk"]
+    assert res.reward.weights["jerk"] == default_weights()["jerk"]
+    assert res.reward.weights["speed"] != default_weights()["speed"]
+    free = fit_reward(tr, va, smoothing_s=0.4, **kw)
+    assert free.extra["not_learned_smoothing"] == [] and free.reward.weights["jerk"] != default_weights()["jerk"]
+    with pytest.raises(ValueError, match="smoothing_s"):
+        fit_reward(tr, va, smoothing_s=-1.0, **kw)

@@ -203,7 +203,8 @@ def ngsim_to_canonical(raw, src, fmt, smooth_s, default_recording):
     df["t"] = df["frame"] * dt
     df = df.drop(columns=["x_raw", "y_raw"])
     df = assign_neighbours(df)
-    return finalize_tracks(df, source=src, fmt=fmt, frame_rate=NGSIM_FRAME_RATE, dropped=dropped)
+    return finalize_tracks(df, source=src, fmt=fmt, frame_rate=NGSIM_FRAME_RATE, dropped=dropped,
+                           smooth_s=w * dt)
 
 
 def _headways(tracks):
