@@ -155,16 +155,22 @@ class HMMKernel:
     ----------
     grid : AlphaGrid (G points).
     rho : switch probability per step, float or 0-d tensor in (0, 1) (a tensor keeps autograd).
-    tau : random-walk scale [rad/step] of the kept α (0: stay).
+    tau : random-walk scale [rad/step] of the kept α (0: stay); a 0-d tensor that requires
+        grad keeps autograd (for gradient learning or NUTS on τ).
     """
 
-    def __init__(self, grid: AlphaGrid, rho, tau: float = 0.0):
+    def __init__(self, grid: AlphaGrid, rho, tau=0.0):
         self.grid = grid
         self.rho = torch.as_tensor(rho, dtype=_F64)
-        self.tau = float(tau)
-        if self.tau < 0 or not math.isfinite(self.tau):
+        tau_f = float(tau)
+        if tau_f < 0 or not math.isfinite(tau_f):
             raise ValueError(f"HMMKernel: tau must be ≥ 0, found {tau!r}")
-        self.walk = None if self.tau == 0 else _walk_of(grid, self.tau)
+        self.tau = tau_f
+        if isinstance(tau, torch.Tensor) and tau.requires_grad:  # keep the graph (no memo)
+            self.tau = tau
+            self.walk = _reflected_walk(grid, tau)
+        else:
+            self.walk = None if tau_f == 0 else _walk_of(grid, tau_f)
 
     def rho_n(self, n: torch.Tensor) -> torch.Tensor:
         """Switch probability over n steps (τ = 0): ``1 − (1 − ρ)^n``."""
@@ -319,7 +325,7 @@ def discrete_hmm_log_likelihood(
 
     Same arguments as :func:`forward_backward`. The first step's law is the grid prior (a first
     transition whose every row is π), later steps use ``T^n`` (dense, O(B T G²) memory);
-    differentiable in ``kernel.rho``.
+    differentiable in ``kernel.rho`` and (a tensor) ``kernel.tau``.
     """
     from pyro.distributions import DiscreteHMM
 

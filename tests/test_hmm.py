@@ -104,6 +104,19 @@ def test_discrete_hmm_gradient_in_rho():
     assert abs(float(g) - float(num)) < 1e-5
 
 
+def test_discrete_hmm_gradient_in_tau():
+    grid = alpha_grid(None, 12, -1.0, 1.0)
+    le = torch.randn(3, 6, 12, generator=torch.Generator().manual_seed(2), dtype=F64)
+    tau = torch.tensor(0.2, dtype=F64, requires_grad=True)
+    (g,) = torch.autograd.grad(discrete_hmm_log_likelihood(le, HMMKernel(grid, 0.1, tau)).sum(), tau)
+    h = 1e-6
+    num = (
+        forward_backward(le, HMMKernel(grid, 0.1, 0.2 + h)).loglik.sum()
+        - forward_backward(le, HMMKernel(grid, 0.1, 0.2 - h)).loglik.sum()
+    ) / (2 * h)
+    assert abs(float(g) - float(num)) < 1e-5 and abs(float(g)) > 1e-3
+
+
 def _simulate(rho, n_tracks, T, G, sigma, seed, tau=0.0):
     grid = alpha_grid(TruncatedNormal(0.3, 0.8, -math.pi / 2, math.pi), G)
     kernel = HMMKernel(grid, rho, tau)
