@@ -59,6 +59,7 @@ __all__ = [
     "TAU_CANDIDATES",
     "beta_forward_backward",
     "summarise_marginals",
+    "parse_hdi_set",
     "sample_paths",
 ]
 
@@ -581,6 +582,18 @@ def _modes(dens: np.ndarray, mass: np.ndarray, pts: np.ndarray, share: float):
     masses = masses / masses.sum()
     keep = masses >= share
     return pts[peaks[keep]], masses[keep]
+
+
+def parse_hdi_set(text: str) -> list[tuple[float, float]]:
+    """The intervals of an ``hdi_set`` string (``"[a, b] ∪ [c, d]"`` [rad]) as (low, high) pairs."""
+    out = []
+    for part in str(text).split("∪"):
+        part = part.strip()
+        if not (part.startswith("[") and part.endswith("]")):
+            raise ValueError(f"parse_hdi_set: not an HDI set: {text!r}")
+        a, b = (float(v) for v in part[1:-1].split(","))
+        out.append((a, b))
+    return out
 
 
 def summarise_marginals(

@@ -119,7 +119,9 @@ def plot_svo_trace(
 
     :param table: tidy DataFrame, one row per vehicle per window: ``vehicle_id``,
         ``t_end`` [s], ``mean`` [rad] and the two ``hdi_cols`` [rad] (``sd`` is not used); drawn
-        at ``t_action`` [s] (the scored action's time) when the table has that column.
+        at ``t_action`` [s] (the scored action's time) when the table has that column; with an
+        ``hdi_set`` column (``update="hmm"``) the band is that set of intervals, broken where
+        the posterior is multimodal.
     :param vehicles: ids to draw (default: all, in order of appearance).
     :param truth: optional DataFrame ``vehicle_id, t, alpha`` [s, rad], drawn dashed in
         the vehicle's colour.
@@ -138,10 +140,19 @@ def plot_svo_trace(
         rows = table[table["vehicle_id"] == v].sort_values(tcol)
         t = rows[tcol].to_numpy(float)
         c = colours[v]
-        ax.fill_between(
-            t, rows[lo_col].to_numpy(float), rows[hi_col].to_numpy(float),
-            color=c, alpha=0.25, linewidth=0, label=f"vehicle {v} band",
-        )
+        if "hdi_set" in rows.columns and (lo_col, hi_col) == ("hdi_low", "hdi_high"):
+            # a set of intervals per step (update="hmm"): a multimodal band is drawn broken
+            from .hmm import parse_hdi_set
+
+            dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.2
+            ivs = [(tk, a, b) for tk, hs in zip(t, rows["hdi_set"], strict=True) for a, b in parse_hdi_set(hs)]
+            tk, a, b = (np.array(x, float) for x in zip(*ivs, strict=True))
+            ax.bar(tk, b - a, bottom=a, width=dt, color=c, alpha=0.25, linewidth=0, label=f"vehicle {v} band")
+        else:
+            ax.fill_between(
+                t, rows[lo_col].to_numpy(float), rows[hi_col].to_numpy(float),
+                color=c, alpha=0.25, linewidth=0, label=f"vehicle {v} band",
+            )
         ax.plot(t, rows["mean"].to_numpy(float), color=c, lw=1.8, label=f"vehicle {v}")
         if truth is not None:
             tr = truth[truth["vehicle_id"] == v].sort_values("t")
@@ -318,7 +329,8 @@ def plot_case_study(
     ax_svo.tick_params(labelbottom=False)
     ax_svo.set_xlabel("")
     ax_road.set_title("road snapshot", fontsize=9, loc="left")
-    ax_svo.set_title("SVO posterior (mean and credible band)", fontsize=9, loc="left")
+    ax_svo.set_title("SVO posterior (mean and 90 % HDI set: broken where multimodal)" if "hdi_set" in table.columns
+                     else "SVO posterior (mean and credible band)", fontsize=9, loc="left")
     ax_speed.set_title("speed", fontsize=9, loc="left")
     if title:
         fig.suptitle(title, fontsize=11)
