@@ -363,3 +363,18 @@ def pd_unique(s):
     import pandas as pd
 
     return pd.unique(s)
+
+
+def test_parse_hdi_set_round_trips_the_table_strings():
+    from svo_infer.hmm import parse_hdi_set
+
+    grid = alpha_grid(None, 200, -1.5, 3.0)
+    g = grid.points
+    mass = (torch.exp(-0.5 * ((g + 0.8) / 0.1) ** 2) + torch.exp(-0.5 * ((g - 1.5) / 0.1) ** 2)) * grid.weights
+    s = summarise_marginals(mass[None], grid, 0.9)
+    iv = parse_hdi_set(s["hdi_set"][0])
+    assert len(iv) == s["hdi_n"][0] == 2
+    assert iv[0][0] == pytest.approx(s["hdi_low"][0], abs=1e-3) and iv[-1][1] == pytest.approx(s["hdi_high"][0], abs=1e-3)
+    assert iv[0][1] < 0 < 1 < iv[1][0]
+    with pytest.raises(ValueError, match="not an HDI set"):
+        parse_hdi_set("0.1 to 0.2")
