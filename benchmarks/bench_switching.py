@@ -79,6 +79,16 @@ def main(argv=None):
     def truth_at(vid, t):
         return float(svo.sim.alpha_at(sched[vid], np.array([t]))[0])
 
+    # the prior alone (no data): the floor every rule starts from
+    prior = svo.default_prior()
+    g = np.linspace(float(prior.low), float(prior.high), 2001)
+    dens = np.exp(prior.log_prob(torch.as_tensor(g)).numpy())
+    rows = [(v, t) for v in ids for t in tracks[tracks.vehicle_id == v]["t"].to_numpy()[:42]]
+    tru = np.array([truth_at(v, t) for v, t in rows])
+    lo, hi = np.interp([0.05, 0.95], np.cumsum(dens) / dens.sum(), g)
+    print(f"prior alone: coverage of its central 90 % {((lo <= tru) & (tru <= hi)).mean():.2f}, log score "
+          f"{np.mean(np.log(np.interp(tru, g, dens))):.2f}, RMSE {np.sqrt(((tru - (dens @ g) / dens.sum()) ** 2).mean()):.2f}",
+          flush=True)
     fa = svo.LikelihoodSpec(actions="longitudinal", scoring="first-action")
     for name, kw in [
         (
