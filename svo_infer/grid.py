@@ -23,7 +23,8 @@ def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=
     Parameters
     ----------
     loglik : callable ``(alpha (G, N), with_grad=False) -> (G, N)`` log-likelihood, e.g. a
-        :class:`~svo_infer.likelihood.WindowLikelihood`.
+        :class:`~svo_infer.likelihood.WindowLikelihood`; −inf where the likelihood is 0 (a
+        support restricted to where the MaxEnt law exists): the density is 0 there.
     prior : TruncatedNormal with batch shape (N,).
     grid_size : points per stage.
     temper : float or (N,) power on the likelihood.
@@ -43,6 +44,12 @@ def grid_posterior(loglik, prior: TruncatedNormal, grid_size: int = 512, temper=
     a1 = low + (high - low) * t
     G1 = a1.shape[1]
     lp1 = logpost(a1)
+    empty = ~torch.isfinite(lp1).any(-1)
+    if bool(empty.any()):
+        raise ValueError(f"grid_posterior: the log posterior is -inf at every one of the {G1} grid points of "
+                         f"{int(empty.sum())} window(s) (e.g. window {int(torch.nonzero(empty)[0, 0])}): their "
+                         f"likelihood's support (where the MaxEnt law exists) holds no grid point; use a larger "
+                         f"grid_size or LikelihoodSpec(indefinite='floor')")
     keep = lp1 > lp1.max(-1, keepdim=True).values - 40.0
     idx = torch.arange(G1)
     first = torch.where(keep, idx, G1).min(-1).values

@@ -76,9 +76,17 @@ def _warn_likelihood(lik: WindowLikelihood, labels, stacklevel=3):
                       f"even at degree {MAX_DEGREE} (max {float(interp.error.max()):.3g}): {names}",
                       stacklevel=stacklevel)
     diag = lik.diagnostics()
-    if diag["n_regularised"]:
-        names = ", ".join(labels[i] for i in diag["regularised"][:8])
-        warnings.warn(f"{diag['n_regularised']} window(s) had −H(α) not positive definite somewhere "
+    restricted = set(diag.get("restricted", []))
+    if restricted:
+        rep = lik.support_report()
+        names = ", ".join(f"{labels[i]} ({100 * rep['support_excluded'][i]:.0f} %)" for i in sorted(restricted)[:8])
+        warnings.warn(f"{len(restricted)} window(s) have α where −H(α) is not positive definite: the MaxEnt law does "
+                      f"not exist there, so their likelihood is 0 and the support is restricted (share of the support "
+                      f"excluded; columns support_excluded, support_low, support_high): {names}", stacklevel=stacklevel)
+    reg = [i for i in diag["regularised"] if i not in restricted]
+    if reg:
+        names = ", ".join(labels[i] for i in reg[:8])
+        warnings.warn(f"{len(reg)} window(s) had −H(α) not positive definite somewhere "
                       f"on the support and were regularised (eigenvalue floor): {names}", stacklevel=stacklevel)
 
 
@@ -153,6 +161,8 @@ def estimate(windows, *, prior=None, reward: RewardModel | None = None,
                           f"kl_normaliser, kl_prior of the summary): {names}", IdentifiabilityWarning, stacklevel=2)
     extra = {"regularised": lik.regularised.numpy(), "interp_error": lik.interpolant().error.numpy(),
              **info, **out.extra}
+    if hasattr(lik, "support_report"):  # where the MaxEnt law exists (indefinite="restrict")
+        extra.update(lik.support_report())
     if getattr(lik, "censor_reasons", None):  # constrained first actions left out of the likelihood
         extra.update({k: v.numpy() for k, v in lik.censor_reasons.items()})
     pparams = {"loc": prior.loc.numpy(), "scale": prior.scale.numpy(), "low": prior.low.numpy(),

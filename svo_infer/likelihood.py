@@ -38,10 +38,37 @@ protocol (:class:`InterpolatedLikelihood`). :class:`LaplaceLikelihood` is the on
 computes; :func:`laplace_at_nodes` is its differentiable node evaluation, shared with reward
 learning.
 
-Regularisation rule (smooth in α, counted): a window whose ``−H(α)`` is not positive definite
-with margin ``REG_FLOOR`` at every interpolation node is regularised at all α by a softplus
-floor on the eigenvalues of ``−H(α)``: ``λ ↦ ε + ε·softplus((λ − ε)/ε)`` with ``ε = REG_FLOOR``
-(``≈ λ`` for ``λ ≫ ε``). Such windows are listed in ``diagnostics["regularised"]``.
+Where the law does not exist (``LikelihoodSpec(indefinite=...)``)
+-----------------------------------------------------------------
+``indefinite="restrict"`` (default): an α where ``−H(α)`` at the expansion point is not positive
+definite — at the demonstration, or for the optimum expansion where Newton reaches no point
+with ``−H(u*)`` positive definite or where the quadratic part of ``−H`` is not (``R_α`` then is
+not bounded above) — has likelihood 0 (log-likelihood −inf). Such windows are *restricted*
+(``restricted``, ``diagnostics()["restricted"]``); their support is found on a 257-point scan
+with every boundary bisected (:meth:`WindowLikelihood.support_intervals`,
+:meth:`WindowLikelihood.support_report`: the share excluded and the outer bounds), their
+interpolants are fitted to node values softly clipped :data:`_CLIP_DEPTH` nats below each part's
+maximum (the Laplace log-likelihood falls to −inf at a support boundary) and masked outside the
+support; subsets, powers and composites carry the support (a composite: the intersection). The
+exact grid respects it (zero density); HMC, PaperHMC and NUTS refuse restricted windows with a
+``ValueError``. A window whose law exists at no α of the support is an error.
+
+``indefinite="floor"`` (the first release's rule, smooth in α, counted): a window whose ``−H(α)``
+is not positive definite with margin ``REG_FLOOR`` at every interpolation node is regularised at
+all α by a softplus floor on the eigenvalues of ``−H(α)``: ``λ ↦ ε + ε·softplus((λ − ε)/ε)`` with
+``ε = REG_FLOOR`` (``≈ λ`` for ``λ ≫ ε``). Such windows are listed in
+``diagnostics["regularised"]``; the likelihood is finite everywhere (but the law it stands for
+does not exist where −H is indefinite).
+
+Cost of the optimum expansion
+-----------------------------
+``_OptimumSolver`` solves all (node, window) elements of a block at once: the quadratic features
+are an exact second-order expansion about the demonstration (known from the window's
+derivatives), only the non-quadratic ones are re-evaluated per Newton step (their few local
+components, no per-feature Hessian), the first step uses the demonstration's group derivatives,
+and each step evaluates the derivatives at the full step's point (its Cholesky factor is reused
+for the log-determinant). On HighD windows that is ≈ 2 feature evaluations and 3 Cholesky
+factorisations per (node, window); measured ≈ 4.5× the demo expansion (docs/model.md).
 """
 
 from __future__ import annotations
@@ -73,6 +100,8 @@ __all__ = [
     "demo_parts_at_nodes",
     "select_actions",
     "eigenvalue_floor",
+    "support_intervals",
+    "INDEFINITE_RULES",
 ]
 
 DEFAULT_DEGREE = 32  # Chebyshev degree of the per-window interpolant (error ≈ 1e-11 nats, docs/model.md)
@@ -80,6 +109,11 @@ MAX_DEGREE = 128  # windows whose interpolation error exceeds INTERP_TOL are ref
 INTERP_TOL = 1e-3  # [nats] target interpolation error of a window's likelihood
 LAPLACE_MODES = ("demo", "optimum")
 SCORINGS = ("window", "first-action")
+INDEFINITE_RULES = ("restrict", "floor")  # where −H(α) is not positive definite: zero likelihood, or the floor
+_SUPPORT_SCAN = 257  # uniform α points scanned on windows with an excluded node (then bisection)
+_SUPPORT_BISECT = 36  # bisection steps per support boundary
+_CLIP_DEPTH = 30.0  # [nats] restricted windows: each part is clipped this far below its maximum
+_CLIP_SOFT = 2.0  # [nats] softness of that clip (a softplus)
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
 # Which action entries are scored: all, or the conditional law of one axis given the other
 # (u = [ax_0, ay_0, ax_1, ...]: even entries longitudinal, odd lateral).
@@ -138,6 +172,36 @@ def _quad_logdet(A: torch.Tensor, g: torch.Tensor, regularise: torch.Tensor | No
         quad[bad] = (proj.pow(2) / lt).sum(-1)
         logdet[bad] = torch.log(lt).sum(-1)
     return quad, logdet, ok
+
+
+def _restricted_quad_logdet(A: torch.Tensor, g: torch.Tensor, floor: torch.Tensor | None = None):
+    """``gᵀA⁻¹g``, ``log|A|`` and pd for A (P, N, d, d), g (P, N, d) with ``indefinite="restrict"``:
+    exact (Cholesky) wherever A is positive definite, the eigenvalue floor where it is not and
+    on every element of the ``floor`` (N,) windows (the smooth extension an interpolant fits
+    across the α where the law does not exist)."""
+    L, info = torch.linalg.cholesky_ex(A)
+    pd = info == 0
+    use = pd if floor is None else pd & ~floor.expand(pd.shape)
+    z = torch.linalg.solve_triangular(L, g.unsqueeze(-1), upper=False)[..., 0]
+    quad = z.pow(2).sum(-1)
+    logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    if not bool(use.all()):
+        lam, V = torch.linalg.eigh(A[~use])
+        lt = eigenvalue_floor(lam)
+        proj = (V.transpose(-1, -2) @ g[~use].unsqueeze(-1))[..., 0]
+        quad[~use] = (proj.pow(2) / lt).sum(-1)
+        logdet[~use] = torch.log(lt).sum(-1)
+    return quad, logdet, pd
+
+
+def _demo_at_nodes(groups, nodes: torch.Tensor):
+    """−H(α_j) (P, N, d, d) and g(α_j) (P, N, d) at the demonstration for shared nodes (P,)."""
+    _, grad, hess = groups
+    N, _, d = grad.shape
+    coef = torch.stack([torch.ones_like(nodes), torch.cos(nodes), torch.sin(nodes)], -1)  # (P, 3)
+    A = -(coef @ hess.transpose(0, 1).reshape(3, N * d * d)).reshape(len(nodes), N, d, d)
+    g = (coef @ grad.transpose(0, 1).reshape(3, N * d)).reshape(len(nodes), N, d)
+    return A, g
 
 
 def _floored_solve(A: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
@@ -245,6 +309,9 @@ class ChebyshevLogLik:
     coeffs : (N, M+1) coefficients c_k of ``Σ_k c_k T_k(x)``, x = (α − mid) / half
     dcoeffs : (N, M+1) coefficients of the x-derivative
     error : (N,) estimated max interpolation error [nats] (size of the last coefficients)
+    support : (N, J, 2) optional — per window, the intervals [rad] where the law exists (rows
+        padded with NaN); outside them the value is −inf and the derivative 0 (a likelihood of
+        zero). None: the whole [low, high] for every window.
     """
 
     coeffs: torch.Tensor
@@ -252,6 +319,7 @@ class ChebyshevLogLik:
     low: float
     high: float
     error: torch.Tensor
+    support: torch.Tensor | None = None
 
     @staticmethod
     def nodes(low: float, high: float, degree: int, dtype=torch.float64) -> torch.Tensor:
@@ -283,13 +351,40 @@ class ChebyshevLogLik:
         return self.coeffs.shape[0]
 
     def __getitem__(self, idx):
-        return ChebyshevLogLik(self.coeffs[idx], self.dcoeffs[idx], self.low, self.high, self.error[idx])
+        sup = None if self.support is None else self.support[idx]
+        return ChebyshevLogLik(self.coeffs[idx], self.dcoeffs[idx], self.low, self.high, self.error[idx], sup)
 
     def scaled(self, w: torch.Tensor) -> ChebyshevLogLik:
-        """The interpolants of ``w_n · log P_n`` (w: (N,)): a likelihood raised to a power."""
+        """The interpolants of ``w_n · log P_n`` (w: (N,)): a likelihood raised to a power (a
+        power of 0 carries no information, so it also lifts the support restriction)."""
         w = torch.as_tensor(w, dtype=self.coeffs.dtype)
+        sup = self.support
+        if sup is not None and bool((w == 0).any()):
+            sup = sup.clone()
+            sup[w == 0] = _full_support(1, sup.shape[1], self.low, self.high)
         return ChebyshevLogLik(self.coeffs * w[:, None], self.dcoeffs * w[:, None], self.low, self.high,
-                               self.error * w)
+                               self.error * w, sup)
+
+    def with_support(self, support: torch.Tensor | None) -> ChebyshevLogLik:
+        """The same interpolants with another support table (see the class docstring)."""
+        return ChebyshevLogLik(self.coeffs, self.dcoeffs, self.low, self.high, self.error, support)
+
+    def inside(self, alpha: torch.Tensor) -> torch.Tensor | None:
+        """Bool (..., N): alpha (..., N) [rad] lies in the window's support (None: everywhere)."""
+        if self.support is None:
+            return None
+        lo, hi = self.support[..., 0], self.support[..., 1]  # (N, J)
+        a = alpha[..., None]
+        return ((a >= lo) & (a <= hi)).any(-1)
+
+    def _mask(self, alpha, ll, dll=None):
+        inside = self.inside(alpha)
+        if inside is None:
+            return ll if dll is None else (ll, dll)
+        ll = torch.where(inside, ll, torch.full_like(ll, -math.inf))
+        if dll is None:
+            return ll
+        return ll, torch.where(inside, dll, torch.zeros_like(dll))
 
     def _x(self, alpha):
         half = 0.5 * (self.high - self.low)
@@ -303,16 +398,16 @@ class ChebyshevLogLik:
         """
         x, half = self._x(alpha)
         if not with_grad:
-            return _clenshaw1(x, self.coeffs.T.contiguous())
+            return self._mask(alpha, _clenshaw1(x, self.coeffs.T.contiguous()))
         if x.numel() <= _DIRECT_MAX and not x.requires_grad:
             # small batches (a few windows × chains, e.g. the steps of a sequential update): one
             # T_k(x) = cos(k arccos x) table instead of M sequential Clenshaw steps (12× fewer
             # kernel launches; agrees to ~1e-13); Clenshaw's fixed cost wins for large batches
             k = torch.arange(self.coeffs.shape[1], dtype=x.dtype)
             T = torch.cos(torch.acos(x)[..., None] * k)
-            return (T * self.coeffs).sum(-1), (T * self.dcoeffs).sum(-1) / half
+            return self._mask(alpha, (T * self.coeffs).sum(-1), (T * self.dcoeffs).sum(-1) / half)
         ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous())
-        return ll, dll / half
+        return self._mask(alpha, ll, dll / half)
 
 
 class _LaplaceNodes(torch.autograd.Function):
@@ -483,7 +578,9 @@ class LikelihoodSpec:
     reward : RewardModel, optional
         Feature weights and discount (default weights).
     laplace : {"demo", "optimum"}
-        Where log Z is Laplace-expanded (module docstring).
+        Where log Z is Laplace-expanded (module docstring). The optimum is the accurate one
+        (against importance sampling on HighD windows, response reward: ≤ 0.1 nats; the demo
+        errs by more, docs/model.md) and costs ≈ 4.5× the demo's likelihood build.
     actions : {"both", "longitudinal", "lateral"}
         Which action entries are scored (one axis: its conditional law given the other).
     degree : int
@@ -504,6 +601,15 @@ class LikelihoodSpec:
         Leave out of the likelihood the windows whose first recorded action sits at a physical
         or safety bound (:mod:`svo_infer.constraints`): their likelihood power is 0, they are
         counted in ``censored``. Needs ``scoring="first-action"`` (one action per window).
+    indefinite : {"restrict", "floor"}
+        What happens at α where −H(α) (at the demonstration, or at the optimum u*(α)) is not
+        positive definite, i.e. where the MaxEnt law does not exist. ``"restrict"`` (default):
+        such α have likelihood 0 (log-likelihood −inf); the window's support is restricted to
+        where the law exists and reported (:meth:`WindowLikelihood.support_intervals`, the
+        ``support_*`` summary columns). Only the exact grid sampler accepts restricted windows;
+        HMC/NUTS refuse them. ``"floor"``: the previous rule — a finite likelihood everywhere,
+        from the smooth eigenvalue floor (:func:`eigenvalue_floor`) on every α of a window whose
+        −H is not positive definite with margin somewhere (listed as ``regularised``).
 
     Examples
     --------
@@ -520,6 +626,7 @@ class LikelihoodSpec:
     rationality: RationalityPrior | None = None
     scoring: str = "window"
     censor: ConstraintRule | None = None
+    indefinite: str = "restrict"
 
     def __post_init__(self):
         if self.reward is None:
@@ -532,6 +639,8 @@ class LikelihoodSpec:
             raise ValueError(f"actions must be one of {tuple(ACTION_SETS)}, found {self.actions!r}")
         if self.scoring not in SCORINGS:
             raise ValueError(f"scoring must be one of {SCORINGS}, found {self.scoring!r}")
+        if self.indefinite not in INDEFINITE_RULES:
+            raise ValueError(f"indefinite must be one of {INDEFINITE_RULES}, found {self.indefinite!r}")
         if self.censor is not None and self.scoring != "first-action":
             raise ValueError("censor= leaves out single recorded actions: it needs scoring='first-action' (with "
                              "window scoring a censored step would sit inside other windows' plans)")
@@ -561,7 +670,8 @@ class LikelihoodSpec:
         return LaplaceLikelihood(windows, self.reward, laplace=self.laplace, low=low, high=high,
                                  degree=self.degree, step_weights=sw, derivatives=derivatives,
                                  newton_steps=self.newton_steps, actions=self.actions,
-                                 rationality=self.rationality, scoring=self.scoring, censor=self.censor)
+                                 rationality=self.rationality, scoring=self.scoring, censor=self.censor,
+                                 indefinite=self.indefinite)
 
     def to_dict(self) -> dict:
         """JSON-serialisable description (batch manifests, NetCDF attrs)."""
@@ -570,7 +680,8 @@ class LikelihoodSpec:
                 "attention": None if self.attention is None else self.attention.state_json(),
                 "rationality": None if self.rationality is None else self.rationality.to_dict(),
                 "scoring": self.scoring,
-                "censor": None if self.censor is None else self.censor.to_dict()}
+                "censor": None if self.censor is None else self.censor.to_dict(),
+                "indefinite": self.indefinite}
 
 
 def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:
@@ -597,7 +708,66 @@ def _pad(f: ChebyshevLogLik, degree: int) -> ChebyshevLogLik:
     if extra <= 0:
         return f
     z = f.coeffs.new_zeros(f.coeffs.shape[0], extra)
-    return ChebyshevLogLik(torch.cat([f.coeffs, z], 1), torch.cat([f.dcoeffs, z], 1), f.low, f.high, f.error.clone())
+    return ChebyshevLogLik(torch.cat([f.coeffs, z], 1), torch.cat([f.dcoeffs, z], 1), f.low, f.high, f.error.clone(),
+                           f.support)
+
+
+def _full_support(n: int, J: int, low: float, high: float) -> torch.Tensor:
+    """A support table (n, J, 2) holding the whole [low, high] (first interval; NaN padding)."""
+    sup = torch.full((n, J, 2), math.nan, dtype=torch.float64)
+    sup[:, 0, 0], sup[:, 0, 1] = low, high
+    return sup
+
+
+def _intersect(a: list, b: list) -> list:
+    """Intersection of two sorted lists of disjoint closed intervals [(lo, hi), ...]."""
+    out, i, j = [], 0, 0
+    while i < len(a) and j < len(b):
+        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        if lo <= hi:
+            out.append((lo, hi))
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return out
+
+
+def support_intervals(support: torch.Tensor | None, n: int, low: float, high: float) -> list:
+    """Per window, the list of intervals [(lo, hi), ...] [rad] of a support table (None: the
+    whole [low, high] for each of the n windows)."""
+    if support is None:
+        return [[(float(low), float(high))] for _ in range(n)]
+    out = []
+    for row in support.tolist():
+        out.append([(lo, hi) for lo, hi in row if not (math.isnan(lo) or math.isnan(hi))])
+    return out
+
+
+def _support_table(intervals: list, low: float, high: float) -> torch.Tensor | None:
+    """Inverse of :func:`support_intervals` (None when every window has the whole support)."""
+    if all(len(iv) == 1 and iv[0][0] <= low and iv[0][1] >= high for iv in intervals):
+        return None
+    J = max(1, max(len(iv) for iv in intervals))
+    sup = torch.full((len(intervals), J, 2), math.nan, dtype=torch.float64)
+    for n, iv in enumerate(intervals):
+        for j, (lo, hi) in enumerate(iv):
+            sup[n, j, 0], sup[n, j, 1] = lo, hi
+    return sup
+
+
+def _composite_support(c: ChebyshevLogLik, sequences) -> torch.Tensor | None:
+    """The support of every prefix sum (``composite``): the intersection of its windows' supports."""
+    if c.support is None:
+        return None
+    per = support_intervals(c.support, len(c), c.low, c.high)
+    rows = []
+    for seq in sequences:
+        acc = None
+        for j in np.asarray(seq, dtype=np.int64):
+            acc = per[j] if acc is None else _intersect(acc, per[j])
+            rows.append(acc)
+    return _support_table(rows, c.low, c.high)
 
 
 def _composite_table(table: torch.Tensor, sequences, lam: float) -> torch.Tensor:
@@ -644,14 +814,24 @@ class LikelihoodParts:
         def comp(c: ChebyshevLogLik) -> ChebyshevLogLik:
             return ChebyshevLogLik(_composite_table(c.coeffs, sequences, lam),
                                    _composite_table(c.dcoeffs, sequences, lam), c.low, c.high,
-                                   _composite_table(c.error, sequences, lam))
+                                   _composite_table(c.error, sequences, lam), _composite_support(c, sequences))
 
         return LikelihoodParts(comp(self.data), comp(self.logdet), _composite_table(self.dof, sequences, lam))
 
-    def value(self, alpha: torch.Tensor, rationality: RationalityPrior | None = None) -> torch.Tensor:
-        """log-likelihood at alpha (..., N): β = 1, or the β-marginal under ``rationality``."""
-        q = self.data(alpha, with_grad=False)
-        ld = self.logdet(alpha, with_grad=False)
+    @property
+    def support(self) -> torch.Tensor | None:
+        """(N, J, 2) support table (see :class:`ChebyshevLogLik`) or None (no restriction)."""
+        return self.data.support
+
+    def value(self, alpha: torch.Tensor, rationality: RationalityPrior | None = None,
+              masked: bool = True) -> torch.Tensor:
+        """log-likelihood at alpha (..., N): β = 1, or the β-marginal under ``rationality``;
+        ``masked=False`` ignores the support (the smooth extension the interpolants fit)."""
+        data, logdet = self.data, self.logdet
+        if not masked:
+            data, logdet = data.with_support(None), logdet.with_support(None)
+        q = data(alpha, with_grad=False)
+        ld = logdet(alpha, with_grad=False)
         if rationality is None:
             return q + 0.5 * ld - 0.5 * self.dof * _LOG2PI
         return rationality.marginal(q, ld, self.dof)
@@ -685,11 +865,11 @@ class WindowLikelihood:
         if self._interp is None:
             p = self.parts()
             nodes = ChebyshevLogLik.nodes(self.low, self.high, p.data.coeffs.shape[1] - 1)
-            vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality)  # (P, N)
+            vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality, masked=False)  # (P, N)
             interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
             # the error of the parts' interpolants carries over (the marginal is smooth in them)
             interp.error = interp.error + p.data.error + 0.5 * p.logdet.error
-            self._interp = interp
+            self._interp = interp.with_support(p.support)
         return self._interp
 
     def __call__(self, alpha: torch.Tensor, with_grad: bool = True):
@@ -707,12 +887,49 @@ class WindowLikelihood:
         p = self.parts()
         return self.rationality.conditional(p.data(alpha, with_grad=False), p.dof)
 
+    def support_intervals(self) -> list:
+        """Per window, the intervals [(lo, hi), ...] [rad] of [low, high] where the law exists
+        (−H(α) positive definite at the expansion point); the whole [low, high] unless
+        ``indefinite="restrict"`` found α where it does not."""
+        p = self.parts()
+        return support_intervals(p.support, len(p), self.low, self.high)
+
+    def support_report(self) -> dict:
+        """Per-window support columns (N,) arrays: ``support_excluded`` (the fraction of
+        [low, high] where the law does not exist, so the likelihood is 0), ``support_low``,
+        ``support_high`` (the outermost bounds of the support [rad]) and
+        ``support_intervals`` (the number of intervals it has)."""
+        p = self.parts()
+        if p.support is None:  # the common case: no window restricted
+            n = len(p)
+            return {"support_excluded": np.zeros(n), "support_low": np.full(n, self.low),
+                    "support_high": np.full(n, self.high), "support_intervals": np.ones(n, dtype=np.int64)}
+        iv = self.support_intervals()
+        width = self.high - self.low
+        return {
+            "support_excluded": np.array([1.0 - sum(b - a for a, b in w) / width for w in iv]).clip(0.0, 1.0),
+            "support_low": np.array([w[0][0] if w else np.nan for w in iv]),
+            "support_high": np.array([w[-1][1] if w else np.nan for w in iv]),
+            "support_intervals": np.array([len(w) for w in iv], dtype=np.int64),
+        }
+
+    @property
+    def restricted(self) -> torch.Tensor:
+        """(N,) bool: windows whose support is not the whole [low, high]."""
+        sup = self.parts().support
+        if sup is None:
+            return torch.zeros(len(self), dtype=torch.bool)
+        return torch.as_tensor(self.support_report()["support_excluded"] > 0)
+
     def diagnostics(self) -> dict:
-        """Regularised windows and the largest interpolation error [nats]."""
+        """Regularised and support-restricted windows and the largest interpolation error [nats]."""
         interp = self.interpolant()
+        restricted = self.restricted
         return {
             "regularised": np.flatnonzero(self.regularised.numpy()).tolist(),
             "n_regularised": int(self.regularised.sum()),
+            "restricted": np.flatnonzero(restricted.numpy()).tolist(),
+            "n_restricted": int(restricted.sum()),
             "max_interp_error": float(interp.error.max()) if len(interp) else 0.0,
         }
 
@@ -764,6 +981,190 @@ class InterpolatedLikelihood(WindowLikelihood):
         return self._parts
 
 
+_OPT_BLOCK = 2048  # (α, window) elements per block of the optimum expansion's Newton solve
+_NEWTON_TOL = 1e-9  # [m/s²] Newton stops once every entry of its step is below this
+
+
+class _OptimumSolver:
+    """Damped Newton for ``u*(α) = argmax_u R_α(u)`` of many (α, window) elements at once.
+
+    ``R_α = R_q + R_nl``: the quadratic features (``Feature.quadratic``) are an exact
+    second-order expansion about the demonstration from the derivatives a window already has
+    (value, gradient and Hessian of each group), so a Newton step re-evaluates only the
+    non-quadratic features (:meth:`RewardModel.combined_at` over their few local components;
+    no per-feature Hessian is formed, one matrix product maps the local Hessians of a whole
+    block to u). The first step uses the demonstration's group derivatives (no evaluation).
+    Steps solve ``(−H) s = g`` over the scored entries by Cholesky (the eigenvalue floor only
+    where −H is not positive definite) with backtracking on R (the largest of 1, ½, …, 2⁻⁸ that
+    does not lower it); an element stops when every entry of its step is below
+    :data:`_NEWTON_TOL` — that step is taken, and −H and its Cholesky factor are those of the
+    point it starts from (an O(1e-9) difference) — or after ``steps`` iterations.
+    """
+
+    def __init__(self, windows, reward: RewardModel, derivs: RewardDerivatives, theta, entries, groups,
+                 step_weights, steps: int):
+        self.reward, self.entries, self.steps = reward, entries, int(steps)
+        self.u_demo = windows.flat_actions()
+        self.ctx = reward.context(windows, self.u_demo.dtype)
+        self.c, self.M = reward.local_map(windows)
+        T = self.M.shape[0]
+        disc = reward.step_discount(T, self.u_demo.dtype, step_weights)
+        self.disc = disc.expand(len(windows), T) if disc.dim() == 1 else disc
+        quad = torch.tensor([f.quadratic for f in reward.features])
+        self.nonlinear = torch.nonzero(~quad)[:, 0].tolist()
+        self.groups_of = torch.tensor([f.group for f in reward.features])
+        self.theta = theta
+        _, qg, qh = derivs.groups(theta * quad.to(theta.dtype))  # the quadratic part about the demo
+        self.qg = qg
+        self.nl_value = derivs.value[:, self.nonlinear]  # (N, F_nl) the non-quadratic features at the demo
+        d = qh.shape[-1]
+        self.qh_shared = bool((qh == qh[:1]).all())  # no step weights: one Hessian for every window
+        self.qh = qh[0].reshape(3, d * d) if self.qh_shared else qh.reshape(len(windows), 3, d * d)
+        self.d = d
+        _, self.demo_grad, demo_hess = groups  # at the demo, on the scored entries
+        k = demo_hess.shape[-1]
+        self.demo_hess = demo_hess.reshape(len(windows), 3, k * k)
+        # neighbour slots used per window (present slots come first): blocks are trimmed to their maximum
+        present = self.ctx.mask.amax(1) > 0  # (N, K)
+        K = present.shape[-1]
+        self.slots = torch.where(present, torch.arange(1, K + 1), torch.zeros((), dtype=torch.long)).amax(-1)
+
+    def _nl(self, u, nidx, fw, ctx, derivatives=True):
+        return self.reward.combined_at(ctx, self.c[nidx], self.M, u, fw, self.disc[nidx], self.nonlinear,
+                                       derivatives)
+
+    def solve(self, alpha: torch.Tensor, win: torch.Tensor) -> dict:
+        """Newton from the demonstration for the elements (window ``win[i]``, angle ``alpha[i, j]``):
+        alpha (Nb, P) [rad], win (Nb,) window indices; elements are flattened window-major
+        (element ``i·P + j``).
+
+        Returns a dict of per-element tensors: ``u`` (B, d) the optimum; ``q`` (B,) =
+        R(u_demo) − R(u*) ≤ 0; ``A`` (B, k, k) = −H(u*) on the k scored entries; ``L`` (B, k, k)
+        its Cholesky factor (identity where it is not positive definite); ``pd`` (B,) −H(u*)
+        positive definite, Newton converged and the quadratic part of −H positive definite (R_α
+        bounded above, so that the law exists); ``converged`` (B,).
+        """
+        e = self.entries
+        Nb, P = alpha.shape
+        B = Nb * P
+        k = len(e)
+        nidx = win.repeat_interleave(P)
+        coef3 = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)  # (Nb, P, 3)
+        coef = coef3.reshape(B, 3)
+        fw = self.theta[None, :] * coef[:, self.groups_of]  # (B, F)
+        ud = self.u_demo[nidx]
+        gq0 = torch.bmm(coef3, self.qg[win]).reshape(B, -1)  # ∇R_q at the demo
+        if self.qh_shared:  # −∇²R_q (constant)
+            Aq = -(coef @ self.qh).reshape(B, self.d, self.d)
+        else:
+            Aq = -torch.bmm(coef3, self.qh[win]).reshape(B, self.d, self.d)
+        kmax = int(self.slots[nidx].max()) if B else 0  # neighbour slots any of these windows uses
+        ctx = self.ctx.take(nidx, kmax)
+
+        def rq(s, Aq_, gq_):  # R_q(demo + s) − R_q(demo), exact
+            return (gq_ * s).sum(-1) - 0.5 * (s * (Aq_ @ s[..., None])[..., 0]).sum(-1)
+
+        rnl_demo = (fw[:, self.nonlinear] * self.nl_value[nidx]).sum(-1)
+        full = k == self.d
+        # the active elements' state, compacted as elements converge: index, u, R(u), and −H, ∇R
+        # on the scored entries at u; converged elements are written to the outputs
+        act = torch.arange(B)
+        u_a, r_a = ud.clone(), rnl_demo.clone()
+        A_a = -torch.bmm(coef3, self.demo_hess[win]).reshape(B, k, k)
+        g_a = torch.bmm(coef3, self.demo_grad[win]).reshape(B, k)
+        ud_a, Aq_a, gq_a, fw_a, n_a, ctx_a = ud, Aq, gq0, fw, nidx, ctx
+        u_out, r_out = ud.clone(), rnl_demo.clone()
+        A_out = torch.empty(B, k, k, dtype=ud.dtype)
+        L_out = torch.empty(B, k, k, dtype=ud.dtype)
+        pd = torch.zeros(B, dtype=torch.bool)
+        converged = torch.zeros(B, dtype=torch.bool)
+        for it in range(self.steps + 1):
+            L, info = torch.linalg.cholesky_ex(A_a)
+            ok = info == 0
+            step_e = _chol_solve(L, g_a)
+            if not bool(ok.all()):
+                step_e[~ok] = _floored_step(A_a[~ok], g_a[~ok])
+            moving = step_e.abs().max(-1).values >= _NEWTON_TOL
+            if it == self.steps:  # out of iterations: report where it stands, not converged
+                moving = torch.zeros_like(moving)
+            else:
+                # converged: the last step (< _NEWTON_TOL) is taken, −H is kept from where it was
+                # just evaluated and factorised (R changes by O(step²), −H by O(step))
+                stop = ~moving
+                converged[act[stop]] = True
+                if full:
+                    u_a[stop] += step_e[stop]
+                else:
+                    u_a[stop.nonzero()[:, 0][:, None], e[None, :]] += step_e[stop]
+            if not bool(moving.all()):
+                stop = ~moving
+                done = act[stop]
+                u_out[done], r_out[done], A_out[done], L_out[done] = u_a[stop], r_a[stop], A_a[stop], L[stop]
+                pd[done] = ok[stop]
+                act, step_e = act[moving], step_e[moving]
+                if len(act) == 0:
+                    break
+                u_a, r_a, ud_a, Aq_a, gq_a = u_a[moving], r_a[moving], ud_a[moving], Aq_a[moving], gq_a[moving]
+                fw_a, n_a, ctx_a = fw_a[moving], n_a[moving], ctx_a.take(moving)
+            if full:
+                step = step_e
+            else:
+                step = torch.zeros_like(u_a)
+                step[:, e] = step_e
+            uc = u_a + step
+            vc, gc, Hc = self._nl(uc, n_a, fw_a, ctx_a)
+            r_c = rq(uc - ud_a, Aq_a, gq_a) + vc
+            worse = torch.nonzero(r_c < r_a - 1e-12)[:, 0]
+            if len(worse):  # backtracking: the largest of ½, ¼, … (7 more halvings) that does not lower R
+                t = torch.full((len(worse),), 0.5, dtype=ud.dtype)
+                sub = ctx_a.take(worse)
+                uw, stw, rw = u_a[worse], step[worse], r_a[worse]
+                udw, Aqw, gqw, nw, fww = ud_a[worse], Aq_a[worse], gq_a[worse], n_a[worse], fw_a[worse]
+                for _ls in range(7):
+                    ut = uw + t[:, None] * stw
+                    better = rq(ut - udw, Aqw, gqw) + self._nl(ut, nw, fww, sub, False)[0] >= rw - 1e-12
+                    if better.all():
+                        break
+                    t = torch.where(better, t, 0.5 * t)
+                ut = uw + t[:, None] * stw
+                v2, g2, H2 = self._nl(ut, nw, fww, sub)
+                uc[worse], vc[worse], gc[worse], Hc[worse] = ut, v2, g2, H2
+                r_c[worse] = rq(ut - udw, Aqw, gqw) + v2
+            u_a, r_a = uc, r_c
+            A_full = Aq_a - Hc
+            g_full = gq_a - (Aq_a @ (uc - ud_a)[..., None])[..., 0] + gc
+            A_a = A_full if full else A_full[:, e][:, :, e]
+            g_a = g_full if full else g_full[:, e]
+        eye = torch.eye(k, dtype=ud.dtype)
+        L_out = torch.where(pd[:, None, None], L_out, eye)
+        # the law exists only where R_α is bounded above: the quadratic part (which the bounded,
+        # decaying non-quadratic features cannot outweigh far from the demonstration) must be
+        # concave too — else a local maximum Newton may find is not a normalisable mode
+        if self.qh_shared:
+            vals, inv = torch.unique(alpha.reshape(-1), return_inverse=True)
+            cu = torch.stack([torch.ones_like(vals), torch.cos(vals), torch.sin(vals)], -1)
+            Aqu = -(cu @ self.qh).reshape(-1, self.d, self.d)
+            q_pd = (torch.linalg.cholesky_ex(Aqu[:, e][:, :, e] if not full else Aqu)[1] == 0)[inv]
+        else:
+            q_pd = torch.linalg.cholesky_ex(Aq[:, e][:, :, e] if not full else Aq)[1] == 0
+        return {"u": u_out, "q": rnl_demo - r_out, "A": A_out, "L": L_out, "pd": pd & converged & q_pd,
+                "converged": converged, "bounded": q_pd}
+
+
+def _chol_solve(L: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """``A⁻¹g`` (…, d) from the Cholesky factor L (…, d, d) of A: two triangular solves (several
+    times faster than ``torch.cholesky_solve`` for batches of small systems on CPU)."""
+    z = torch.linalg.solve_triangular(L, g[..., None], upper=False)
+    return torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0]
+
+
+def _floored_step(A: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """``Ã⁻¹g`` (…, d) with Ã the eigenvalue-floored A (…, d, d) (a Newton step where −H is not
+    positive definite)."""
+    lam, V = torch.linalg.eigh(A)
+    return (V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / eigenvalue_floor(lam))[..., None])[..., 0]
+
+
 class LaplaceLikelihood(WindowLikelihood):
     """``log P(u_n | α)`` for N windows under a reward model (Laplace-approximated log Z).
 
@@ -785,16 +1186,21 @@ class LaplaceLikelihood(WindowLikelihood):
     scoring : "window" | "first-action" (see :class:`LikelihoodSpec`)
     censor : ConstraintRule, optional (see :class:`LikelihoodSpec`); ``censored`` (N,) bool and
         ``censor_reasons`` hold what it found
+    indefinite : "restrict" | "floor" (see :class:`LikelihoodSpec`). With ``"restrict"``,
+        ``regularised`` lists the windows with α where −H(α) is not positive definite: their
+        interpolants are fitted to the eigenvalue-floored values (a smooth extension across the
+        excluded α) and masked outside the support, found on a 257-point scan of [low, high]
+        with each boundary bisected to ~1e-12 rad (:meth:`support_intervals`).
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
                  newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None,
-                 scoring: str = "window", censor=None):
+                 scoring: str = "window", censor=None, indefinite: str = "restrict"):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
                               newton_steps=newton_steps, rationality=rationality,
-                              scoring=scoring, censor=censor)  # validates the options
+                              scoring=scoring, censor=censor, indefinite=indefinite)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
         self.spec = spec
@@ -803,6 +1209,8 @@ class LaplaceLikelihood(WindowLikelihood):
         self.laplace = laplace
         self.rationality = rationality
         self.scoring = scoring
+        self.indefinite = indefinite
+        self.censor = censor
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
         self.newton_steps = int(newton_steps)
@@ -838,17 +1246,33 @@ class LaplaceLikelihood(WindowLikelihood):
 
     # ----------------------------------------------------------------- direct
     def direct_parts(self, alpha: torch.Tensor):
-        """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad]."""
-        if self.laplace == "demo":
-            if self.scoring == "window":
-                q, ld, _ = demo_parts(self.groups, alpha, self.regularised)
-                return q, ld
-            _, grad, hess = self.groups
-            g = trig_combine(grad, alpha)
-            A = -trig_combine(hess, alpha)
-            # the plan's Gaussian at the demonstration: mean u + A⁻¹g, covariance A⁻¹
-            return self._first_action_parts(A, -torch.linalg.solve(A, g[..., None])[..., 0])
-        return self._optimum(alpha)
+        """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad] (the
+        values the interpolants fit: floored on ``regularised`` windows; unmasked)."""
+        q, ld, _ = self._eval(alpha, self.regularised)
+        return q, ld
+
+    def _eval(self, alpha: torch.Tensor, floor: torch.Tensor | None = None):
+        """Q, L and pd (P, N) at alpha (P, N): pd is True where −H(α) at the expansion point is
+        positive definite (and, at the optimum, Newton converged). ``floor`` (N,) bool: windows
+        evaluated with the eigenvalue floor at every α. With ``indefinite="floor"`` the previous
+        rule applies (the floor also on elements that are not positive definite with margin)."""
+        old = self.indefinite == "floor"
+        if self.laplace == "optimum":
+            return self._optimum_parts(alpha, floor)
+        _, grad, hess = self.groups
+        g = trig_combine(grad, alpha)
+        A = -trig_combine(hess, alpha)
+        if self.scoring == "window":
+            if old:
+                quad, logdet, ok = _quad_logdet(A, g, None if floor is None else floor.expand(alpha.shape))
+                return -0.5 * quad, logdet, ok
+            quad, logdet, pd = _restricted_quad_logdet(A, g, floor)
+            return -0.5 * quad, logdet, pd
+        # the plan's Gaussian at the demonstration: mean u + A⁻¹g, covariance A⁻¹
+        if old:
+            q, ld = self._first_action_parts(A, -torch.linalg.solve(A, g[..., None])[..., 0])
+            return q, ld, torch.ones_like(q, dtype=torch.bool)
+        return self._first_action_restricted(A, g, None, floor)
 
     def _first_action_parts(self, A: torch.Tensor, resid: torch.Tensor):
         """Q, L of the first action's marginal: resid (…, d) = observed − plan mean, A (…, d, d)
@@ -860,11 +1284,38 @@ class LaplaceLikelihood(WindowLikelihood):
         z = torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0]
         return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
+    def _first_action_restricted(self, A, g, resid, floor):
+        """First-action parts with ``indefinite="restrict"``: Cholesky where −H is positive
+        definite (exact; the marginal covariance from the factor), the floor elsewhere and on
+        ``floor`` windows. ``g`` (…, d): the plan's mean is u + A⁻¹g (demo); or ``resid`` given."""
+        k = self.dof
+        L, info = torch.linalg.cholesky_ex(A)
+        pd = info == 0
+        use = pd if floor is None else pd & ~floor.expand(pd.shape)
+        if resid is None:
+            resid = torch.zeros_like(g)
+            resid[use] = -_chol_solve(L[use], g[use])
+            if (~use).any():
+                resid[~use] = -_floored_step(A[~use], g[~use])
+        S = torch.empty(*A.shape[:-2], k, k, dtype=A.dtype)
+        if use.any():
+            eye = torch.eye(A.shape[-1], dtype=A.dtype)[:, :k].expand(int(use.sum()), -1, -1)
+            W = torch.linalg.solve_triangular(L[use], eye, upper=False)  # L⁻¹ E_k
+            S[use] = W.transpose(-1, -2) @ W  # [A⁻¹]_{:k, :k}
+        if (~use).any():
+            lam, V = torch.linalg.eigh(A[~use])
+            S[~use] = ((V / eigenvalue_floor(lam)[..., None, :]) @ V.transpose(-1, -2))[..., :k, :k]
+        Ls = torch.linalg.cholesky(S)
+        z = torch.linalg.solve_triangular(Ls, resid[..., :k, None], upper=False)[..., 0]
+        return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(Ls, dim1=-2, dim2=-1)).sum(-1), pd
+
     def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
-        """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]."""
+        """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]; −inf outside the
+        support (``indefinite="restrict"``)."""
         alpha = torch.as_tensor(alpha, dtype=torch.float64)
         squeeze = alpha.dim() == 1
         alpha = alpha[None] if squeeze else alpha
+        parts = self.parts()  # the regularised windows and the support are known once the parts are
         q, ld = self.direct_parts(alpha)
         dof = torch.full((alpha.shape[-1],), float(self.dof), dtype=torch.float64)
         if self.rationality is None:
@@ -872,6 +1323,7 @@ class LaplaceLikelihood(WindowLikelihood):
         else:
             ll = self.rationality.marginal(q, ld, dof)
         ll = torch.where(self.censored, torch.zeros_like(ll), ll)  # censored: likelihood power 0
+        ll = parts.data._mask(alpha, ll)
         return ll[0] if squeeze else ll
 
     def diagnostics(self) -> dict:
@@ -879,81 +1331,152 @@ class LaplaceLikelihood(WindowLikelihood):
         out = super().diagnostics()
         out["censored"] = np.flatnonzero(self.censored.numpy()).tolist()
         out["n_censored"] = int(self.censored.sum())
+        out["n_newton_failures"] = int(self.newton_failures)  # (α, window) solves that did not converge
         return out
 
-    def _optimum(self, alpha):
+    def _solver(self) -> _OptimumSolver:
+        if getattr(self, "_opt_solver", None) is None:
+            self._opt_solver = _OptimumSolver(self.windows, self.reward, self.derivs, self.theta, self._entries,
+                                              self.groups, self.step_weights, self.newton_steps)
+        return self._opt_solver
+
+    def _optimum_parts(self, alpha, floor=None):
         """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)| (window
-        scoring) or the first action's marginal parts. Newton runs over the scored entries (the
-        conditional optimum given the others, for one axis)."""
+        scoring) or the first action's marginal parts, and pd (P, N), False where Newton did not
+        reach a point with −H(u*) positive definite (the law's Laplace approximation does not
+        exist there). Newton runs over the scored entries (the conditional optimum given the
+        others, for one axis); see :class:`_OptimumSolver`. ``floor`` (N,): windows evaluated
+        with the eigenvalue floor; ``"auto"``: those with an element not positive definite.
+
+        Windows are solved in blocks of about :data:`_OPT_BLOCK` (α, window) elements, ordered
+        by the number of neighbour slots they use (each block's context is trimmed to its
+        maximum)."""
         P, N = alpha.shape
-        idx = np.tile(np.arange(N), P)
-        wins = self.windows[idx]
-        a = alpha.reshape(-1)
-        sw = None if self.step_weights is None else self.step_weights[idx]
-        u_demo = wins.flat_actions()
-        w = self.reward.angle_weights(a)  # (P·N, F)
-        e = self._entries
+        solver = self._solver()
+        order = torch.argsort(solver.slots, stable=True)
+        q_all, ld_all = torch.empty(N, P, dtype=torch.float64), torch.empty(N, P, dtype=torch.float64)
+        ok_all = torch.empty(N, P, dtype=torch.bool)
+        at = alpha.T
+        per = max(1, _OPT_BLOCK // P)
+        old = self.indefinite == "floor"
+        for j in range(0, N, per):
+            win = order[j:j + per]
+            res = solver.solve(at[win].contiguous(), win)
+            n = win.repeat_interleave(P)
+            A, L, pd = res["A"], res["L"], res["pd"]
+            self.newton_failures += int((~res["converged"] & res["bounded"]).sum())
+            if isinstance(floor, str):  # "auto": the floor on every α of a window with an indefinite one
+                fl = (~pd.reshape(-1, P)).any(1).repeat_interleave(P)
+            else:
+                fl = None if floor is None else floor[n]
+            resid = (solver.u_demo[n] - res["u"])[:, self._entries]
+            if old:
+                if self.scoring == "first-action":
+                    q, ld = self._first_action_parts(A, resid)
+                else:
+                    _, ld, _ = _quad_logdet(A, A.new_zeros(A.shape[:-1]), fl)
+                    q = res["q"]
+            elif self.scoring == "first-action":
+                q, ld, _ = self._first_action_restricted(A, None, resid, fl)
+            else:
+                q = res["q"]
+                use = pd if fl is None else pd & ~fl
+                ld = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+                if not bool(use.all()):
+                    lam = torch.linalg.eigvalsh(A[~use])
+                    ld[~use] = torch.log(eigenvalue_floor(lam)).sum(-1)
+            q_all[win], ld_all[win], ok_all[win] = q.reshape(-1, P), ld.reshape(-1, P), pd.reshape(-1, P)
+        return q_all.T, ld_all.T, ok_all.T
 
-        def r_at(ws, u, wt, sw_):
-            return (self.reward.values(ws, u, sw_) * wt).sum(-1)
+    def _pd_at(self, alpha: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+        """(M, G) bool: −H positive definite at the expansion point for window ``win[i]`` (M,)
+        at the angles alpha (M, G) [rad]."""
+        if self.laplace == "optimum":
+            out = torch.empty(alpha.shape, dtype=torch.bool)
+            per = max(1, _OPT_BLOCK // alpha.shape[1])
+            for j in range(0, len(win), per):
+                res = self._solver().solve(alpha[j:j + per].contiguous(), win[j:j + per])
+                out[j:j + per] = res["pd"].reshape(-1, alpha.shape[1])
+            return out
+        _, _, hess = self.groups
+        coef = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)  # (M, G, 3)
+        k = hess.shape[-1]
+        A = -torch.bmm(coef, hess[win].reshape(len(win), 3, k * k)).reshape(*alpha.shape, k, k)
+        return torch.linalg.cholesky_ex(A)[1] == 0
 
-        r_demo = r_at(wins, u_demo, w, sw)
-        u = u_demo.clone()
-        reg = self.regularised[idx]
-        r_u = r_demo.clone()
-        active = np.arange(len(a))  # Newton continues only where it has not converged
-        for _ in range(self.newton_steps):
-            wa, ua, wta = wins[active], u[active], w[active]
-            swa = None if sw is None else sw[active]
-            _, g, H = self.reward.combined(wa, ua, wta, swa)
-            step = torch.zeros_like(ua)
-            step[:, e] = _floored_solve(-H[:, e][:, :, e], g[:, e])
-            t = torch.ones(len(active), dtype=u.dtype)
-            ra = r_u[active]
-            for _ls in range(8):  # backtracking: accept the largest step that does not lower R
-                r_c = r_at(wa, ua + t[:, None] * step, wta, swa)
-                better = r_c >= ra - 1e-12
-                if better.all():
-                    break
-                t = torch.where(better, t, 0.5 * t)
-            u[active] = ua + t[:, None] * step
-            r_u[active] = r_at(wa, u[active], wta, swa)
-            moving = (step.abs().max(-1).values >= 1e-9).numpy()
-            active = active[moving]
-            if len(active) == 0:
+    def _find_support(self, idx: torch.Tensor) -> list:
+        """Support intervals of windows ``idx``: a :data:`_SUPPORT_SCAN`-point scan of
+        [low, high], each change of status bisected :data:`_SUPPORT_BISECT` times (a gap
+        narrower than the scan's spacing, 0.018 rad on the default support, can be missed)."""
+        G = _SUPPORT_SCAN
+        grid = torch.linspace(self.low, self.high, G, dtype=torch.float64)
+        pd = self._pd_at(grid.expand(len(idx), G).contiguous(), idx)  # (M, G)
+        m, j = torch.nonzero(pd[:, 1:] != pd[:, :-1], as_tuple=True)  # a boundary in (grid[j], grid[j+1])
+        lo, hi = grid[j].clone(), grid[j + 1].clone()
+        left_pd = pd[m, j]
+        for _ in range(_SUPPORT_BISECT):
+            if len(m) == 0:
                 break
-        _, _, H = self.reward.combined(wins, u, w, sw)
-        A = -H[:, e][:, :, e]
-        if self.scoring == "first-action":
-            q, ld = self._first_action_parts(A, (u_demo - u)[:, e])
-            return q.reshape(P, N), ld.reshape(P, N)
-        _, logdet, _ = _quad_logdet(A, torch.zeros_like(u[:, e]), reg)
-        return (r_demo - r_u).reshape(P, N), logdet.reshape(P, N)
+            mid = 0.5 * (lo + hi)
+            ok = self._pd_at(mid[:, None], idx[m])[:, 0]
+            same = ok == left_pd
+            lo, hi = torch.where(same, mid, lo), torch.where(same, hi, mid)
+        edge = torch.where(left_pd, lo, hi)  # the last point known to be inside the support
+        bounds = {}
+        for mm, jj, e in zip(m.tolist(), j.tolist(), edge.tolist(), strict=True):
+            bounds[mm, jj] = e
+        out = []
+        for r in range(len(idx)):
+            ivs, start = [], None
+            for g in range(G):
+                if pd[r, g] and start is None:
+                    start = self.low if g == 0 else bounds[r, g - 1]
+                if start is not None and (g == G - 1 or not pd[r, g + 1]):
+                    ivs.append((float(start), float(self.high if g == G - 1 else bounds[r, g])))
+                    start = None
+            out.append(ivs)
+        return out
 
     # ----------------------------------------------------------------- parts
     def _node_values(self, nodes: torch.Tensor):
-        """Q, L (P, N) at shared nodes (P,) and the regularised windows (N,)."""
+        """Q, L (P, N) at shared nodes (P,) and, with ``indefinite="floor"``, the regularised
+        windows (N,) (evaluated with the eigenvalue floor at every node: those where −H is not
+        positive definite with margin at some node); with ``"restrict"``, pd (P, N) instead:
+        where −H is positive definite (the values elsewhere are not used)."""
         alpha = nodes[:, None].expand(-1, len(self.windows))
+        old = self.indefinite == "floor"
         with torch.no_grad():
             if self.laplace == "demo" and self.scoring == "window":
-                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR
+                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR if old else None
                 qs, lds, bads = [], [], []
                 for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
                     sl = slice(j, j + _NODE_CHUNK)
                     grp = tuple(t[sl] for t in self.groups)
-                    q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
-                    bad_j = ~ok_j.all(0)
-                    if bad_j.any():  # smooth in α: the floor at every node of such a window
-                        q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                    if old:
+                        q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
+                        bad_j = ~ok_j.all(0)
+                        if bad_j.any():  # smooth in α: the floor at every node of such a window
+                            q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                    else:
+                        A, g = _demo_at_nodes(grp, nodes)
+                        quad, ld_j, bad_j = _restricted_quad_logdet(A, g, None)  # bad_j: pd (P, n)
+                        q_j = -0.5 * quad
                     qs.append(q_j)
                     lds.append(ld_j)
                     bads.append(bad_j)
-                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads)
-            A0 = -trig_combine(self.groups[2], alpha)
-            _, _, ok = _quad_logdet(A0, A0.new_zeros(A0.shape[:-1]))
-            self.regularised = ~ok.all(0)
-            q, ld = self.direct_parts(alpha)
-            return q, ld, self.regularised
+                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads, -1 if not old else 0)
+            if old:
+                ok = torch.ones(len(self.windows), dtype=torch.bool)
+                for j in range(0, len(self.windows), _NODE_CHUNK):  # margin at the demonstration
+                    sl = slice(j, j + _NODE_CHUNK)
+                    A0, _ = _demo_at_nodes(tuple(t[sl] for t in self.groups), nodes)
+                    _, info = torch.linalg.cholesky_ex(A0 - _MARGIN * REG_FLOOR * torch.eye(A0.shape[-1],
+                                                                                          dtype=A0.dtype))
+                    ok[sl] = (info == 0).all(0)
+                self.regularised = ~ok
+                q, ld, _ = self._eval(alpha, self.regularised)
+                return q, ld, self.regularised
+            return self._eval(alpha, None)
 
     def _sub(self, idx, degree: int) -> LaplaceLikelihood:
         """The likelihood of windows ``idx`` at another interpolation degree (same derivatives)."""
@@ -961,7 +1484,25 @@ class LaplaceLikelihood(WindowLikelihood):
         return LaplaceLikelihood(self.windows[idx], self.reward, laplace=self.laplace, low=self.low, high=self.high,
                                  degree=degree, step_weights=sw, derivatives=self.derivs[idx],
                                  newton_steps=self.newton_steps, actions=self.actions,
-                                 rationality=self.rationality, scoring=self.scoring)
+                                 rationality=self.rationality, scoring=self.scoring, indefinite=self.indefinite)
+
+    def _fill(self, q, ld, nodes, support):
+        """Node values of restricted windows (columns of q, ld (P, n); their support table
+        (n, J, 2)) made fit for a polynomial: outside the support −inf, then each part softly
+        clipped at :data:`_CLIP_DEPTH` nats below its maximum over the support (softness
+        :data:`_CLIP_SOFT`). Near a support boundary the Laplace log-likelihood falls to −inf
+        (log|−H| → −∞, and at the demonstration gᵀ(−H)⁻¹g has a pole); the clip keeps the
+        interpolant smooth and exact wherever a part is within ~_CLIP_DEPTH − 10 nats of its
+        maximum, and the mask makes it −inf outside the support."""
+        chk = ChebyshevLogLik(q.new_zeros(q.shape[1], 1), q.new_zeros(q.shape[1], 1), self.low, self.high,
+                              q.new_zeros(q.shape[1]), support)
+        inside = chk.inside(nodes[:, None].expand(-1, q.shape[1]))  # (P, n)
+        out = []
+        for v in (q, ld):
+            v = torch.where(inside, v, torch.full_like(v, -math.inf))
+            m = v.max(0).values - _CLIP_DEPTH
+            out.append(m + _CLIP_SOFT * torch.nn.functional.softplus((v - m) / _CLIP_SOFT))
+        return out
 
     def parts(self) -> LikelihoodParts:
         """The per-window interpolants of Q(α) and L(α) (built once, cached).
@@ -969,10 +1510,41 @@ class LaplaceLikelihood(WindowLikelihood):
         The degree adapts per window: windows whose estimated interpolation error exceeds
         :data:`INTERP_TOL` nats at ``degree`` are refitted at twice the degree, up to
         :data:`MAX_DEGREE` (``degree_used`` (N,) records it; coefficient tables are padded with
-        zeros to the largest degree used)."""
+        zeros to the largest degree used). With ``indefinite="restrict"``, windows with a node
+        where −H is not positive definite are ``restricted``: their support is found
+        (:meth:`_find_support`), both interpolants are fitted to clipped values (:meth:`_fill`)
+        and masked outside it; a window whose support is empty (the law exists at no α of
+        [low, high]) is an error."""
         if self._parts is None:
+            restrict = self.indefinite == "restrict"
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
-            q, ld, self.regularised = self._node_values(nodes)
+            q, ld, flag = self._node_values(nodes)
+            support = None
+            per = None
+            if restrict:
+                self.regularised = torch.zeros(len(self.windows), dtype=torch.bool)  # no floor is used
+                bad = ~flag.all(0)
+                if bad.any():
+                    idx = torch.nonzero(bad)[:, 0]
+                    found = self._find_support(idx)
+                    empty = [int(i) for i, iv in zip(idx.tolist(), found, strict=True) if not iv]
+                    if empty:
+                        ids = self.windows.ids()
+                        raise ValueError(
+                            f"{len(empty)} window(s) have −H(α) positive definite at no α of [{self.low:.4g}, "
+                            f"{self.high:.4g}] ({self.laplace} expansion): the MaxEnt law of their actions does not "
+                            f"exist under this reward: {', '.join(ids[i] for i in empty[:8])}. Check the reward's "
+                            f"weights (the effort weight keeps the law proper), or use "
+                            f"LikelihoodSpec(indefinite='floor')")
+                    per = [[(self.low, self.high)] for _ in range(len(self.windows))]
+                    for i, iv in zip(idx.tolist(), found, strict=True):
+                        per[i] = iv
+                    support = _support_table(per, self.low, self.high)
+                    if support is not None:
+                        q, ld = q.clone(), ld.clone()
+                        q[:, idx], ld[:, idx] = self._fill(q[:, idx], ld[:, idx], nodes, support[idx])
+            else:
+                self.regularised = flag
             fq = ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high)
             fl = ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high)
             self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
@@ -981,18 +1553,23 @@ class LaplaceLikelihood(WindowLikelihood):
             while len(todo) and deg < MAX_DEGREE:
                 deg = min(2 * deg, MAX_DEGREE)
                 sub = self._sub(todo.numpy(), deg)
-                q2, ld2, reg2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, deg))
+                nodes2 = ChebyshevLogLik.nodes(self.low, self.high, deg)
+                q2, ld2, flag2 = sub._node_values(nodes2)
+                if support is not None:
+                    q2, ld2 = self._fill(q2, ld2, nodes2, support[todo])
                 gq = ChebyshevLogLik.fit(q2.T.contiguous(), self.low, self.high)
                 gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
                 fq, fl = (_pad(f, deg) for f in (fq, fl))
                 for f, g in ((fq, gq), (fl, gl)):
                     f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
-                self.regularised[todo] = reg2
+                if not restrict:
+                    self.regularised[todo] = flag2
                 self.degree_used[todo] = deg
                 todo = todo[(gq.error + 0.5 * gl.error) > INTERP_TOL]
+            if support is not None:
+                fq, fl = fq.with_support(support), fl.with_support(support)
             parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
             if self.censored.any():  # constrained actions carry no evidence about the preference
                 parts = parts.scaled((~self.censored).double())
             self._parts = parts
         return self._parts
-

@@ -23,6 +23,7 @@ __all__ = [
     "SVO_CLASSES",
     "svo_class",
     "class_shares",
+    "mcmc_diagnostics",
 ]
 
 RHAT_MAX = 1.01  # windows above are flagged
@@ -255,15 +256,12 @@ class Posterior:
 
     @cached_property
     def _diagnostics(self) -> pd.DataFrame:
-        import arviz as az
-
-        post = self.idata.posterior
         out = pd.DataFrame(index=np.arange(len(self)))
         if self.num_chains * self.num_draws >= 8 and self.num_draws >= 4:
-            out["r_hat"] = az.rhat(post)["alpha"].values
-            out["ess_bulk"] = az.ess(post, method="bulk")["alpha"].values
-            out["ess_tail"] = az.ess(post, method="tail")["alpha"].values
-            out["mcse_mean"] = az.mcse(post, method="mean")["alpha"].values
+            # ArviZ's rank-normalised split R-hat, bulk/tail ESS and MCSE of the mean, vectorised
+            # over windows (ArviZ loops over them in Python: ~3 ms per window)
+            for k, v in mcmc_diagnostics(self.draws).items():
+                out[k] = v
         else:
             for c in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
                 out[c] = np.nan
@@ -283,7 +281,8 @@ class Posterior:
         df["mean_deg"] = np.degrees(df["mean"])
         df["hdi_low_deg"], df["hdi_high_deg"] = np.degrees(h[:, 0]), np.degrees(h[:, 1])
         df = pd.concat([df, self._diagnostics.reset_index(drop=True)], axis=1)
-        for k in ("kl_prior", "kl_normaliser", "kl_data", "censored"):  # information report [nats]; censoring
+        for k in ("kl_prior", "kl_normaliser", "kl_data", "censored", "support_excluded", "support_low",
+                  "support_high"):  # information report [nats]; censoring; where the MaxEnt law exists
             if k in self.extra:
                 df[k] = self.extra[k]
         for k, v in self.variables.items():  # e.g. beta_mean, beta_sd, beta_hdi_low, beta_hdi_high
@@ -334,6 +333,154 @@ class Posterior:
         group's ``svo_infer`` attribute; each attr also as a string attribute of its own).
         """
         self.idata.to_netcdf(str(path))
+
+
+# ---------------------------------------------------------------------------- MCMC diagnostics
+def _z_scale(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``_z_scale`` per window: x (M, n, N) → normal scores of the average ranks over
+    all M·n values of each window (Blom offset 3/8)."""
+    from scipy import stats
+    from scipy.special import ndtri
+
+    M, n, N = x.shape
+    r = stats.rankdata(x.reshape(M * n, N), method="average", axis=0)
+    size = M * n
+    return ndtri((r - 3 / 8) / (size - 2 * (3 / 8) + 1)).reshape(M, n, N)  # = stats.norm.ppf
+
+
+def _split(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``_split_chains``: (C, S, N) → (2C, S // 2, N), first and last halves."""
+    half = x.shape[1] // 2
+    return np.concatenate([x[:, :half], x[:, x.shape[1] - half:]], 0)
+
+
+def _rhat_vec(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``_rhat`` per window for x (M, n, N)."""
+    n = x.shape[1]
+    between = n * np.var(x.mean(1), axis=0, ddof=1)
+    within = np.var(x, axis=1, ddof=1).mean(0)
+    return np.sqrt((between / within + n - 1) / n)
+
+
+def _autocov(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``autocov`` along the draw axis of x (M, n, N)."""
+    from scipy.fft import next_fast_len
+
+    n = x.shape[1]
+    m = next_fast_len(2 * n)
+    x = x - x.mean(1, keepdims=True)
+    f = np.fft.rfft(x, n=m, axis=1)
+    f *= np.conjugate(f)
+    return np.fft.irfft(f, n=m, axis=1)[:, :n] / n
+
+
+def _ess_vec(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``_ess`` (Geyer's initial positive and monotone sequences) per window, x (M, n, N)."""
+    x = np.asarray(x, dtype=float)
+    M, n, N = x.shape
+    acov = _autocov(x)
+    mean_var = acov[:, 0].mean(0) * n / (n - 1.0)
+    var_plus = mean_var * (n - 1.0) / n
+    if M > 1:
+        var_plus = var_plus + np.var(x.mean(1), axis=0, ddof=1)
+    acm = acov.mean(0)  # (n, N) chain-averaged autocovariance
+    rho = np.zeros((n, N))
+    rho[0] = 1.0
+    even = np.ones(N)
+    odd = 1.0 - (mean_var - acm[1]) / var_plus
+    rho[1] = odd
+    t = np.ones(N, dtype=np.int64)
+    active = (t < n - 3) & (even + odd > 0.0)
+    tt = 1
+    while active.any():  # every active window is at the same t
+        e_new = 1.0 - (mean_var - acm[tt + 1]) / var_plus
+        o_new = 1.0 - (mean_var - acm[tt + 2]) / var_plus
+        even = np.where(active, e_new, even)
+        odd = np.where(active, o_new, odd)
+        keep = active & (e_new + o_new >= 0)
+        rho[tt + 1] = np.where(keep, e_new, rho[tt + 1])
+        rho[tt + 2] = np.where(keep, o_new, rho[tt + 2])
+        t = np.where(active, t + 2, t)
+        tt += 2
+        active = active & (t < n - 3) & (even + odd > 0.0)
+    max_t = t - 2
+    cols = np.arange(N)
+    pos = even > 0
+    rho[(max_t + 1)[pos], cols[pos]] = even[pos]
+    tt = 1
+    while True:  # Geyer's initial monotone sequence, per window up to its max_t
+        active = tt <= max_t - 2
+        if not active.any():
+            break
+        bigger = active & (rho[tt + 1] + rho[tt + 2] > rho[tt - 1] + rho[tt])
+        avg = (rho[tt - 1] + rho[tt]) / 2.0
+        rho[tt + 1] = np.where(bigger, avg, rho[tt + 1])
+        rho[tt + 2] = np.where(bigger, rho[tt + 1], rho[tt + 2])
+        tt += 2
+    lag = np.arange(n)[:, None]
+    ess = M * n
+    tau = -1.0 + 2.0 * (rho * (lag <= max_t)).sum(0) + (rho * (lag == max_t + 1)).sum(0)
+    tau = np.maximum(tau, 1 / np.log10(ess))
+    out = ess / tau
+    out[np.isnan(rho).any(0)] = np.nan
+    const = (x.max((0, 1)) - x.min((0, 1))) < np.finfo(float).resolution
+    out[const] = x.shape[0] * x.shape[1]
+    return out
+
+
+def _quantile_type7(x: np.ndarray, p: float) -> np.ndarray:
+    """ArviZ's ``quantile`` (``mquantiles``, alphap = betap = 1) of x (S, N) per column."""
+    xs = np.sort(x, axis=0)
+    n = xs.shape[0]
+    m = 1.0 + p * (1.0 - 1.0 - 1.0)
+    aleph = n * p + m
+    k = int(np.floor(np.clip(aleph, 1, n - 1)))
+    gamma = float(np.clip(aleph - k, 0, 1))
+    return (1.0 - gamma) * xs[k - 1] + gamma * xs[k]
+
+
+def mcmc_diagnostics(draws: np.ndarray) -> dict:
+    """R-hat (rank-normalised split, the max of bulk and folded), bulk and tail ESS and the
+    MCSE of the mean per window, vectorised over windows — the values of ArviZ's ``rhat``,
+    ``ess(method="bulk" | "tail")`` and ``mcse(method="mean")`` (same formulas, to round-off).
+
+    Parameters
+    ----------
+    draws : (chains, draws, N) ndarray
+
+    Returns
+    -------
+    dict of (N,) arrays: ``r_hat``, ``ess_bulk``, ``ess_tail``, ``mcse_mean``; NaN for
+    windows with a NaN draw (and R-hat NaN with fewer than 2 chains, as ArviZ).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):  # constant windows: ArviZ's values, silently
+        return _mcmc_diagnostics(np.asarray(draws, dtype=float))
+
+
+def _mcmc_diagnostics(x: np.ndarray) -> dict:
+    C, S, N = x.shape
+    bad = np.isnan(x).any((0, 1))
+    x = np.where(bad[None, None], 0.0, x)
+    sp = _split(x)
+    if C >= 2 and S >= 4:
+        bulk = _rhat_vec(_z_scale(sp))
+        med = np.median(sp.reshape(-1, N), axis=0)
+        tail = _rhat_vec(_z_scale(np.abs(sp - med)))
+        r_hat = np.maximum(bulk, tail)
+    else:
+        r_hat = np.full(N, np.nan)
+    ess_bulk = _ess_vec(_z_scale(sp))
+    flat = x.reshape(-1, N)
+    ess_q = []
+    for p in (0.05, 0.95):
+        q = _quantile_type7(flat, p)
+        ess_q.append(_ess_vec(_split((x <= q).astype(float))))
+    ess_tail = np.minimum(*ess_q)
+    mcse = np.std(flat, axis=0, ddof=1) / np.sqrt(_ess_vec(sp))
+    out = {"r_hat": r_hat, "ess_bulk": ess_bulk, "ess_tail": ess_tail, "mcse_mean": mcse}
+    for v in out.values():
+        v[bad] = np.nan
+    return out
 
 
 _STORE_ATTR = "svo_infer"  # posterior-group attribute: JSON of attrs and meta columns

@@ -172,6 +172,15 @@ class FeatureContext:
             dt=windows.dt,
         )
 
+    def take(self, idx, slots: int | None = None) -> FeatureContext:
+        """The context of windows ``idx`` (rows gathered; e.g. one row per (α, window) element),
+        optionally with only the first ``slots`` neighbour slots (exact when the others are
+        absent in every gathered row: absent neighbours contribute exactly 0)."""
+        k = slice(None) if slots is None else slice(0, int(slots))
+        return FeatureContext(self.neighbours[idx][:, :, k], self.mask[idx][:, :, k], self.ego_size[idx],
+                              self.neighbour_size[idx][:, k], self.half_length[idx][..., k],
+                              self.half_width[idx][..., k], self.desired_speed[idx], self.dt)
+
     def offsets(self, v: LocalVariable):
         """``Δx, Δy`` (N, T, K) [m]: the ego's position minus each neighbour's."""
         return v.x[..., None] - self.neighbours[..., 0], v.y[..., None] - self.neighbours[..., 1]
@@ -1061,28 +1070,79 @@ class RewardModel:
         grp = torch.tensor([f.group for f in self.features])
         return theta[None, :] * coef[:, grp]
 
-    def combined(self, windows, u: torch.Tensor, feature_weights: torch.Tensor, step_weights=None):
+    def combined(self, windows, u: torch.Tensor, feature_weights: torch.Tensor, step_weights=None,
+                 features=None, derivatives: bool = True):
         """Value (N,), gradient (N, d) and Hessian (N, d, d) of ``Σ_f w_nf R_f`` at actions u.
 
         Same quantities as :meth:`derivatives` contracted with ``feature_weights`` (N, F) (e.g.
-        :meth:`angle_weights`), but the features are combined in the 8-dim local space before
-        the map to u — several times cheaper when only one combination is needed (Newton steps
-        of the optimum-mode Laplace and of the simulator's planner).
+        :meth:`angle_weights`), but the features are combined in the local space before the map
+        to u, and no per-feature gradient or Hessian is ever formed: each feature's sparse
+        local entries are added, weighted, into one (N, T, C, C) local Hessian over only the C
+        local components the selected features use — several times cheaper when only one
+        combination is needed (Newton steps of the optimum-mode Laplace and of the
+        simulator's planner).
+
+        Parameters
+        ----------
+        windows : Windows (N windows).
+        u : (N, d) actions [m/s²].
+        feature_weights : (N, F) weights of every feature of the registry.
+        step_weights : (N, T) optional per-step weights w_t.
+        features : sequence of int, optional — indices of the features to include (default
+            all); the others are left out of the sum.
+        derivatives : bool — False returns (value, None, None).
         """
         c, M = self.local_map(windows)
-        T, Y, d = M.shape
-        N = len(windows)
-        Mf = M.reshape(T * Y, d)
-        y = c + (u @ Mf.T).reshape(N, T, Y)
-        phi, gy, hy = self.local_derivatives(y, windows)
+        T = M.shape[0]
         disc = self.step_discount(T, u.dtype, step_weights)
-        disc = disc.expand(N, T) if disc.dim() == 1 else disc
-        wd = feature_weights[:, None, :] * disc[:, :, None]  # (N, T, F)
-        value = (phi * wd).sum((1, 2))
-        g = (gy * wd[..., None]).sum(2).reshape(N, T * Y) @ Mf
-        hl = (hy * wd[..., None, None]).sum(2)  # (N, T, Y, Y)
-        H = Mf.T @ torch.matmul(hl, M[None]).reshape(N, T * Y, d)
-        return value, g, 0.5 * (H + H.transpose(-1, -2))
+        disc = disc.expand(len(windows), T) if disc.dim() == 1 else disc
+        return self.combined_at(self.context(windows, u.dtype), c, M, u, feature_weights, disc,
+                                features=features, derivatives=derivatives)
+
+    def combined_at(self, ctx: FeatureContext, c: torch.Tensor, M: torch.Tensor, u: torch.Tensor,
+                    feature_weights: torch.Tensor, disc: torch.Tensor, features=None,
+                    derivatives: bool = True):
+        """:meth:`combined` on a prebuilt context: ``ctx`` (B rows), ``c`` (B, T, 8) and ``M``
+        (T, 8, d) of :meth:`local_map`, ``disc`` (B, T) the step discounts γ^t w_t, ``u`` (B, d),
+        ``feature_weights`` (B, F). Used by the optimum expansion's Newton solve, which evaluates
+        many (α, window) elements on contexts gathered once per block."""
+        B, T = c.shape[:2]
+        d = M.shape[-1]
+        sel = range(len(self.features)) if features is None else list(features)
+        v = LocalVariable(*(c + (u @ M.reshape(T * LOCAL_DIM, d).T).reshape(B, T, LOCAL_DIM)).unbind(-1))
+        value = u.new_zeros(B)
+        if not derivatives:
+            for j in sel:
+                phi = self.features[j].evaluate(v, ctx, derivatives=False)[0]
+                value = value + (phi * disc * feature_weights[:, j, None]).sum(-1)
+            return value, None, None
+        grads: dict = {}
+        hess: dict = {}
+        for j in sel:
+            phi, gr, he = self.features[j].evaluate(v, ctx)
+            wd = disc * feature_weights[:, j, None]  # (B, T)
+            value = value + (phi * wd).sum(-1)
+            for a, val in gr.items():
+                grads[a] = grads[a] + wd * val if a in grads else wd * val
+            for ab, val in he.items():
+                ab = (min(ab), max(ab))
+                hess[ab] = hess[ab] + wd * val if ab in hess else wd * val
+        if not grads and not hess:
+            return value, u.new_zeros(B, d), u.new_zeros(B, d, d)
+        comps = sorted(grads)
+        G = torch.stack([grads[a].expand(B, T) for a in comps], -1)  # (B, T, C)
+        g = G.reshape(B, -1) @ M[:, comps].reshape(-1, d)
+        # H = Σ_t Σ_(a≤b) h_t,ab (m_ta m_tbᵀ + m_tb m_taᵀ [a≠b]): matrix products over the whole
+        # block, one per set of pairs that touch the same entries of H (in the road frame x, vx
+        # move only with ax and y, vy only with ay, so most products would multiply zeros)
+        H = u.new_zeros(B, d * d)
+        for pairs, cols, K in _hessian_map(M, tuple(sorted(hess))):
+            Hp = torch.stack([hess[ab].expand(B, T) for ab in pairs], -1).reshape(B, -1)  # (B, T·pairs)
+            if cols is None:
+                H += Hp @ K
+            else:
+                H[:, cols] += Hp @ K
+        return value, g, H.reshape(B, d, d)
 
     def values(self, windows, u: torch.Tensor, step_weights=None) -> torch.Tensor:
         """Feature sums (N, F) at actions u (N, d), differentiable w.r.t. u and weights."""
@@ -1102,6 +1162,33 @@ class RewardModel:
         G = group_matrix(self.weight_vector(u.dtype), self.features)
         groups = vals @ G.T  # (N, 3)
         return groups[:, 0] + torch.cos(alpha) * groups[:, 1] + torch.sin(alpha) * groups[:, 2]
+
+
+def _hessian_map(M: torch.Tensor, pairs: tuple):
+    """The linear map from the local Hessian entries of ``pairs`` [(a, b), a ≤ b] at every step to
+    the Hessian in u (flattened, d²), split into groups of pairs with the same nonzero columns.
+
+    Returns [(pairs of the group, columns (None: all) , K (T·|group|, |columns|))], K rows ordered
+    (t, pair) to match a (B, T, |group|) table of entries."""
+    T, _, d = M.shape
+    maps = []
+    for a, b in pairs:
+        K = M[:, a, :, None] * M[:, b, None, :]
+        if a != b:
+            K = K + M[:, b, :, None] * M[:, a, None, :]
+        maps.append(K.reshape(T, d * d))
+    groups: dict = {}
+    for p, K in zip(pairs, maps, strict=True):
+        key = tuple(torch.nonzero((K != 0).any(0))[:, 0].tolist())
+        groups.setdefault(key, []).append((p, K))
+    out = []
+    for key, members in groups.items():
+        cols = torch.tensor(key, dtype=torch.long)
+        K = torch.stack([k for _, k in members], 1)  # (T, |group|, d²)
+        full = len(key) == d * d
+        K = K.reshape(T * len(members), d * d)
+        out.append(([p for p, _ in members], None if full else cols, K if full else K[:, cols].contiguous()))
+    return out
 
 
 def trig_combine(groups: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,12 @@ checks, its warm start and its entry in a batch manifest.
 
 A string is accepted wherever a sampler is: ``"grid"``, ``"hmc"``, ``"paper-hmc"``, ``"nuts"``
 give the defaults (:func:`as_sampler`).
+
+Restricted supports: with ``LikelihoodSpec(indefinite="restrict")`` (the default) a window may have
+α where the MaxEnt law does not exist (likelihood 0, log-likelihood −inf). ``Grid`` handles them
+exactly (zero density there); ``HMC``, ``PaperHMC`` and ``NUTS`` need a finite potential on the
+whole prior support and raise a ``ValueError`` naming those windows (use ``Grid`` for them, or
+``indefinite="floor"`` for the previous finite, floored likelihood).
 """
 
 from __future__ import annotations
@@ -71,6 +77,24 @@ def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
     beta = rng.gamma(shape, 1.0 / rate.numpy())
     out.variables["beta"] = beta.reshape(C, S, N)
     return out
+
+
+def _refuse_restricted(loglik, sampler: str) -> None:
+    """MCMC samplers need a finite log-likelihood on the whole prior support: refuse windows
+    whose support is restricted (``LikelihoodSpec(indefinite="restrict")`` found α where the
+    MaxEnt law does not exist), naming them. The exact grid handles them (zero density there)."""
+    restricted = getattr(loglik, "restricted", None)
+    if restricted is None:
+        return
+    bad = np.flatnonzero(np.asarray(restricted))
+    if len(bad):
+        rep = loglik.support_report()["support_excluded"]
+        names = ", ".join(f"{int(i)} ({100 * rep[i]:.0f} % excluded)" for i in bad[:8])
+        raise ValueError(
+            f"{sampler}: {len(bad)} window(s) have a restricted support — α where −H(α) is not positive definite, "
+            f"so the MaxEnt law does not exist and the likelihood is 0 — and {sampler} needs a finite "
+            f"log-likelihood over the whole prior support: windows {names}. Use sampler=Grid() (exact on a "
+            f"restricted support), or LikelihoodSpec(indefinite='floor') for the previous finite, floored likelihood")
 
 
 def _positive_int(name, value, minimum=1):
@@ -125,7 +149,9 @@ class Sampler:
 @dataclass(frozen=True, eq=False)
 class Grid(Sampler):
     """Exact quadrature (``size`` points per stage, see :func:`svo_infer.grid.grid_posterior`);
-    ``num_chains × num_samples`` independent inverse-CDF draws per window."""
+    ``num_chains × num_samples`` independent inverse-CDF draws per window. The one sampler that
+    accepts a restricted support (``LikelihoodSpec(indefinite="restrict")``): the density is 0
+    where the likelihood is; HMC, PaperHMC and NUTS refuse such windows with a ValueError."""
 
     size: int = 512
     num_chains: int = 4
@@ -222,6 +248,7 @@ class HMC(Sampler):
         return self.replace(init=torch.as_tensor(posterior.mean), num_warmup=W, step_size=eps)
 
     def run(self, loglik, prior, *, seed=0, progress=True, temper=1.0):
+        _refuse_restricted(loglik, type(self).__name__)
         gen = torch.Generator().manual_seed(int(seed))
         C, S = int(self.num_chains), int(self.num_samples)
         N = prior.batch_shape[0]
@@ -321,6 +348,7 @@ class NUTS(Sampler):
         from pyro.infer import NUTS as PyroNUTS
         from pyro.infer.autoguide.initialization import init_to_value
 
+        _refuse_restricted(loglik, "NUTS")
         rational = getattr(loglik, "rationality", None) is not None
         if rational and not (torch.is_tensor(temper) or float(temper) == 1.0):
             raise ValueError("NUTS: a tempered likelihood with a rationality prior is not supported")

@@ -205,9 +205,10 @@ def test_chebyshev_interpolant_matches_exact():
 
 
 def test_regularised_window_is_listed_and_smooth():
+    """The previous rule, ``indefinite="floor"``: a finite, smooth, floored likelihood."""
     w = synthetic_windows(3, seed=6)
-    rm = RewardModel(weights={"effort": -1.0})  # −H(α) indefinite for some α
-    L = LaplaceLikelihood(w, rm)
+    rm = RewardModel(weights={"effort": -1.0})  # −H(α) indefinite for every α here
+    L = LaplaceLikelihood(w, rm, indefinite="floor")
     diag = L.diagnostics()
     assert diag["n_regularised"] >= 1
     # check indefiniteness truly happens on the listed windows
@@ -270,3 +271,80 @@ def test_interpolation_degree_adapts_per_window_to_the_error_target():
     low = torch.nonzero(used == 6)[:, 0]
     if len(low):
         assert (parts.data.coeffs[low, 7:] == 0).all()
+
+
+def test_law_nowhere_defined_is_an_error():
+    """effort −1: −H(α) is positive definite at no α of these windows — no MaxEnt law at all."""
+    w = synthetic_windows(3, seed=6)
+    with pytest.raises(ValueError, match="positive definite at no α"):
+        LaplaceLikelihood(w, RewardModel(weights={"effort": -1.0})).parts()
+
+
+@pytest.mark.parametrize("laplace", ["demo", "optimum"])
+def test_support_restricted_where_the_law_does_not_exist(laplace):
+    """effort 0.5: −H(α) is not positive definite on ~30 % of [−π/2, π]. There the likelihood is
+    0 (−inf), the support is reported, the grid posterior puts no mass there and HMC refuses."""
+    import warnings
+
+    from svo_infer import estimate
+    from svo_infer.likelihood import LikelihoodSpec
+
+    w = synthetic_windows(3, seed=6)
+    if laplace == "optimum":  # a Newton solve per scanned and bisected α: one window suffices
+        w = w[[0]]
+    rm = RewardModel(weights={"effort": 0.5})
+    spec = LikelihoodSpec(reward=rm, laplace=laplace)
+    L = spec.build(w)
+    iv = L.support_intervals()
+    rep = L.support_report()
+    assert L.restricted.all() and L.diagnostics()["n_restricted"] == len(w)
+    assert ((rep["support_excluded"] > 0.2) & (rep["support_excluded"] < 0.5)).all()
+    a = torch.linspace(LOW, HIGH, 1501, dtype=torch.float64)[:, None].expand(-1, len(w))
+    ll, li = L.log_prob(a), L(a, with_grad=False)
+    inside = torch.isfinite(ll)
+    assert (torch.isfinite(li) == inside).all() and inside.any(0).all() and (~inside).any(0).all()
+    if laplace == "demo":  # the support is exactly where −H at the demonstration is positive definite
+        _, _, he = rm.derivatives(w).groups(rm.weight_vector())
+        lam = torch.linalg.eigvalsh(-trig_combine(he, a)).min(-1).values
+        assert ((lam > 0) == inside).all()
+        for n in range(len(w)):  # the boundaries, bisected: λ_min changes sign within 1e-9 rad
+            for lo, hi in iv[n]:
+                for b in (lo, hi):
+                    if LOW < b < HIGH:
+                        e = torch.tensor([b - 1e-9, b + 1e-9], dtype=torch.float64)
+                        lb = torch.linalg.eigvalsh(-trig_combine(he[n:n + 1], e[:, None])).min(-1).values
+                        assert (lb[0] > 0) != (lb[1] > 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        post = estimate(w, likelihood=L, sampler="grid", progress=False)
+        s = post.summary()
+        np.testing.assert_allclose(s["support_excluded"], rep["support_excluded"])
+        for n in range(len(w)):  # no draw outside the support
+            d = post.draws[..., n].ravel()
+            ok = np.zeros(d.shape, dtype=bool)
+            for lo, hi in iv[n]:
+                ok |= (d >= lo) & (d <= hi)
+            assert ok.all()
+        for sampler in ("hmc", "paper-hmc", "nuts"):
+            with pytest.raises(ValueError, match="restricted support"):
+                estimate(w, likelihood=L, sampler=sampler, progress=False)
+        # the previous rule stays reachable: finite everywhere
+        if laplace == "demo":
+            lf = spec.replace(indefinite="floor").build(w)
+            assert torch.isfinite(lf.log_prob(a)).all() and not lf.restricted.any()
+
+
+def test_support_survives_subset_power_and_composite():
+    """Subsets keep a window's support, a power of 0 lifts it, a composite intersects them."""
+    from svo_infer.likelihood import LikelihoodSpec
+
+    w = synthetic_windows(3, seed=6)
+    L = LikelihoodSpec(reward=RewardModel(weights={"effort": 0.5})).build(w)
+    iv = L.support_intervals()
+    assert L.subset([2, 0]).support_intervals() == [iv[2], iv[0]]
+    assert L.scaled(torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)).support_intervals()[1] == [(LOW, HIGH)]
+    comp = L.composite([[0, 1, 2]]).support_intervals()
+    assert comp[0] == iv[0]
+    lo = max(iv[n][0][0] for n in range(3))
+    hi = min(iv[n][-1][1] for n in range(3))
+    assert comp[2][0][0] == pytest.approx(lo) and comp[2][-1][1] == pytest.approx(hi)

@@ -1,0 +1,113 @@
+"""Throughput on recorded windows (issue #12, "Speed"): windows per second of each estimator.
+
+Windows: the bundled HighD sample (``svo_infer/sample_data/highd``; 24 vehicles, 30 s), cut at
+stride 1 into 3,288 windows of 15 frames with up to 8 neighbour slots (4.5 present on average);
+N of them (default 1,000), evenly spaced over the sample, are used. One process, one torch thread (the machine is shared),
+each case timed after a warm-up call on 8 windows (TorchScript compilation, lazy imports).
+
+Cases (each: windows → ``estimate`` with a fresh likelihood, so the likelihood build is included):
+1-D grid with the Laplace expansion at the demonstration (the first release's default) and at the
+optimum; the rationality model (α, β) with β integrated in closed form (``Grid``, the exact
+α-marginal, β drawn from its Gamma conditional); HMC (``HMC()``, 4 chains × 200 + 200). Then:
+the reward's precompute per window (``RewardModel.derivatives``), ``Posterior.summary()`` per
+window, and end to end (windows → estimate → summary → CSV table) per window with the default
+likelihood. Prints a markdown table; ratios are to the 1-D demo grid of the same run.
+
+    python benchmarks/bench_throughput.py [--n 1000] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import time
+import warnings
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "svo_infer" / "sample_data" / "highd" / "01_tracks.csv"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=1000)
+    p.add_argument("--quick", action="store_true", help="N = 200, HMC 2 chains × 100 + 100")
+    args = p.parse_args(argv)
+
+    import numpy as np
+    import torch
+
+    import svo_infer as svo
+    from svo_infer.likelihood import LikelihoodSpec, RationalityPrior
+    from svo_infer.samplers import HMC, Grid
+
+    torch.set_num_threads(1)
+    warnings.simplefilter("ignore")
+    all_wins = svo.windows(svo.resample(svo.read_tracks(SAMPLE), hz=5), stride=1)
+    n = min(200 if args.quick else args.n, len(all_wins))
+    wins = all_wins[np.linspace(0, len(all_wins) - 1, n).round().astype(np.int64)]
+    K = wins.neighbours.shape[1]
+    present = float(wins.neighbour_mask.any(-1).sum(1).double().mean())
+    hmc = HMC(num_chains=2, num_warmup=100, num_samples=100) if args.quick else HMC()
+    default = LikelihoodSpec()
+    print(f"HighD sample: {len(all_wins)} windows at stride 1, N = {n} used ({K} neighbour slots, "
+          f"{present:.1f} present on average); 1 torch thread; machine: {os.cpu_count()} cores shared with "
+          f"other jobs (load average {os.getloadavg()[0]:.1f}); default expansion: laplace="
+          f"{default.laplace!r}\n")
+
+    def run(spec, sampler):
+        t = time.perf_counter()
+        post = svo.estimate(wins, likelihood=spec, sampler=sampler, progress=False, warn=False)
+        return time.perf_counter() - t, post
+
+    cases = [
+        ("1-D grid, demo expansion", LikelihoodSpec(laplace="demo"), Grid()),
+        ("1-D grid, optimum expansion", LikelihoodSpec(laplace="optimum"), Grid()),
+        ("(α, β) grid, demo, β closed form", LikelihoodSpec(laplace="demo", rationality=RationalityPrior()), Grid()),
+        ("(α, β) grid, optimum, β closed form", LikelihoodSpec(laplace="optimum", rationality=RationalityPrior()),
+         Grid()),
+        (f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples}), demo", LikelihoodSpec(laplace="demo"), hmc),
+        (f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples}), optimum",
+         LikelihoodSpec(laplace="optimum"), hmc),
+    ]
+    for sampler in (Grid(), hmc.replace(num_warmup=5, num_samples=5)):  # warm-up (compilation, imports)
+        svo.estimate(wins[:8], likelihood=LikelihoodSpec(laplace="optimum"), sampler=sampler, progress=False,
+                     warn=False).summary()
+    rows = []
+    base = None
+    for name, spec, sampler in cases:
+        dt, post = run(spec, sampler)
+        base = dt if base is None else base
+        rows.append((name, dt, post))
+        print(f"| {name} | {dt:.2f} | {n / dt:.0f} | {dt / base:.2f} |" if len(rows) > 1 else
+              f"| case | wall [s] | windows/s | time / 1-D demo grid |\n|---|---|---|---|\n"
+              f"| {name} | {dt:.2f} | {n / dt:.0f} | 1.00 |", flush=True)
+
+    t = time.perf_counter()
+    default.reward.derivatives(wins)
+    pre = time.perf_counter() - t
+    post = rows[0][2]
+    t = time.perf_counter()
+    post.summary()
+    summ = time.perf_counter() - t
+    post_hmc = rows[4][2]
+    t = time.perf_counter()
+    post_hmc.summary()
+    summ_hmc = time.perf_counter() - t
+    t = time.perf_counter()
+    p2 = svo.estimate(wins, progress=False, warn=False)
+    table = p2.summary()
+    buf = io.StringIO()
+    table.to_csv(buf, index=False)
+    e2e = time.perf_counter() - t
+    print(f"\n| per window | ms |\n|---|---|\n"
+          f"| reward precompute (`RewardModel.derivatives`, {K} neighbour slots) | {1e3 * pre / n:.3f} |\n"
+          f"| `Posterior.summary()`, grid posterior (4 × 200 draws) | {1e3 * summ / n:.3f} |\n"
+          f"| `Posterior.summary()`, HMC posterior | {1e3 * summ_hmc / n:.3f} |\n"
+          f"| end to end, default likelihood (laplace={default.laplace!r}): windows → estimate → summary → CSV "
+          f"| {1e3 * e2e / n:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
