@@ -291,13 +291,7 @@ def track_windows(wins, *, update: str = "hmm", forget: float = 0.9, forget_mode
     # first-action scoring counts each window's own first action: every action once, no weights
     weights = None if first_action else overlap_weights(wins, seqs, overlap)
     scored = lik if weights is None else lik.scaled(weights)
-    diag = lik.diagnostics()
-    if diag["n_regularised"]:
-        labels = wins.ids()
-        names = ", ".join(labels[i] for i in diag["regularised"][:8])
-        warnings.warn(f"track: {diag['n_regularised']} window(s) had −H(α) not positive definite "
-                      f"somewhere on the support and were regularised (eigenvalue floor): {names}",
-                      stacklevel=2)
+    _warn_likelihood(lik, wins)
     common = dict(progress=False, warn=False)
     recursive = update == "moment" or (update == "forget" and forget_mode == "inflate")
     step_of = np.empty(len(wins), np.int64)
@@ -396,6 +390,22 @@ def track_windows(wins, *, update: str = "hmm", forget: float = 0.9, forget_mode
     return TrackResult(table=table, posterior=posterior)
 
 
+def _warn_likelihood(lik, wins):
+    """Warn about windows whose likelihood was regularised or whose support was restricted."""
+    diag = lik.diagnostics()
+    labels = wins.ids()
+    if diag["n_regularised"]:
+        names = ", ".join(labels[i] for i in diag["regularised"][:8])
+        warnings.warn(f"track: {diag['n_regularised']} window(s) had −H(α) not positive definite "
+                      f"somewhere on the support and were regularised (eigenvalue floor): {names}",
+                      stacklevel=3)
+    if diag.get("n_restricted"):
+        names = ", ".join(labels[i] for i in diag["restricted"][:8])
+        warnings.warn(f"track: {diag['n_restricted']} window(s) have α where −H(α) is not positive definite: "
+                      f"the MaxEnt law does not exist there, their likelihood is 0 and α's support is "
+                      f"restricted: {names}", stacklevel=3)
+
+
 def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode_share, seed, t0):
     """The ``update="hmm"`` branch of :func:`track_windows` (see :mod:`svo_infer.hmm`)."""
     from .hmm import track_hmm
@@ -408,6 +418,7 @@ def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode
         raise ValueError("track: update='hmm' needs LikelihoodSpec(scoring='first-action') (each step's "
                          f"emission is the likelihood of its new action), found scoring={likelihood.scoring!r}")
     lik = build_likelihood(wins, likelihood, reward, float(p0.low), float(p0.high), where="track")
+    _warn_likelihood(lik, wins)
     seqs = _sequences(wins)
     table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rho, tau=tau, hdi_prob=hdi_prob,
                                          grid_size=grid_size, mode_share=mode_share, seed=seed)

@@ -378,3 +378,27 @@ def test_parse_hdi_set_round_trips_the_table_strings():
     assert iv[0][1] < 0 < 1 < iv[1][0]
     with pytest.raises(ValueError, match="not an HDI set"):
         parse_hdi_set("0.1 to 0.2")
+
+
+def test_track_hmm_respects_a_restricted_support():
+    """effort 0.5 (−H(α) not positive definite on part of the support): the HMM's marginals are
+    0 where the law does not exist, and track warns."""
+    from _windows import synthetic_windows
+
+    w = synthetic_windows(3, seed=0)
+    spec = svo.LikelihoodSpec(reward=svo.RewardModel(weights={"effort": 0.5}), scoring="first-action")
+    lik = spec.build(w)
+    iv = lik.support_intervals()
+    with pytest.warns(UserWarning, match="support is\\s+restricted|support is restricted"):
+        res = svo.track_windows(w, likelihood=spec, rho=0.05, progress=False)
+    m = res.marginals
+    assert (res.table["update"] == "hmm").all()
+    for r in range(len(res.table)):
+        i = int(np.flatnonzero(np.asarray(w.ids()) == res.table["recording"].iloc[r] + "/"
+                               + str(res.table["vehicle_id"].iloc[r]) + "@"
+                               + f"{res.table['start_frame'].iloc[r]}-{res.table['end_frame'].iloc[r]}")[0])
+        inside = np.zeros(len(m["grid"]), bool)
+        for a, b in iv[i]:
+            inside |= (m["grid"] >= a - 1e-9) & (m["grid"] <= b + 1e-9)
+        assert not inside.all()  # something was excluded
+        assert (m["smoothed"][r][~inside] == 0).all()
