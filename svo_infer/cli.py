@@ -56,14 +56,26 @@ def _likelihood(args):
             raise SystemExit(f"svo-infer: --rationality takes SHAPE,RATE of the Gamma prior on β, e.g. 2,2; "
                              f"found {args.rationality!r}") from None
         rationality = RationalityPrior(shape, rate)
-    opts = {}
+    model = getattr(args, "model", None) or "default"
+    opts = {}  # only what was given: a named configuration keeps the rest
     if getattr(args, "laplace", None):
         opts["laplace"] = args.laplace
+    if getattr(args, "actions", None):
+        opts["actions"] = args.actions
+    if args.reward:
+        opts["reward"] = _reward(args.reward)
+    if rationality is not None:
+        opts["rationality"] = rationality
     scoring = getattr(args, "scoring", None)
-    if scoring is None:  # the update rule's own: the HMM's emissions are first actions
+    if scoring is None and model == "default":  # the update rule's own: the HMM's emissions are first actions
         scoring = "first-action" if getattr(args, "update", None) == "hmm" else "window"
-    return LikelihoodSpec(reward=_reward(args.reward), actions=args.actions, scoring=scoring,
-                          rationality=rationality, **opts)
+    if scoring is not None:
+        opts["scoring"] = scoring
+    spec = LikelihoodSpec.named(model, **opts)
+    if getattr(args, "update", None) == "hmm" and spec.scoring != "first-action":
+        raise SystemExit(f"svo-infer track: --update hmm scores first actions; --model {model} with --scoring "
+                         f"{spec.scoring} scores whole windows (use --update forget, or --scoring first-action)")
+    return spec
 
 
 def _sampler(args):
@@ -300,8 +312,12 @@ def _add_likelihood(p):
     p.add_argument("--length", "--window", dest="length", type=int, default=15,
                    help="frames per window at 5 Hz (default 15 = 3 s)")
     p.add_argument("--reward", default=None, help="reward weights JSON (from fit-reward); default weights")
-    p.add_argument("--actions", choices=["both", "longitudinal"], default="both",
-                   help="score all actions, or longitudinal ones given the lateral (use for data whose "
+    p.add_argument("--model", choices=["default", "paper", "social"], default="default",
+                   help="a named likelihood configuration (LikelihoodSpec.paper() / .social(), docs/model.md): "
+                        "paper = the paper's model (for reproduction); social = response reward, optimum "
+                        "expansion, β inferred, first-action scoring, censoring; the flags below override it")
+    p.add_argument("--actions", choices=["both", "longitudinal"], default=None,
+                   help="score all actions (default), or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")
     p.add_argument("--laplace", choices=["demo", "optimum"], default=None,
                    help="where log Z is Laplace-expanded: at the demonstration or at the optimum "

@@ -85,6 +85,7 @@ from .reward import RewardDerivatives, RewardModel, trig_combine
 __all__ = [
     "DEFAULT_DEGREE",
     "LikelihoodSpec",
+    "NAMED_CONFIGURATIONS",
     "RationalityPrior",
     "LikelihoodParts",
     "WindowLikelihood",
@@ -569,6 +570,9 @@ class RationalityPrior:
 
 
 # ---------------------------------------------------------------------------- specification
+NAMED_CONFIGURATIONS = ("default", "paper", "social")
+
+
 @dataclass(frozen=True)
 class LikelihoodSpec:
     """What a likelihood is, as one value that travels through every entry point.
@@ -627,6 +631,40 @@ class LikelihoodSpec:
     scoring: str = "window"
     censor: ConstraintRule | None = None
     indefinite: str = "restrict"
+
+    @classmethod
+    def paper(cls, **changes) -> LikelihoodSpec:
+        """The paper's model, kept to reproduce its numbers: the paper's reward (R_g the ego's own
+        margins to frozen neighbours), the demonstration expansion, β = 1, whole-window scoring,
+        no censoring, and the first release's eigenvalue floor where −H is indefinite. What it
+        gets wrong is measured side by side in docs/model.md ("Two named configurations").
+        ``changes`` override fields, e.g. ``reward=RewardModel.load(...)`` (its feature set is
+        then the file's)."""
+        kw = dict(reward=RewardModel.paper(), laplace="demo", rationality=None, scoring="window", censor=None,
+                  indefinite="floor")
+        kw.update(changes)
+        return cls(**kw)
+
+    @classmethod
+    def social(cls, **changes) -> LikelihoodSpec:
+        """The model in which α is meant to be the social angle and nothing else (issue "SVO
+        that means SVO"): the response reward (R_g: the braking the ego's plan imposes on
+        followers; keeping a gap is R_i), the optimum expansion, the rationality β inferred
+        (:class:`RationalityPrior` Gamma(2, 2)), first-action scoring (drivers re-plan), actions
+        at a safety or physical bound censored (:class:`~svo_infer.constraints.ConstraintRule`),
+        and α restricted to where the MaxEnt law exists. ``changes`` override fields (e.g.
+        ``actions="longitudinal"``)."""
+        kw = dict(reward=RewardModel.response(), laplace="optimum", rationality=RationalityPrior(),
+                  scoring="first-action", censor=ConstraintRule(), indefinite="restrict")
+        kw.update(changes)
+        return cls(**kw)
+
+    @classmethod
+    def named(cls, name: str, **changes) -> LikelihoodSpec:
+        """A named configuration: ``"default"`` (the class defaults), ``"paper"`` or ``"social"``."""
+        if name not in NAMED_CONFIGURATIONS:
+            raise ValueError(f"LikelihoodSpec: unknown configuration {name!r}; known: {NAMED_CONFIGURATIONS}")
+        return cls(**changes) if name == "default" else getattr(cls, name)(**changes)
 
     def __post_init__(self):
         if self.reward is None:

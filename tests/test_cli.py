@@ -114,3 +114,14 @@ def test_estimate_uses_reward_file_and_rejects_bad_ones(merge_sample, tmp_path, 
                    "--out", str(tmp_path / "x"), "--quiet"])
         err = capsys.readouterr().err
         assert rc == 2 and str(bad) in err and match in err, err
+
+
+def test_named_model_on_the_command_line(merge_sample, tmp_path):
+    path, reward = merge_sample
+    out = tmp_path / "social"
+    assert main(["estimate", path, "--vehicle", "1", "--stride", "40", "--actions", "longitudinal",
+                 "--model", "social", "--out", str(out), "--quiet"]) == 0
+    s = pd.read_csv(out / "summary.csv")
+    assert "beta_mean" in s.columns and "censored" in s.columns  # β inferred, censoring on
+    with pytest.raises(SystemExit, match="--update hmm scores first actions"):
+        main(["track", path, "--vehicles", "1", "--model", "paper", "--out", str(out), "--quiet"])

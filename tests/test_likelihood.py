@@ -348,3 +348,22 @@ def test_support_survives_subset_power_and_composite():
     lo = max(iv[n][0][0] for n in range(3))
     hi = min(iv[n][-1][1] for n in range(3))
     assert comp[2][0][0] == pytest.approx(lo) and comp[2][-1][1] == pytest.approx(hi)
+
+
+def test_named_configurations():
+    """LikelihoodSpec.paper() is the paper's model, .social() this release's; fields override."""
+    from svo_infer import ConstraintRule, RationalityPrior
+    from svo_infer.likelihood import LikelihoodSpec
+    from svo_infer.reward import PAPER_FEATURES, RESPONSE_FEATURES
+
+    p = LikelihoodSpec.paper()
+    assert (p.laplace, p.rationality, p.scoring, p.censor, p.indefinite) == ("demo", None, "window", None, "floor")
+    assert p.reward.features == PAPER_FEATURES
+    s = LikelihoodSpec.social(actions="longitudinal")
+    assert (s.laplace, s.scoring, s.indefinite, s.actions) == ("optimum", "first-action", "restrict", "longitudinal")
+    assert isinstance(s.rationality, RationalityPrior) and isinstance(s.censor, ConstraintRule)
+    assert s.reward.features == RESPONSE_FEATURES
+    assert LikelihoodSpec.named("default") == LikelihoodSpec()
+    assert LikelihoodSpec.named("paper", actions="longitudinal").actions == "longitudinal"
+    with pytest.raises(ValueError, match="unknown configuration 'nice'"):
+        LikelihoodSpec.named("nice")
