@@ -402,3 +402,42 @@ def test_track_hmm_respects_a_restricted_support():
             inside |= (m["grid"] >= a - 1e-9) & (m["grid"] <= b + 1e-9)
         assert not inside.all()  # something was excluded
         assert (m["smoothed"][r][~inside] == 0).all()
+
+
+@pytest.mark.slow
+def test_hmm_beats_forget_on_switching_merges():
+    """8 receding-horizon merges whose target redraws α once (as benchmarks/bench_switching.py
+    --scenario merge, its first 8): the smoothed HMM is calibrated and beats forget + share by
+    ≥ 0.2 nats per step at the truth, with a lower RMSE (docs/model.md)."""
+    from svo_infer.data import resample
+    from svo_infer.sim import MERGE_TARGET, alpha_at, merge, merge_reward
+
+    rng = np.random.default_rng(7)
+    parts, sched = [], {}
+    for j in range(8):
+        a1, a2 = rng.uniform(-math.pi / 4, 3 * math.pi / 4, 2)
+        ts = float(np.round(rng.uniform(4.0, 10.0) / 0.2) * 0.2)
+        s = [(0.0, float(a1)), (ts, float(a2))]
+        tr, _ = merge(seed=100 + j, commit=1, safety_params=None, target_alpha=s, recording=f"merge{j}")
+        parts.append(svo.windows(resample(tr, hz=5), vehicle_id=[MERGE_TARGET], stride=1))
+        sched[f"merge{j}"] = s
+    wins = svo.Windows.concat(parts)
+    win = svo.LikelihoodSpec(reward=merge_reward(), actions="longitudinal")
+    scores = {}
+    for name, kw in (("forget", dict(update="forget", likelihood=win)),
+                     ("hmm", dict(likelihood=win.replace(scoring="first-action")))):
+        res = svo.track_windows(wins, progress=False, **kw)
+        t = res.table
+        tcol = t["t_action"] if "t_action" in t else t["t_end"]
+        truth = np.array([float(alpha_at(sched[r], np.array([x]))[0]) for r, x in zip(t["recording"], tcol, strict=True)])
+        if res.marginals is not None:
+            g, d = res.marginals["grid"], res.marginals["smoothed"]
+            ls = np.mean([np.log(max(np.interp(a, g, di), 1e-12)) for a, di in zip(truth, d, strict=True)])
+        else:
+            g, d = res.posterior.grid
+            ls = np.mean([np.log(max(np.interp(a, gi, di), 1e-12)) for a, gi, di in zip(truth, g, d, strict=True)])
+        cov = float(((t["hdi_low"] <= truth) & (truth <= t["hdi_high"])).mean())
+        scores[name] = (cov, ls, float(np.sqrt(((t["mean"] - truth) ** 2).mean())))
+    (cf, lf, rf), (ch, lh, rh) = scores["forget"], scores["hmm"]
+    assert 0.8 <= ch <= 0.97, scores
+    assert lh >= lf + 0.2 and rh < rf, scores
