@@ -32,7 +32,15 @@ from .data import (
 )
 from .distributions import TruncatedNormal, fit_truncated_normal
 from .events import merges
-from .hmm import AlphaGrid, HMMKernel, HMMPosterior, alpha_grid, fit_rho, fit_rho_tau, forward_backward
+from .hmm import (
+    AlphaGrid,
+    HMMKernel,
+    HMMPosterior,
+    alpha_grid,
+    fit_rho,
+    fit_rho_tau,
+    forward_backward,
+)
 from .inference import IdentifiabilityWarning, estimate
 from .learn import FitResult, fit_reward, marginal_log_likelihood
 from .likelihood import (

@@ -438,6 +438,6 @@ def test_hmm_beats_forget_on_switching_merges():
             ls = np.mean([np.log(max(np.interp(a, gi, di), 1e-12)) for a, gi, di in zip(truth, g, d, strict=True)])
         cov = float(((t["hdi_low"] <= truth) & (truth <= t["hdi_high"])).mean())
         scores[name] = (cov, ls, float(np.sqrt(((t["mean"] - truth) ** 2).mean())))
-    (cf, lf, rf), (ch, lh, rh) = scores["forget"], scores["hmm"]
+    (_, lf, rf), (ch, lh, rh) = scores["forget"], scores["hmm"]
     assert 0.8 <= ch <= 0.97, scores
     assert lh >= lf + 0.2 and rh < rf, scores
