@@ -7,6 +7,14 @@ second (batch 64). The model is trained briefly on toy clips (:mod:`diffusion.to
 that the ADE comparison means something. ``--quick`` uses small channels and a short
 training run (CI-sized); without it the paper's channels 64-128-256-512 are used.
 
+``--quick`` (or ``--interactions N``) also runs issue 15's suite at the small size on a
+small two-interaction data set (:mod:`diffusion.experiment`; N scenes, default 60, cached under
+``.cache/svo_infer``): training iterations/s per model, sampling trajectories/s per sampler
+(DDPM at T, DDIM at T/5 and T/10) and the main table (minADE/minFDE_20, energy score, KDE NLL,
+90 % coverage) with the claim's ratios. These are smoke-sized (a few hundred iterations, ~40
+held-out clips); the converged full-data figures come from ``svo-infer predict experiment``
+(docs/prediction.md). ``--suite DIR`` prints the tables a finished suite wrote.
+
 ``--quick`` (or ``--sim``) also measures the ADE cost of fewer steps on a model trained on
 simulator merge clips (:func:`diffusion.simdata.simulated_clips`, 160 scenes, true α; cached
 after the first run): minADE_10 on the held-out vehicles for DDPM at T = 50 and DDIM at 20
@@ -43,6 +51,14 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--sim", action="store_true", help="the simulator ADE table (on in --quick)")
     p.add_argument("--no-sim", action="store_true", help="skip the simulator table")
+    p.add_argument(
+        "--interactions",
+        type=int,
+        default=None,
+        metavar="N",
+        help="scenes of the issue-15 suite table (default 60 with --quick)",
+    )
+    p.add_argument("--suite", default=None, help="print the tables of a finished suite folder")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     channels = args.channels or ("16,32,32,64" if args.quick else "64,128,256,512")
@@ -87,6 +103,82 @@ def main(argv=None):
     print(f"\ntraining: {train_rate:.1f} iterations/s (batch 64)")
     if (args.quick or args.sim) and not args.no_sim:
         sim_table()
+    n_ix = args.interactions if args.interactions is not None else (60 if args.quick else 0)
+    if n_ix:
+        interaction_table(n_ix)
+    if args.suite:
+        import os
+
+        for name in ("main_table.md", "samplers.md", "epistemic.md"):
+            path = os.path.join(args.suite, name)
+            if os.path.exists(path):
+                print("\n" + open(path).read())
+
+
+def interaction_table(n_scenes=60, iterations=300, steps=50, k=20):
+    """Issue 15's suite at the small size on a small two-interaction data set."""
+    import os
+    import tempfile
+
+    from diffusion.experiment import claim, evaluate_suite, load_data, train_variant
+
+    t0 = time.perf_counter()
+    data, splits = load_data(n_scenes, 0, chunk_size=20)
+    gen_s = time.perf_counter() - t0
+    out = tempfile.mkdtemp(prefix="bench-suite-")
+    rates = []
+    for name in ("post", "nosvo", "true", "reg"):
+        c = train_variant(
+            name,
+            splits,
+            out,
+            size="small",
+            steps=steps,
+            iterations=iterations,
+            batch_size=256,
+            val_every=100,
+            patience=0,
+        )
+        rates.append((name, c["it_per_s"], c["it_per_s"] * 256))
+    tables = evaluate_suite(out, splits, k=k, sample_steps=steps // 5, ddpm_clips=20, figures=False)
+    print(
+        f"\nIssue-15 suite, small size (16-32-32-64), T = {steps}, {iterations} iterations, "
+        f"batch 256, on {len(data)} two-interaction clips ({data.info['n_scenes']} scenes; "
+        f"{', '.join(f'{k} {len(v)}' for k, v in splits.items())}; data "
+        f"{'from cache' if data.info['cached_chunks'] == data.info['n_chunks'] else f'made in {gen_s:.0f} s'})\n"
+    )
+    print("| model | training it/s | clips/s |\n| --- | --- | --- |")
+    for name, r, cps in rates:
+        print(f"| {name} | {r:.2f} | {cps:.0f} |")
+    sm = tables["samplers"]
+    print(
+        "\n| sampler | steps | trajectories/s | minADE_20 [m] | vs DDPM |\n| --- | --- | --- | --- | --- |"
+    )
+    for r in sm.itertuples(index=False):
+        print(f"| {r.sampler} | {r.steps} | {r[3]:.0f} | {r.minADE:.3f} | {r[-1]:.2f}x |")
+    m = tables["main"]
+    print(
+        "\n| model | minADE | minFDE | ES | NLL@3s | cov90@3s | cov90@5s |\n"
+        "| --- | --- | --- | --- | --- | --- | --- |"
+    )
+    for r in m.itertuples(index=False):
+        d = r._asdict()
+        print(
+            f"| {d['Model']} | {d['minADE']:.3f} | {d['minFDE']:.3f} | {d['ES']:.3f} | "
+            f"{m.loc[m.Model == d['Model'], 'NLL@3s'].iloc[0]:.2f} | "
+            f"{m.loc[m.Model == d['Model'], 'cov90@3s'].iloc[0]:.2f} | "
+            f"{m.loc[m.Model == d['Model'], 'cov90@5s'].iloc[0]:.2f} |"
+        )
+    c = claim(m)
+    print(
+        "\nclaim (smoke size): "
+        + ", ".join(
+            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+            for k, v in c.items()
+            if k != "control"
+        )
+    )
+    del os
 
 
 def sim_table(n_scenes=160, iterations=300, steps=50, k=10):

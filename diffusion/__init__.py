@@ -8,7 +8,10 @@ Modules: :mod:`~diffusion.schedule` (cosine schedule, DDPM/DDIM samplers),
 (temporal U-Net with AdaLN), :mod:`~diffusion.train` (training, curriculum, checkpoints),
 :mod:`~diffusion.predict` (K α draws × M samples, uncertainty split),
 :mod:`~diffusion.evaluate` (metrics, baselines, ablations, tables, figure),
-:mod:`~diffusion.toy` (a toy SVO-dependent clip generator), :mod:`~diffusion.cli`.
+:mod:`~diffusion.toy` (a toy SVO-dependent clip generator), :mod:`~diffusion.regressor`
+(the deterministic baseline), :mod:`~diffusion.recordings` (clips + whole-track posteriors
+from any recording), :mod:`~diffusion.experiment` (issue 15's suite: does SVO help?),
+:mod:`~diffusion.cli`.
 """
 
 from . import cli
@@ -17,7 +20,10 @@ from .evaluate import (
     best_of_k,
     constant_acceleration,
     constant_velocity,
+    energy_score,
     evaluate,
+    full_metrics,
+    kde_scores,
     min_ade,
     min_fde,
     plot_predictions,
@@ -28,6 +34,8 @@ from .evaluate import (
 from .features import Features, as_alpha_draws, decode_future, encode, fit_stats
 from .model import DiffusionConfig, TemporalUNet
 from .predict import Prediction, Predictor, predict, uncertainty_split
+from .recordings import RecordingClips, clips_from_recordings
+from .regressor import Regressor, RegressorResult, regress, train_regressor
 from .schedule import DDIMSampler, DDPMSampler, NoiseSchedule, cosine_alpha_bar
 from .toy import make_toy_clips, toy_posterior_draws
 from .train import (
@@ -35,8 +43,10 @@ from .train import (
     TrainResult,
     curriculum_steps,
     load_checkpoint,
+    plot_training,
     save_checkpoint,
     train,
+    validation_loss,
 )
 
 __all__ = [
@@ -74,5 +84,16 @@ __all__ = [
     "constant_acceleration",
     "make_toy_clips",
     "toy_posterior_draws",
+    "energy_score",
+    "kde_scores",
+    "full_metrics",
+    "Regressor",
+    "RegressorResult",
+    "train_regressor",
+    "regress",
+    "RecordingClips",
+    "clips_from_recordings",
+    "plot_training",
+    "validation_loss",
     "cli",
 ]

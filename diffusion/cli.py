@@ -40,6 +40,18 @@ def _load_alpha(path):
 def _data(args):
     from .toy import make_toy_clips, toy_posterior_draws
 
+    if getattr(args, "data", None):
+        from .recordings import clips_from_recordings
+
+        reward = None
+        if getattr(args, "reward", None):
+            from svo_infer import RewardModel
+
+            reward = RewardModel.load(args.reward)
+        rc = clips_from_recordings(
+            args.data, reward=reward, seed=args.seed, progress=not args.quiet
+        )
+        return rc.clips, rc.draws
     if args.clips:
         from svo_infer.data.containers import Clips
 
@@ -47,13 +59,24 @@ def _data(args):
         alpha = _load_alpha(args.alpha) if args.alpha else None
         return clips, alpha
     if not args.toy:
-        raise SystemExit("svo-infer predict: give --clips FILE (with --alpha FILE) or --toy N")
+        raise SystemExit(
+            "svo-infer predict: give --data FILE..., --clips FILE (with --alpha FILE) or --toy N"
+        )
     clips, true_alpha = make_toy_clips(args.toy, seed=args.data_seed)
     return clips, toy_posterior_draws(true_alpha, 100, seed=args.data_seed + 1)
 
 
 def _add_data_args(p):
     g = p.add_argument_group("data")
+    g.add_argument(
+        "--data",
+        nargs="+",
+        metavar="FILE",
+        help="recordings any svo_infer loader reads (NGSIM, HighD, INTERACTION, CommonRoad): "
+        "clips are cut and each target's SVO posterior is estimated from its track up to the "
+        "clip's origin",
+    )
+    g.add_argument("--reward", help="reward JSON for the posteriors of --data (default weights)")
     g.add_argument("--clips", help="clips .npz (written by svo_infer Clips.save)")
     g.add_argument("--alpha", help="posterior α draws [rad]: .npy (N, S) or .npz 'draws'")
     g.add_argument("--toy", type=int, default=0, metavar="N", help="use N toy merge clips")
@@ -74,14 +97,25 @@ def _add_sampler_args(p, default="ddim"):
 
 
 def _cmd_train(args):
+    import os
+
+    from .features import as_alpha_draws
     from .model import DiffusionConfig
-    from .train import TrainConfig, save_checkpoint, train
+    from .train import TrainConfig, plot_training, save_checkpoint, train
 
     clips, alpha = _data(args)
+    size = {}
+    if args.size:
+        from .experiment import SIZES
+
+        size = dict(SIZES[args.size])
+    if args.channels:
+        size["channels"] = tuple(int(c) for c in args.channels.split(","))
+    if args.dilations:
+        size["dilations"] = tuple(int(d) for d in args.dilations.split(","))
     cfg = DiffusionConfig(
         steps=args.steps,
-        channels=tuple(int(c) for c in args.channels.split(",")),
-        dilations=tuple(int(d) for d in args.dilations.split(",")),
+        **size,
         use_svo=not args.no_svo,
         use_plan=not args.no_plan,
         use_history=not args.no_history,
@@ -95,12 +129,68 @@ def _cmd_train(args):
         curriculum=cur,
         seed=args.seed,
         progress=not args.quiet,
+        val_every=args.val_every,
+        patience=args.patience,
+        device=_device(args.device),
     )
-    res = train(clips, alpha if cfg.use_svo else None, cfg, tc)
+    val_clips = val_alpha = None
+    if args.val_fraction > 0 and len(clips) >= 10:
+        from svo_infer.data import split
+
+        tr, va, _ = split(clips, (1 - args.val_fraction, args.val_fraction, 0.0), seed=7)
+        pos = {
+            k: i
+            for i, k in enumerate(
+                zip(
+                    map(str, clips.recording),
+                    clips.target_id.tolist(),
+                    clips.start_frame.tolist(),
+                    strict=True,
+                )
+            )
+        }
+
+        def rows(c):
+            keys = zip(
+                map(str, c.recording), c.target_id.tolist(), c.start_frame.tolist(), strict=True
+            )
+            return np.array([pos[k] for k in keys])
+
+        a_all = None if alpha is None else as_alpha_draws(alpha, len(clips)).numpy()
+        if len(va) and len(tr) >= 2:
+            val_clips, val_alpha = va, None if a_all is None else a_all[rows(va)]
+            clips, alpha = tr, None if a_all is None else a_all[rows(tr)]
+    res = train(
+        clips,
+        alpha if cfg.use_svo else None,
+        cfg,
+        tc,
+        val_clips=val_clips,
+        val_alpha=val_alpha if cfg.use_svo else None,
+    )
     save_checkpoint(args.out, res)
+    curve = None
+    if res.val_losses:
+        curve = os.path.splitext(args.out)[0] + "-curve.png"
+        plot_training({os.path.basename(args.out): res}, curve)
     if not args.quiet:
-        print(f"wrote {args.out} (final loss {np.mean(res.losses[-50:]):.4f})")
+        extra = ""
+        if res.val_losses:
+            extra = (
+                f", best validation loss {min(v for _, v in res.val_losses):.4f} at "
+                f"iteration {res.best_iteration}{' (stopped early)' if res.stopped_early else ''}"
+                f"; curve {curve}"
+            )
+        print(f"wrote {args.out} (final loss {np.mean(res.losses[-50:]):.4f}{extra})")
     return 0
+
+
+def _device(name):
+    if name == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
 
 
 def _cmd_sample(args):
@@ -137,6 +227,26 @@ def _cmd_evaluate(args):
     from .evaluate import evaluate, write_report
     from .train import load_checkpoint
 
+    if args.suite:  # the issue-15 suite: every table of `predict experiment`
+        args.out, args.evaluate_only, args.train_only = args.suite, True, False
+        for k, v in dict(
+            data_seed=0,
+            cache=None,
+            workers=0,
+            variants=None,
+            threads=1,
+            ddpm_clips=300,
+            eval_clips=None,
+            chunk_size=200,
+        ).items():
+            if not hasattr(args, k):
+                setattr(args, k, v)
+        if args.sample_steps is None:
+            args.sample_steps = 20
+        return _cmd_experiment(args)
+    if not args.checkpoint or not args.out:
+        raise SystemExit("svo-infer predict evaluate: give --checkpoint and --out (or --suite DIR)")
+
     model = load_checkpoint(args.checkpoint)
     vanilla = load_checkpoint(args.vanilla) if args.vanilla else None
     no_plan = load_checkpoint(args.no_plan_model) if args.no_plan_model else None
@@ -162,6 +272,87 @@ def _cmd_evaluate(args):
     return 0
 
 
+def _cmd_experiment(args):
+    import torch
+
+    from .experiment import VARIANTS, evaluate_suite, load_data, train_variant
+
+    torch.set_num_threads(max(1, args.threads))
+    client = None
+    if args.workers:
+        from svo_infer.batch import local_client
+
+        client = local_client(args.workers, threads_per_worker=1)
+    try:
+        data, splits = load_data(
+            args.scenes,
+            args.data_seed,
+            cache_dir=args.cache,
+            client=client,
+            progress=not args.quiet,
+            chunk_size=getattr(args, "chunk_size", 200),
+        )
+    finally:
+        if client is not None:
+            client.close()
+            client.cluster.close()
+    if not args.quiet:
+        print(
+            f"{len(data)} clips from {data.info['n_scenes']} scenes: "
+            + ", ".join(f"{k} {len(v)}" for k, v in splits.items())
+        )
+    names = [n for n in args.variants.split(",") if n] if args.variants else list(VARIANTS)
+    for n in names:
+        if n not in VARIANTS:
+            raise SystemExit(f"unknown variant {n!r}; choose from {', '.join(VARIANTS)}")
+    if not args.evaluate_only:
+        for n in names:
+            c = train_variant(
+                n,
+                splits,
+                args.out,
+                size=args.size,
+                steps=args.steps,
+                iterations=args.iterations,
+                batch_size=args.batch_size,
+                lr=args.lr,
+                ema=args.ema,
+                val_every=args.val_every,
+                patience=args.patience,
+                device=_device(args.device),
+                seed=args.seed,
+                progress=not args.quiet,
+                max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
+            )
+            if not args.quiet:
+                print(
+                    f"{n}: {c['iterations_run']} iterations in {c['seconds']:.0f} s "
+                    f"({c['it_per_s']:.2f} it/s), best validation at {c['best_iteration']}"
+                )
+    if args.train_only:
+        return 0
+    tables = evaluate_suite(
+        args.out,
+        splits,
+        k=args.k,
+        sampler=args.sampler,
+        sample_steps=args.sample_steps,
+        ddpm_clips=args.ddpm_clips,
+        seed=args.seed,
+        progress=not args.quiet,
+        eval_clips=getattr(args, "eval_clips", None),
+    )
+    if not args.quiet:
+        for name, t in tables.items():
+            print(f"\n## {name}")
+            print(
+                t.to_string(index=False, float_format=lambda v: f"{v:.3f}")
+                if hasattr(t, "to_string")
+                else json.dumps(t, indent=1)
+            )
+    return 0
+
+
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``predict`` (with ``train``, ``sample``, ``evaluate``) to an argparse subparsers
     object; each leaf sets ``func`` (call ``args.func(args)``). Returns the ``predict`` parser."""
@@ -170,7 +361,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="SVO-conditioned diffusion trajectory predictor",
         description="Train, sample and evaluate the diffusion predictor.",
     )
-    sub = p.add_subparsers(dest="predict_command", metavar="{train,sample,evaluate}")
+    sub = p.add_subparsers(dest="predict_command", metavar="{train,sample,evaluate,experiment}")
     sub.required = True
 
     t = sub.add_parser("train", help="train a denoiser and write a checkpoint")
@@ -180,8 +371,23 @@ def register(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, default=200, help="diffusion steps T (default 200)")
     t.add_argument("--curriculum-min", type=int, default=100, help="first T of the curriculum")
     t.add_argument("--no-curriculum", action="store_true")
-    t.add_argument("--channels", default="64,128,256,512")
-    t.add_argument("--dilations", default="1,2,4,8")
+    t.add_argument(
+        "--size",
+        choices=["paper", "small", "tiny"],
+        default=None,
+        help="model size (default: the paper's, channels 64-128-256-512)",
+    )
+    t.add_argument("--channels", default=None, help="U-Net widths (overrides --size)")
+    t.add_argument("--dilations", default=None)
+    t.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.1,
+        help="clips held out (by vehicle) for the validation loss and early stopping",
+    )
+    t.add_argument("--val-every", type=int, default=250)
+    t.add_argument("--patience", type=int, default=10, help="evaluations without improvement")
+    t.add_argument("--device", default="cpu", help="cpu (default), cuda, or auto")
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=2e-4)
     t.add_argument("--ema", type=float, default=0.9999)
@@ -200,13 +406,79 @@ def register(subparsers) -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="metrics, baselines, ablations; tables and figure")
     _add_data_args(e)
-    e.add_argument("--checkpoint", required=True, help="the full model")
+    e.add_argument("--checkpoint", help="the full model")
+    e.add_argument(
+        "--suite",
+        help="a folder trained by `predict experiment`: evaluate the whole "
+        "suite on the held-out split of the two-interaction data (every table)",
+    )
+    e.add_argument("--scenes", type=int, default=3800, help="--suite: scenes of the data set")
+    e.add_argument("--cache", default=None, help="--suite: data cache folder")
+    e.add_argument("--chunk-size", type=int, default=200, help="--suite: scenes per data chunk")
+    e.add_argument(
+        "--eval-clips",
+        type=int,
+        default=None,
+        help="--suite: a fixed random subset of about this many test clips",
+    )
+    e.add_argument(
+        "--ddpm-clips", type=int, default=300, help="--suite: test clips of the DDPM/DDIM table"
+    )
     e.add_argument("--vanilla", help="checkpoint trained with --no-svo --no-plan")
     e.add_argument("--no-plan-model", help="checkpoint trained with --no-plan")
-    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--out", help="output folder")
     e.add_argument("--dataset", default="toy", help="dataset label for the tables")
     _add_sampler_args(e, default="ddpm")
     e.set_defaults(func=_cmd_evaluate)
+
+    x = sub.add_parser(
+        "experiment",
+        help="issue 15: train the model suite on two-interaction clips and write every table",
+        description="Simulate (or load from the cache) the two-interaction data set, split it "
+        "7:1:2 by scene (seed 7), train the suite (post, true, nosvo, vanilla, noplan, reg) with "
+        "validation loss and early stopping, and evaluate it on the test split: minADE/minFDE, "
+        "RMSE@1-5 s, energy score, KDE NLL, 90 %% coverage, the claim, the epistemic share by "
+        "posterior sd, DDPM vs DDIM. --evaluate-only re-evaluates a trained folder.",
+    )
+    x.add_argument("--out", required=True, help="suite folder (checkpoints, curves, tables)")
+    x.add_argument("--scenes", type=int, default=3800, help="scenes (two clips each)")
+    x.add_argument("--data-seed", type=int, default=0)
+    x.add_argument("--cache", default=None, help="data cache folder (default .cache/svo_infer)")
+    x.add_argument("--workers", type=int, default=0, help="Dask workers for the data (0: here)")
+    x.add_argument("--chunk-size", type=int, default=200, help="scenes per cached data chunk")
+    x.add_argument("--variants", default=None, help="comma-separated subset of the suite")
+    x.add_argument("--size", choices=["paper", "small", "tiny"], default="paper")
+    x.add_argument("--steps", type=int, default=200, help="diffusion steps T")
+    x.add_argument("--iterations", type=int, default=20000, help="maximum iterations per model")
+    x.add_argument("--batch-size", type=int, default=256)
+    x.add_argument("--lr", type=float, default=1e-3)
+    x.add_argument("--ema", type=float, default=0.999)
+    x.add_argument("--val-every", type=int, default=250)
+    x.add_argument("--patience", type=int, default=8)
+    x.add_argument("--device", default="cpu", help="cpu (default), cuda, or auto")
+    x.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-time budget per model (training stops when it is spent)",
+    )
+    x.add_argument("--threads", type=int, default=1, help="torch threads")
+    x.add_argument("--k", type=int, default=20)
+    x.add_argument("--sampler", choices=["ddim", "ddpm"], default="ddim")
+    x.add_argument("--sample-steps", type=int, default=20)
+    x.add_argument("--ddpm-clips", type=int, default=300, help="test clips of the DDPM/DDIM table")
+    x.add_argument(
+        "--eval-clips",
+        type=int,
+        default=None,
+        help="evaluate on a fixed random subset of about this many test clips "
+        "(whole scenes, seed 7; default: the whole test split)",
+    )
+    x.add_argument("--train-only", action="store_true")
+    x.add_argument("--evaluate-only", action="store_true")
+    x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--quiet", action="store_true")
+    x.set_defaults(func=_cmd_experiment)
     return p
 
 

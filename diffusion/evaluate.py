@@ -46,6 +46,9 @@ __all__ = [
     "write_report",
     "plot_predictions",
     "HORIZONS",
+    "energy_score",
+    "kde_scores",
+    "full_metrics",
 ]
 
 HORIZONS = (1, 2, 3, 4, 5)  # [s]
@@ -372,8 +375,15 @@ def plot_predictions(
                     zorder=3,
                 )
                 ax2.plot(
-                    tt, traj[kk, mm, :, 0] - cv[:, 0], ":", marker=".", ms=2, lw=0.6,
-                    color=c, alpha=0.7, zorder=3,
+                    tt,
+                    traj[kk, mm, :, 0] - cv[:, 0],
+                    ":",
+                    marker=".",
+                    ms=2,
+                    lw=0.6,
+                    color=c,
+                    alpha=0.7,
+                    zorder=3,
                 )
         ax.plot([float(th[-1, 0])], [float(th[-1, 1])], "o", color="tab:orange", ms=4)
         ax2.set_ylabel("x − x_CV [m]")
@@ -391,11 +401,107 @@ def plot_predictions(
     axes[0, 1].legend(loc="lower left", fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    sm = matplotlib.cm.ScalarMappable(norm=matplotlib.colors.Normalize(
-        math.degrees(a_lo), math.degrees(a_hi)), cmap=cmap)
+    sm = matplotlib.cm.ScalarMappable(
+        norm=matplotlib.colors.Normalize(math.degrees(a_lo), math.degrees(a_hi)), cmap=cmap
+    )
     fig.tight_layout(rect=(0, 0, 0.92, 1))
     cax = fig.add_axes((0.935, 0.15, 0.012, 0.7))
     fig.colorbar(sm, cax=cax, label="α draw [deg]")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return os.fspath(path)
+
+
+# ---------------------------------------------------------------------- proper scores, coverage
+CHI2_2_90 = 4.605170185988092  # 90 % quantile of chi-square with 2 degrees of freedom
+
+
+def energy_score(pred, gt) -> float:
+    """Mean energy score [m] of trajectory samples pred (N, K, Tf, 2) against gt (N, Tf, 2).
+
+    ``ES = E‖X − y‖ − ½ E‖X − X'‖`` with X, X' independent samples and ‖·‖ the Euclidean norm
+    of the whole trajectory (Tf × 2 coordinates, metres) — a strictly proper score of the
+    joint predictive law (Gneiting & Raftery 2007); the second term uses the K(K − 1)
+    distinct pairs (unbiased). For K = 1 it is the trajectory's error norm. Lower is better.
+    """
+    pred = _as_k(pred)
+    n, k = pred.shape[:2]
+    x = pred.reshape(n, k, -1)
+    y = torch.as_tensor(gt, dtype=torch.float64).reshape(n, 1, -1)
+    t1 = (x - y).norm(dim=-1).mean(1)
+    if k == 1:
+        return float(t1.mean())
+    d = torch.cdist(x, x)  # (N, K, K)
+    t2 = d.sum((1, 2)) / (k * (k - 1))
+    return float((t1 - 0.5 * t2).mean())
+
+
+def _kde_bandwidth(x, floor: float):
+    """Scott's-rule bandwidth matrix (N, 2, 2) of 2-D samples x (N, K, 2), with a floor."""
+    k = x.shape[1]
+    d = x - x.mean(1, keepdim=True)
+    cov = (d[..., :, None] * d[..., None, :]).sum(1) / max(k - 1, 1)
+    eye = torch.eye(2, dtype=x.dtype)
+    return cov * k ** (-2.0 / 6.0) + floor**2 * eye
+
+
+def _kde_logpdf(points, samples, H):
+    """log density at points (N, P, 2) of the Gaussian KDE of samples (N, K, 2), bandwidth H."""
+    L = torch.linalg.cholesky(H)  # (N, 2, 2)
+    diff = points[:, :, None, :] - samples[:, None, :, :]  # (N, P, K, 2)
+    z = torch.linalg.solve_triangular(
+        L[:, None, None].expand(*diff.shape[:3], 2, 2), diff[..., None], upper=False
+    )[..., 0]
+    logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # (N,)
+    lp = -0.5 * (z**2).sum(-1) - math.log(2 * math.pi) - 0.5 * logdet[:, None, None]
+    return torch.logsumexp(lp, dim=-1) - math.log(samples.shape[1])
+
+
+def kde_scores(pred, gt, dt: float = 0.2, horizons=HORIZONS, floor: float = 0.1, level=0.9):
+    """Per horizon h [s]: the NLL of the true position under a Gaussian KDE of the K sampled
+    positions (Scott's rule, bandwidth floor ``floor`` m; nats, lower is better) and whether
+    the truth lies in the KDE's ``level`` highest-density region (its density at the truth is
+    at least the (1 − level) quantile of the leave-one-out densities at the samples).
+
+    Returns ``{h: (nll_mean, coverage_fraction)}``; needs K ≥ 3.
+    """
+    pred = _as_k(pred)
+    if pred.shape[1] < 3:
+        return {h: (float("nan"), float("nan")) for h in horizons}
+    gt = torch.as_tensor(gt, dtype=torch.float64)
+    out = {}
+    k = pred.shape[1]
+    for h in horizons:
+        j = int(round(h / dt)) - 1
+        if j >= gt.shape[1]:
+            continue
+        s = pred[:, :, j]
+        H = _kde_bandwidth(s, floor)
+        lp_y = _kde_logpdf(gt[:, j][:, None], s, H)[:, 0]
+        # leave-one-out densities at the samples
+        L = torch.linalg.cholesky(H)
+        diff = s[:, :, None, :] - s[:, None, :, :]
+        z = torch.linalg.solve_triangular(
+            L[:, None, None].expand(*diff.shape[:3], 2, 2), diff[..., None], upper=False
+        )[..., 0]
+        logdet = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        lp = -0.5 * (z**2).sum(-1) - math.log(2 * math.pi) - 0.5 * logdet[:, None, None]
+        lp = lp.masked_fill(torch.eye(k, dtype=torch.bool)[None], -math.inf)
+        loo = torch.logsumexp(lp, -1) - math.log(k - 1)  # (N, K)
+        thr = torch.quantile(loo, 1 - level, dim=1)
+        out[h] = (float(-lp_y.mean()), float((lp_y >= thr).double().mean()))
+    return out
+
+
+def full_metrics(pred, gt, dt: float = 0.2) -> dict:
+    """minADE/minFDE_K, RMSE@1–5 s (best-of-K and of the sample mean), energy score, and
+    per horizon the KDE NLL and 90 % coverage (NaN for K < 3: a point prediction)."""
+    pred = _as_k(pred)
+    out = trajectory_metrics(pred, gt, dt, "best")
+    for h, v in rmse_at(pred.mean(1), gt, dt).items():
+        out[f"RMSEmean@{h}s"] = v
+    out["ES"] = energy_score(pred, gt)
+    for h, (nll, cov) in kde_scores(pred, gt, dt).items():
+        out[f"NLL@{h}s"] = nll
+        out[f"cov90@{h}s"] = cov
+    return out

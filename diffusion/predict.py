@@ -116,6 +116,7 @@ def predict(
     seed: int = 0,
     batch_size: int = 4096,
     progress: bool = False,
+    device: str | None = None,
 ) -> Prediction:
     """Sample K × M futures per clip.
 
@@ -143,6 +144,10 @@ def predict(
         Trajectories denoised at once.
     progress : bool
         Show a tqdm bar over batches.
+    device : str, optional
+        Torch device of the denoiser during sampling (default: CPU); the noise is drawn on
+        the CPU from the seeded generator, so results do not depend on the device beyond
+        floating-point rounding.
     """
     n, cfg = len(clips), predictor.config
     if k < 1 or m < 1:
@@ -160,6 +165,8 @@ def predict(
     alpha_flat = alpha_k.repeat_interleave(m, dim=1).reshape(-1)
     smp = predictor.sampler(sampler, steps, variance)
     model = predictor.model
+    dev = torch.device(device or "cpu")
+    model.to(dev)
     total = n * k * m
     out = []
     starts = range(0, total, batch_size)
@@ -172,16 +179,20 @@ def predict(
             sl = slice(s, min(s + batch_size, total))
             f = feats.index(sl)
             ctx = model.context(
-                alpha_flat[sl].float() if cfg.use_svo else None,
-                f.target,
-                f.others,
-                f.others_mask,
-                f.plan,
+                alpha_flat[sl].float().to(dev) if cfg.use_svo else None,
+                f.target.to(dev),
+                f.others.to(dev),
+                f.others_mask.to(dev),
+                f.plan.to(dev),
             )
-            eps_fn = lambda x, u, ctx=ctx: model(x, u, context=ctx)  # noqa: E731
+
+            def eps_fn(x, u, ctx=ctx):
+                return model(x.to(dev), u.to(dev), context=ctx).cpu()
+
             out.append(
                 smp.sample(eps_fn, (sl.stop - sl.start, cfg.future_len, cfg.out_dim), generator=gen)
             )
+    model.cpu()
     x0 = torch.cat(out).reshape(n, k, m, cfg.future_len, cfg.out_dim)
     samples = decode_future(x0, clips, predictor.stats)
     mean, alea, epi = uncertainty_split(samples)

@@ -27,11 +27,12 @@ from __future__ import annotations
 import copy
 import math
 import os
+import time
 from dataclasses import asdict, dataclass, field
 
 import torch
 
-from .features import as_alpha_draws, encode, fit_stats
+from .features import Features, as_alpha_draws, encode, fit_stats
 from .model import DiffusionConfig, TemporalUNet
 from .predict import Predictor
 from .schedule import NoiseSchedule
@@ -41,6 +42,8 @@ __all__ = [
     "TrainResult",
     "train",
     "curriculum_steps",
+    "validation_loss",
+    "plot_training",
     "save_checkpoint",
     "load_checkpoint",
 ]
@@ -73,6 +76,21 @@ class TrainConfig:
     seed : int, default 0
     progress : bool, default True
         tqdm progress bar.
+    val_every : int, default 250
+        Iterations between validation-loss evaluations (when validation clips are given).
+    patience : int, default 10
+        Early stopping: stop after this many evaluations without a validation loss below the
+        best by more than ``min_delta``; the EMA weights of the best evaluation are kept.
+        0 disables early stopping (the loss is still tracked).
+    min_delta : float, default 0.0
+    val_repeats : int, default 4
+        Noise draws per validation clip (fixed across evaluations: the validation loss is a
+        deterministic function of the weights).
+    device : str, default "cpu"
+        Torch device for training (``"cuda"`` when available; same code path).
+    max_seconds : float, optional
+        Wall-time budget [s]: training stops (after a final validation) once it is spent,
+        as it does at ``iterations``; the result says so (``stopped_early`` stays False).
     """
 
     iterations: int = 20000
@@ -86,6 +104,12 @@ class TrainConfig:
     grad_clip: float | None = 1.0
     seed: int = 0
     progress: bool = True
+    val_every: int = 250
+    patience: int = 10
+    min_delta: float = 0.0
+    val_repeats: int = 4
+    device: str = "cpu"
+    max_seconds: float | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -108,6 +132,13 @@ class TrainResult:
     steps_schedule : list of int
         T_cur per iteration (the curriculum).
     train_config : TrainConfig
+    val_losses : list of (int, float)
+        (iteration, validation loss of the EMA weights), one per evaluation.
+    best_iteration : int or None
+        Iteration of the kept EMA weights (the best validation loss), None without validation.
+    stopped_early : bool
+    seconds : float
+        Wall time of the training loop [s].
     """
 
     predictor: Predictor
@@ -115,6 +146,10 @@ class TrainResult:
     losses: list
     steps_schedule: list
     train_config: TrainConfig
+    val_losses: list = field(default_factory=list)
+    best_iteration: int | None = None
+    stopped_early: bool = False
+    seconds: float = 0.0
 
 
 def curriculum_steps(
@@ -139,12 +174,54 @@ def _stages(alpha, n):
     return [as_alpha_draws(alpha, n)]
 
 
+def validation_loss(model, feats, alpha, schedule, t, eps, batch_size=2048) -> float:
+    """Mean ε-MSE of ``model`` on fixed (features, α, t, ε) — a deterministic validation loss."""
+    cfg = model.config
+    dev = next(model.parameters()).device
+    tot, n = 0.0, len(feats)
+    with torch.no_grad():
+        for s in range(0, n, batch_size):
+            sl = slice(s, min(s + batch_size, n))
+            f = feats.index(sl)
+            e = eps[sl].to(dev)
+            xt = schedule.q_sample(f.x0.double().cpu(), t[sl], eps[sl].double()).float().to(dev)
+            pred = model(
+                xt,
+                schedule.fraction(t[sl]).to(dev),
+                alpha[sl].float().to(dev) if cfg.use_svo else None,
+                f.target.to(dev),
+                f.others.to(dev),
+                f.others_mask.to(dev),
+                f.plan.to(dev),
+            )
+            tot += float(((pred - e) ** 2).mean(dim=(1, 2)).sum())
+    return tot / n
+
+
+def _val_set(val_clips, val_alpha, stats, cfg, tc):
+    """Fixed validation draws: each clip ``val_repeats`` times with its own α draw, t, ε."""
+    r = max(int(tc.val_repeats), 1)
+    feats = encode(val_clips, stats).repeat_interleave(r)
+    n = len(feats)
+    g = torch.Generator().manual_seed(tc.seed + 7919)
+    if cfg.use_svo:
+        d = as_alpha_draws(val_alpha, len(val_clips)).repeat_interleave(r, dim=0)
+        a = d[torch.arange(n), torch.randint(0, d.shape[1], (n,), generator=g)]
+    else:
+        a = torch.zeros(n, dtype=torch.float64)
+    t = torch.randint(1, cfg.steps + 1, (n,), generator=g)
+    eps = torch.randn(feats.x0.shape, generator=g)
+    return feats, a, t, eps
+
+
 def train(
     clips,
     alpha=None,
     config: DiffusionConfig | None = None,
     train_config: TrainConfig | None = None,
     stats: dict | None = None,
+    val_clips=None,
+    val_alpha=None,
 ) -> TrainResult:
     """Train a denoiser on ``clips``.
 
@@ -161,6 +238,10 @@ def train(
     train_config : TrainConfig, optional
     stats : dict, optional
         Normalisation statistics to reuse.
+    val_clips : Clips, optional
+        Validation split: its loss (EMA weights, fixed noise, the full T-step grid) is
+        evaluated every ``val_every`` iterations, drives early stopping and the kept weights.
+    val_alpha : α draws of the validation clips (required when ``config.use_svo``).
     """
     cfg = config or DiffusionConfig()
     tc = train_config or TrainConfig()
@@ -173,11 +254,21 @@ def train(
     if cfg.use_svo and alpha is None:
         raise ValueError("use_svo=True needs posterior α draws for the training clips")
     stages = _stages(alpha, n) if alpha is not None else [torch.zeros(n, 1, dtype=torch.float64)]
+    if val_clips is not None and cfg.use_svo and val_alpha is None:
+        raise ValueError("use_svo=True needs posterior α draws for the validation clips")
+    dev = torch.device(tc.device)
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed)
     stats = stats or fit_stats(clips)
     feats = encode(clips, stats)
-    model = TemporalUNet(cfg)
+    if dev.type != "cpu":
+        feats = Features(
+            *(
+                x.to(dev)
+                for x in (feats.target, feats.others, feats.others_mask, feats.plan, feats.x0)
+            )
+        )
+    model = TemporalUNet(cfg).to(dev)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -194,6 +285,12 @@ def train(
             sd = d.std(1, unbiased=False).mean().item() if d.shape[1] > 1 else 0.0
             stage_T.append(curriculum_steps(sd, t_min, t_max, tc.sd_hi, tc.sd_lo))
     schedules = {T: NoiseSchedule(T, cfg.schedule_offset) for T in set(stage_T)}
+    val = None
+    if val_clips is not None:
+        val = _val_set(val_clips, val_alpha, stats, cfg, tc)
+        val_sched = NoiseSchedule(cfg.steps, cfg.schedule_offset)
+    val_losses, best, best_it, best_state, bad, stopped = [], math.inf, None, None, 0, False
+    t_start = time.perf_counter()
 
     iters = range(tc.iterations)
     if tc.progress:
@@ -212,16 +309,17 @@ def train(
             perm, pos = torch.randperm(n, generator=gen), 0
         idx = perm[pos : pos + bs]
         pos += bs
-        f = feats.index(idx)
+        f = feats.index(idx.to(dev))
         draws = stages[stage][idx]
         a = draws[torch.arange(bs), torch.randint(0, draws.shape[1], (bs,), generator=gen)]
         t = torch.randint(1, T + 1, (bs,), generator=gen)
-        eps = torch.randn(f.x0.shape, generator=gen)
-        xt = sched.q_sample(f.x0, t, eps)
+        eps = torch.randn(f.x0.shape, generator=gen).to(dev)
+        ab = sched.alpha_bar[t - 1].float().to(dev)[:, None, None]
+        xt = ab.sqrt() * f.x0 + (1 - ab).sqrt() * eps
         pred = model(
             xt,
-            sched.fraction(t),
-            a.float() if cfg.use_svo else None,
+            sched.fraction(t).to(dev),
+            a.float().to(dev) if cfg.use_svo else None,
             f.target,
             f.others,
             f.others_mask,
@@ -242,10 +340,74 @@ def train(
             raise FloatingPointError(f"training loss is {lv} at iteration {it}")
         losses.append(lv)
         t_log.append(T)
+        out_of_time = tc.max_seconds is not None and time.perf_counter() - t_start > tc.max_seconds
+        if val is not None and (
+            (it + 1) % max(int(tc.val_every), 1) == 0 or it + 1 == tc.iterations or out_of_time
+        ):
+            vl = validation_loss(ema, val[0], val[1], val_sched, val[2], val[3])
+            val_losses.append((it + 1, vl))
+            if vl < best - tc.min_delta:
+                best, best_it, bad = vl, it + 1, 0
+                best_state = {k: v.detach().clone() for k, v in ema.state_dict().items()}
+            else:
+                bad += 1
+            if tc.patience and bad >= tc.patience:
+                stopped = True
+                break
+        if out_of_time:
+            break
         if tc.progress and it % 50 == 0:
-            iters.set_postfix(loss=f"{lv:.3f}", T=T)
+            post = {"loss": f"{lv:.3f}", "T": T}
+            if val_losses:
+                post["val"] = f"{val_losses[-1][1]:.3f}"
+            iters.set_postfix(**post)
+    seconds = time.perf_counter() - t_start
+    if best_state is not None:
+        ema.load_state_dict(best_state)
     model.eval()
-    return TrainResult(Predictor(ema, stats, cfg), model, losses, t_log, tc)
+    ema, model = ema.cpu(), model.cpu()
+    return TrainResult(
+        Predictor(ema, stats, cfg), model, losses, t_log, tc, val_losses, best_it, stopped, seconds
+    )
+
+
+def plot_training(results: dict, path, title: str | None = None):
+    """Training curves (PNG): per model, the training loss (moving average over 100
+    iterations, thin) and the validation loss (markers; the kept weights circled).
+    ``results``: name → :class:`TrainResult` (or a dict with ``losses``, ``val_losses``,
+    ``best_iteration``). Returns ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, (name, r) in enumerate(results.items()):
+        get = (lambda k, r=r: r[k]) if isinstance(r, dict) else (lambda k, r=r: getattr(r, k))
+        c = f"C{i % 10}"
+        lo = np.asarray(get("losses"), dtype=float)
+        if len(lo):
+            w = min(100, len(lo))
+            ma = np.convolve(lo, np.ones(w) / w, mode="valid")
+            ax.plot(np.arange(w, len(lo) + 1), ma, color=c, lw=0.7, alpha=0.6)
+        vl = list(get("val_losses") or [])
+        if vl:
+            it, v = zip(*vl, strict=True)
+            ax.plot(it, v, "o-", color=c, ms=3, lw=1.2, label=f"{name} (validation)")
+            b = get("best_iteration")
+            if b is not None and b in it:
+                ax.plot([b], [v[it.index(b)]], "o", ms=9, mfc="none", color=c)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("ε-MSE")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "training (thin: train loss, moving average) and validation loss")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def save_checkpoint(path, result: TrainResult | Predictor, train_config: TrainConfig | None = None):
@@ -269,6 +431,8 @@ def save_checkpoint(path, result: TrainResult | Predictor, train_config: TrainCo
         }
         ckpt["train_config"] = result.train_config.to_dict()
         ckpt["losses"] = torch.tensor(result.losses, dtype=torch.float64)
+        ckpt["val_losses"] = torch.tensor(result.val_losses, dtype=torch.float64).reshape(-1, 2)
+        ckpt["best_iteration"] = -1 if result.best_iteration is None else int(result.best_iteration)
     elif train_config is not None:
         ckpt["train_config"] = train_config.to_dict()
     path = os.fspath(path)

@@ -23,6 +23,16 @@ conditioned on the true α adds the rows "SocialTraj (true alpha)"::
 
     python examples/train_predictor.py --data sim --n-scenes 400 --steps 50 \\
         --channels 16,32,32,64 --iterations 600 --k 10 --out predictor_sim
+
+``--data interactions`` runs issue 15's experiment (:mod:`diffusion.experiment`): the
+two-interaction clips of :mod:`svo_infer.sim.interactions` (the SVO posterior comes from the
+target's whole track, which holds an earlier meeting), split 7:1:2 by scene (seed 7), the
+model suite trained with validation loss and early stopping, and every table (minADE/minFDE,
+energy score, KDE NLL, 90 % coverage, the claim, the epistemic share by posterior sd, DDPM vs
+DDIM) and figure written to ``--out``::
+
+    python examples/train_predictor.py --data interactions --n-scenes 3600 --size small \
+        --iterations 20000 --k 20 --out predictor_interactions
 """
 
 from __future__ import annotations
@@ -55,7 +65,16 @@ def main(argv=None):
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--data", choices=["toy", "sim"], default="toy", help="clip source")
+    p.add_argument(
+        "--data", choices=["toy", "sim", "interactions"], default="toy", help="clip source"
+    )
+    p.add_argument(
+        "--size",
+        choices=["paper", "small", "tiny"],
+        default="small",
+        help="model size of --data interactions",
+    )
+    p.add_argument("--variants", default=None, help="--data interactions: subset of the suite")
     p.add_argument("--n-scenes", type=int, default=400, help="simulator scenes (--data sim)")
     p.add_argument("--n-train", type=int, default=2000, help="training clips")
     p.add_argument("--n-test", type=int, default=400, help="held-out clips")
@@ -74,6 +93,36 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+
+    if args.data == "interactions":
+        from diffusion.experiment import VARIANTS, evaluate_suite, load_data, train_variant
+
+        _, splits = load_data(args.n_scenes, args.seed, progress=not args.quiet)
+        names = args.variants.split(",") if args.variants else list(VARIANTS)
+        for name in names:
+            train_variant(
+                name,
+                splits,
+                args.out,
+                size=args.size,
+                steps=args.steps,
+                iterations=args.iterations,
+                lr=args.lr,
+                seed=args.seed,
+                val_every=max(1, min(250, args.iterations // 4)),
+                progress=not args.quiet,
+            )
+        tables = evaluate_suite(
+            args.out,
+            splits,
+            k=args.k,
+            sample_steps=args.sample_steps or min(20, args.steps),
+            ddpm_clips=min(300, len(splits["test"])),
+            seed=args.seed,
+        )
+        if not args.quiet:
+            print(tables["main"][["Model", "minADE", "minFDE", "ES"]].to_string(index=False))
+        return tables
 
     true_tr = true_te = None
     if args.data == "sim":
@@ -140,7 +189,12 @@ def main(argv=None):
         oracle = fit("true_alpha", alpha=true_tr)
         s = ev.settings
         pt = predict(
-            oracle, test_clips, true_te, k=args.k, sampler=s["sampler"], steps=s["steps"],
+            oracle,
+            test_clips,
+            true_te,
+            k=args.k,
+            sampler=s["sampler"],
+            steps=s["steps"],
             seed=args.seed,
         )
         gt = test_clips.target_future
@@ -171,18 +225,26 @@ def main(argv=None):
             if len(hit):
                 figure_clips.append(int(hit[0]))
         figure_kw = dict(
-            lane_width=3.7, alpha_range=(-math.pi / 2, math.pi), alpha_true=true_te,
+            lane_width=3.7,
+            alpha_range=(-math.pi / 2, math.pi),
+            alpha_true=true_te,
             title="SocialTraj on simulator merges: posterior-alpha model",
         )
         from diffusion import plot_predictions
 
         extra = plot_predictions(
-            test_clips, pt, os.path.join(args.out, "predictions_true_alpha.png"),
-            indices=figure_clips, lane_width=3.7, alpha_range=(0.0, 3 * math.pi / 4),
-            alpha_true=true_te, title="SocialTraj on simulator merges: true-alpha model",
+            test_clips,
+            pt,
+            os.path.join(args.out, "predictions_true_alpha.png"),
+            indices=figure_clips,
+            lane_width=3.7,
+            alpha_range=(0.0, 3 * math.pi / 4),
+            alpha_true=true_te,
+            title="SocialTraj on simulator merges: true-alpha model",
         )
-    paths = write_report(ev, args.out, clips=test_clips, figure_clips=figure_clips,
-                         figure_kw=figure_kw)
+    paths = write_report(
+        ev, args.out, clips=test_clips, figure_clips=figure_clips, figure_kw=figure_kw
+    )
     if args.data == "sim":
         paths.append(extra)
     print(ev.main.to_string(index=False, float_format=lambda v: f"{v:.3f}"))

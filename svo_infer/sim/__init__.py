@@ -2,10 +2,17 @@
 estimator's reward family ``R_α``) among IDM background traffic; seeded scenarios (a
 multi-lane highway and a merge shaped like the paper's case study) and writers of NGSIM and
 HighD files plus a truth table; simulated prediction clips with true α and SVO posterior
-draws (:func:`prediction_dataset`). See :mod:`svo_infer.sim.core` for the conventions."""
+draws (:func:`prediction_dataset`), and two-interaction scenes whose earlier meeting reveals
+the SVO that the later one depends on (:func:`interaction_dataset`). See :mod:`svo_infer.sim.core` for the conventions."""
 
 from .core import HORIZON, LANE_WIDTH, Vehicle, alpha_at, lane_centre, min_gap, simulate
 from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
+from .interactions import (
+    InteractionData,
+    interaction_chunk,
+    interaction_dataset,
+    interaction_scenes,
+)
 from .io import FORMATS, write_scenario
 from .planner import maxent_plan, plan_windows
 from .prediction import (
@@ -54,4 +61,8 @@ __all__ = [
     "PredictionData",
     "PREDICTION_ALPHAS",
     "PREDICTION_REWARD",
+    "interaction_dataset",
+    "interaction_chunk",
+    "interaction_scenes",
+    "InteractionData",
 ]
