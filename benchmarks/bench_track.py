@@ -43,12 +43,15 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|---|")
     base = None
     for label, update, method, spec, extra in runs:
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            tab = svo.track(tracks, [2, 1], update=update, sampler=method, likelihood=spec, progress=False,
-                            **extra).table
-        dt = time.perf_counter() - t0
+        times = []
+        for _ in range(3 if method == "grid" else 1):  # the fast rows: the best of 3 (less noise)
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                tab = svo.track(tracks, [2, 1], update=update, sampler=method, likelihood=spec, progress=False,
+                                **extra).table
+            times.append(time.perf_counter() - t0)
+        dt = min(times)
         base = dt if base is None else base
         mcmc = method != "grid" and update != "hmm"
         rh = f"{tab.r_hat.max():.3f}" if mcmc else "—"
@@ -57,7 +60,8 @@ def main(argv=None):
         print(f"| {label} | {what} | {spec.scoring} | {len(tab)} | {dt:.2f} | {len(tab) / dt:.0f} | "
               f"{dt / base:.2f} | {rh} | {dv} |", flush=True)
     print("\nhmm: filter + smoother on a 192-point α grid with ρ learned by the marginal likelihood (and τ "
-          "where stated); × forget-grid: time relative to the first row, the previous default, in this run.")
+          "where stated); × forget-grid: time relative to the first row, the previous default, in this run; "
+          "grid and hmm rows: the best of 3 runs.")
     print("\nDefaults: HMC 4 chains × (200 warm-up + 200 draws), 10 leapfrog steps, all windows in one "
           "batched run (forget/exact); moment: one batched run per step (67 steps), later steps start "
           "from the previous mean and step size with 50 warm-up iterations. Pyro NUTS runs one window "
