@@ -68,7 +68,7 @@ from ..data import windows as make_windows
 from ..data.containers import Clips
 from ..reward import RewardModel
 from .core import Vehicle, simulate
-from .prediction import PREDICTION_REWARD
+from .prediction import PREDICTION_REWARD, scene_recordings
 
 __all__ = [
     "InteractionData",
@@ -356,12 +356,7 @@ def interaction_chunk(
         name="two-interactions",
     )
     sim_s = time.perf_counter() - t0
-    attrs = dict(tracks.attrs)
-    scene_local = (tracks["vehicle_id"].to_numpy() - 1) // 10
-    tracks = tracks.assign(recording=[f"ix{seed}-c{chunk:04d}-s{s:04d}" for s in scene_local])
-    tracks = tracks.sort_values(["recording", "vehicle_id", "frame"], kind="stable")
-    tracks = tracks.reset_index(drop=True)
-    tracks.attrs = attrs
+    tracks = scene_recordings(tracks, 10, lambda s: f"ix{seed}-c{chunk:04d}-s{s:04d}")
     t5 = resample(tracks, 5)
     recs = [(s, f"ix{seed}-c{chunk:04d}-s{s:04d}") for s in range(int(chunk_size))]
     cl = _build_clips(t5, recs, ORIGINS)

@@ -102,6 +102,19 @@ class PredictionData:
         return len(self.clips)
 
 
+def scene_recordings(tracks: pd.DataFrame, per_scene: int, name_of) -> pd.DataFrame:
+    """Split one batched simulation of many scenes into one recording per scene.
+
+    Scene s holds vehicle ids ``per_scene · s + 1 … per_scene · (s + 1)``; its recording is
+    ``name_of(s)``. Rows are sorted by (recording, vehicle, frame); ``attrs`` are kept."""
+    attrs = dict(tracks.attrs)
+    scene = (tracks["vehicle_id"].to_numpy() - 1) // int(per_scene)
+    out = tracks.assign(recording=[name_of(s) for s in scene])
+    out = out.sort_values(["recording", "vehicle_id", "frame"], kind="stable").reset_index(drop=True)
+    out.attrs = attrs
+    return out
+
+
 def prediction_scenes(
     n_scenes, rng, alphas=PREDICTION_ALPHAS, speed=(8.0, 14.0), closing=(3.0, 5.0), merge_prob=0.75
 ):
@@ -252,12 +265,8 @@ def prediction_dataset(
         name="diffusion-merge",
     )
     sim_s = time.perf_counter() - t0
+    tracks = scene_recordings(tracks, 3, lambda s: f"sim{seed}-{s:05d}")
     attrs = dict(tracks.attrs)
-    scene = (tracks["vehicle_id"].to_numpy() - 1) // 3
-    tracks = tracks.assign(recording=[f"sim{seed}-{s:05d}" for s in scene])
-    tracks = tracks.sort_values(["recording", "vehicle_id", "frame"], kind="stable")
-    tracks = tracks.reset_index(drop=True)
-    tracks.attrs = attrs
     tracks = assign_neighbours(tracks, only_missing=False)
     tracks.attrs = attrs
     t5 = resample(tracks, 5)
