@@ -1,24 +1,28 @@
 """Benchmark the diffusion predictor: sampling throughput and the ADE cost of fewer steps.
 
 Prints a markdown table: trajectories per second for a batch of 64 clips × K = 20 (1,280
-trajectories) with DDPM at T = 200 steps against DDIM at 20 and 50 steps, each with its
-minADE_20 on held-out toy clips and that ADE relative to DDPM's; and training iterations per
-second (batch 64). The model is trained briefly on toy clips (:mod:`diffusion.toy`) first so
-that the ADE comparison means something. ``--quick`` uses small channels and a short
-training run (CI-sized); without it the paper's channels 64-128-256-512 are used.
+trajectories) per sampler — DDPM at T = 200 steps, DDIM (η = 0) at T/5 and T/10, and the
+few-step samplers of :data:`diffusion.experiment.FAST_SAMPLERS` (respaced ancestral DDPM,
+DDIM, DPM-Solver++(2M), SDE-DPM-Solver++(2M); the settings chosen on issue 15's validation
+split) at T/5 and T/10 — each with its minADE_20 on held-out toy clips, that ADE relative to
+DDPM's and its speed relative to DDPM's; and training iterations per second (batch 64). The
+model is trained briefly on toy clips (:mod:`diffusion.toy`) first so that the ADE comparison
+means something. ``--quick`` uses small channels and a short training run (CI-sized); without
+it the paper's channels 64-128-256-512 are used.
 
 ``--quick`` (or ``--interactions N``) also runs issue 15's suite at the small size on a
 small two-interaction data set (:mod:`diffusion.experiment`; N scenes, default 60, cached under
 ``.cache/svo_infer``): training iterations/s per model, sampling trajectories/s per sampler
-(DDPM at T, DDIM at T/5 and T/10) and the main table (minADE/minFDE_20, energy score, KDE NLL,
-90 % coverage) with the claim's ratios. These are smoke-sized (a few hundred iterations, ~40
-held-out clips); the converged full-data figures come from ``svo-infer predict experiment``
-(docs/prediction.md). ``--suite DIR`` prints the tables a finished suite wrote.
+(:func:`diffusion.experiment.sampler_configs`) and the main table (minADE/minFDE_20, energy
+score, KDE NLL, 90 % coverage) with the claim's ratios. These are smoke-sized (a few hundred
+iterations, ~40 held-out clips); the converged full-data figures come from ``svo-infer predict
+experiment`` and ``scripts/issue15_samplers.py`` (docs/prediction.md). ``--suite DIR`` prints
+the tables a finished suite wrote.
 
 ``--quick`` (or ``--sim``) also measures the ADE cost of fewer steps on a model trained on
 simulator merge clips (:func:`diffusion.simdata.simulated_clips`, 160 scenes, true α; cached
-after the first run): minADE_10 on the held-out vehicles for DDPM at T = 50 and DDIM at 20
-and 10 steps.
+after the first run): minADE_10 on the held-out vehicles for DDPM at T = 50 and the other
+samplers at T/5 = 10 steps.
 """
 
 from __future__ import annotations
@@ -38,6 +42,17 @@ from diffusion import (
     toy_posterior_draws,
     train,
 )
+from diffusion.experiment import FAST_SAMPLERS, sampler_configs, sampler_label
+
+
+def _kw(c):
+    return dict(
+        sampler=c["kind"],
+        steps=c["steps"],
+        variance=c.get("variance", "beta"),
+        eta=c.get("eta", 0.0),
+        spacing=c.get("spacing", "time"),
+    )
 
 
 def main(argv=None):
@@ -81,25 +96,34 @@ def main(argv=None):
 
     rows = []
     gt = te.target_future
-    for name, kind, steps in (
-        ("DDPM", "ddpm", args.steps),
-        ("DDIM", "ddim", 50),
-        ("DDIM", "ddim", 20),
-    ):
+    for c in sampler_configs(args.steps, FAST_SAMPLERS, (5, 10)):
         t0 = time.perf_counter()
-        pr = predict(res.predictor, te, draws[1000:], k=args.k, sampler=kind, steps=steps, seed=0)
+        pr = predict(res.predictor, te, draws[1000:], k=args.k, seed=0, **_kw(c))
         dt = time.perf_counter() - t0
-        rows.append((name, steps, args.clips * args.k / dt, dt, min_ade(pr.trajectories, gt)))
-    ref = rows[0][4]
+        rows.append(
+            (
+                sampler_label(c),
+                c["steps"],
+                args.clips * args.k / dt,
+                dt,
+                min_ade(pr.trajectories, gt),
+            )
+        )
+    ref, ref_rate = rows[0][4], rows[0][2]
     print(
         f"Diffusion predictor on {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} thread(s), channels {'-'.join(map(str, channels))}, "
         f"T = {args.steps}, {args.clips} clips x K = {args.k}; model trained {iters} iterations\n"
     )
-    print("| sampler | steps | trajectories/s | wall [s] | minADE_20 [m] | ADE vs DDPM |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(
+        "| sampler | steps | trajectories/s | wall [s] | minADE_20 [m] | ADE vs DDPM | speed vs DDPM |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for name, steps, rate, dt, ade in rows:
-        print(f"| {name} | {steps} | {rate:,.0f} | {dt:.2f} | {ade:.3f} | {ade / ref:.2f}x |")
+        print(
+            f"| {name} | {steps} | {rate:,.0f} | {dt:.2f} | {ade:.3f} | {ade / ref:.2f}x | "
+            f"{rate / ref_rate:.1f}x |"
+        )
     print(f"\ntraining: {train_rate:.1f} iterations/s (batch 64)")
     if (args.quick or args.sim) and not args.no_sim:
         sim_table()
@@ -152,10 +176,14 @@ def interaction_table(n_scenes=60, iterations=300, steps=50, k=20):
         print(f"| {name} | {r:.2f} | {cps:.0f} |")
     sm = tables["samplers"]
     print(
-        "\n| sampler | steps | trajectories/s | minADE_20 [m] | vs DDPM |\n| --- | --- | --- | --- | --- |"
+        "\n| sampler | steps | trajectories/s | minADE_20 [m] | ADE vs DDPM | speed vs DDPM |\n"
+        "| --- | --- | --- | --- | --- | --- |"
     )
-    for r in sm.itertuples(index=False):
-        print(f"| {r.sampler} | {r.steps} | {r[3]:.0f} | {r.minADE:.3f} | {r[-1]:.2f}x |")
+    for _, r in sm.iterrows():
+        print(
+            f"| {r['sampler']} | {r['steps']} | {r['trajectories/s']:.0f} | {r['minADE']:.3f} | "
+            f"{r['minADE vs DDPM']:.2f}x | {r['speed vs DDPM']:.1f}x |"
+        )
     m = tables["main"]
     print(
         "\n| model | minADE | minFDE | ES | NLL@3s | cov90@3s | cov90@5s |\n"
@@ -198,10 +226,12 @@ def sim_table(n_scenes=160, iterations=300, steps=50, k=10):
     train_s = time.perf_counter() - t0
     gt = te.clips.target_future
     rows = []
-    for name, kind, n in (("DDPM", "ddpm", steps), ("DDIM", "ddim", 20), ("DDIM", "ddim", 10)):
+    for c in sampler_configs(steps, FAST_SAMPLERS, (5,)):
         t0 = time.perf_counter()
-        pr = predict(pred, te.clips, te.alpha, k=k, sampler=kind, steps=n, seed=0)
-        rows.append((name, n, time.perf_counter() - t0, min_ade(pr.trajectories, gt)))
+        pr = predict(pred, te.clips, te.alpha, k=k, seed=0, **_kw(c))
+        rows.append(
+            (sampler_label(c), c["steps"], time.perf_counter() - t0, min_ade(pr.trajectories, gt))
+        )
     from diffusion import constant_velocity
 
     cv = min_ade(constant_velocity(te.clips), gt)

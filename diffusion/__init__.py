@@ -3,7 +3,7 @@
 Consumes prediction clips (:class:`svo_infer.data.containers.Clips`) and per-clip posterior
 draws of the SVO angle α from ``svo_infer``; ``svo_infer`` never imports this package.
 
-Modules: :mod:`~diffusion.schedule` (cosine schedule, DDPM/DDIM samplers),
+Modules: :mod:`~diffusion.schedule` (cosine schedule; DDPM, DDIM, DPM-Solver++ samplers),
 :mod:`~diffusion.features` (agent-centric normalisation), :mod:`~diffusion.model`
 (temporal U-Net with AdaLN), :mod:`~diffusion.train` (training, curriculum, checkpoints),
 :mod:`~diffusion.predict` (K α draws × M samples, uncertainty split),
@@ -33,10 +33,17 @@ from .evaluate import (
 )
 from .features import Features, as_alpha_draws, decode_future, encode, fit_stats
 from .model import DiffusionConfig, TemporalUNet
-from .predict import Prediction, Predictor, predict, uncertainty_split
+from .predict import SAMPLERS, Prediction, Predictor, predict, uncertainty_split
 from .recordings import RecordingClips, clips_from_recordings
 from .regressor import Regressor, RegressorResult, regress, train_regressor
-from .schedule import DDIMSampler, DDPMSampler, NoiseSchedule, cosine_alpha_bar
+from .schedule import (
+    DDIMSampler,
+    DDPMSampler,
+    DPMSolverSampler,
+    NoiseSchedule,
+    cosine_alpha_bar,
+    timestep_grid,
+)
 from .toy import make_toy_clips, toy_posterior_draws
 from .train import (
     TrainConfig,
@@ -54,6 +61,9 @@ __all__ = [
     "cosine_alpha_bar",
     "DDPMSampler",
     "DDIMSampler",
+    "DPMSolverSampler",
+    "timestep_grid",
+    "SAMPLERS",
     "Features",
     "fit_stats",
     "encode",

@@ -85,15 +85,49 @@ def _add_data_args(p):
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+_SAMPLER_CHOICES = ["ddim", "ddpm", "dpmpp2m", "dpmpp2m-sde"]
+_SAMPLER_HELP = (
+    "ddpm: ancestral (stochastic; respaced below T steps), ddim: DDIM (deterministic at "
+    "--eta 0), dpmpp2m: DPM-Solver++(2M) (deterministic), dpmpp2m-sde: its SDE variant "
+    "(stochastic)"
+)
+
+
+def _add_sampler_options(p):
+    """--eta, --spacing, --ddpm-variance (shared by every command that samples)."""
+    p.add_argument("--eta", type=float, default=0.0, help="DDIM's eta (0: deterministic)")
+    p.add_argument(
+        "--spacing",
+        choices=["time", "logsnr"],
+        default="time",
+        help="kept timesteps below T: uniform in time (default) or in log-SNR",
+    )
+    p.add_argument(
+        "--ddpm-variance",
+        choices=["beta", "posterior"],
+        default="beta",
+        help="DDPM's step variance: beta_t (default) or the posterior variance",
+    )
+
+
+def _sampler_kw(args) -> dict:
+    return dict(
+        eta=getattr(args, "eta", 0.0),
+        spacing=getattr(args, "spacing", "time"),
+        variance=getattr(args, "ddpm_variance", "beta"),
+    )
+
+
 def _add_sampler_args(p, default="ddim"):
     p.add_argument("--k", type=int, default=20, help="α draws (samples) per clip (default 20)")
-    p.add_argument("--sampler", choices=["ddim", "ddpm"], default=default)
+    p.add_argument("--sampler", choices=_SAMPLER_CHOICES, default=default, help=_SAMPLER_HELP)
     p.add_argument(
         "--sample-steps",
         type=int,
         default=None,
-        help="reverse steps (default: T for DDPM, min(50, T) for DDIM)",
+        help="reverse steps (default: T for DDPM, min(50, T) for the others)",
     )
+    _add_sampler_options(p)
 
 
 def _cmd_train(args):
@@ -209,6 +243,7 @@ def _cmd_sample(args):
         steps=args.sample_steps,
         seed=args.seed,
         progress=not args.quiet,
+        **_sampler_kw(args),
     )
     np.savez(
         args.out,
@@ -263,6 +298,7 @@ def _cmd_evaluate(args):
         seed=args.seed,
         dataset=args.dataset,
         progress=not args.quiet,
+        **_sampler_kw(args),
     )
     paths = write_report(ev, args.out, clips=clips)
     if not args.quiet:
@@ -337,6 +373,7 @@ def _cmd_experiment(args):
         k=args.k,
         sampler=args.sampler,
         sample_steps=args.sample_steps,
+        sampler_kw=_sampler_kw(args),
         ddpm_clips=args.ddpm_clips,
         seed=args.seed,
         progress=not args.quiet,
@@ -422,7 +459,10 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="--suite: a fixed random subset of about this many test clips",
     )
     e.add_argument(
-        "--ddpm-clips", type=int, default=300, help="--suite: test clips of the DDPM/DDIM table"
+        "--ddpm-clips",
+        type=int,
+        default=300,
+        help="--suite: test clips of the sampler comparison table",
     )
     e.add_argument("--vanilla", help="checkpoint trained with --no-svo --no-plan")
     e.add_argument("--no-plan-model", help="checkpoint trained with --no-plan")
@@ -438,7 +478,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "7:1:2 by scene (seed 7), train the suite (post, true, nosvo, vanilla, noplan, reg) with "
         "validation loss and early stopping, and evaluate it on the test split: minADE/minFDE, "
         "RMSE@1-5 s, energy score, KDE NLL, 90 %% coverage, the claim, the epistemic share by "
-        "posterior sd, DDPM vs DDIM. --evaluate-only re-evaluates a trained folder.",
+        "posterior sd, the sampler comparison (DDPM, DDIM, DPM-Solver++). --evaluate-only re-evaluates a trained folder.",
     )
     x.add_argument("--out", required=True, help="suite folder (checkpoints, curves, tables)")
     x.add_argument("--scenes", type=int, default=3800, help="scenes (two clips each)")
@@ -464,9 +504,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     x.add_argument("--threads", type=int, default=1, help="torch threads")
     x.add_argument("--k", type=int, default=20)
-    x.add_argument("--sampler", choices=["ddim", "ddpm"], default="ddim")
+    x.add_argument("--sampler", choices=_SAMPLER_CHOICES, default="ddim", help=_SAMPLER_HELP)
     x.add_argument("--sample-steps", type=int, default=20)
-    x.add_argument("--ddpm-clips", type=int, default=300, help="test clips of the DDPM/DDIM table")
+    _add_sampler_options(x)
+    x.add_argument(
+        "--ddpm-clips", type=int, default=300, help="test clips of the sampler comparison table"
+    )
     x.add_argument(
         "--eval-clips",
         type=int,

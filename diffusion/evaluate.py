@@ -153,6 +153,9 @@ def evaluate(
     seed: int = 0,
     dataset: str = "toy",
     progress: bool = False,
+    variance: str = "beta",
+    eta: float = 0.0,
+    spacing: str = "time",
 ) -> Evaluation:
     """Evaluate the full model, the baselines and the ablations on a held-out split.
 
@@ -169,6 +172,7 @@ def evaluate(
     k : int, default 20
         Samples per clip (one per α draw).
     sampler, steps : the sampler for every variant (default DDPM with the model's T steps).
+    variance, eta, spacing : the sampler's options (:func:`diffusion.predict.predict`).
     fixed_alpha_deg : tuple of float
         Fixed-SVO ablations [deg].
     rmse_on : {"best", "mean"}
@@ -176,7 +180,15 @@ def evaluate(
     gt = clips.target_future
     S = steps or (model.config.steps if sampler == "ddpm" else min(50, model.config.steps))
     reduced = max(1, int(round(0.6 * S)))
-    kw = dict(k=k, sampler=sampler, seed=seed, progress=progress)
+    kw = dict(
+        k=k,
+        sampler=sampler,
+        seed=seed,
+        progress=progress,
+        variance=variance,
+        eta=eta,
+        spacing=spacing,
+    )
     rows, abl = [], []
 
     def add_main(name, pred):

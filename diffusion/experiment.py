@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from .evaluate import constant_acceleration, constant_velocity, full_metrics, min_ade
+from .evaluate import constant_acceleration, constant_velocity, full_metrics
 from .model import DiffusionConfig
 from .predict import predict
 from .regressor import Regressor, RegressorResult, regress, train_regressor
@@ -46,6 +46,11 @@ __all__ = [
     "evaluate_suite",
     "claim",
     "epistemic_by_sd",
+    "scene_subset",
+    "sampler_label",
+    "sampler_configs",
+    "sampler_comparison",
+    "FAST_SAMPLERS",
 ]
 
 SIZES = {
@@ -62,6 +67,130 @@ VARIANTS = {
     "reg": {"use_svo": True, "use_plan": True, "alpha": "draws", "regressor": True},
 }
 SPLIT_SEED = 7
+
+FAST_SAMPLERS = (
+    {"kind": "ddpm", "variance": "posterior", "spacing": "time"},
+    {"kind": "ddim", "eta": 0.5, "spacing": "logsnr"},
+    {"kind": "dpmpp2m", "spacing": "time"},
+    {"kind": "dpmpp2m-sde", "spacing": "time"},
+)
+"""One setting per few-step sampler family for the comparison table (run at T/5 and T/10
+steps): respaced ancestral DDPM with the posterior variance (stochastic), DDIM η = 0.5 with
+log-SNR spacing (stochastic), DPM-Solver++(2M) (deterministic), SDE-DPM-Solver++(2M)
+(stochastic), time spacing unless said. Each is its family's lowest validation minADE at
+T/5 = 40 steps for the issue-15 posterior-draw model (240 validation clips, K = 20;
+``scripts/issue15_samplers.py``, docs/issue15/samplers.md); the test split played no part."""
+
+
+def scene_subset(part, n: int | None, seed: int = SPLIT_SEED):
+    """A fixed random subset of whole scenes of ``part`` (an InteractionData) with about ``n``
+    clips: scenes in a seeded random order, kept until the count first reaches ``n``
+    (``n`` None or ≥ len: the whole part). This is ``--eval-clips``' rule."""
+    if n is None or n >= len(part):
+        return part
+    scenes = np.unique(part.scene)
+    order = np.random.default_rng(seed).permutation(scenes)
+    counts = np.array([(part.scene == s).sum() for s in order])
+    keep = set(order[: int(np.searchsorted(np.cumsum(counts), n) + 1)].tolist())
+    return part[np.flatnonzero([s in keep for s in part.scene])]
+
+
+def sampler_label(cfg: dict) -> str:
+    """A name for a sampler setting ``{"kind", "steps", ...}`` that says what it is."""
+    kind, sp = cfg["kind"], cfg.get("spacing", "time")
+    space = "" if sp == "time" else ", log-SNR spacing"
+    if kind == "ddpm":
+        var = "σ²=β̃" if cfg.get("variance", "beta") == "posterior" else "σ²=β"
+        full = cfg.get("steps") is None or cfg.get("full", False)
+        return f"DDPM{'' if full else ' respaced'} ({var}{space}; stochastic)"
+    if kind == "ddim":
+        eta = float(cfg.get("eta", 0.0))
+        return f"DDIM (η={eta:g}{space}; {'stochastic' if eta > 0 else 'deterministic'})"
+    if kind == "dpmpp2m":
+        return f"DPM-Solver++(2M) ({space[2:] + '; ' if space else ''}deterministic)"
+    if kind == "dpmpp2m-sde":
+        return f"SDE-DPM-Solver++(2M) ({space[2:] + '; ' if space else ''}stochastic)"
+    raise ValueError(f"unknown sampler kind {kind!r}")
+
+
+def sampler_configs(T: int, fast=FAST_SAMPLERS, divisors=(5, 10)) -> list[dict]:
+    """The comparison's settings: DDPM at T, DDIM (η = 0) at T/5 and T/10 (the reference),
+    then every ``fast`` setting at T/d for each divisor d (an η = 0 time-spaced DDIM in
+    ``fast`` is not repeated)."""
+    ref = {"kind": "ddim", "eta": 0.0, "spacing": "time"}
+    out = [{"kind": "ddpm", "steps": T, "variance": "beta", "spacing": "time", "full": True}]
+    out += [{**ref, "steps": max(1, T // d)} for d in divisors]
+    for d in divisors:
+        for f in fast:
+            c = {**f, "steps": max(1, T // d)}
+            if not (c["kind"] == "ddim" and c.get("eta", 0.0) == 0 and c["spacing"] == "time"):
+                out.append(c)
+    return out
+
+
+def sampler_comparison(
+    model, part, configs, *, k: int = 20, seed: int = 0, ci: float = 0.9, n_boot: int = 2000
+) -> pd.DataFrame:
+    """Run each sampler setting on the same clips and α draws (``seed``; the α draws come
+    first from the generator, so they are the same for every sampler) in this process.
+
+    ``model``: a Predictor; ``part``: InteractionData (``.clips``, ``.draws``); ``configs``:
+    dicts with ``kind``, ``steps`` and the sampler options (``variance``, ``eta``,
+    ``spacing``). One row per setting: sampler (label), kind, steps, options, wall and CPU
+    seconds, trajectories/s (wall), minADE, minFDE, energy score, cov90 at 3 and 5 s, and
+    minADE and speed relative to the first row (the DDPM reference), and a paired bootstrap
+    ``ci`` interval of the minADE ratio over clips (``n_boot`` resamples of the clips, seed 0;
+    it holds the clips' sampling variability, not the samplers' own noise). Positions in metres.
+    """
+    gt, dt = part.clips.target_future, part.clips.dt
+    rows, per_clip = [], []
+    for c in configs:
+        t0, c0 = time.perf_counter(), time.process_time()
+        p = predict(
+            model,
+            part.clips,
+            part.draws,
+            k=k,
+            sampler=c["kind"],
+            steps=c["steps"],
+            variance=c.get("variance", "beta"),
+            eta=c.get("eta", 0.0),
+            spacing=c.get("spacing", "time"),
+            seed=seed,
+        )
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        fm = full_metrics(p.trajectories, gt, dt)
+        per_clip.append((p.trajectories - gt[:, None]).norm(dim=-1).mean(-1).min(1).values)
+        rows.append(
+            {
+                "sampler": sampler_label(c),
+                "kind": c["kind"],
+                "steps": int(c["steps"]),
+                "options": ", ".join(
+                    f"{o}={c[o]}" for o in ("variance", "eta", "spacing") if o in c
+                ),
+                "wall [s]": wall,
+                "CPU [s]": cpu,
+                "trajectories/s": len(part) * k / wall,
+                "minADE": fm["minADE"],
+                "minFDE": fm["minFDE"],
+                "ES": fm["ES"],
+                "cov90@3s": fm.get("cov90@3s", float("nan")),
+                "cov90@5s": fm.get("cov90@5s", float("nan")),
+            }
+        )
+    sm = pd.DataFrame(rows)
+    sm["minADE vs DDPM"] = sm["minADE"] / sm["minADE"].iloc[0]
+    idx = torch.randint(
+        0, len(part), (n_boot, len(part)), generator=torch.Generator().manual_seed(0)
+    )
+    ref = per_clip[0][idx].mean(1)
+    q = torch.tensor([(1 - ci) / 2, (1 + ci) / 2], dtype=torch.float64)
+    lo_hi = [torch.quantile((pc[idx].mean(1) / ref).double(), q).tolist() for pc in per_clip]
+    sm["ratio CI lo"] = [v[0] for v in lo_hi]
+    sm["ratio CI hi"] = [v[1] for v in lo_hi]
+    sm["speed vs DDPM"] = sm["trajectories/s"] / sm["trajectories/s"].iloc[0]
+    return sm
 
 
 def load_data(
@@ -257,18 +386,19 @@ def evaluate_suite(
     progress: bool = False,
     figures: bool = True,
     eval_clips: int | None = None,
+    sampler_kw: dict | None = None,
+    fast_samplers=FAST_SAMPLERS,
 ) -> dict:
     """Evaluate every trained member found in ``out`` on ``splits["test"]``; write
     ``main_table.md/.csv``, ``claim.json``, ``epistemic.md/.csv``, ``samplers.md/.csv``,
-    ``training_curves.png``, ``predictions.png``, ``epistemic.png``. Returns the tables."""
+    ``training_curves.png``, ``predictions.png``, ``epistemic.png``. Returns the tables.
+
+    ``sampler``/``sample_steps``/``sampler_kw`` (variance, eta, spacing) are the main table's
+    sampler; the sampler table runs :func:`sampler_configs` (T, ``fast_samplers``) on the first
+    ``ddpm_clips`` evaluation clips."""
     te = splits["test"]
-    if eval_clips is not None and eval_clips < len(te):
-        # a fixed random subset of whole test scenes (seed SPLIT_SEED, chosen before any result)
-        scenes = np.unique(te.scene)
-        order = np.random.default_rng(SPLIT_SEED).permutation(scenes)
-        counts = np.array([(te.scene == s).sum() for s in order])
-        keep = set(order[: int(np.searchsorted(np.cumsum(counts), eval_clips) + 1)].tolist())
-        te = te[np.flatnonzero([s in keep for s in te.scene])]
+    # a fixed random subset of whole test scenes (seed SPLIT_SEED, chosen before any result)
+    te = scene_subset(te, eval_clips)
     gt = te.clips.target_future
     dt = te.clips.dt
     have = lambda n: os.path.exists(os.path.join(out, f"{n}.pt"))  # noqa: E731
@@ -302,6 +432,7 @@ def evaluate_suite(
             sampler=kind,
             steps=steps,
             seed=seed,
+            **(sampler_kw or {}),
         )
         return p, time.perf_counter() - t0
 
@@ -429,40 +560,17 @@ def evaluate_suite(
                 f"(K = {epi_k} α draws × M = {epi_m})\n\n" + _md(ep5) + "\n"
             )
         ep5.to_csv(os.path.join(out, "epistemic.csv"), index=False)
-        # DDPM vs DDIM side by side on the first ddpm_clips test clips
+        # the samplers side by side on the first ddpm_clips test clips (same α draws)
         sub = te[np.arange(min(ddpm_clips, len(te)))]
         T = models["post"].config.steps
-        srows = []
-        for kind, st in (("ddpm", T), ("ddim", max(1, T // 5)), ("ddim", max(1, T // 10))):
-            t0 = time.perf_counter()
-            p = predict(
-                models["post"], sub.clips, sub.draws, k=k, sampler=kind, steps=st, seed=seed
-            )
-            wall = time.perf_counter() - t0
-            srows.append(
-                {
-                    "sampler": kind.upper(),
-                    "steps": st,
-                    "wall [s]": wall,
-                    "trajectories/s": len(sub) * k / wall,
-                    "minADE": min_ade(p.trajectories, sub.clips.target_future),
-                    **{
-                        c: v
-                        for c, v in full_metrics(
-                            p.trajectories, sub.clips.target_future, dt
-                        ).items()
-                        if c in ("minFDE", "ES")
-                    },
-                }
-            )
-        sm = pd.DataFrame(srows)
-        sm["minADE vs DDPM"] = sm["minADE"] / sm["minADE"].iloc[0]
+        sm = sampler_comparison(
+            models["post"], sub, sampler_configs(T, fast_samplers), k=k, seed=seed
+        )
         tables["samplers"] = sm
         with open(os.path.join(out, "samplers.md"), "w") as f:
             f.write(
-                f"### DDPM vs DDIM, posterior-draw model, {len(sub)} test clips, K = {k}\n\n"
-                + _md(sm)
-                + "\n"
+                f"### Samplers side by side, posterior-draw model, {len(sub)} test clips, "
+                f"K = {k}, one thread\n\n" + _md(sm.drop(columns=["kind", "options"])) + "\n"
             )
         sm.to_csv(os.path.join(out, "samplers.csv"), index=False)
     if figures:

@@ -19,9 +19,18 @@ import torch
 
 from .features import as_alpha_draws, decode_future, encode
 from .model import DiffusionConfig, TemporalUNet
-from .schedule import DDIMSampler, DDPMSampler, NoiseSchedule
+from .schedule import DDIMSampler, DDPMSampler, DPMSolverSampler, NoiseSchedule
 
-__all__ = ["Predictor", "Prediction", "predict", "uncertainty_split"]
+__all__ = ["Predictor", "Prediction", "predict", "uncertainty_split", "SAMPLERS"]
+
+SAMPLERS = ("ddpm", "ddim", "dpmpp2m", "dpmpp2m-sde")
+"""Sampler names of :meth:`Predictor.sampler` (and ``--sampler``):
+
+* ``"ddpm"`` — ancestral DDPM, stochastic; respaced (Nichol & Dhariwal) when steps < T.
+* ``"ddim"`` — DDIM; deterministic given x_T with η = 0, stochastic with η > 0.
+* ``"dpmpp2m"`` — DPM-Solver++(2M), deterministic given x_T.
+* ``"dpmpp2m-sde"`` — SDE-DPM-Solver++(2M), stochastic.
+"""
 
 
 @dataclass
@@ -45,14 +54,31 @@ class Predictor:
         self.model.eval()
         self.schedule = NoiseSchedule(self.config.steps, self.config.schedule_offset)
 
-    def sampler(self, kind: str = "ddim", steps: int | None = None, variance: str = "beta"):
-        """A :class:`DDPMSampler` (``"ddpm"``, default T steps) or :class:`DDIMSampler`
-        (``"ddim"``, default min(50, T) steps)."""
+    def sampler(
+        self,
+        kind: str = "ddim",
+        steps: int | None = None,
+        variance: str = "beta",
+        *,
+        eta: float = 0.0,
+        spacing: str = "time",
+    ):
+        """The sampler ``kind`` (one of :data:`SAMPLERS`) on ``steps`` kept timesteps.
+
+        Default steps: T for ``"ddpm"``, min(50, T) otherwise. ``variance`` is DDPM's
+        (:class:`~diffusion.schedule.DDPMSampler`), ``eta`` DDIM's, ``spacing`` ("time" or
+        "logsnr", :func:`~diffusion.schedule.timestep_grid`) any sampler's.
+        """
         if kind == "ddpm":
-            return DDPMSampler(self.schedule, steps, variance=variance)
+            return DDPMSampler(self.schedule, steps, variance=variance, spacing=spacing)
+        n = steps or min(50, self.config.steps)
         if kind == "ddim":
-            return DDIMSampler(self.schedule, steps or min(50, self.config.steps))
-        raise ValueError(f"sampler must be 'ddpm' or 'ddim', found {kind!r}")
+            return DDIMSampler(self.schedule, n, eta=eta, spacing=spacing)
+        if kind in ("dpmpp2m", "dpmpp2m-sde"):
+            return DPMSolverSampler(
+                self.schedule, n, order=2, spacing=spacing, stochastic=kind == "dpmpp2m-sde"
+            )
+        raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, found {kind!r}")
 
 
 @dataclass
@@ -113,6 +139,8 @@ def predict(
     sampler: str = "ddim",
     steps: int | None = None,
     variance: str = "beta",
+    eta: float = 0.0,
+    spacing: str = "time",
     seed: int = 0,
     batch_size: int = 4096,
     progress: bool = False,
@@ -132,11 +160,17 @@ def predict(
         α draws per clip (each with replacement from the clip's draws).
     m : int, default 1
         Trajectories per α draw (M ≥ 2 for a non-zero aleatoric part).
-    sampler : {"ddim", "ddpm"}, default "ddim"
+    sampler : {"ddim", "ddpm", "dpmpp2m", "dpmpp2m-sde"}, default "ddim"
+        See :data:`SAMPLERS`.
     steps : int, optional
-        Reverse steps (DDPM: default T, respaced below T; DDIM: default min(50, T)).
+        Reverse steps = model evaluations (DDPM: default T, respaced below T; the others:
+        default min(50, T)).
     variance : {"beta", "posterior"}
         DDPM only; see :class:`diffusion.schedule.DDPMSampler`.
+    eta : float, default 0
+        DDIM only (:class:`diffusion.schedule.DDIMSampler`).
+    spacing : {"time", "logsnr"}, default "time"
+        Kept timesteps (:func:`diffusion.schedule.timestep_grid`).
     seed : int, default 0
         Seeds the α draws and the diffusion noise: same seed (and batch_size), same
         prediction.
@@ -163,7 +197,7 @@ def predict(
         alpha_k = torch.full((n, k), float("nan"), dtype=torch.float64)
     feats = encode(clips, predictor.stats, with_future=False).repeat_interleave(k * m)
     alpha_flat = alpha_k.repeat_interleave(m, dim=1).reshape(-1)
-    smp = predictor.sampler(sampler, steps, variance)
+    smp = predictor.sampler(sampler, steps, variance, eta=eta, spacing=spacing)
     model = predictor.model
     dev = torch.device(device or "cpu")
     model.to(dev)
