@@ -6,12 +6,15 @@ N of them (default 1,000), evenly spaced over the sample, are used. One process,
 each case timed after a warm-up call on 8 windows (TorchScript compilation, lazy imports).
 
 Cases (each: windows → ``estimate`` with a fresh likelihood, so the likelihood build is included):
-1-D grid with the Laplace expansion at the demonstration (the first release's default) and at the
-optimum; the rationality model (α, β) with β integrated in closed form (``Grid``, the exact
-α-marginal, β drawn from its Gamma conditional); HMC (``HMC()``, 4 chains × 200 + 200). Then:
-the reward's precompute per window (``RewardModel.derivatives``), ``Posterior.summary()`` per
-window, and end to end (windows → estimate → summary → CSV table) per window with the default
-likelihood. Prints a markdown table; ratios are to the 1-D demo grid of the same run.
+the first release's default — the paper's model (``LikelihoodSpec.paper()``: paper reward, demo
+expansion, window scoring, β = 1) on the 1-D grid, the baseline of every ratio — and the same at
+the optimum; the default model (``LikelihoodSpec()``: response reward, optimum, first-action
+scoring, censoring, β inferred — the (α, β) posterior, β integrated in closed form, ``Grid`` on
+the exact α-marginal with β drawn from its Gamma conditional), with window scoring, and at the
+demonstration; HMC (``HMC()``, 4 chains × 200 + 200) on both models. Then: the default reward's
+precompute per window (``RewardModel.derivatives``), ``Posterior.summary()`` per window, and end
+to end (windows → estimate → summary → CSV table) per window with the default likelihood.
+Prints a markdown table.
 
     python benchmarks/bench_throughput.py [--n 1000] [--quick]
 """
@@ -39,7 +42,7 @@ def main(argv=None):
     import torch
 
     import svo_infer as svo
-    from svo_infer.likelihood import LikelihoodSpec, RationalityPrior
+    from svo_infer.likelihood import LikelihoodSpec
     from svo_infer.samplers import HMC, Grid
 
     torch.set_num_threads(1)
@@ -61,18 +64,19 @@ def main(argv=None):
         post = svo.estimate(wins, likelihood=spec, sampler=sampler, progress=False, warn=False)
         return time.perf_counter() - t, post
 
-    cases = [
-        ("1-D grid, demo expansion", LikelihoodSpec(laplace="demo"), Grid()),
-        ("1-D grid, optimum expansion", LikelihoodSpec(laplace="optimum"), Grid()),
-        ("(α, β) grid, demo, β closed form", LikelihoodSpec(laplace="demo", rationality=RationalityPrior()), Grid()),
-        ("(α, β) grid, optimum, β closed form", LikelihoodSpec(laplace="optimum", rationality=RationalityPrior()),
+    hmc_name = f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples})"
+    cases = [  # the first row is the baseline: the first release's default, the paper's model on the 1-D grid
+        ("1-D grid, `paper()` (first release's default: paper reward, demo, window, β = 1)", LikelihoodSpec.paper(),
          Grid()),
-        (f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples}), demo", LikelihoodSpec(laplace="demo"), hmc),
-        (f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples}), optimum",
-         LikelihoodSpec(laplace="optimum"), hmc),
+        ("1-D grid, `paper()` at the optimum", LikelihoodSpec.paper(laplace="optimum"), Grid()),
+        ("(α, β) grid, **default** (response reward, optimum, first-action, censored)", LikelihoodSpec(), Grid()),
+        ("(α, β) grid, default with window scoring", LikelihoodSpec(scoring="window"), Grid()),
+        ("(α, β) grid, default at the demonstration", LikelihoodSpec(laplace="demo"), Grid()),
+        (f"{hmc_name}, `paper()`", LikelihoodSpec.paper(indefinite="restrict"), hmc),
+        (f"{hmc_name}, default (α, β)", LikelihoodSpec(), hmc),
     ]
     for sampler in (Grid(), hmc.replace(num_warmup=5, num_samples=5)):  # warm-up (compilation, imports)
-        svo.estimate(wins[:8], likelihood=LikelihoodSpec(laplace="optimum"), sampler=sampler, progress=False,
+        svo.estimate(wins[:8], likelihood=LikelihoodSpec(), sampler=sampler, progress=False,
                      warn=False).summary()
     rows = []
     base = None
@@ -81,17 +85,17 @@ def main(argv=None):
         base = dt if base is None else base
         rows.append((name, dt, post))
         print(f"| {name} | {dt:.2f} | {n / dt:.0f} | {dt / base:.2f} |" if len(rows) > 1 else
-              f"| case | wall [s] | windows/s | time / 1-D demo grid |\n|---|---|---|---|\n"
+              f"| case | wall [s] | windows/s | time / first row |\n|---|---|---|---|\n"
               f"| {name} | {dt:.2f} | {n / dt:.0f} | 1.00 |", flush=True)
 
     t = time.perf_counter()
     default.reward.derivatives(wins)
     pre = time.perf_counter() - t
-    post = rows[0][2]
+    post = rows[2][2]
     t = time.perf_counter()
     post.summary()
     summ = time.perf_counter() - t
-    post_hmc = rows[4][2]
+    post_hmc = rows[6][2]
     t = time.perf_counter()
     post_hmc.summary()
     summ_hmc = time.perf_counter() - t
@@ -103,8 +107,8 @@ def main(argv=None):
     e2e = time.perf_counter() - t
     print(f"\n| per window | ms |\n|---|---|\n"
           f"| reward precompute (`RewardModel.derivatives`, {K} neighbour slots) | {1e3 * pre / n:.3f} |\n"
-          f"| `Posterior.summary()`, grid posterior (4 × 200 draws) | {1e3 * summ / n:.3f} |\n"
-          f"| `Posterior.summary()`, HMC posterior | {1e3 * summ_hmc / n:.3f} |\n"
+          f"| `Posterior.summary()`, default grid posterior (4 × 200 draws of α and β) | {1e3 * summ / n:.3f} |\n"
+          f"| `Posterior.summary()`, default HMC posterior | {1e3 * summ_hmc / n:.3f} |\n"
           f"| end to end, default likelihood (laplace={default.laplace!r}): windows → estimate → summary → CSV "
           f"| {1e3 * e2e / n:.3f} |")
 

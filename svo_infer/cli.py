@@ -48,15 +48,20 @@ def _likelihood(args):
     --rationality)."""
     from .likelihood import LikelihoodSpec, RationalityPrior
 
-    rationality = None
-    if getattr(args, "rationality", None):
+    rationality = "keep"
+    given = getattr(args, "rationality", None)
+    if given in ("fixed", "none", "1"):
+        rationality = None  # β = 1, the paper
+    elif given:
         try:
-            shape, rate = (float(v) for v in args.rationality.split(","))
+            shape, rate = (float(v) for v in given.split(","))
         except ValueError:
-            raise SystemExit(f"svo-infer: --rationality takes SHAPE,RATE of the Gamma prior on β, e.g. 2,2; "
-                             f"found {args.rationality!r}") from None
+            raise SystemExit(f"svo-infer: --rationality takes SHAPE,RATE of the Gamma prior on β, e.g. 2,2, or "
+                             f"'fixed' (β = 1); found {given!r}") from None
         rationality = RationalityPrior(shape, rate)
     model = getattr(args, "model", None) or "default"
+    if getattr(args, "update", None) == "paper" and model == "default":
+        model = "paper"  # the paper's Algorithm 1 on the paper's likelihood
     opts = {}  # only what was given: a named configuration keeps the rest
     if getattr(args, "laplace", None):
         opts["laplace"] = args.laplace
@@ -64,13 +69,13 @@ def _likelihood(args):
         opts["actions"] = args.actions
     if args.reward:
         opts["reward"] = _reward(args.reward)
-    if rationality is not None:
+    if rationality != "keep":
         opts["rationality"] = rationality
     scoring = getattr(args, "scoring", None)
-    if scoring is None and model == "default":  # the update rule's own: the HMM's emissions are first actions
-        scoring = "first-action" if getattr(args, "update", None) == "hmm" else "window"
     if scoring is not None:
         opts["scoring"] = scoring
+    if getattr(args, "no_censor", False):
+        opts["censor"] = None
     spec = LikelihoodSpec.named(model, **opts)
     if getattr(args, "update", None) == "hmm" and spec.scoring != "first-action":
         raise SystemExit(f"svo-infer track: --update hmm scores first actions; --model {model} with --scoring "
@@ -261,7 +266,7 @@ def _cmd_validate(args):
 def _cmd_fit_reward(args):
     from .data import Windows, split
     from .data import windows as build_windows
-    from .learn import fit_reward, marginal_log_likelihood
+    from .learn import fit_reward, learning_spec, marginal_log_likelihood
 
     vehicles = [int(v) for v in args.vehicles.split(",") if v.strip()] if args.vehicles else None
     parts, smoothing = [], []
@@ -282,7 +287,7 @@ def _cmd_fit_reward(args):
         from .attention import TemporalAttention
 
         attention = TemporalAttention(inputs=args.attention_inputs)
-    start = _likelihood(args)
+    start = learning_spec(_likelihood(args))  # the demo expansion, window scoring, β = 1: what learning uses
     res = fit_reward(train, val, likelihood=start, epochs=args.epochs, attention=attention, seed=args.seed,
                      batch_size=args.batch_size, progress=not args.quiet,
                      smoothing_s=max(smoothing) if smoothing else None)
@@ -313,22 +318,24 @@ def _add_likelihood(p):
                    help="frames per window at 5 Hz (default 15 = 3 s)")
     p.add_argument("--reward", default=None, help="reward weights JSON (from fit-reward); default weights")
     p.add_argument("--model", choices=["default", "paper", "social"], default="default",
-                   help="a named likelihood configuration (LikelihoodSpec.paper() / .social(), docs/model.md): "
-                        "paper = the paper's model (for reproduction); social = response reward, optimum "
-                        "expansion, β inferred, first-action scoring, censoring; the flags below override it")
+                   help="a named likelihood configuration (docs/model.md): default (= social) = response reward, "
+                        "Laplace at the optimum, β inferred, first-action scoring, constrained actions censored, "
+                        "α restricted to where the MaxEnt law exists; paper = the paper's model (for reproduction; "
+                        "also what --update paper uses); the flags below override it")
     p.add_argument("--actions", choices=["both", "longitudinal"], default=None,
                    help="score all actions (default), or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")
     p.add_argument("--laplace", choices=["demo", "optimum"], default=None,
-                   help="where log Z is Laplace-expanded: at the demonstration or at the optimum "
-                        "(default: LikelihoodSpec's)")
+                   help="where log Z is Laplace-expanded: at the optimum (default) or at the demonstration "
+                        "(cheaper, less accurate)")
     p.add_argument("--scoring", choices=["window", "first-action"], default=None,
-                   help="window: all of a window's actions (the paper); first-action: drivers re-plan, each "
-                        "recorded action scored once as the first action of its plan (default: first-action "
-                        "for track --update hmm, window otherwise)")
-    p.add_argument("--rationality", default=None, metavar="SHAPE,RATE",
-                   help="infer the rationality β (R = β R_α) with a Gamma(SHAPE, RATE) prior, e.g. 2,2 "
-                        "(default: β fixed at 1, the paper)")
+                   help="first-action (default): drivers re-plan, each recorded action scored once as the first "
+                        "action of its plan; window: all of a window's actions (the paper)")
+    p.add_argument("--rationality", default=None, metavar="SHAPE,RATE|fixed",
+                   help="the Gamma(SHAPE, RATE) prior of the rationality β (R = β R_α), inferred with α "
+                        "(default 2,2); 'fixed' keeps β = 1 (the paper)")
+    p.add_argument("--no-censor", action="store_true",
+                   help="score actions at a physical or safety bound too (default: censored, first-action only)")
 
 
 def _add_sampler(p):

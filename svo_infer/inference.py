@@ -73,7 +73,7 @@ def _warn_likelihood(lik: WindowLikelihood, labels, stacklevel=3):
     if rough.any():
         names = ", ".join(labels[i] for i in torch.nonzero(rough)[:, 0][:8].tolist())
         warnings.warn(f"{int(rough.sum())} window(s) have an estimated interpolation error above {INTERP_TOL} nats "
-                      f"even at degree {MAX_DEGREE} (max {float(interp.error.max()):.3g}): {names}",
+                      f"after refinement up to degree {MAX_DEGREE} (max {float(interp.error.max()):.3g}): {names}",
                       stacklevel=stacklevel)
     diag = lik.diagnostics()
     restricted = set(diag.get("restricted", []))

@@ -54,18 +54,20 @@ import torch
 from .distributions import TruncatedNormal
 from .likelihood import LikelihoodSpec, as_spec, laplace_at_nodes, select_actions
 from .priors import as_prior
-from .reward import FEATURES, RewardModel, group_matrix
+from .reward import RewardModel, group_matrix
 
-__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "LEARNABLE", "IDENTIFIABLE", "REGULARISED_WARN",
+__all__ = ["fit_reward", "FitResult", "marginal_log_likelihood", "learning_spec", "LEARNABLE", "IDENTIFIABLE",
+           "REGULARISED_WARN",
            "SMOOTHING_STEPS", "SMOOTHED_FEATURES"]
 
 logger = logging.getLogger(__name__)
 
-LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_change")
+LEARNABLE = ("speed", "accel", "jerk", "lateral", "proximity", "headway", "lane_change",
+             "clearance", "gap_ahead", "follower_braking")
 #: the weights learned by default: those recovered on simulated drivers (docs/model.md, "Reward
 #: learning"); accel is collinear with effort (−75 % on 1,000 windows), headway and lane_change
 #: poorly determined (+109 % / −59 % across seeds)
-IDENTIFIABLE = ("speed", "jerk", "lateral", "proximity")
+IDENTIFIABLE = ("speed", "jerk", "lateral", "proximity")  # those of them in the reward's feature set
 SMOOTHING_STEPS = 3  # fit_reward: smoothing wider than this many window steps hides jerk and accel
 SMOOTHED_FEATURES = ("jerk", "accel")  # differences of the actions on the smoothing's time scale
 REGULARISED_WARN = 0.05  # warn when more than this share of (node, window) pairs needs the eigenvalue floor
@@ -122,6 +124,7 @@ class _Derivs:
 
     def __init__(self, windows, reward: RewardModel, mode: str):
         self.mode = mode
+        self.features = reward.features
         self.n = len(windows)
         if mode == "sum":
             D = reward.derivatives(windows)
@@ -139,7 +142,7 @@ class _Derivs:
 
     def groups(self, theta: torch.Tensor, idx=None, s: torch.Tensor | None = None):
         """(None, grad (n, 3, d), hess (n, 3, d, d)) for weights θ (F,) and step factors s (n, T)."""
-        G = group_matrix(theta)
+        G = group_matrix(theta, self.features)
         if self.mode == "sum":
             grad = self.grad if idx is None else self.grad[idx]
             hess = self.hess if idx is None else self.hess[idx]
@@ -210,15 +213,25 @@ def _weight_intervals(eta, names, n, batch_loss, D, feats, batch_size) -> pd.Dat
                          "low_90": torch.exp(e0 - 1.645 * sd).numpy(), "high_90": torch.exp(e0 + 1.645 * sd).numpy()})
 
 
+def learning_spec(spec: LikelihoodSpec) -> LikelihoodSpec:
+    """The likelihood reward learning uses for ``spec``: the same reward, scored actions and
+    attention, with the demonstration expansion, window scoring and β = 1 — the one whose
+    gradient in θ is cheap (the optimum would need gradients through u*(α); first-action
+    scoring and censoring leave most actions out; β is the overall scale of θ, which the
+    weights themselves then carry)."""
+    return spec.replace(laplace="demo", rationality=None, scoring="window", censor=None)
+
+
 def _demo_spec(likelihood, reward, where) -> LikelihoodSpec:
+    """The learning likelihood of the entry point's ``likelihood=``/``reward=`` (None: the
+    default model's); an explicit spec that differs from its learning likelihood is warned about."""
     spec = as_spec(likelihood, reward, where)
-    if spec.laplace != "demo":
-        raise ValueError(f"{where}: only laplace='demo' is supported here (the optimum expansion would need "
-                         f"gradients through the Newton solution u*(α)); found {spec.laplace!r}")
-    if spec.rationality is not None or spec.scoring != "window":
-        raise ValueError(f"{where}: reward learning uses the window likelihood with β = 1; a rationality prior or "
-                         f"scoring={spec.scoring!r} is not supported here yet")
-    return spec
+    learn = learning_spec(spec)
+    if likelihood is not None and learn != spec:
+        warnings.warn(f"{where}: the reward is learned and scored with learning_spec(likelihood) — laplace='demo', "
+                      f"scoring='window', β = 1, no censoring — not with laplace={spec.laplace!r}, "
+                      f"scoring={spec.scoring!r}, rationality={'on' if spec.rationality else 'off'}", stacklevel=3)
+    return learn
 
 
 def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
@@ -230,8 +243,9 @@ def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, re
     ----------
     windows : Windows (N).
     prior : scalar TruncatedNormal (default :func:`~svo_infer.priors.default_prior`).
-    reward, likelihood : the likelihood (``LikelihoodSpec``; demo expansion; ``actions`` and
-        ``attention`` are honoured).
+    reward, likelihood : the likelihood (``LikelihoodSpec``, default the default model), scored
+        with :func:`learning_spec` of it (demo expansion, window scoring, β = 1; ``actions`` and
+        ``attention`` are honoured; an explicit spec that differs is warned about).
     grid : Gauss–Legendre nodes on the prior's support.
     step_weights : (N, T) per-step weights overriding the spec's attention.
     chunk : windows per block (memory bound).
@@ -253,7 +267,7 @@ def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, re
 
 # ---------------------------------------------------------------------------- fit
 def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = None,
-               reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=IDENTIFIABLE, learn_gamma: bool = False, attention=None, epochs: int = 100,
+               reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=None, learn_gamma: bool = False, attention=None, epochs: int = 100,
                lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
                grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
                optimizer: str = "adam", lbfgs_iter: int = 10, weight_bounds=(0.01, 100.0),
@@ -264,14 +278,16 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     ----------
     windows_train, windows_val : Windows (e.g. the first two parts of :func:`svo_infer.split`).
     prior : TruncatedNormal prior on α (scalar); default :func:`svo_infer.default_prior`.
-    reward : RewardModel, starting weights and γ (default weights, γ = 0.95); shorthand for
-        ``likelihood=LikelihoodSpec(reward=reward)``.
-    likelihood : LikelihoodSpec, the likelihood whose reward is learned (demo expansion; its
-        ``actions`` are honoured, e.g. ``"longitudinal"``; its attention, if any, is the
-        starting attention). ``FitResult.likelihood`` is the fitted spec.
-    learn : feature names whose weights are learned (default :data:`IDENTIFIABLE`: speed,
-        jerk, lateral, proximity — the ones recovered on simulated drivers; any of
-        :data:`LEARNABLE`, or ``effort``, may be named).
+    reward : RewardModel, starting weights, feature set and γ (default
+        :meth:`RewardModel.response`, γ = 0.95); shorthand for ``likelihood=LikelihoodSpec(reward=reward)``.
+    likelihood : LikelihoodSpec, the likelihood whose reward is learned (default: the default
+        model). Learning uses :func:`learning_spec` of it — the demonstration expansion, window
+        scoring, β = 1 (a warning says so when an explicit spec differs); its ``actions`` are
+        honoured, e.g. ``"longitudinal"``, and its attention, if any, is the starting attention.
+        ``FitResult.likelihood`` is ``likelihood`` with the fitted reward.
+    learn : feature names whose weights are learned (default: those of :data:`IDENTIFIABLE` —
+        speed, jerk, lateral, proximity, the ones recovered on simulated drivers — that the
+        reward's feature set has; any of its features may be named).
     weight_bounds : (low, high) factors bounding each learned weight relative to its starting
         value (default ×0.01 … ×100; None: unbounded); weights that end at a bound are listed in
         ``extra["at_bound"]``. (A real on-ramp recording drove jerk from 0.25 to 401 fitting the
@@ -305,14 +321,19 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
 
     from .attention import TemporalAttention
 
+    user_spec = as_spec(likelihood, reward, "fit_reward")
     spec = _demo_spec(likelihood, reward, "fit_reward")
     if spec.attention is not None:
         if attention not in (None, False):
             raise ValueError("fit_reward: give the attention either as attention= or inside likelihood=, not both")
         attention = spec.attention
-    unknown = set(learn) - set(FEATURES)
+    features = spec.reward.feature_names
+    if learn is None:
+        learn = tuple(n for n in IDENTIFIABLE if n in features)
+    unknown = set(learn) - set(features)
     if unknown:
-        raise ValueError(f"fit_reward: unknown features {sorted(unknown)}; known: {FEATURES}")
+        raise ValueError(f"fit_reward: unknown features {sorted(unknown)}; the reward's ({spec.reward.feature_set} "
+                         f"set): {features}")
     smoothed_out = []
     if smoothing_s is not None:
         sm = float(smoothing_s)
@@ -349,7 +370,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     T = windows_train.horizon - 1
 
     theta0 = reward0.weight_vector()
-    learn_mask = torch.tensor([n in learn for n in FEATURES])
+    learn_mask = torch.tensor([n in learn for n in features])
     eta = torch.log(theta0[learn_mask]).clone().requires_grad_(True)
     g0 = min(max(float(reward0.gamma), 1e-3), 1 - 1e-3)
     eta_g = torch.tensor(math.log(g0 / (1 - g0)), dtype=torch.float64, requires_grad=learn_gamma)
@@ -469,8 +490,9 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         attention.load_state_dict(best_state[2])
         attention.eval()
     th = theta_of().detach()
-    fitted = RewardModel(weights={n: float(v) for n, v in zip(FEATURES, th, strict=True)}, gamma=float(gamma_of()))
-    names = [n for n in FEATURES if n in learn]
+    fitted = RewardModel(weights={n: float(v) for n, v in zip(features, th, strict=True)}, gamma=float(gamma_of()),
+                         features=spec.reward.features)
+    names = [n for n in features if n in learn]
     at_bound = []
     if weight_bounds is not None:
         at_bound = [n for n, e, lo_, hi_ in zip(names, eta.detach(), eta_lo, eta_hi, strict=True)
@@ -491,5 +513,5 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid),
                "at_bound": at_bound, "regularised": reg_share, "not_learned_smoothing": smoothed_out},
         intervals=intervals,
-        likelihood=spec.replace(reward=fitted, attention=attention),
+        likelihood=user_spec.replace(reward=fitted, attention=attention),
     )

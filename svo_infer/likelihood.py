@@ -44,7 +44,7 @@ Where the law does not exist (``LikelihoodSpec(indefinite=...)``)
 definite — at the demonstration, or for the optimum expansion where Newton reaches no point
 with ``−H(u*)`` positive definite or where the quadratic part of ``−H`` is not (``R_α`` then is
 not bounded above) — has likelihood 0 (log-likelihood −inf). Such windows are *restricted*
-(``restricted``, ``diagnostics()["restricted"]``); their support is found on a 257-point scan
+(``restricted``, ``diagnostics()["restricted"]``); their support is found on a 257-point scan (65 at the optimum)
 with every boundary bisected (:meth:`WindowLikelihood.support_intervals`,
 :meth:`WindowLikelihood.support_report`: the share excluded and the outer bounds), their
 interpolants are fitted to node values softly clipped :data:`_CLIP_DEPTH` nats below each part's
@@ -74,7 +74,7 @@ factorisations per (node, window); measured ≈ 4.5× the demo expansion (docs/m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -105,7 +105,7 @@ __all__ = [
     "INDEFINITE_RULES",
 ]
 
-DEFAULT_DEGREE = 32  # Chebyshev degree of the per-window interpolant (error ≈ 1e-11 nats, docs/model.md)
+DEFAULT_DEGREE = 16  # starting Chebyshev degree of the per-window interpolant (refined to INTERP_TOL, docs/model.md)
 MAX_DEGREE = 128  # windows whose interpolation error exceeds INTERP_TOL are refitted up to this degree
 INTERP_TOL = 1e-3  # [nats] target interpolation error of a window's likelihood
 LAPLACE_MODES = ("demo", "optimum")
@@ -113,6 +113,10 @@ SCORINGS = ("window", "first-action")
 INDEFINITE_RULES = ("restrict", "floor")  # where −H(α) is not positive definite: zero likelihood, or the floor
 _SUPPORT_SCAN = 257  # uniform α points scanned on windows with an excluded node (then bisection)
 _SUPPORT_BISECT = 36  # bisection steps per support boundary
+# the optimum expansion needs a Newton solve per scanned point: a coarser scan (0.073 rad on the
+# default support) and boundaries to ~4e-9 rad (the scan was 80 % of `validate`'s time)
+_SUPPORT_SCAN_OPTIMUM = 65
+_SUPPORT_BISECT_OPTIMUM = 24
 _CLIP_DEPTH = 30.0  # [nats] restricted windows: each part is clipped this far below its maximum
 _CLIP_SOFT = 2.0  # [nats] softness of that clip (a softplus)
 REG_FLOOR = 1e-2  # [1/(m/s^2)^2] eigenvalue floor of −H
@@ -555,15 +559,18 @@ class RationalityPrior:
             raise ValueError(f"RationalityPrior: shape and rate must be > 0, found {self.shape}, {self.rate}")
 
     def marginal(self, data: torch.Tensor, logdet: torch.Tensor, dof: torch.Tensor) -> torch.Tensor:
-        """β-marginal log-likelihood from the parts (broadcasting)."""
+        """β-marginal log-likelihood from the parts (broadcasting). The data term Q ≤ 0 by
+        construction; an interpolant can overshoot above 0 next to a clipped support boundary, so
+        it is clamped there (b − Q must stay > 0)."""
+        data = data.clamp(max=0.0)
         a, b = float(self.shape), float(self.rate)
         ad = a + 0.5 * dof
         return (torch.lgamma(ad) - math.lgamma(a) + a * math.log(b) - ad * torch.log(b - data)
                 + 0.5 * logdet - 0.5 * dof * _LOG2PI)
 
     def conditional(self, data: torch.Tensor, dof: torch.Tensor):
-        """(shape, rate) of the Gamma law of β given α (through its data term Q(α))."""
-        return float(self.shape) + 0.5 * dof, float(self.rate) - data
+        """(shape, rate) of the Gamma law of β given α (through its data term Q(α) ≤ 0)."""
+        return float(self.shape) + 0.5 * dof, float(self.rate) - data.clamp(max=0.0)
 
     def to_dict(self) -> dict:
         return {"shape": float(self.shape), "rate": float(self.rate)}
@@ -577,59 +584,75 @@ NAMED_CONFIGURATIONS = ("default", "paper", "social")
 class LikelihoodSpec:
     """What a likelihood is, as one value that travels through every entry point.
 
+    The defaults are the model in which α is the social angle and nothing else (issue "SVO that
+    means SVO", docs/model.md): the response reward, Laplace at the optimum, β inferred,
+    first-action scoring with constrained actions censored, α restricted to where the MaxEnt law
+    exists. :meth:`paper` is the paper's model, kept to reproduce its numbers.
+
     Parameters
     ----------
     reward : RewardModel, optional
-        Feature weights and discount (default weights).
-    laplace : {"demo", "optimum"}
-        Where log Z is Laplace-expanded (module docstring). The optimum is the accurate one
-        (against importance sampling on HighD windows, response reward: ≤ 0.1 nats; the demo
-        errs by more, docs/model.md) and costs ≈ 4.5× the demo's likelihood build.
+        Feature weights and discount (default :meth:`RewardModel.response`: R_g is the braking
+        the ego's plan imposes on its followers, keeping a gap to the car ahead is R_i). A reward
+        read from a file (``RewardModel.load``) brings its own feature set.
+    laplace : {"optimum", "demo"}
+        Where log Z is Laplace-expanded (module docstring). The optimum (default) is the accurate
+        one (against importance sampling on HighD windows, response reward, d = 28: ≤ 0.02 nats;
+        the demo errs by up to 0.11 there and by up to 44 nats on merge windows, docs/model.md);
+        it costs ≈ 2–3× the demo's likelihood build at the default degree.
     actions : {"both", "longitudinal", "lateral"}
         Which action entries are scored (one axis: its conditional law given the other).
     degree : int
-        Chebyshev degree of the per-window interpolants (default :data:`DEFAULT_DEGREE`).
+        Starting Chebyshev degree of the per-window interpolants (:data:`DEFAULT_DEGREE`); each
+        window is refined by doubling until its estimated error is ≤ :data:`INTERP_TOL` nats
+        (up to :data:`MAX_DEGREE`; ``estimate`` warns where that fails).
     newton_steps : int
         Newton iterations of the optimum expansion.
     attention : TemporalAttention, optional
         Per-step weights w_t of the reward (``attention.step_weights(windows)``).
-    rationality : RationalityPrior, optional
-        Infer the rationality β (``R = β R_α``) with this Gamma prior: the α-likelihood is then
-        the β-marginal and posteriors carry β draws. None (default) fixes β = 1 (the paper).
-    scoring : {"window", "first-action"}
-        ``"window"``: the likelihood of all of a window's actions (the paper). ``"first-action"``:
-        drivers re-plan — the recorded action at a window's first step is the first action of a
-        plan made there, scored by the first-action marginal of the window's Laplace Gaussian,
-        so stride-1 windows along a track count every action exactly once (no overlap weights).
-    censor : ConstraintRule, optional
+    rationality : RationalityPrior or None
+        The prior of the rationality β (``R = β R_α``), inferred jointly with α (default
+        :class:`RationalityPrior` Gamma(2, 2)): the α-likelihood is the β-marginal and
+        posteriors carry β draws. None fixes β = 1 (the paper).
+    scoring : {"first-action", "window"}
+        ``"first-action"`` (default): drivers re-plan — the recorded action at a window's first
+        step is the first action of a plan made there, scored by the first-action marginal of
+        the window's Laplace Gaussian, so stride-1 windows along a track count every action
+        exactly once (no overlap weights). ``"window"``: the likelihood of all of a window's
+        actions (the paper; a single window's posterior then uses all its 14 steps).
+    censor : ConstraintRule, None or "auto"
         Leave out of the likelihood the windows whose first recorded action sits at a physical
         or safety bound (:mod:`svo_infer.constraints`): their likelihood power is 0, they are
         counted in ``censored``. Needs ``scoring="first-action"`` (one action per window).
+        ``"auto"`` (default): :class:`ConstraintRule` with first-action scoring, None with
+        window scoring.
     indefinite : {"restrict", "floor"}
         What happens at α where −H(α) (at the demonstration, or at the optimum u*(α)) is not
         positive definite, i.e. where the MaxEnt law does not exist. ``"restrict"`` (default):
         such α have likelihood 0 (log-likelihood −inf); the window's support is restricted to
         where the law exists and reported (:meth:`WindowLikelihood.support_intervals`, the
         ``support_*`` summary columns). Only the exact grid sampler accepts restricted windows;
-        HMC/NUTS refuse them. ``"floor"``: the previous rule — a finite likelihood everywhere,
-        from the smooth eigenvalue floor (:func:`eigenvalue_floor`) on every α of a window whose
-        −H is not positive definite with margin somewhere (listed as ``regularised``).
+        HMC/NUTS refuse them. ``"floor"``: the first release's rule — a finite likelihood
+        everywhere, from the smooth eigenvalue floor (:func:`eigenvalue_floor`) on every α of a
+        window whose −H is not positive definite with margin somewhere (listed as
+        ``regularised``).
 
     Examples
     --------
-    >>> spec = LikelihoodSpec(actions="longitudinal", rationality=RationalityPrior())  # doctest: +SKIP
-    >>> svo.estimate(wins, likelihood=spec, sampler="grid")                          # doctest: +SKIP
+    >>> spec = LikelihoodSpec(actions="longitudinal")          # the default model, one axis   # doctest: +SKIP
+    >>> svo.estimate(wins, likelihood=spec, sampler="grid")                                 # doctest: +SKIP
+    >>> svo.estimate(wins, likelihood=LikelihoodSpec.paper())  # the paper's model           # doctest: +SKIP
     """
 
     reward: RewardModel | None = None
-    laplace: str = "demo"
+    laplace: str = "optimum"
     actions: str = "both"
     degree: int = DEFAULT_DEGREE
     newton_steps: int = 20
     attention: object = None
-    rationality: RationalityPrior | None = None
-    scoring: str = "window"
-    censor: ConstraintRule | None = None
+    rationality: RationalityPrior | None = field(default_factory=lambda: RationalityPrior())
+    scoring: str = "first-action"
+    censor: object = "auto"
     indefinite: str = "restrict"
 
     @classmethod
@@ -637,7 +660,7 @@ class LikelihoodSpec:
         """The paper's model, kept to reproduce its numbers: the paper's reward (R_g the ego's own
         margins to frozen neighbours), the demonstration expansion, β = 1, whole-window scoring,
         no censoring, and the first release's eigenvalue floor where −H is indefinite. What it
-        gets wrong is measured side by side in docs/model.md ("Two named configurations").
+        gets wrong is measured side by side in docs/model.md ("The default model and the paper's").
         ``changes`` override fields, e.g. ``reward=RewardModel.load(...)`` (its feature set is
         then the file's)."""
         kw = dict(reward=RewardModel.paper(), laplace="demo", rationality=None, scoring="window", censor=None,
@@ -647,28 +670,30 @@ class LikelihoodSpec:
 
     @classmethod
     def social(cls, **changes) -> LikelihoodSpec:
-        """The model in which α is meant to be the social angle and nothing else (issue "SVO
-        that means SVO"): the response reward (R_g: the braking the ego's plan imposes on
-        followers; keeping a gap is R_i), the optimum expansion, the rationality β inferred
-        (:class:`RationalityPrior` Gamma(2, 2)), first-action scoring (drivers re-plan), actions
-        at a safety or physical bound censored (:class:`~svo_infer.constraints.ConstraintRule`),
-        and α restricted to where the MaxEnt law exists. ``changes`` override fields (e.g.
+        """The default model, spelled out (issue "SVO that means SVO"): the response reward
+        (R_g: the braking the ego's plan imposes on followers; keeping a gap is R_i), the
+        optimum expansion, the rationality β inferred (:class:`RationalityPrior` Gamma(2, 2)),
+        first-action scoring (drivers re-plan), actions at a safety or physical bound censored
+        (:class:`~svo_infer.constraints.ConstraintRule`), and α restricted to where the MaxEnt
+        law exists. Equal to ``LikelihoodSpec()``; ``changes`` override fields (e.g.
         ``actions="longitudinal"``)."""
-        kw = dict(reward=RewardModel.response(), laplace="optimum", rationality=RationalityPrior(),
-                  scoring="first-action", censor=ConstraintRule(), indefinite="restrict")
-        kw.update(changes)
-        return cls(**kw)
+        return cls(**changes)
 
     @classmethod
     def named(cls, name: str, **changes) -> LikelihoodSpec:
-        """A named configuration: ``"default"`` (the class defaults), ``"paper"`` or ``"social"``."""
+        """A named configuration: ``"default"`` (the class defaults), ``"paper"`` or ``"social"``
+        (the defaults spelled out, with the default reward even where ``changes`` name none)."""
         if name not in NAMED_CONFIGURATIONS:
             raise ValueError(f"LikelihoodSpec: unknown configuration {name!r}; known: {NAMED_CONFIGURATIONS}")
         return cls(**changes) if name == "default" else getattr(cls, name)(**changes)
 
     def __post_init__(self):
         if self.reward is None:
-            object.__setattr__(self, "reward", RewardModel())
+            object.__setattr__(self, "reward", RewardModel.response())
+        if isinstance(self.censor, str):
+            if self.censor != "auto":
+                raise ValueError(f"censor must be a ConstraintRule, None or 'auto', found {self.censor!r}")
+            object.__setattr__(self, "censor", ConstraintRule() if self.scoring == "first-action" else None)
         if not isinstance(self.reward, RewardModel):
             raise TypeError(f"LikelihoodSpec: reward must be a RewardModel, found {type(self.reward).__name__}")
         if self.laplace not in LAPLACE_MODES:
@@ -691,7 +716,10 @@ class LikelihoodSpec:
                             f"{type(self.rationality).__name__}")
 
     def replace(self, **changes) -> LikelihoodSpec:
-        """A copy with some fields changed (``dataclasses.replace``)."""
+        """A copy with some fields changed (``dataclasses.replace``); changing ``scoring``
+        without giving ``censor`` re-applies the ``"auto"`` censoring rule."""
+        if "scoring" in changes and "censor" not in changes:
+            changes["censor"] = "auto"
         return replace(self, **changes)
 
     def step_weights(self, windows):
@@ -792,6 +820,13 @@ def _support_table(intervals: list, low: float, high: float) -> torch.Tensor | N
         for j, (lo, hi) in enumerate(iv):
             sup[n, j, 0], sup[n, j, 1] = lo, hi
     return sup
+
+
+def _restricted_rows(support: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """(n,) bool: rows of a support table (n, J, 2) that do not span the whole [low, high] (a row
+    of an unrestricted window is the one interval [low, high], then NaN)."""
+    whole = torch.isnan(support[:, 1:, 0]).all(1) & (support[:, 0, 0] <= low) & (support[:, 0, 1] >= high)
+    return ~whole
 
 
 def _composite_support(c: ChebyshevLogLik, sequences) -> torch.Tensor | None:
@@ -902,9 +937,14 @@ class WindowLikelihood:
         """The per-window Chebyshev interpolant of the α-likelihood (built once, cached)."""
         if self._interp is None:
             p = self.parts()
-            nodes = ChebyshevLogLik.nodes(self.low, self.high, p.data.coeffs.shape[1] - 1)
-            vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality, masked=False)  # (P, N)
-            interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
+            deg = p.data.coeffs.shape[1] - 1
+            while True:  # the β-marginal is a smooth but nonlinear map of the parts: it may need a higher degree
+                nodes = ChebyshevLogLik.nodes(self.low, self.high, deg)
+                vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality, masked=False)  # (P, N)
+                interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
+                if self.rationality is None or (len(interp) == 0 or float(interp.error.max()) <= 0.1 * INTERP_TOL) or deg >= MAX_DEGREE:
+                    break
+                deg = min(2 * deg, MAX_DEGREE)  # the parts' interpolants are cheap to evaluate anywhere
             # the error of the parts' interpolants carries over (the marginal is smooth in them)
             interp.error = interp.error + p.data.error + 0.5 * p.logdet.error
             self._interp = interp.with_support(p.support)
@@ -1228,7 +1268,8 @@ class LaplaceLikelihood(WindowLikelihood):
         ``regularised`` lists the windows with α where −H(α) is not positive definite: their
         interpolants are fitted to the eigenvalue-floored values (a smooth extension across the
         excluded α) and masked outside the support, found on a 257-point scan of [low, high]
-        with each boundary bisected to ~1e-12 rad (:meth:`support_intervals`).
+        with each boundary bisected to ~1e-12 rad (65 points and ~4e-9 rad at the optimum;
+        :meth:`support_intervals`).
     """
 
     def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
@@ -1445,14 +1486,17 @@ class LaplaceLikelihood(WindowLikelihood):
     def _find_support(self, idx: torch.Tensor) -> list:
         """Support intervals of windows ``idx``: a :data:`_SUPPORT_SCAN`-point scan of
         [low, high], each change of status bisected :data:`_SUPPORT_BISECT` times (a gap
-        narrower than the scan's spacing, 0.018 rad on the default support, can be missed)."""
-        G = _SUPPORT_SCAN
+        narrower than the scan's spacing, 0.018 rad on the default support, can be missed); at
+        the optimum :data:`_SUPPORT_SCAN_OPTIMUM` points (0.073 rad) and
+        :data:`_SUPPORT_BISECT_OPTIMUM` bisection steps (to ~4e-9 rad)."""
+        optimum = self.laplace == "optimum"
+        G = _SUPPORT_SCAN_OPTIMUM if optimum else _SUPPORT_SCAN
         grid = torch.linspace(self.low, self.high, G, dtype=torch.float64)
         pd = self._pd_at(grid.expand(len(idx), G).contiguous(), idx)  # (M, G)
         m, j = torch.nonzero(pd[:, 1:] != pd[:, :-1], as_tuple=True)  # a boundary in (grid[j], grid[j+1])
         lo, hi = grid[j].clone(), grid[j + 1].clone()
         left_pd = pd[m, j]
-        for _ in range(_SUPPORT_BISECT):
+        for _ in range(_SUPPORT_BISECT_OPTIMUM if optimum else _SUPPORT_BISECT):
             if len(m) == 0:
                 break
             mid = 0.5 * (lo + hi)
@@ -1548,7 +1592,10 @@ class LaplaceLikelihood(WindowLikelihood):
         The degree adapts per window: windows whose estimated interpolation error exceeds
         :data:`INTERP_TOL` nats at ``degree`` are refitted at twice the degree, up to
         :data:`MAX_DEGREE` (``degree_used`` (N,) records it; coefficient tables are padded with
-        zeros to the largest degree used). With ``indefinite="restrict"``, windows with a node
+        zeros to the largest degree used). With ``"restrict"`` the refinement reuses the nodes
+        already evaluated (Chebyshev–Lobatto nodes of degree 2M contain those of degree M) and
+        evaluates only the M new ones; a window whose law fails at a new node gets its support
+        found then. With ``indefinite="restrict"``, windows with a node
         where −H is not positive definite are ``restricted``: their support is found
         (:meth:`_find_support`), both interpolants are fitted to clipped values (:meth:`_fill`)
         and masked outside it; a window whose support is empty (the law exists at no α of
@@ -1557,6 +1604,7 @@ class LaplaceLikelihood(WindowLikelihood):
             restrict = self.indefinite == "restrict"
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
             q, ld, flag = self._node_values(nodes)
+            q_raw, ld_raw = q, ld  # (restricted windows' columns are replaced by filled copies below)
             support = None
             per = None
             if restrict:
@@ -1588,22 +1636,40 @@ class LaplaceLikelihood(WindowLikelihood):
             self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
             deg = self.degree
             todo = torch.nonzero(fq.error + 0.5 * fl.error > INTERP_TOL)[:, 0]
-            while len(todo) and deg < MAX_DEGREE:
-                deg = min(2 * deg, MAX_DEGREE)
-                sub = self._sub(todo.numpy(), deg)
-                nodes2 = ChebyshevLogLik.nodes(self.low, self.high, deg)
-                q2, ld2, flag2 = sub._node_values(nodes2)
+            qn, ldn = q_raw[:, todo], ld_raw[:, todo]  # raw node values of the windows still being refined
+            while len(todo) and 2 * deg <= MAX_DEGREE:
+                sub = self._sub(todo.numpy(), 2 * deg)
+                if restrict:
+                    # Chebyshev–Lobatto nodes nest: those of degree 2M are the M + 1 of degree M
+                    # (even indices) and M new ones (odd indices); only the new ones are evaluated.
+                    new_nodes = ChebyshevLogLik.nodes(self.low, self.high, 2 * deg)[1::2]
+                    q_new, ld_new, pd_new = sub._node_values(new_nodes)
+                    q2 = qn.new_empty(2 * deg + 1, len(todo))
+                    ld2 = q2.clone()
+                    q2[0::2], q2[1::2], ld2[0::2], ld2[1::2] = qn, q_new, ldn, ld_new
+                    newly = ~pd_new.all(0)  # the law fails at a new node: find these windows' support
+                    if support is not None:
+                        newly &= ~_restricted_rows(support[todo], self.low, self.high)
+                    if newly.any():
+                        per = per or [[(self.low, self.high)] for _ in range(len(self.windows))]
+                        for i, iv in zip(todo[newly].tolist(), self._find_support(todo[newly]), strict=True):
+                            per[i] = iv
+                        support = _support_table(per, self.low, self.high)
+                else:
+                    q2, ld2, flag2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, 2 * deg))
+                    self.regularised[todo] = flag2
+                deg = 2 * deg
+                qn, ldn = q2, ld2
                 if support is not None:
-                    q2, ld2 = self._fill(q2, ld2, nodes2, support[todo])
+                    q2, ld2 = self._fill(q2, ld2, ChebyshevLogLik.nodes(self.low, self.high, deg), support[todo])
                 gq = ChebyshevLogLik.fit(q2.T.contiguous(), self.low, self.high)
                 gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
                 fq, fl = (_pad(f, deg) for f in (fq, fl))
                 for f, g in ((fq, gq), (fl, gl)):
                     f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
-                if not restrict:
-                    self.regularised[todo] = flag2
                 self.degree_used[todo] = deg
-                todo = todo[(gq.error + 0.5 * gl.error) > INTERP_TOL]
+                keep = (gq.error + 0.5 * gl.error) > INTERP_TOL
+                todo, qn, ldn = todo[keep], qn[:, keep], ldn[:, keep]
             if support is not None:
                 fq, fl = fq.with_support(support), fl.with_support(support)
             parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))

@@ -276,6 +276,9 @@ def track_windows(wins, *, update: str = "hmm", forget: float = 0.9, forget_mode
         if isinstance(likelihood, LikelihoodSpec) and likelihood.scoring != "window":
             raise ValueError("track: update='paper' scores whole windows (the paper's likelihood); found "
                              f"scoring={likelihood.scoring!r}")
+        if likelihood is None:  # the paper's algorithm on the paper's likelihood
+            likelihood = LikelihoodSpec.paper(**({} if reward is None else {"reward": reward}))
+            reward = None
         update, overlap = "moment", "count"
     sampler = as_sampler(sampler, "track")
     if len(wins) == 0:

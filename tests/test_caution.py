@@ -71,7 +71,7 @@ def test_the_papers_configuration_reads_the_same_queue_as_altruists(stop_and_go)
     last = _pooled(stop_and_go, svo.LikelihoodSpec.paper(actions="longitudinal"))
     assert (last["hdi_low"] > math.pi / 4).all(), last[["mean", "hdi_low", "hdi_high"]]
     # without censoring, the new likelihood alone does not fix it: the capped steps look altruistic
-    no_censor = _pooled(stop_and_go, _spec(scoring="first-action", rationality=svo.RationalityPrior()))
+    no_censor = _pooled(stop_and_go, _spec(scoring="first-action", rationality=svo.RationalityPrior(), censor=None))
     assert (no_censor["mean"] > math.pi / 4).all()
 
 

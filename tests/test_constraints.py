@@ -52,7 +52,7 @@ def test_censored_windows_carry_no_likelihood_and_are_reported():
     post = svo.estimate(w, likelihood=spec, progress=False, warn=False)
     assert post.summary()["censored"].tolist() == expect.tolist()
     with pytest.raises(ValueError, match="first-action"):
-        svo.LikelihoodSpec(censor=rule)
+        svo.LikelihoodSpec(scoring="window", censor=rule)
 
 
 @pytest.mark.slow

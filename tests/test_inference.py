@@ -16,7 +16,7 @@ from conftest import informative_reward
 
 from svo_infer.distributions import TruncatedNormal
 from svo_infer.inference import IdentifiabilityWarning, estimate
-from svo_infer.likelihood import LaplaceLikelihood
+from svo_infer.likelihood import LaplaceLikelihood, LikelihoodSpec
 from svo_infer.model import BoundedSVOPotential, SVOPotential, svo_model
 from svo_infer.posterior import load_posterior
 from svo_infer.priors import as_prior, default_prior
@@ -144,8 +144,9 @@ def test_hmc_without_mode_jumps_matches_grid_on_unimodal_windows():
     """HMC without the independence jumps (quadrature mass, capped trajectory): exact on unimodal
     posteriors."""
     w, _ = informative_windows(40, seed=1)
-    grid = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
-    post = estimate(w, reward=INFORMATIVE, sampler=HMC(mode_jumps=False), progress=False, seed=3, warn=False)
+    spec = LikelihoodSpec(reward=INFORMATIVE, scoring="window", rationality=None)  # the windows' own model
+    grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
+    post = estimate(w, likelihood=spec, sampler=HMC(mode_jumps=False), progress=False, seed=3, warn=False)
     assert "mode_jumps" not in post.extra
     _compare(post, grid, "paper hmc vs grid")
 
@@ -183,9 +184,12 @@ def _nuts_vs_grid(n):
 
 def _nuts_vs_grid_body(n):
     w, _ = informative_windows(n, seed=2)
-    grid = estimate(w, reward=INFORMATIVE, sampler="grid", progress=False)
+    # the model the windows were drawn from (whole windows, β = 1): a test of the sampler; NUTS on the
+    # default (α, β) model is tested in test_rationality.py
+    spec = LikelihoodSpec(reward=INFORMATIVE, laplace="demo", rationality=None, scoring="window")
+    grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
     t = time.time()
-    post = estimate(w, reward=INFORMATIVE, sampler="nuts", progress=False, seed=1, warn=False)
+    post = estimate(w, likelihood=spec, sampler="nuts", progress=False, seed=1, warn=False)
     print(f"nuts on {n} windows: {time.time() - t:.1f} s")
     _compare(post, grid, "nuts vs grid", rhat_frac=0.95 if n >= 20 else 0.0)
     # Pyro NUTS on 4 × 200 draws: R-hat up to ~1.03 seen on single windows; thread-order noise
@@ -217,8 +221,8 @@ def test_grid_draws_match_quadrature():
         p = scipy.stats.kstest(draws[:, j], lambda x, j=j, cdf=cdf: np.interp(x, grid[j], cdf)).pvalue
         assert p > 1e-3
     # quadrature moments agree with an independent fine trapezoid of prior × likelihood
-    L = LaplaceLikelihood(w, low=-math.pi / 2, high=math.pi)
-    a = torch.linspace(-math.pi / 2, math.pi, 20001, dtype=torch.float64)[:, None].expand(-1, len(w))
+    L = LikelihoodSpec().build(w, low=-math.pi / 2, high=math.pi)  # the default model, evaluated directly
+    a = torch.linspace(-math.pi / 2, math.pi, 4001, dtype=torch.float64)[:, None].expand(-1, len(w))
     lp = L.log_prob(a) + default_prior().log_prob(a)
     wts = torch.exp(lp - lp.max(0).values).numpy()
     m = np.trapezoid(wts * a.numpy(), a.numpy(), axis=0) / np.trapezoid(wts, a.numpy(), axis=0)
@@ -229,7 +233,8 @@ def test_arviz_netcdf_and_slicing(tmp_path):
     w = synthetic_windows(6, seed=4)
     post = estimate(w, sampler=HMC(num_warmup=100, num_samples=100), progress=False, warn=False)
     s = az.summary(post.idata)
-    assert len(s) == len(w)
+    assert len(s) == 2 * len(w)  # α and, beside it, the rationality β of the default model
+    assert set(post.idata.posterior.data_vars) == {"alpha", "beta"}
     for col in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
         assert col in s.columns
     axes = az.plot_trace(post.idata, coords={"window": [0, 1]})

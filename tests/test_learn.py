@@ -14,11 +14,11 @@ from _windows import laplace_windows, synthetic_windows
 from svo_infer.attention import TemporalAttention
 from svo_infer.distributions import TruncatedNormal
 from svo_infer.inference import estimate
-from svo_infer.learn import _Derivs, _quadrature, fit_reward, marginal_log_likelihood
+from svo_infer.learn import _Derivs, _quadrature, fit_reward, learning_spec, marginal_log_likelihood
 from svo_infer.likelihood import LikelihoodSpec, laplace_at_nodes, laplace_log_likelihood
 from svo_infer.population import fit_population
 from svo_infer.priors import default_prior
-from svo_infer.reward import FEATURES, RewardModel, default_weights
+from svo_infer.reward import RewardModel, default_weights
 from svo_infer.samplers import NUTS, Grid
 
 SAMPLE = Path(__file__).resolve().parents[1] / "svo_infer" / "sample_data" / "highd" / "01_tracks.csv"
@@ -122,7 +122,8 @@ def _attention_gain(parts, inputs):
     """Held-out (test split) marginal loglik per window: (reward only, reward + attention, fit)."""
     tr, va, te = parts
     learn = ("speed", "jerk", "lateral", "proximity")
-    off = fit_reward(tr, va, learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid=32, progress=False)
+    off = fit_reward(tr, va, reward=RewardModel(), learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid=32,
+                     progress=False)  # the paper's feature set: the one the windows were drawn with
     on = fit_reward(tr, va, reward=off.reward, learn=learn, attention=TemporalAttention(inputs=inputs),
                     epochs=20, patience=5, grid=32, progress=False, batch_size=100, lr=0.01)
     ll_off = float(marginal_log_likelihood(te, reward=off.reward, grid=32).mean())
@@ -145,7 +146,7 @@ def test_context_attention_learns_context_weights_and_no_gain_without_them(capsy
     off, on, fit = _attention_gain(parts, "context")
     w = fit.step_weights(parts[2]).detach()
     corr = float(np.corrcoef(w.numpy().ravel(), w_star.numpy().ravel())[0, 1])
-    truth = float(marginal_log_likelihood(parts[2], grid=32, step_weights=w_star).mean())
+    truth = float(marginal_log_likelihood(parts[2], reward=RewardModel(), grid=32, step_weights=w_star).mean())
     parts1, _ = _attention_site(None)
     off1, on1, _ = _attention_gain(parts1, "context")
     with capsys.disabled():
@@ -215,7 +216,8 @@ def test_population_recovers_mu_sigma(informative_reward):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        fit = fit_population(w, reward=reward, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=4), seed=0)
+        spec = LikelihoodSpec(reward=reward, scoring="window", rationality=None)  # the model the windows were drawn from
+        fit = fit_population(w, likelihood=spec, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=4), seed=0)
     finally:
         torch.set_num_threads(threads)
     post = fit.idata.posterior
@@ -241,7 +243,7 @@ def test_cli_fit_reward_writes_loadable_json(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "held-out" in text and "default" in text and "fitted" in text
     r = RewardModel.load(out)
-    assert set(r.weights) == set(FEATURES)
+    assert set(r.weights) == set(RewardModel.response().feature_names)  # the default model's reward
 
 
 @pytest.mark.parametrize("actions", ["both", "longitudinal"])
@@ -252,7 +254,7 @@ def test_one_likelihood_for_learning_and_estimation(actions):
     from _windows import synthetic_windows
 
     w = synthetic_windows(5, seed=7)
-    spec = LikelihoodSpec(actions=actions)
+    spec = learning_spec(LikelihoodSpec(actions=actions))  # demo, window scoring, β = 1: what learning uses
     prior = default_prior()
     nodes, logw = _quadrature(prior, 48)
     ll = spec.build(w).log_prob(nodes[:, None].expand(-1, len(w)))
@@ -277,7 +279,8 @@ def test_fit_reward_reports_intervals_and_bounds(recovery):
     assert ((iv["low_90"] < iv["weight"]) & (iv["weight"] < iv["high_90"])).all()
     assert iv.loc["jerk", "sd_log"] > iv.loc["speed", "sd_log"]
     with pytest.warns(UserWarning, match="at their bound"):
-        tight = fit_reward(tr, va, learn=("speed",), weight_bounds=(0.9, 1.1), optimizer="lbfgs", epochs=2,
+        tight = fit_reward(tr, va, reward=RewardModel(), learn=("speed",), weight_bounds=(0.9, 1.1), optimizer="lbfgs",
+                           epochs=2,
                            patience=1, grid=16, progress=False)
     assert tight.extra["at_bound"] == ["speed"]  # the truth is 2× the start
     assert tight.reward.weights["speed"] == pytest.approx(1.1 * default_weights()["speed"])
@@ -287,7 +290,8 @@ def test_smoothed_positions_keep_jerk_and_accel_unlearned(recovery):
     """Positions smoothed over more than 3 window steps (NGSIM's 2.1 s): jerk is not learned
     (it would fit the filter), with a warning; at 0.4 s it is."""
     _, tr, va = recovery
-    kw = dict(learn=("speed", "jerk"), optimizer="lbfgs", epochs=2, patience=1, grid=16, progress=False)
+    kw = dict(reward=RewardModel(), learn=("speed", "jerk"), optimizer="lbfgs", epochs=2, patience=1, grid=16,
+              progress=False)
     with pytest.warns(UserWarning, match=r"not learning \['jerk'\].*smoothed over 2.1 s"):
         res = fit_reward(tr, va, smoothing_s=2.1, **kw)
     assert res.extra["not_learned_smoothing"] == ["jerk"]

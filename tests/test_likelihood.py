@@ -183,10 +183,15 @@ def test_log_z_against_importance_sampling(features):
         assert errs_d.max() > errs_o.max()
 
 
-def test_chebyshev_interpolant_matches_exact():
+@pytest.mark.parametrize("features", ["paper", "response"])
+def test_chebyshev_interpolant_matches_exact(features):
     w = synthetic_windows(4, seed=4)
+    reward = RewardModel.paper() if features == "paper" else RewardModel.response()
+    # the optimum's node values carry Newton's stopping noise: steps < 1e-9 m/s² leave −H(u*) exact to
+    # O(1e-9 · ∂³R), ≈ 1e-7 nats on the response reward's smooth gates (10⁴ below INTERP_TOL)
+    tol = {"paper": 1e-8, "response": 1e-6}[features]
     for laplace in ("demo", "optimum"):
-        L = LaplaceLikelihood(w, laplace=laplace, degree=48)
+        L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48)
         interp = L.interpolant()
         g = torch.Generator().manual_seed(3)
         alpha = LOW + (HIGH - LOW) * torch.rand(9, len(w), generator=g, dtype=torch.float64)
@@ -199,7 +204,7 @@ def test_chebyshev_interpolant_matches_exact():
         derr = ((dll - fd).abs() / (1 + fd.abs())).max().item()
         print(f"{laplace}: interpolant max error {err:.2e} nats, d/dα vs FD {derr:.2e}, "
               f"reported error {interp.error.max().item():.2e}")
-        assert err < 1e-8
+        assert err < (1e-8 if laplace == "demo" else tol)
         torch.testing.assert_close(ll_plain, ll, rtol=1e-10, atol=1e-10)
         assert derr < 1e-5
 

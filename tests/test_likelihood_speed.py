@@ -26,7 +26,7 @@ def test_optimum_parts_match_an_independent_newton_solution(features):
     wins = svo.windows(svo.resample(svo.read_tracks(SAMPLE), hz=5), stride=5)
     busy = torch.argsort(wins.neighbour_mask.any(-1).sum(1), descending=True, stable=True)
     w = wins[busy[:4].numpy()]
-    lik = LikelihoodSpec(reward=rm, laplace="optimum").build(w)
+    lik = LikelihoodSpec(reward=rm, laplace="optimum", scoring="window").build(w)  # Q, L of the whole plan
     alphas = torch.tensor([-1.2, 0.3, 1.9, 3.0], dtype=torch.float64)
     q, ld = lik.direct_parts(alphas[:, None].expand(-1, len(w)))
     u = w.flat_actions()

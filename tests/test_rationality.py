@@ -12,8 +12,14 @@ from _windows import laplace_windows, synthetic_windows
 
 import svo_infer as svo
 from svo_infer.grid import grid_posterior
-from svo_infer.likelihood import InterpolatedLikelihood, LikelihoodSpec, RationalityPrior
+from svo_infer.likelihood import (
+    INTERP_TOL,
+    InterpolatedLikelihood,
+    LikelihoodSpec,
+    RationalityPrior,
+)
 from svo_infer.priors import as_prior
+from svo_infer.reward import RewardModel
 
 RAT = RationalityPrior(2.0, 2.0)
 
@@ -22,7 +28,7 @@ RAT = RationalityPrior(2.0, 2.0)
 def test_gamma_marginal_equals_quadrature_over_beta(laplace):
     """log ∫ P(u | α, β) Gamma(β) dβ in closed form = numerical quadrature over β (to 1e-7)."""
     w = synthetic_windows(4, seed=3)
-    lik = LikelihoodSpec(laplace=laplace, rationality=RAT).build(w)
+    lik = LikelihoodSpec(laplace=laplace, rationality=RAT, scoring="window").build(w)  # d = 28 scored entries
     alpha = torch.linspace(-1.4, 3.0, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
     q, ld = lik.direct_parts(alpha)
     d = lik.d
@@ -35,10 +41,10 @@ def test_gamma_marginal_equals_quadrature_over_beta(laplace):
     num = m + torch.log(torch.trapezoid(torch.exp(ll - m), beta, dim=0))
     torch.testing.assert_close(lik.log_prob(alpha), num, rtol=0, atol=1e-7)
     # β = 1 is the paper's likelihood
-    fixed = LikelihoodSpec(laplace=laplace).build(w)
+    fixed = LikelihoodSpec(laplace=laplace, rationality=None, scoring="window").build(w)
     torch.testing.assert_close(fixed.log_prob(alpha), q + 0.5 * ld - 0.5 * d * math.log(2 * math.pi))
     # the interpolant of the marginal meets its direct value
-    assert float((lik(alpha, with_grad=False) - lik.log_prob(alpha)).abs().max()) < 1e-6
+    assert float((lik(alpha, with_grad=False) - lik.log_prob(alpha)).abs().max()) < INTERP_TOL  # the stated error
 
 
 def _exact_joint(lik, prior):
@@ -97,7 +103,9 @@ def temperature_sites():
     for a, b in TRUTHS:
         base = synthetic_windows(200, seed=11)
         w = laplace_windows(base, torch.full((200,), a), seed=5, beta=b)
-        out[(a, b)] = LikelihoodSpec(laplace="optimum").build(w).parts()
+        # the drivers' own model (whole windows, the paper's feature set); β is added below
+        out[(a, b)] = LikelihoodSpec(reward=RewardModel(), laplace="optimum", scoring="window",
+                                     rationality=None).build(w).parts()
     return out
 
 
@@ -139,7 +147,7 @@ def test_first_action_likelihood_is_the_plans_first_action_marginal(laplace, act
     from _windows import _optimum_actions
 
     w = synthetic_windows(3, seed=4)
-    spec = LikelihoodSpec(laplace=laplace, actions=actions, scoring="first-action")
+    spec = LikelihoodSpec(laplace=laplace, actions=actions, scoring="first-action", rationality=None, censor=None)
     lik = spec.build(w)
     alpha = torch.tensor([-0.8, 0.3, 1.9], dtype=torch.float64)
     got = lik.log_prob(alpha[:, None].expand(-1, len(w)))
@@ -173,10 +181,11 @@ def test_track_with_first_action_scoring_counts_each_action_once():
 
 @pytest.mark.slow
 def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
-    """60 receding-horizon drivers of the simulator (its defaults: commit=1, safety layer on),
-    α ~ U[−π/4, π/2], one α per track of 42 windows: the first-action likelihood's 90 % bands
-    hold the truth on ≥ 85 % of tracks, the window likelihood's (overlap="share") do not.
-    Spearman(mean, truth) is printed: the issue's target 0.8 is not met (see docs/model.md)."""
+    """60 receding-horizon drivers of the simulator (its defaults: commit=1, safety layer on, the
+    paper's feature set), α ~ U[−π/4, π/2], one α per track of 42 windows: the default model
+    (first-action, β inferred, censoring, optimum) given the drivers' reward has 90 % bands that
+    hold the truth on ≥ 85 % of tracks; the paper's window likelihood (overlap="share", β = 1)
+    does not. Spearman(mean, truth) is printed: the issue's target 0.8 is not met (docs/model.md)."""
     import sys
     from pathlib import Path
 
@@ -193,18 +202,20 @@ def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
     alpha = truth.groupby("vehicle_id")["alpha"].first()
     wins = svo.windows(tracks, vehicle_id=ids, stride=1, desired_speed=30.0)
     out = {}
-    for name, kw in (("window", {}), ("first-action", {"scoring": "first-action"})):
-        res = svo.track_windows(wins, update="exact", likelihood=LikelihoodSpec(actions="longitudinal", **kw),
-                                progress=False)
+    drivers_reward = RewardModel.from_dict(tracks.attrs["reward"])
+    specs = {"window": LikelihoodSpec.paper(reward=drivers_reward, actions="longitudinal"),
+             "default": LikelihoodSpec(reward=drivers_reward, actions="longitudinal")}
+    for name, spec in specs.items():
+        res = svo.track_windows(wins, update="exact", likelihood=spec, progress=False)
         tab = res.table.groupby("vehicle_id").tail(1).copy()
         tab["truth"] = tab["vehicle_id"].map(alpha)
         cov = float(((tab.hdi_low <= tab.truth) & (tab.truth <= tab.hdi_high)).mean())
         out[name] = (cov, float(spearmanr(tab["mean"], tab["truth"]).statistic))
     with capsys.disabled():
-        print(f"\nreceding-horizon drivers, 60 tracks: coverage / Spearman — window {out['window']}, "
-              f"first-action {out['first-action']}")
+        print(f"\nreceding-horizon drivers, 60 tracks: coverage / Spearman — paper's window {out['window']}, "
+              f"default model {out['default']}")
     assert len(tab) == 60
-    assert out["first-action"][0] >= 0.85
+    assert out["default"][0] >= 0.85
     assert out["window"][0] < 0.85
 
 

@@ -47,7 +47,9 @@ def test_recovery_on_simulated_drivers():
         tracks, truth = _site(seed)
         alpha = truth.groupby("vehicle_id")["alpha"].first()
         wins = svo.windows(tracks, vehicle_id=list(alpha.index), stride=14, desired_speed=30.0)
-        post = svo.estimate(wins, likelihood=svo.LikelihoodSpec(reward=REWARD, actions="longitudinal"), progress=False)
+        # window-level drivers with β = 1: the window likelihood is their own model
+        spec = svo.LikelihoodSpec(reward=REWARD, actions="longitudinal", scoring="window", rationality=None)
+        post = svo.estimate(wins, likelihood=spec, progress=False)
         table = post.summary()
         table["truth"] = table["vehicle_id"].map(alpha)
         rows.append(table)

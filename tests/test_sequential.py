@@ -14,13 +14,19 @@ from _windows import synthetic_windows
 from svo_infer.data import DataError
 from svo_infer.distributions import TruncatedNormal
 from svo_infer.grid import grid_posterior
-from svo_infer.likelihood import LaplaceLikelihood, LikelihoodSpec
+from svo_infer.likelihood import LikelihoodSpec
 from svo_infer.priors import default_prior
+from svo_infer.reward import RewardModel
 from svo_infer.samplers import HMC, NUTS, Grid
 from svo_infer.sequential import TrackResult, track, track_windows
 
 OLD, NEW = 3 * math.pi / 4, math.pi / 8
 K = 60  # windows per vehicle; α switches after K/2
+# The model these windows are drawn from — whole windows, β = 1, the paper's feature set (the first
+# release's default): the update rules are tested on data of their own likelihood. The default
+# model (first-action, β inferred, censoring) is tested on its own drivers in test_hmm.py,
+# test_rationality.py and test_caution.py.
+WINDOW_MODEL = LikelihoodSpec(reward=RewardModel(), laplace="demo", rationality=None, scoring="window")
 
 
 def _draw(base, alpha, seed, source="planner"):
@@ -67,8 +73,9 @@ def switching():
 def test_exact_grid_equals_batch_posterior():
     w, _ = _series([np.full(6, OLD), np.full(4, NEW)], seed=3)
     prior = default_prior()
-    tab = track_windows(w, update="exact", progress=False).table
-    like = LaplaceLikelihood(w, low=float(prior.low), high=float(prior.high), degree=32)
+    spec = WINDOW_MODEL.replace(degree=32)  # interpolation error ≈ 1e-11 nats: the test is of the update's algebra
+    tab = track_windows(w, update="exact", likelihood=spec, progress=False).table
+    like = spec.build(w, low=float(prior.low), high=float(prior.high))
     for v, n in ((1, 6), (2, 4)):
         sel = np.flatnonzero(w.vehicle_id == v)
         for k in range(n):
@@ -124,8 +131,8 @@ def _settling(inside, switch):
 def test_forget_follows_switch_and_exact_lags(switching, capsys):
     w, truth = switching
     sw = K // 2
-    f = track_windows(w, update="forget", progress=False).table
-    e = track_windows(w, update="exact", progress=False).table
+    f = track_windows(w, update="forget", likelihood=WINDOW_MODEL, progress=False).table
+    e = track_windows(w, update="exact", likelihood=WINDOW_MODEL, progress=False).table
     report = []
     for v in (1, 2):
         fm, em = f[f.vehicle_id == v], e[e.vehicle_id == v]
@@ -253,9 +260,10 @@ def test_overlap_weights_count_each_action_once(tracks):
     # share = count of the weighted likelihoods: the exact posterior of window k is the prior
     # times Π_j L_j^{w_j}
     sel = np.flatnonzero(w1.vehicle_id == 1)[:6]
-    share = track_windows(w1[sel], update="exact", progress=False).table
+    spec = WINDOW_MODEL.replace(degree=32)  # interpolation error ≈ 1e-11 nats: the test is of the weights' algebra
+    share = track_windows(w1[sel], update="exact", likelihood=spec, progress=False).table
     assert np.allclose(share["loglik_weight"], wt[sel])
-    like = LaplaceLikelihood(w1[sel], low=-math.pi / 2, high=math.pi, degree=32)
+    like = spec.build(w1[sel], low=-math.pi / 2, high=math.pi)
     prior = default_prior()
     p = TruncatedNormal(*(getattr(prior, c).reshape(1) for c in ("loc", "scale", "low", "high")))
 
@@ -280,8 +288,9 @@ def _merge_runs(seeds, **kw):
     out = []
     for seed in seeds:
         tr, truth = merge(seed=seed)
-        tab = track(resample(tr, hz=5), [2, 1], likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"),
-                    progress=False, **kw).table
+        # the merge's drivers are window-level MaxEnt drivers (commit=14, β = 1): their own likelihood
+        spec = WINDOW_MODEL.replace(reward=merge_reward(), actions="longitudinal")
+        tab = track(resample(tr, hz=5), [2, 1], likelihood=spec, progress=False, **kw).table
         tt = truth.assign(t=truth["t"].round(3))[["vehicle_id", "t", "alpha"]]
         out.append(tab.assign(t=tab["t_end"].round(3)).merge(tt, on=["vehicle_id", "t"]))
     return out
@@ -346,10 +355,11 @@ def test_track_nuts_agrees_with_grid_on_the_merge():
 
     tr, _ = merge(seed=0, duration=3.6)
     tr = resample(tr, hz=5)
-    kw = dict(likelihood=LikelihoodSpec(reward=merge_reward(), actions="longitudinal"), progress=False,
+    kw = dict(likelihood=WINDOW_MODEL.replace(reward=merge_reward(), actions="longitudinal"), progress=False,
               update="forget")
     g = track(tr, [1], sampler="grid", **kw).table
-    n = track(tr, [1], sampler=NUTS(num_warmup=100, num_samples=100, num_chains=2), **kw).table
+    # 2 × 400 draws: with 2 × 100 the ESS is ≈ 50 per window and the MCSE itself too noisy for a 4σ test
+    n = track(tr, [1], sampler=NUTS(num_warmup=100, num_samples=400, num_chains=2), **kw).table
     assert len(n) == len(g) == 5
     z = (n["mean"] - g["mean"]).abs() / n["mcse_mean"]
     assert (z < 4).all(), z
