@@ -65,9 +65,11 @@ def main(argv=None):
         return time.perf_counter() - t, post
 
     hmc_name = f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples})"
-    cases = [  # the first row is the baseline: the first release's default, the paper's model on the 1-D grid
-        ("1-D grid, `paper()` (first release's default: paper reward, demo, window, β = 1)", LikelihoodSpec.paper(),
-         Grid()),
+    cases = [  # the first row is the baseline: the first release's default, the paper's model on the 1-D grid,
+        # at the first release's interpolation degree (32)
+        ("1-D grid, first release's default (`paper()`: paper reward, demo, window, β = 1; degree 32)",
+         LikelihoodSpec.paper(degree=32), Grid()),
+        ("1-D grid, `paper()` (degree from 16)", LikelihoodSpec.paper(), Grid()),
         ("1-D grid, `paper()` at the optimum", LikelihoodSpec.paper(laplace="optimum"), Grid()),
         ("(α, β) grid, **default** (response reward, optimum, first-action, censored)", LikelihoodSpec(), Grid()),
         ("(α, β) grid, default with window scoring", LikelihoodSpec(scoring="window"), Grid()),
@@ -91,11 +93,11 @@ def main(argv=None):
     t = time.perf_counter()
     default.reward.derivatives(wins)
     pre = time.perf_counter() - t
-    post = rows[2][2]
+    post = rows[3][2]
     t = time.perf_counter()
     post.summary()
     summ = time.perf_counter() - t
-    post_hmc = rows[6][2]
+    post_hmc = rows[7][2]
     t = time.perf_counter()
     post_hmc.summary()
     summ_hmc = time.perf_counter() - t

@@ -2,8 +2,9 @@
 
 Follows Section III-B of the SocialTraj paper (Bayesian IRL with a Laplace-approximated
 partition function and HMC): each 3 s window of the vehicle gives a posterior of its SVO
-angle α; the script prints the summary table and saves it, the InferenceData and an ArviZ
-trace plot.
+angle α (and of its rationality β), from all the window's actions (``scoring="window"``; the
+default model scores one action per window, for tracks — see track_merge.py); the script prints
+the summary table and saves it, the InferenceData and an ArviZ trace plot.
 
     python examples/estimate_vehicle.py --vehicle 1 --sampler hmc --out out/estimate
 """
@@ -31,6 +32,9 @@ def main(argv=None):
     p.add_argument("--num-samples", type=int, default=200)
     p.add_argument("--num-chains", type=int, default=4)
     p.add_argument("--max-windows", type=int, default=None)
+    p.add_argument("--scoring", choices=["window", "first-action"], default="window",
+                   help="window: a window's posterior from all its actions (default here); first-action: "
+                        "the default model's scoring (one action per window, to pool along a track)")
     p.add_argument("--out", default="out/estimate")
     args = p.parse_args(argv)
 
@@ -40,7 +44,8 @@ def main(argv=None):
         wins = wins[: args.max_windows]
     sampler = make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples,
                            num_chains=args.num_chains)
-    post = svo.estimate(wins, sampler=sampler, seed=0)
+    spec = svo.LikelihoodSpec(scoring=args.scoring)  # the default model otherwise
+    post = svo.estimate(wins, likelihood=spec, sampler=sampler, seed=0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table = post.summary()
@@ -48,7 +53,7 @@ def main(argv=None):
     post.to_netcdf(out / "posterior.nc")
     plot_posterior(post.idata, path=out / "trace.png")
     print(
-        table[["vehicle_id", "end_frame", "mean", "sd", "hdi_low", "hdi_high", "r_hat"]].to_string(
+        table[["vehicle_id", "end_frame", "mean", "sd", "hdi_low", "hdi_high", "beta_mean", "r_hat"]].to_string(
             index=False
         )
     )

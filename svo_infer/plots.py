@@ -329,7 +329,8 @@ def plot_case_study(
     ax_svo.tick_params(labelbottom=False)
     ax_svo.set_xlabel("")
     ax_road.set_title("road snapshot", fontsize=9, loc="left")
-    ax_svo.set_title("SVO posterior (mean and 90 % HDI set: broken where multimodal)" if "hdi_set" in table.columns
+    # short: the legend sits above the axes on the right (an HDI set is drawn broken where multimodal)
+    ax_svo.set_title("SVO posterior (mean, 90 % HDI set)" if "hdi_set" in table.columns
                      else "SVO posterior (mean and credible band)", fontsize=9, loc="left")
     ax_speed.set_title("speed", fontsize=9, loc="left")
     if title:
