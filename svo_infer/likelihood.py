@@ -1060,7 +1060,7 @@ class InterpolatedLikelihood(WindowLikelihood):
 
 
 _OPT_BLOCK = 2048  # (α, window) elements per block of the optimum expansion's Newton solve
-_NEWTON_TOL = 1e-9  # [m/s²] Newton stops once every entry of its step is below this
+_NEWTON_TOL = 1e-6  # [m/s²] Newton stops once every entry of its step is below this (log P to ~1e-7 nats)
 
 
 class _OptimumSolver:

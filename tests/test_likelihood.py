@@ -187,9 +187,10 @@ def test_log_z_against_importance_sampling(features):
 def test_chebyshev_interpolant_matches_exact(features):
     w = synthetic_windows(4, seed=4)
     reward = RewardModel.paper() if features == "paper" else RewardModel.response()
-    # the optimum's node values carry Newton's stopping noise: steps < 1e-9 m/s² leave −H(u*) exact to
-    # O(1e-9 · ∂³R), ≈ 1e-7 nats on the response reward's smooth gates (10⁴ below INTERP_TOL)
-    tol = {"paper": 1e-8, "response": 1e-6}[features]
+    # the optimum's node values carry Newton's stopping noise: a last step < 1e-6 m/s² (_NEWTON_TOL)
+    # leaves log P exact to ~1e-8 (paper) and ~1e-7 nats (the response reward's gates), 10⁴ below
+    # INTERP_TOL; the demonstration has no solve and stays at 1e-8
+    tol = {"paper": 1e-7, "response": 1e-6}[features]
     for laplace in ("demo", "optimum"):
         L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48)
         interp = L.interpolant()
