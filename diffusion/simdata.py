@@ -81,19 +81,7 @@ class SimClips:
     def index_of(self, clips: Clips) -> np.ndarray:
         """Positions in this set of the clips of a subset (e.g. a part of
         :func:`svo_infer.data.split`), matched on (recording, target_id, start_frame)."""
-        key = {
-            (str(r), int(v), int(f)): i
-            for i, (r, v, f) in enumerate(
-                zip(self.clips.recording, self.clips.target_id, self.clips.start_frame, strict=True)
-            )
-        }
-        return np.array(
-            [
-                key[(str(r), int(v), int(f))]
-                for r, v, f in zip(clips.recording, clips.target_id, clips.start_frame, strict=True)
-            ],
-            dtype=np.int64,
-        )
+        return self.clips.positions_of(clips)
 
 
 # ------------------------------------------------------------------ cache (.npz, no pickle)

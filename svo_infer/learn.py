@@ -222,10 +222,11 @@ def learning_spec(spec: LikelihoodSpec) -> LikelihoodSpec:
     return spec.replace(laplace="demo", rationality=None, scoring="window", censor=None)
 
 
-def _demo_spec(likelihood, reward, where) -> LikelihoodSpec:
+def _demo_spec(likelihood, reward, where, spec: LikelihoodSpec | None = None) -> LikelihoodSpec:
     """The learning likelihood of the entry point's ``likelihood=``/``reward=`` (None: the
-    default model's); an explicit spec that differs from its learning likelihood is warned about."""
-    spec = as_spec(likelihood, reward, where)
+    default model's; ``spec``: their :func:`as_spec`, when the caller has it); an explicit spec
+    that differs from its learning likelihood is warned about."""
+    spec = spec or as_spec(likelihood, reward, where)
     learn = learning_spec(spec)
     if likelihood is not None and learn != spec:
         warnings.warn(f"{where}: the reward is learned and scored with learning_spec(likelihood) — laplace='demo', "
@@ -322,7 +323,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     from .attention import TemporalAttention
 
     user_spec = as_spec(likelihood, reward, "fit_reward")
-    spec = _demo_spec(likelihood, reward, "fit_reward")
+    spec = _demo_spec(likelihood, reward, "fit_reward", user_spec)
     if spec.attention is not None:
         if attention not in (None, False):
             raise ValueError("fit_reward: give the attention either as attention= or inside likelihood=, not both")

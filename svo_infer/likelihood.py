@@ -937,14 +937,41 @@ class WindowLikelihood:
         """The per-window Chebyshev interpolant of the α-likelihood (built once, cached)."""
         if self._interp is None:
             p = self.parts()
-            deg = p.data.coeffs.shape[1] - 1
-            while True:  # the β-marginal is a smooth but nonlinear map of the parts: it may need a higher degree
-                nodes = ChebyshevLogLik.nodes(self.low, self.high, deg)
-                vals = p.value(nodes[:, None].expand(-1, len(p)), self.rationality, masked=False)  # (P, N)
-                interp = ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
-                if self.rationality is None or (len(interp) == 0 or float(interp.error.max()) <= 0.1 * INTERP_TOL) or deg >= MAX_DEGREE:
-                    break
-                deg = min(2 * deg, MAX_DEGREE)  # the parts' interpolants are cheap to evaluate anywhere
+
+            def fit(idx, degree):
+                part = p.subset(idx)
+                nodes = ChebyshevLogLik.nodes(self.low, self.high, degree)
+                vals = part.value(nodes[:, None].expand(-1, len(part)), self.rationality, masked=False)  # (P, n)
+                return ChebyshevLogLik.fit(vals.T.contiguous(), self.low, self.high)
+
+            # each window at its own parts' degree (the last nonzero coefficient; tables are padded to
+            # the batch's largest), so that a window's interpolant does not depend on the others
+            nz = (p.data.coeffs != 0) | (p.logdet.coeffs != 0)
+            own = torch.where(nz.any(1), nz.shape[1] - 1 - nz.flip(1).int().argmax(1), 0).clamp(min=4)
+            zeros = p.data.coeffs.new_zeros(len(p), 5)
+            interp = ChebyshevLogLik(zeros, zeros.clone(), self.low, self.high, zeros[:, 0].clone())
+
+            def put(idx, d):
+                nonlocal interp
+                g = fit(idx, d)
+                interp = _pad(interp, max(d, interp.coeffs.shape[1] - 1))
+                g = _pad(g, interp.coeffs.shape[1] - 1)
+                interp.coeffs[idx], interp.dcoeffs[idx], interp.error[idx] = g.coeffs, g.dcoeffs, g.error
+
+            for d in torch.unique(own).tolist():
+                put(torch.nonzero(own == d)[:, 0], d)
+            # the β-marginal is a smooth but nonlinear map of the parts: a window whose own error exceeds
+            # INTERP_TOL / 10 is refitted at twice its degree, per window; the parts' interpolants are
+            # cheap to evaluate anywhere
+            todo = torch.nonzero(interp.error > 0.1 * INTERP_TOL)[:, 0] if self.rationality is not None else []
+            while len(todo):
+                deg = torch.minimum(2 * own[todo], torch.tensor(MAX_DEGREE))
+                keep = deg > own[todo]
+                todo, deg = todo[keep], deg[keep]
+                for d in torch.unique(deg).tolist():
+                    put(todo[deg == d], d)
+                own[todo] = deg
+                todo = todo[interp.error[todo] > 0.1 * INTERP_TOL]
             # the error of the parts' interpolants carries over (the marginal is smooth in them)
             interp.error = interp.error + p.data.error + 0.5 * p.logdet.error
             self._interp = interp.with_support(p.support)
@@ -1060,7 +1087,7 @@ class InterpolatedLikelihood(WindowLikelihood):
 
 
 _OPT_BLOCK = 2048  # (α, window) elements per block of the optimum expansion's Newton solve
-_NEWTON_TOL = 1e-6  # [m/s²] Newton stops once every entry of its step is below this (log P to ~1e-7 nats)
+_NEWTON_TOL = 1e-9  # [m/s²] Newton stops once every entry of its step is below this
 
 
 class _OptimumSolver:

@@ -111,3 +111,25 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False,
     u = u_star + torch.linalg.solve_triangular(L.transpose(-1, -2), z, upper=True)[..., 0] / scale
     out = with_actions(base, u)
     return (out, u, u_star, A) if return_opt else out
+
+
+def is_log_z(rm, w1, alpha, n_samples, seed, nu=6.0, inflate=1.3):
+    """log Z(α) of one window by importance sampling (proposal: a multivariate t at the Laplace
+    Gaussian of the optimum, its covariance inflated by ``inflate``²); returns (log Z, its
+    delta-method s.e., the ESS)."""
+    import math
+
+    import scipy.stats
+
+    a = torch.tensor([alpha], dtype=torch.float64)
+    u_star, A, _ = _optimum_actions(rm, w1, a)
+    cov = np.linalg.inv(A[0].numpy()) * inflate**2
+    q = scipy.stats.multivariate_t(loc=u_star[0].numpy(), shape=cov, df=nu)
+    x = q.rvs(size=n_samples, random_state=np.random.default_rng(seed))
+    reps = w1[np.zeros(n_samples, dtype=np.int64)]
+    R = rm.reward(reps, torch.as_tensor(x), a.expand(n_samples)).numpy()
+    logw = R - q.logpdf(x)
+    m = logw.max()
+    wts = np.exp(logw - m)
+    se = wts.std() / math.sqrt(n_samples) / wts.mean()
+    return m + math.log(wts.mean()), se, wts.sum() ** 2 / (wts**2).sum()

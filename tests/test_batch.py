@@ -44,10 +44,8 @@ def test_batched_grid_equals_per_window(files, tmp_path):
     rows = table[table["source"] == str(files[1].resolve())].reset_index(drop=True)
     for i in (0, 7, 23):
         one = estimate(w[i], sampler="grid", progress=False, warn=False).summary()
-        # the optimum's Newton solves run on blocks of windows, to a tolerance: a block's make-up moves
-        # the result by up to ~1e-8 (far below the interpolation's 1e-3 nats)
-        assert one["mean"][0] == pytest.approx(rows["mean"][i], rel=1e-6, abs=1e-9)
-        assert one["sd"][0] == pytest.approx(rows["sd"][i], rel=1e-6, abs=1e-9)
+        assert one["mean"][0] == pytest.approx(rows["mean"][i], rel=1e-12, abs=1e-12)
+        assert one["sd"][0] == pytest.approx(rows["sd"][i], rel=1e-12, abs=1e-12)
         assert rows.loc[i, KEY].tolist() == one.loc[0, KEY].tolist()
     # every file written, the manifest says every chunk is done
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())

@@ -66,19 +66,20 @@ def test_track_uses_reward_file(merge_sample, tmp_path):
     for name, extra in (("default", []), ("sample", ["--reward", reward])):
         out = tmp_path / name
         rc = main(["track", path, "--vehicles", "1", "--update", "forget", "--method", "grid", "--actions",
-                   "longitudinal", "--out", str(out), "--quiet"] + extra)
+                   "longitudinal", "--scoring", "window", "--out", str(out), "--quiet"] + extra)
         assert rc == 0
         outs[name] = pd.read_csv(out / "svo_track.csv")
-    assert (outs["default"]["overlap"] == "first-action").all()  # the default scoring: every action once
+    assert (outs["default"]["overlap"] == "share").all()
     # the file's reward is the one used: the CLI's table is the API's with that reward
     import svo_infer as svo
 
     api = svo.track(svo.read_tracks(path), [1], update="forget", sampler="grid", progress=False,
-                    likelihood=svo.LikelihoodSpec(reward=svo.RewardModel.load(reward), actions="longitudinal")).table
+                    likelihood=svo.LikelihoodSpec(reward=svo.RewardModel.load(reward), actions="longitudinal",
+                                                  scoring="window")).table
     np.testing.assert_allclose(outs["sample"]["mean"], api["mean"], atol=1e-10)
     np.testing.assert_allclose(outs["sample"]["sd"], api["sd"], atol=1e-10)
-    # 5× weights (the sample's own): the track's posteriors are sharper
-    assert outs["sample"]["sd"].median() < outs["default"]["sd"].median()
+    # 5× weights: the first windows (the target yielding, α = 3π/4) are far sharper
+    assert (outs["sample"]["sd"].iloc[:10] < 0.5 * outs["default"]["sd"].iloc[:10]).all()
 
 
 def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):

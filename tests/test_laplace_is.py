@@ -16,31 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.stats
 import torch
-from _windows import _optimum_actions
+from _windows import is_log_z
 
 import svo_infer as svo
 from svo_infer.likelihood import LikelihoodSpec
 from svo_infer.reward import RewardModel
 
 SAMPLE = Path(svo.__file__).parent / "sample_data" / "highd" / "01_tracks.csv"
-
-
-def _is_log_z(rm, w1, alpha, n_samples, seed, nu=6.0, inflate=1.3):
-    """log Z(α) of one window by importance sampling, its delta-method s.e. and the ESS."""
-    a = torch.tensor([alpha], dtype=torch.float64)
-    u_star, A, _ = _optimum_actions(rm, w1, a)
-    cov = np.linalg.inv(A[0].numpy()) * inflate**2
-    q = scipy.stats.multivariate_t(loc=u_star[0].numpy(), shape=cov, df=nu)
-    x = q.rvs(size=n_samples, random_state=np.random.default_rng(seed))
-    reps = w1[np.zeros(n_samples, dtype=np.int64)]
-    R = rm.reward(reps, torch.as_tensor(x), a.expand(n_samples)).numpy()
-    logw = R - q.logpdf(x)
-    m = logw.max()
-    wts = np.exp(logw - m)
-    se = wts.std() / math.sqrt(n_samples) / wts.mean()
-    return m + math.log(wts.mean()), se, wts.sum() ** 2 / (wts**2).sum()
 
 
 @pytest.mark.slow
@@ -63,7 +46,7 @@ def test_optimum_log_z_against_importance_sampling_on_highd_response_reward(runs
     err_o, err_d = [], []
     for n in range(len(w)):
         for j, a in enumerate(alphas):
-            log_z, se, ess = _is_log_z(rm, w[n], float(a), 30_000 if runslow else 20_000, seed=100 * n + j)
+            log_z, se, ess = is_log_z(rm, w[n], float(a), 30_000 if runslow else 20_000, seed=100 * n + j)
             r_demo = float(rm.reward(w[n], u[n:n + 1], torch.tensor([a], dtype=torch.float64)))
             eo, ed = (r_demo - ll_opt[j, n]) - log_z, (r_demo - ll_demo[j, n]) - log_z
             err_o.append(eo)

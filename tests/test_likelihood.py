@@ -9,7 +9,7 @@ import pytest
 import scipy.integrate
 import scipy.stats
 import torch
-from _windows import _optimum_actions, synthetic_windows
+from _windows import is_log_z, synthetic_windows
 
 from svo_infer.likelihood import LaplaceLikelihood, laplace_log_likelihood
 from svo_infer.reward import RewardModel, trig_combine
@@ -135,24 +135,6 @@ def test_demo_and_optimum_close_with_far_neighbours():
     assert err < 1e-6
 
 
-def _is_log_z(rm, w1, alpha, n_samples, seed, nu=6.0, inflate=1.3):
-    """Importance-sampling log Z(α) for one window; proposal: multivariate t at the Laplace Gaussian."""
-    a = torch.tensor([alpha], dtype=torch.float64)
-    u_star, A, _ = _optimum_actions(rm, w1, a)
-    cov = np.linalg.inv(A[0].numpy()) * inflate**2
-    q = scipy.stats.multivariate_t(loc=u_star[0].numpy(), shape=cov, df=nu)
-    x = q.rvs(size=n_samples, random_state=np.random.default_rng(seed))
-    reps = w1[np.zeros(n_samples, dtype=np.int64)]
-    R = rm.reward(reps, torch.as_tensor(x), a.expand(n_samples)).numpy()
-    logw = R - q.logpdf(x)
-    m = logw.max()
-    wts = np.exp(logw - m)
-    log_z = m + math.log(wts.mean())
-    se = wts.std() / math.sqrt(n_samples) / wts.mean()  # delta-method s.e. of log Z
-    ess = wts.sum() ** 2 / (wts**2).sum()
-    return log_z, se, ess
-
-
 @pytest.mark.parametrize("features", ["paper", "response"])
 def test_log_z_against_importance_sampling(features):
     """Laplace log Z(α) on the real reward (the paper's features and the response reward) vs
@@ -164,7 +146,7 @@ def test_log_z_against_importance_sampling(features):
     for n in range(len(w)):
         w1 = w[n]
         for a in (-math.pi / 2 + 0.05, 0.0, math.pi / 2, 3 * math.pi / 4):
-            log_z, se, ess = _is_log_z(rm, w1, a, 30000, seed=17 * n + 1)
+            log_z, se, ess = is_log_z(rm, w1, a, 30000, seed=17 * n + 1)
             at = torch.tensor([[a]], dtype=torch.float64)
             r_demo = float(rm.reward(w1, u[n : n + 1], at[0]))
             lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum").log_prob(at))
@@ -187,10 +169,10 @@ def test_log_z_against_importance_sampling(features):
 def test_chebyshev_interpolant_matches_exact(features):
     w = synthetic_windows(4, seed=4)
     reward = RewardModel.paper() if features == "paper" else RewardModel.response()
-    # the optimum's node values carry Newton's stopping noise: a last step < 1e-6 m/s² (_NEWTON_TOL)
-    # leaves log P exact to ~1e-8 (paper) and ~1e-7 nats (the response reward's gates), 10⁴ below
-    # INTERP_TOL; the demonstration has no solve and stays at 1e-8
-    tol = {"paper": 1e-7, "response": 1e-6}[features]
+    # the optimum's node values carry Newton's stopping noise: a last step < 1e-9 m/s² (_NEWTON_TOL)
+    # leaves −H(u*) exact to O(1e-9 · ∂³R): below 1e-8 nats on the paper's reward, ≈ 1e-7 on the
+    # response reward's smooth gates (a case added with that reward; 10⁴ below INTERP_TOL)
+    tol = {"paper": 1e-8, "response": 1e-6}[features]
     for laplace in ("demo", "optimum"):
         L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48)
         interp = L.interpolant()

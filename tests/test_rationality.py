@@ -13,7 +13,6 @@ from _windows import laplace_windows, synthetic_windows
 import svo_infer as svo
 from svo_infer.grid import grid_posterior
 from svo_infer.likelihood import (
-    INTERP_TOL,
     InterpolatedLikelihood,
     LikelihoodSpec,
     RationalityPrior,
@@ -28,7 +27,9 @@ RAT = RationalityPrior(2.0, 2.0)
 def test_gamma_marginal_equals_quadrature_over_beta(laplace):
     """log ∫ P(u | α, β) Gamma(β) dβ in closed form = numerical quadrature over β (to 1e-7)."""
     w = synthetic_windows(4, seed=3)
-    lik = LikelihoodSpec(laplace=laplace, rationality=RAT, scoring="window").build(w)  # d = 28 scored entries
+    # the paper's reward, d = 28 scored entries, degree 32: the case this test was written for
+    lik = LikelihoodSpec(reward=RewardModel(), laplace=laplace, rationality=RAT, scoring="window",
+                         degree=32).build(w)
     alpha = torch.linspace(-1.4, 3.0, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
     q, ld = lik.direct_parts(alpha)
     d = lik.d
@@ -41,10 +42,10 @@ def test_gamma_marginal_equals_quadrature_over_beta(laplace):
     num = m + torch.log(torch.trapezoid(torch.exp(ll - m), beta, dim=0))
     torch.testing.assert_close(lik.log_prob(alpha), num, rtol=0, atol=1e-7)
     # β = 1 is the paper's likelihood
-    fixed = LikelihoodSpec(laplace=laplace, rationality=None, scoring="window").build(w)
+    fixed = LikelihoodSpec(reward=RewardModel(), laplace=laplace, rationality=None, scoring="window").build(w)
     torch.testing.assert_close(fixed.log_prob(alpha), q + 0.5 * ld - 0.5 * d * math.log(2 * math.pi))
     # the interpolant of the marginal meets its direct value
-    assert float((lik(alpha, with_grad=False) - lik.log_prob(alpha)).abs().max()) < INTERP_TOL  # the stated error
+    assert float((lik(alpha, with_grad=False) - lik.log_prob(alpha)).abs().max()) < 1e-6
 
 
 def _exact_joint(lik, prior):

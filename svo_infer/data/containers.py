@@ -447,3 +447,13 @@ class Clips(_Batched):
     @property
     def future_len(self) -> int:
         return int(self.target_future.shape[1])
+
+    def positions_of(self, subset: Clips) -> np.ndarray:
+        """(n,) positions in these clips of a subset's clips (e.g. a part of
+        :func:`svo_infer.data.split`), matched on (recording, target_id, start_frame); a clip of
+        ``subset`` that is not here raises KeyError."""
+        key = {(str(r), int(v), int(f)): i
+               for i, (r, v, f) in enumerate(zip(self.recording, self.target_id, self.start_frame, strict=True))}
+        return np.array([key[(str(r), int(v), int(f))]
+                         for r, v, f in zip(subset.recording, subset.target_id, subset.start_frame, strict=True)],
+                        dtype=np.int64)

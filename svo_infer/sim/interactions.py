@@ -148,19 +148,7 @@ class InteractionData:
     def index_of(self, clips: Clips) -> np.ndarray:
         """Rows of a subset's clips (e.g. a part of :func:`svo_infer.data.split`), matched on
         (recording, target_id, start_frame)."""
-        key = {
-            (str(r), int(v), int(f)): i
-            for i, (r, v, f) in enumerate(
-                zip(self.clips.recording, self.clips.target_id, self.clips.start_frame, strict=True)
-            )
-        }
-        return np.array(
-            [
-                key[(str(r), int(v), int(f))]
-                for r, v, f in zip(clips.recording, clips.target_id, clips.start_frame, strict=True)
-            ],
-            dtype=np.int64,
-        )
+        return self.clips.positions_of(clips)
 
 
 def interaction_scenes(
