@@ -21,7 +21,7 @@ from svo_infer.model import BoundedSVOPotential, SVOPotential, svo_model
 from svo_infer.posterior import load_posterior
 from svo_infer.priors import as_prior, default_prior
 from svo_infer.reward import RewardModel, default_weights
-from svo_infer.samplers import HMC, Grid
+from svo_infer.samplers import HMC, NUTS, Grid
 
 matplotlib.use("Agg")
 INFORMATIVE = informative_reward()  # the "10× reward" (tests/conftest.py)
@@ -189,7 +189,9 @@ def _nuts_vs_grid_body(n):
     spec = LikelihoodSpec(reward=INFORMATIVE, laplace="demo", rationality=None, scoring="window")
     grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
     t = time.time()
-    post = estimate(w, likelihood=spec, sampler="nuts", progress=False, seed=1, warn=False)
+    # 4 × 400 draws: with 4 × 200, R-hat itself varied up to 1.06 on a window whose draws matched the
+    # grid (|z| ≤ 1.8, sd within 4 %) as the interpolant changed in the last bits
+    post = estimate(w, likelihood=spec, sampler=NUTS(num_samples=400), progress=False, seed=1, warn=False)
     print(f"nuts on {n} windows: {time.time() - t:.1f} s")
     _compare(post, grid, "nuts vs grid", rhat_frac=0.95 if n >= 20 else 0.0)
     # Pyro NUTS on 4 × 200 draws: R-hat up to ~1.03 seen on single windows; thread-order noise
