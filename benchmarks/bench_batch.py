@@ -34,7 +34,7 @@ def _rss_mb():
 
 def child(n, windows_file, method, chunk_size, kw):
     import svo_infer as svo
-    from svo_infer.samplers import make_sampler
+    from svo_infer.infer.samplers import make_sampler
 
     w = svo.Windows.load(windows_file)
     reps = -(-n // len(w))
@@ -65,8 +65,8 @@ def main(argv=None):
     import torch
 
     import svo_infer as svo
-    from svo_infer.batch import local_client
-    from svo_infer.samplers import make_sampler
+    from svo_infer.infer.samplers import make_sampler
+    from svo_infer.workflows.batch import local_client
 
     kw = dict(num_warmup=100, num_samples=100, num_chains=4) if args.quick else {}
     wins = svo.windows(svo.resample(svo.read_tracks(SAMPLE), hz=5), stride=5)

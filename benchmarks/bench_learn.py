@@ -21,12 +21,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from _windows import laplace_windows, synthetic_windows  # noqa: E402
 
-from svo_infer.distributions import TruncatedNormal  # noqa: E402
-from svo_infer.learn import fit_reward  # noqa: E402
-from svo_infer.population import fit_population  # noqa: E402
-from svo_infer.priors import default_prior  # noqa: E402
-from svo_infer.reward import RewardModel, default_weights  # noqa: E402
-from svo_infer.samplers import NUTS  # noqa: E402
+from svo_infer.infer.samplers import NUTS  # noqa: E402
+from svo_infer.model.distributions import TruncatedNormal  # noqa: E402
+from svo_infer.model.priors import default_prior  # noqa: E402
+from svo_infer.model.reward import RewardModel, default_weights  # noqa: E402
+from svo_infer.workflows.population import fit_population  # noqa: E402
+from svo_infer.workflows.reward_learning import fit_reward  # noqa: E402
 
 
 def site(n, reward, seed, prior):

@@ -29,12 +29,12 @@ def run_case(case: str, n: int) -> dict:
     import torch
     from _windows import synthetic_windows
 
-    from svo_infer.inference import estimate
+    from svo_infer.infer.estimate import estimate
 
     warnings.simplefilter("ignore")
     torch.set_num_threads(2)
     wins = synthetic_windows(n, seed=1)
-    from svo_infer.samplers import HMC, NUTS, Grid, PaperHMC
+    from svo_infer.infer.samplers import HMC, NUTS, Grid, PaperHMC
 
     sampler = {"hmc": HMC(), "paper-hmc": PaperHMC(), "grid": Grid(), "nuts": NUTS(num_chains=2),
                "nuts_plate": NUTS(num_chains=2, plate=True)}[case]

@@ -42,8 +42,8 @@ def main(argv=None):
     import torch
 
     import svo_infer as svo
-    from svo_infer.likelihood import LikelihoodSpec
-    from svo_infer.samplers import HMC, Grid
+    from svo_infer.infer.samplers import HMC, Grid
+    from svo_infer.model.likelihood import LikelihoodSpec
 
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")

@@ -53,7 +53,7 @@ def _data(args):
         )
         return rc.clips, rc.draws
     if args.clips:
-        from svo_infer.data.containers import Clips
+        from svo_infer import Clips
 
         clips = Clips.load(args.clips)
         alpha = _load_alpha(args.alpha) if args.alpha else None
@@ -169,7 +169,7 @@ def _cmd_train(args):
     )
     val_clips = val_alpha = None
     if args.val_fraction > 0 and len(clips) >= 10:
-        from svo_infer.data import split
+        from svo_infer import split
 
         tr, va, _ = split(clips, (1 - args.val_fraction, args.val_fraction, 0.0), seed=7)
         pos = {
@@ -316,7 +316,7 @@ def _cmd_experiment(args):
     torch.set_num_threads(max(1, args.threads))
     client = None
     if args.workers:
-        from svo_infer.batch import local_client
+        from svo_infer import local_client
 
         client = local_client(args.workers, threads_per_worker=1)
     try:

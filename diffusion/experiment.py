@@ -204,8 +204,8 @@ def load_data(
 ):
     """The data set and its 7:1:2 split by scene/target (seed :data:`SPLIT_SEED`):
     ``(data, {"train": ..., "val": ..., "test": ...})`` (InteractionData each)."""
-    from svo_infer.data import split
-    from svo_infer.sim.interactions import interaction_dataset
+    from svo_infer import split
+    from svo_infer.sim import interaction_dataset
 
     data = interaction_dataset(
         n_scenes, seed, cache_dir=cache_dir, client=client, progress=progress, **kw

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from svo_infer.data.containers import Clips
+from svo_infer import Clips
 from svo_infer.sim import PREDICTION_ALPHAS, PREDICTION_REWARD, prediction_dataset
 
 __all__ = ["SimClips", "simulated_clips", "SIM_ALPHAS", "SIM_REWARD"]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from svo_infer.data.containers import Clips
+from svo_infer import Clips
 
 __all__ = ["make_toy_clips", "toy_posterior_draws", "LANE_WIDTH"]
 

@@ -15,9 +15,9 @@ import argparse
 from pathlib import Path
 
 import svo_infer as svo
-from svo_infer.batch import local_client
-from svo_infer.posterior import SVO_CLASSES, class_shares
-from svo_infer.samplers import SAMPLERS, make_sampler
+from svo_infer.infer.posterior import SVO_CLASSES, class_shares
+from svo_infer.infer.samplers import SAMPLERS, make_sampler
+from svo_infer.workflows.batch import local_client
 
 SAMPLE = svo.sample_data_path("highd/01_tracks.csv")
 

@@ -15,8 +15,8 @@ import argparse
 from pathlib import Path
 
 import svo_infer as svo
-from svo_infer.plots import plot_posterior
-from svo_infer.samplers import SAMPLERS, make_sampler
+from svo_infer.analysis.plots import plot_posterior
+from svo_infer.infer.samplers import SAMPLERS, make_sampler
 
 SAMPLE = svo.sample_data_path("merge/ngsim_merge.txt")
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import pandas as pd
 
 import svo_infer as svo
-from svo_infer.plots import plot_case_study
-from svo_infer.samplers import SAMPLERS, make_sampler
-from svo_infer.sequential import UPDATES
+from svo_infer.analysis.plots import plot_case_study
+from svo_infer.infer.samplers import SAMPLERS, make_sampler
+from svo_infer.temporal.sequential import UPDATES
 
 SAMPLE = svo.sample_data_path("merge/ngsim_merge.txt")
 
@@ -70,7 +70,7 @@ def main(argv=None):
     plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png")
     figures = [out / "svo_track.png"]
     if result.marginals is not None:
-        from svo_infer.plots import plot_svo_heatmap
+        from svo_infer.analysis.plots import plot_svo_heatmap
 
         plot_svo_heatmap(result, out / "svo_heatmap.png", vehicles=ids, truth=truth)
         figures.append(out / "svo_heatmap.png")

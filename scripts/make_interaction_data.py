@@ -4,7 +4,7 @@ Simulates ``--scenes`` scenes in chunks (:func:`svo_infer.sim.interactions.inter
 estimates each target's SVO posterior from its whole track up to each clip's origin, and caches
 one ``.npz`` pair per chunk under ``--cache`` (default ``.cache/svo_infer``, git-ignored); a run
 that is interrupted resumes at the first missing chunk. ``--workers N`` runs the chunks on a
-local Dask cluster of N single-threaded processes (:func:`svo_infer.batch.local_client`).
+local Dask cluster of N single-threaded processes (:func:`svo_infer.workflows.batch.local_client`).
 
     python scripts/make_interaction_data.py --scenes 3800 --workers 2
 """
@@ -33,7 +33,7 @@ def main(argv=None):
 
     client = None
     if a.workers:
-        from svo_infer.batch import local_client
+        from svo_infer.workflows.batch import local_client
 
         client = local_client(a.workers, threads_per_worker=1)
     t0 = time.perf_counter()

@@ -12,10 +12,9 @@ posterior, with ArviZ diagnostics.
 >>> post.summary()                                                  # doctest: +SKIP
 """
 
-from .attention import TemporalAttention
-from .batch import estimate_dataset
-from .constraints import ConstraintRule
-from .data import (
+from svo_infer.analysis.events import merges
+from svo_infer.analysis.validity import ValidityReport, validate_merges
+from svo_infer.data import (
     Clips,
     DataError,
     Windows,
@@ -30,9 +29,29 @@ from .data import (
     split,
     windows,
 )
-from .distributions import TruncatedNormal, fit_truncated_normal
-from .events import merges
-from .hmm import (
+from svo_infer.infer.estimate import IdentifiabilityWarning, estimate
+from svo_infer.infer.posterior import (
+    SVO_CLASSES,
+    DiagnosticsWarning,
+    Posterior,
+    class_shares,
+    load_posterior,
+    svo_class,
+)
+from svo_infer.infer.samplers import HMC, NUTS, Grid, PaperHMC, Sampler
+from svo_infer.model.attention import TemporalAttention
+from svo_infer.model.constraints import ConstraintRule
+from svo_infer.model.distributions import TruncatedNormal, fit_truncated_normal
+from svo_infer.model.likelihood import (
+    ChebyshevLogLik,
+    LaplaceLikelihood,
+    LikelihoodSpec,
+    RationalityPrior,
+    WindowLikelihood,
+)
+from svo_infer.model.priors import default_prior
+from svo_infer.model.reward import FEATURES, RewardModel
+from svo_infer.temporal.hmm import (
     AlphaGrid,
     HMMKernel,
     HMMPosterior,
@@ -41,29 +60,10 @@ from .hmm import (
     fit_rho_tau,
     forward_backward,
 )
-from .inference import IdentifiabilityWarning, estimate
-from .learn import FitResult, fit_reward, marginal_log_likelihood
-from .likelihood import (
-    ChebyshevLogLik,
-    LaplaceLikelihood,
-    LikelihoodSpec,
-    RationalityPrior,
-    WindowLikelihood,
-)
-from .population import PopulationFit, fit_population
-from .posterior import (
-    SVO_CLASSES,
-    DiagnosticsWarning,
-    Posterior,
-    class_shares,
-    load_posterior,
-    svo_class,
-)
-from .priors import default_prior
-from .reward import FEATURES, RewardModel
-from .samplers import HMC, NUTS, Grid, PaperHMC, Sampler
-from .sequential import TrackResult, track, track_windows
-from .validate import ValidityReport, validate_merges
+from svo_infer.temporal.sequential import TrackResult, track, track_windows
+from svo_infer.workflows.batch import estimate_dataset
+from svo_infer.workflows.population import PopulationFit, fit_population
+from svo_infer.workflows.reward_learning import FitResult, fit_reward, marginal_log_likelihood
 
 __version__ = "0.1.0"
 

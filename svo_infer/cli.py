@@ -17,7 +17,7 @@ __all__ = ["main", "build_parser"]
 
 
 def _load_tracks(path, hz=5.0, map_osm=None):
-    from .data import read_tracks, resample
+    from svo_infer.data import read_tracks, resample
 
     tracks = read_tracks(path, map_osm=map_osm)
     if abs(float(tracks.attrs.get("frame_rate", hz)) - hz) > 1e-9:
@@ -38,7 +38,7 @@ def _frames(spec):
 def _reward(path):
     if path is None:
         return None
-    from .reward import RewardModel
+    from svo_infer.model.reward import RewardModel
 
     return RewardModel.load(path)
 
@@ -46,7 +46,7 @@ def _reward(path):
 def _likelihood(args):
     """The LikelihoodSpec of the common options (--reward, --actions, --laplace, --scoring,
     --rationality)."""
-    from .likelihood import LikelihoodSpec, RationalityPrior
+    from svo_infer.model.likelihood import LikelihoodSpec, RationalityPrior
 
     rationality = "keep"
     given = getattr(args, "rationality", None)
@@ -85,14 +85,14 @@ def _likelihood(args):
 
 def _sampler(args):
     """The Sampler of --sampler with the --num-* options that apply to it."""
-    from .samplers import make_sampler
+    from svo_infer.infer.samplers import make_sampler
 
     return make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples,
                         num_chains=args.num_chains)
 
 
 def _cmd_inspect(args):
-    from .data import describe, format_description, read_tracks
+    from svo_infer.data import describe, format_description, read_tracks
 
     for path in args.paths:
         tracks = read_tracks(path, map_osm=args.map)
@@ -101,9 +101,9 @@ def _cmd_inspect(args):
 
 
 def _cmd_estimate(args):
-    from .data import windows as build_windows
-    from .inference import estimate
-    from .plots import plot_posterior
+    from svo_infer.analysis.plots import plot_posterior
+    from svo_infer.data import windows as build_windows
+    from svo_infer.infer.estimate import estimate
 
     tracks = _load_tracks(args.path, map_osm=args.map)
     wins = build_windows(tracks, vehicle_id=args.vehicle, length=args.length, stride=args.stride)
@@ -132,8 +132,8 @@ def _cmd_estimate(args):
 
 
 def _cmd_track(args):
-    from .plots import plot_case_study
-    from .sequential import track
+    from svo_infer.analysis.plots import plot_case_study
+    from svo_infer.temporal.sequential import track
 
     tracks = _load_tracks(args.path, map_osm=args.map)
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
@@ -170,7 +170,7 @@ def _cmd_track(args):
                     title=f"SVO along {Path(args.path).name} (update={args.update}, sampler={what})")
     figures = [out / "svo_track.png"]
     if result.marginals is not None:
-        from .plots import plot_svo_heatmap
+        from svo_infer.analysis.plots import plot_svo_heatmap
 
         plot_svo_heatmap(result, out / "svo_heatmap.png", vehicles=ids, truth=truth)
         figures.append(out / "svo_heatmap.png")
@@ -190,8 +190,8 @@ def _cmd_track(args):
 def _cmd_batch(args):
     import math
 
-    from .batch import estimate_dataset, local_client
-    from .posterior import SVO_CLASSES, class_shares
+    from svo_infer.infer.posterior import SVO_CLASSES, class_shares
+    from svo_infer.workflows.batch import estimate_dataset, local_client
 
     if args.workers and args.scheduler:
         raise SystemExit("svo-infer: give --workers or --scheduler, not both")
@@ -204,7 +204,7 @@ def _cmd_batch(args):
         client = local_client(args.workers, threads_per_worker=1)
     sources = args.paths
     if args.map:  # INTERACTION files with their lanelet2 map: read here, estimated as windows
-        from .data import windows as build_windows
+        from svo_infer.data import windows as build_windows
 
         sources = []
         for path in args.paths:
@@ -250,8 +250,8 @@ def _cmd_batch(args):
 
 
 def _cmd_validate(args):
-    from .data import read_tracks
-    from .validate import validate_merges
+    from svo_infer.analysis.validity import validate_merges
+    from svo_infer.data import read_tracks
 
     tables = [read_tracks(p, map_osm=args.map) for p in args.paths]  # events at the file's rate
     report = validate_merges(tables, likelihood=_likelihood(args), length=args.length, stride=args.stride,
@@ -264,9 +264,13 @@ def _cmd_validate(args):
 
 
 def _cmd_fit_reward(args):
-    from .data import Windows, split
-    from .data import windows as build_windows
-    from .learn import fit_reward, learning_spec, marginal_log_likelihood
+    from svo_infer.data import Windows, split
+    from svo_infer.data import windows as build_windows
+    from svo_infer.workflows.reward_learning import (
+        fit_reward,
+        learning_spec,
+        marginal_log_likelihood,
+    )
 
     vehicles = [int(v) for v in args.vehicles.split(",") if v.strip()] if args.vehicles else None
     parts, smoothing = [], []
@@ -284,7 +288,7 @@ def _cmd_fit_reward(args):
                          f"train {len(train)}, val {len(val)}, test {len(test)})")
     attention = None
     if args.attention:
-        from .attention import TemporalAttention
+        from svo_infer.model.attention import TemporalAttention
 
         attention = TemporalAttention(inputs=args.attention_inputs)
     start = learning_spec(_likelihood(args))  # the demo expansion, window scoring, β = 1: what learning uses
@@ -339,7 +343,7 @@ def _add_likelihood(p):
 
 
 def _add_sampler(p):
-    from .samplers import SAMPLERS
+    from svo_infer.infer.samplers import SAMPLERS
 
     p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default="grid",
                    help="grid: the exact posterior by quadrature (default); hmc: batched HMC with independence "
@@ -449,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .data import DataError
+    from svo_infer.data import DataError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -1,5 +1,5 @@
 """The simulator's merge on a curved road, written in the INTERACTION and CommonRoad layouts
-(test helper for tests/test_interaction.py, tests/test_commonroad.py, tests/test_roadframe.py)."""
+(test helper for tests/data/test_interaction.py, tests/data/test_commonroad.py, tests/data/test_roadframe.py)."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from svo_infer.data.containers import Windows
-from svo_infer.dynamics import recover_actions, rollout
+from svo_infer.data.dynamics import recover_actions, rollout
 
 
 def synthetic_windows(n=8, H=15, K=3, seed=0, dt=0.2) -> Windows:
@@ -50,7 +50,7 @@ def _optimum_actions(reward, windows, alpha, steps=50, step_weights=None):
 
     Returns (u_star (N, d), A (N, d, d)) with A = −H(u*) = −∇²R_α(u*) (symmetrised).
     """
-    from svo_infer.reward import trig_combine
+    from svo_infer.model.reward import trig_combine
 
     theta = reward.weight_vector()
     alpha = torch.as_tensor(alpha, dtype=torch.float64)
@@ -98,7 +98,7 @@ def laplace_windows(base: Windows, alpha, reward=None, seed=0, return_opt=False,
     the rationality β, a number or (N,); 1: the paper's model); the ego's states are re-rolled from the same
     initial state with these actions.
     """
-    from svo_infer.reward import RewardModel
+    from svo_infer.model.reward import RewardModel
 
     reward = reward or RewardModel()
     alpha = torch.as_tensor(alpha, dtype=torch.float64).expand(len(base))

@@ -12,7 +12,7 @@ Fixtures
 ``runslow``
     bool, whether ``--runslow`` was given.
 ``informative_reward``
-    The "10× reward": :func:`~svo_infer.reward.default_weights` × :data:`INFORMATIVE_SCALE`
+    The "10× reward": :func:`~svo_infer.model.reward.default_weights` × :data:`INFORMATIVE_SCALE`
     (less noisy drivers, informative windows); a fresh :class:`RewardModel` per test. Module-
     level code uses the function :func:`informative_reward` of this file, the one definition.
 ``synthetic_windows``, ``laplace_windows``, ``with_actions``, ``optimum_actions``
@@ -30,7 +30,7 @@ import _tracks
 import _windows
 import pytest
 
-from svo_infer.reward import RewardModel, default_weights
+from svo_infer.model.reward import RewardModel, default_weights
 
 #: The factor of the "10× reward" (default weights × 10) used by the statistical tests.
 INFORMATIVE_SCALE = 10.0

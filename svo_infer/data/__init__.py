@@ -3,21 +3,27 @@ loaders into the canonical track table (:mod:`svo_infer.data.schema`), road fram
 (:mod:`svo_infer.data.roadframe`, :mod:`svo_infer.data.lanes`), plausibility checks,
 resampling, neighbours, and the builders of SVO-estimation windows and prediction clips."""
 
-from .commonroad import read_commonroad, write_commonroad
-from .containers import ACTION_LAYOUT, CLIP_STATE_LAYOUT, STATE_LAYOUT, Clips, Windows
-from .cspmat import read_csp_mat, write_csp_mat
-from .freeflow import free_flow_speed
-from .highd import read_highd, write_highd
-from .interaction import read_interaction, write_interaction
-from .io import describe, format_description, read_tracks
-from .lanes import Lanelet, RoadMap, read_lanelet_osm, write_lanelet_osm
-from .neighbours import assign_neighbours
-from .ngsim import read_ngsim, write_ngsim
-from .plausible import check_plausible
-from .resample import resample
-from .roadframe import ReferenceLine, fit_reference
-from .schema import CANONICAL_COLUMNS, DTYPES, NEIGHBOUR_COLUMNS, DataError, validate_tracks
-from .windows import clips, split, windows
+from svo_infer.data.containers import ACTION_LAYOUT, CLIP_STATE_LAYOUT, STATE_LAYOUT, Clips, Windows
+from svo_infer.data.freeflow import free_flow_speed
+from svo_infer.data.io import describe, format_description, read_tracks
+from svo_infer.data.lanes import Lanelet, RoadMap, read_lanelet_osm, write_lanelet_osm
+from svo_infer.data.loaders.commonroad import read_commonroad, write_commonroad
+from svo_infer.data.loaders.cspmat import read_csp_mat, write_csp_mat
+from svo_infer.data.loaders.highd import read_highd, write_highd
+from svo_infer.data.loaders.interaction import read_interaction, write_interaction
+from svo_infer.data.loaders.ngsim import read_ngsim, write_ngsim
+from svo_infer.data.neighbours import assign_neighbours
+from svo_infer.data.plausible import check_plausible
+from svo_infer.data.resample import resample
+from svo_infer.data.roadframe import ReferenceLine, fit_reference
+from svo_infer.data.schema import (
+    CANONICAL_COLUMNS,
+    DTYPES,
+    NEIGHBOUR_COLUMNS,
+    DataError,
+    validate_tracks,
+)
+from svo_infer.data.windows import clips, split, windows
 
 __all__ = [
     "Windows",

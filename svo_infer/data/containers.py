@@ -261,7 +261,7 @@ class Windows(_Batched):
         The vehicle's smoothed states ``x, y, vx, vy`` [m, m, m/s, m/s] at the window frames.
     actions : (N, H-1, 2) float64
         Action sequence ``ax, ay`` [m/s^2] of the double integrator recovered from the
-        states (:func:`svo_infer.dynamics.recover_actions`); ``u`` has d = 2 (H - 1) entries.
+        states (:func:`svo_infer.data.dynamics.recover_actions`); ``u`` has d = 2 (H - 1) entries.
     initial_accel : (N, 2) float64
         Acceleration [m/s^2] at the first frame (the action before the window), for jerk.
     neighbours : (N, K, H, 4) float64

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .cspmat import read_csp_mat
-from .highd import HIGHD_TRACK_COLUMNS, read_highd
-from .interaction import INTERACTION_COLUMNS, read_interaction
-from .ngsim import NGSIM_COLUMNS, read_ngsim
-from .schema import DataError
+from svo_infer.data.loaders.cspmat import read_csp_mat
+from svo_infer.data.loaders.highd import HIGHD_TRACK_COLUMNS, read_highd
+from svo_infer.data.loaders.interaction import INTERACTION_COLUMNS, read_interaction
+from svo_infer.data.loaders.ngsim import NGSIM_COLUMNS, read_ngsim
+from svo_infer.data.schema import DataError
 
 __all__ = ["read_tracks", "describe", "format_description"]
 
@@ -50,7 +50,7 @@ def read_tracks(path, map_osm=None, **kwargs) -> pd.DataFrame:
             f"as map_osm"
         )
     if suffix == ".xml":
-        from .commonroad import read_commonroad
+        from svo_infer.data.loaders.commonroad import read_commonroad
 
         return read_commonroad(path, **kwargs)
     if suffix == ".mat":

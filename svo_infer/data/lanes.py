@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .roadframe import ReferenceLine
-from .schema import DataError
+from svo_infer.data.roadframe import ReferenceLine
+from svo_infer.data.schema import DataError
 
 __all__ = [
     "Lanelet",

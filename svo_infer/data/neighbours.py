@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .schema import NEIGHBOUR_COLUMNS
+from svo_infer.data.schema import NEIGHBOUR_COLUMNS
 
 __all__ = ["assign_neighbours"]
 
@@ -66,7 +66,7 @@ def assign_neighbours(
     lane = df["lane_id"].to_numpy(dtype=np.int64).copy()
     unknown = lane <= 0
     if lanes is not None:
-        from .lanes import lane_adjacency
+        from svo_infer.data.lanes import lane_adjacency
 
         lanes = lanes if isinstance(lanes, pd.DataFrame) else pd.DataFrame(lanes)
         lane, left_lane, right_lane = lane_adjacency(df, lane, lanes, lane_width)

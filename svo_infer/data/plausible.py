@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .resample import segment_ids
-from .schema import DataError
+from svo_infer.data.resample import segment_ids
+from svo_infer.data.schema import DataError
 
 __all__ = ["check_plausible", "PLAUSIBLE_LIMITS"]
 

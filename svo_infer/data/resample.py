@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .schema import CANONICAL_COLUMNS, FLOAT_COLUMNS, NEIGHBOUR_COLUMNS, DataError
+from svo_infer.data.schema import CANONICAL_COLUMNS, FLOAT_COLUMNS, NEIGHBOUR_COLUMNS, DataError
 
 __all__ = ["resample", "segment_ids"]
 

@@ -10,10 +10,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..dynamics import recover_actions
-from .containers import Clips, Windows
-from .resample import segment_ids
-from .schema import NEIGHBOUR_COLUMNS, DataError
+from svo_infer.data.containers import Clips, Windows
+from svo_infer.data.dynamics import recover_actions
+from svo_infer.data.resample import segment_ids
+from svo_infer.data.schema import NEIGHBOUR_COLUMNS, DataError
 
 __all__ = ["windows", "clips", "split"]
 
@@ -207,7 +207,7 @@ def _desired(tracks, ix, desired_speed, rec_codes, vehs, report=None):
             raise ValueError(
                 f"windows: desired_speed must be None, 'free-flow', a number or a Series, got {desired_speed!r}"
             )
-        from .freeflow import free_flow_speed
+        from svo_infer.data.freeflow import free_flow_speed
 
         ff = free_flow_speed(tracks)
         keys = pd.MultiIndex.from_arrays([np.asarray(ix.rec_names[rec_codes]).astype(str), vehs])
@@ -267,7 +267,7 @@ def windows(
         with a fallback are counted in ``report["desired_speed_fallback_windows"]``).
 
     ``states`` are ``x, y, vx, vy``; ``actions, residual =
-    svo_infer.dynamics.recover_actions(states)``; ``initial_accel`` is ``ax, ay`` at the
+    svo_infer.data.dynamics.recover_actions(states)``; ``initial_accel`` is ``ax, ay`` at the
     first frame; ``ego_size`` the mean length/width over the window.
     """
     _check_rate(tracks)

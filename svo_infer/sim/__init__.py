@@ -5,24 +5,32 @@ HighD files plus a truth table; simulated prediction clips with true α and SVO 
 draws (:func:`prediction_dataset`), and two-interaction scenes whose earlier meeting reveals
 the SVO that the later one depends on (:func:`interaction_dataset`). See :mod:`svo_infer.sim.core` for the conventions."""
 
-from .core import HORIZON, LANE_WIDTH, Vehicle, alpha_at, lane_centre, min_gap, simulate
-from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
-from .interactions import (
+from svo_infer.sim.core import (
+    HORIZON,
+    LANE_WIDTH,
+    Vehicle,
+    alpha_at,
+    lane_centre,
+    min_gap,
+    simulate,
+)
+from svo_infer.sim.idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel
+from svo_infer.sim.interactions import (
     InteractionData,
     interaction_chunk,
     interaction_dataset,
     interaction_scenes,
 )
-from .io import FORMATS, write_scenario
-from .planner import maxent_plan, plan_windows
-from .prediction import (
+from svo_infer.sim.io import FORMATS, write_scenario
+from svo_infer.sim.planner import maxent_plan, plan_windows
+from svo_infer.sim.prediction import (
     PREDICTION_ALPHAS,
     PREDICTION_REWARD,
     PredictionData,
     prediction_dataset,
     prediction_scenes,
 )
-from .scenarios import (
+from svo_infer.sim.scenarios import (
     DEFAULT_ALPHAS,
     MERGE_EGO,
     MERGE_REWARD_SCALE,

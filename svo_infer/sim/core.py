@@ -4,7 +4,7 @@ Road frame as in :mod:`svo_infer.data.schema`: ``x`` along the road, ``y`` posit
 LEFT; lane ``k`` (1 = leftmost, NGSIM convention) has its centre at
 ``y = −(k − ½)·lane_width`` (lane width 3.7 m).
 
-Time. Every vehicle is a double integrator (:mod:`svo_infer.dynamics`) with piecewise-constant
+Time. Every vehicle is a double integrator (:mod:`svo_infer.data.dynamics`) with piecewise-constant
 accelerations over the simulation step ``dt = 0.2 s`` (the estimator's 5 Hz). Output at
 ``hz`` (10 Hz for NGSIM, 25 Hz for HighD) is the exact continuous motion between the knots:
 ``x(t_k + τ) = x_k + vx_k τ + ½ ax_k τ²`` (``vx`` linear, ``ax`` constant within a step);
@@ -42,12 +42,12 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..data.neighbours import assign_neighbours
-from ..data.schema import finalize_tracks
-from ..dynamics import DT
-from ..reward import RewardModel
-from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
-from .planner import maxent_plan, plan_windows
+from svo_infer.data.dynamics import DT
+from svo_infer.data.neighbours import assign_neighbours
+from svo_infer.data.schema import finalize_tracks
+from svo_infer.model.reward import RewardModel
+from svo_infer.sim.idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
+from svo_infer.sim.planner import maxent_plan, plan_windows
 
 __all__ = [
     "LANE_WIDTH",

@@ -19,9 +19,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..data.lanes import Lanelet
-from ..data.roadframe import ReferenceLine
-from .core import LANE_WIDTH
+from svo_infer.data.lanes import Lanelet
+from svo_infer.data.roadframe import ReferenceLine
+from svo_infer.sim.core import LANE_WIDTH
 
 __all__ = ["curved_reference", "road_lanelets", "to_world", "curved_merge"]
 
@@ -158,8 +158,8 @@ def curved_merge(
     ``world`` (:func:`to_world`), ``lanelets``, ``reference`` (the left edge), ``s0`` (the
     arc length of simulator ``x = 0``).
     """
-    from ..data.schema import NEIGHBOUR_COLUMNS, finalize_tracks
-    from .scenarios import merge
+    from svo_infer.data.schema import NEIGHBOUR_COLUMNS, finalize_tracks
+    from svo_infer.sim.scenarios import merge
 
     tracks, truth = merge(seed=seed, **merge_kwargs)
     half = 0.5 * tracks["length"].to_numpy()

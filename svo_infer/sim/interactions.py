@@ -63,12 +63,15 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..data import resample
-from ..data import windows as make_windows
-from ..data.containers import Clips
-from ..reward import RewardModel
-from .core import Vehicle, simulate
-from .prediction import PREDICTION_REWARD, scene_recordings
+from svo_infer.data import resample
+from svo_infer.data import windows as make_windows
+from svo_infer.data.containers import Clips
+from svo_infer.infer import Grid, estimate
+from svo_infer.model import LikelihoodSpec, RationalityPrior
+from svo_infer.model.reward import RewardModel
+from svo_infer.sim.core import Vehicle, simulate
+from svo_infer.sim.prediction import PREDICTION_REWARD, scene_recordings
+from svo_infer.temporal import track_windows
 
 __all__ = [
     "InteractionData",
@@ -322,8 +325,6 @@ def interaction_chunk(
 ) -> dict:
     """Simulate and estimate one chunk; returns plain arrays (see :class:`InteractionData`)
     plus ``clips`` (a :class:`Clips`) and ``timings``. Pure function of its arguments."""
-    import svo_infer  # public estimator API, imported late (svo_infer imports sim)
-
     cseed = int(seed) * 100003 + int(chunk)
     rng = np.random.default_rng(cseed)
     beta = float(betas[int(rng.integers(len(betas)))])
@@ -361,14 +362,14 @@ def interaction_chunk(
     wins = make_windows(
         t5w, vehicle_id=ids, length=15, stride=int(window_stride), desired_speed=desired
     )
-    spec = svo_infer.LikelihoodSpec(
+    spec = LikelihoodSpec(
         reward=rw,
         laplace="optimum",
         actions="longitudinal",
-        rationality=svo_infer.RationalityPrior(),
+        rationality=RationalityPrior(),
     )
-    sampler = svo_infer.Grid(size=int(grid_size), num_chains=1, num_samples=int(draws))
-    res = svo_infer.track_windows(
+    sampler = Grid(size=int(grid_size), num_chains=1, num_samples=int(draws))
+    res = track_windows(
         wins, update="exact", likelihood=spec, sampler=sampler, seed=cseed, progress=False
     )
     tab = res.table.reset_index(drop=True)
@@ -401,7 +402,7 @@ def interaction_chunk(
             for r, v, f in zip(cl.recording, cl.target_id, f0, strict=True)
         ]
     )
-    wpost = svo_infer.estimate(
+    wpost = estimate(
         wins[wsel], likelihood=spec, sampler=sampler, seed=cseed, progress=False, warn=False
     )
     wd = np.asarray(wpost.draws, np.float64)

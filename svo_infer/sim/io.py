@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..data.highd import write_highd
-from ..data.ngsim import NGSIM_FRAME_RATE, write_ngsim
-from ..data.resample import resample
+from svo_infer.data.loaders.highd import write_highd
+from svo_infer.data.loaders.ngsim import NGSIM_FRAME_RATE, write_ngsim
+from svo_infer.data.resample import resample
 
 __all__ = ["write_scenario", "FORMATS"]
 
@@ -71,7 +71,7 @@ def write_scenario(
     truth.to_csv(truth_path, index=False, float_format="%.6f")
     out["truth"] = truth_path
     if tracks.attrs.get("reward") is not None:
-        from ..reward import RewardModel
+        from svo_infer.model.reward import RewardModel
 
         out["reward"] = directory / "reward.json"
         RewardModel.from_dict(tracks.attrs["reward"]).save(out["reward"])

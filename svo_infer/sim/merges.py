@@ -51,7 +51,7 @@ simulator's IDM safety layer (its interventions are counted; before the crossing
 (the lateral motion is scripted).
 
 Measured (seed 0, 40 merges written as INTERACTION files with their map, read back;
-``svo-infer validate``; tests/test_validate.py): mode ``"svo"``, AUC of the lag drivers' SVO
+``svo-infer validate``; tests/analysis/test_validity.py): mode ``"svo"``, AUC of the lag drivers' SVO
 0.83 (windows before the crossing) and 0.84 (at the interaction start), kinematic baseline 0.83,
 held-out log-loss gain of SVO +0.28 ± 0.06 nats per event; ``"coin"``, AUC 0.51 / 0.50, gain
 −0.03 ± 0.01; ``"blind"``, AUC 0.81 / 0.70 and gain +0.075 ± 0.027 / +0.052 ± 0.029 although the
@@ -68,10 +68,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..data.neighbours import assign_neighbours
-from ..data.schema import finalize_tracks
-from ..dynamics import DT
-from .core import (
+from svo_infer.data.dynamics import DT
+from svo_infer.data.neighbours import assign_neighbours
+from svo_infer.data.schema import finalize_tracks
+from svo_infer.sim.core import (
     HORIZON,
     LANE_WIDTH,
     Vehicle,
@@ -82,9 +82,9 @@ from .core import (
     tracks_output,
     truth_table,
 )
-from .idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
-from .planner import maxent_plan
-from .scenarios import merge_reward
+from svo_infer.sim.idm import IDM_DEFAULTS, SAFETY_DEFAULTS, idm_accel, leaders
+from svo_infer.sim.planner import maxent_plan
+from svo_infer.sim.scenarios import merge_reward
 
 __all__ = [
     "merge_pairs",
@@ -112,7 +112,7 @@ def pairs_reward():
     (effort, weight 25 per (m/s²)², outweighs the proximity gradient), too little for any
     merge to depend on α; with this weight an F at α = 1.4 rad opens a 6 m gap in 6 s while an
     F at α = 0 holds its speed. Give the estimator the same reward (``reward.json``)."""
-    from ..reward import RewardModel
+    from svo_infer.model.reward import RewardModel
 
     w = dict(merge_reward().weights)
     w["proximity"] *= PROXIMITY_SCALE
@@ -473,7 +473,7 @@ def curved_merge_pairs(
     (:func:`~svo_infer.sim.curved.to_world`), ``lanelets``, ``reference``, ``s0`` (the arc
     length of simulator ``x = 0``; loaders' ``x`` = simulator ``x + s0``).
     """
-    from .curved import curved_reference, road_lanelets, to_world
+    from svo_infer.sim.curved import curved_reference, road_lanelets, to_world
 
     tracks, truth, pairs = merge_pairs(n_pairs, seed, **kwargs)
     half = 0.5 * tracks["length"].to_numpy()

@@ -5,7 +5,7 @@ estimator's window length H = 15 frames) by maximising
 
 .. math::  R_\alpha(u) = R_0(u) + \cos\alpha\,R_i(u) + \sin\alpha\,R_g(u)
 
-(:class:`svo_infer.reward.RewardModel`, the very definition the estimator uses) given its
+(:class:`svo_infer.model.reward.RewardModel`, the very definition the estimator uses) given its
 current state, its previous acceleration (for the jerk term) and the other vehicles'
 constant-velocity predictions over the horizon, then draws the plan from the Laplace
 (MaxEnt) Gaussian ``N(u*, (−H)⁻¹)`` and applies its first action.
@@ -30,9 +30,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..data.containers import Windows
-from ..dynamics import rollout
-from ..reward import RewardModel
+from svo_infer.data.containers import Windows
+from svo_infer.data.dynamics import rollout
+from svo_infer.model.reward import RewardModel
 
 __all__ = ["maxent_plan", "plan_windows", "EIG_FLOOR"]
 

@@ -52,10 +52,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..data import assign_neighbours, clips, resample, windows
-from ..data.containers import Clips
-from ..reward import RewardModel
-from .core import Vehicle, simulate
+from svo_infer.data import assign_neighbours, clips, resample, windows
+from svo_infer.data.containers import Clips
+from svo_infer.infer import Grid, estimate
+from svo_infer.model.reward import RewardModel
+from svo_infer.sim.core import Vehicle, simulate
 
 __all__ = [
     "PredictionData",
@@ -240,8 +241,6 @@ def prediction_dataset(
     RuntimeError
         No clip has its merger as ego, or the truth table misses a clip origin.
     """
-    import svo_infer  # the public estimator, imported when needed (svo_infer imports sim)
-
     if n_scenes < 1:
         raise ValueError(f"prediction_dataset: n_scenes must be >= 1, found {n_scenes}")
     if duration < 7.8 - 1e-9:
@@ -307,10 +306,10 @@ def prediction_dataset(
         ]
     )
     w = w[sel]
-    post = svo_infer.estimate(
+    post = estimate(
         w,
         reward=reward,
-        sampler=svo_infer.Grid(size=int(grid_size), num_chains=1, num_samples=int(draws)),
+        sampler=Grid(size=int(grid_size), num_chains=1, num_samples=int(draws)),
         seed=seed,
         progress=progress,
         warn=False,

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from ..reward import RewardModel, default_weights
-from .core import Vehicle, simulate
+from svo_infer.model.reward import RewardModel, default_weights
+from svo_infer.sim.core import Vehicle, simulate
 
 __all__ = ["highway", "merge", "queue", "QUEUE_LEADERS", "merge_reward", "DEFAULT_ALPHAS", "MERGE_TARGET",
            "MERGE_EGO", "MERGE_REWARD_SCALE"]
@@ -23,7 +23,7 @@ MERGE_REWARD_SCALE = 5.0  # the merge drivers' weights: the default weights × 5
 
 
 def merge_reward():
-    """The merge scenario's reward: :func:`~svo_infer.reward.default_weights` × 5.
+    """The merge scenario's reward: :func:`~svo_infer.model.reward.default_weights` × 5.
 
     Larger weights are less noisy (more rational) MaxEnt drivers, whose windows carry enough
     evidence for a sliding-window posterior to follow an SVO switch within seconds; the

@@ -1,0 +1,55 @@
+"""What is read off posteriors: merge events in a recording (``events``), the external validity of
+SVO for merge outcomes (``validity``: AUC, cross-validated log-loss gain, the report) and the
+figures users look at (``plots``).
+
+May import: every layer below (:mod:`svo_infer.data` … :mod:`svo_infer.temporal`); not
+:mod:`svo_infer.workflows`, :mod:`svo_infer.sim` or the CLI.
+"""
+
+from svo_infer.analysis.events import (
+    merges,
+    bare_table,
+    EVENT_COLUMNS,
+    OUTCOMES,
+)
+from svo_infer.analysis.plots import (
+    plot_svo_trace,
+    plot_speed_profiles,
+    plot_road_snapshot,
+    plot_case_study,
+    plot_posterior,
+    plot_svo_heatmap,
+    SVO_REFERENCES,
+    DPI,
+)
+from svo_infer.analysis.validity import (
+    ValidityReport,
+    validate_merges,
+    auc,
+    roc_curve,
+    fit_logistic,
+    predict_logistic,
+    cross_validate,
+)
+
+__all__ = [
+    "merges",
+    "bare_table",
+    "EVENT_COLUMNS",
+    "OUTCOMES",
+    "plot_svo_trace",
+    "plot_speed_profiles",
+    "plot_road_snapshot",
+    "plot_case_study",
+    "plot_posterior",
+    "plot_svo_heatmap",
+    "SVO_REFERENCES",
+    "DPI",
+    "ValidityReport",
+    "validate_merges",
+    "auc",
+    "roc_curve",
+    "fit_logistic",
+    "predict_logistic",
+    "cross_validate",
+]

@@ -1,0 +1,251 @@
+"""World-coordinate tracks (INTERACTION, CommonRoad) into the canonical table: directions,
+Frenet frame, lanes, smoothing, neighbours, plausibility. Shared by the two loaders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from svo_infer.data.lanes import LANE_TABLE_COLUMNS, RoadMap
+from svo_infer.data.neighbours import assign_neighbours
+from svo_infer.data.plausible import check_plausible
+from svo_infer.data.roadframe import fit_reference, segment_starts, smooth_frenet, window_frames
+from svo_infer.data.schema import DataError, finalize_tracks
+
+_MIN_FRAMES = 5
+REVERSE_SUFFIX = "_reverse"
+
+
+def _fmt_xy(x, y):
+    return f"({x:.2f}, {y:.2f})"
+
+
+def world_to_canonical(
+    raw: pd.DataFrame,
+    *,
+    source: str,
+    fmt: str,
+    frame_rate: float,
+    lanelets=None,
+    map_info: dict | None = None,
+    direction: str = "split",
+    smooth_s: float = 1.0,
+    map_tolerance: float = 1.0,
+    lane_width: float = 3.7,
+    check: bool = True,
+    dropped: dict | None = None,
+    **attrs,
+) -> pd.DataFrame:
+    """``raw``: one row per vehicle and frame with ``recording, vehicle_id, frame, x, y``
+    (world, vehicle centre [m]), ``heading`` [rad], ``length, width`` [m] and ``where`` (how
+    the source names the row, for messages). See :func:`svo_infer.data.read_interaction`."""
+    if direction not in ("split", "forward", "error"):
+        raise ValueError(f"direction must be 'split', 'forward' or 'error', got {direction!r}")
+    dropped = dict(dropped or {})
+    raw = raw.sort_values(["recording", "vehicle_id", "frame"], kind="stable").reset_index(
+        drop=True
+    )
+    map_name = (map_info or {}).get("path", "<map>")
+    road = RoadMap(lanelets, source=map_name) if lanelets is not None else None
+    dt = 1.0 / float(frame_rate)
+    win = window_frames(smooth_s, frame_rate)
+    pieces, tables, where_out = [], [], []
+    rec_report: dict = {}
+    n_main = n_rev = 0
+    for rec, g in raw.groupby("recording", sort=True):
+        rec = str(rec)
+        X = g[["x", "y"]].to_numpy(np.float64)
+        h = g["heading"].to_numpy(np.float64)
+        veh = g["vehicle_id"].to_numpy(np.int64)
+        where = g["where"].to_numpy()
+        if road is not None:
+            seed = road.seed
+        else:
+            seed, _ = fit_reference(X[:, 0], X[:, 1], heading=h, lane_width=lane_width)
+        ss, _ = seed.to_frenet(X)
+        c = np.cos(h - seed.heading(ss))
+        med = pd.Series(c).groupby(veh).median()
+        sign_v = np.where(med.to_numpy() >= 0, 1, -1)
+        sign = pd.Series(sign_v, index=med.index).reindex(veh).to_numpy()
+        against = (np.sign(c) != sign) & (np.abs(c) > 0.5)
+        cnt = pd.Series(against.astype(int)).groupby(veh).transform("sum").to_numpy()
+        mixed = np.flatnonzero(against & (cnt >= 3))
+        if len(mixed):
+            i = int(mixed[0])
+            raise DataError(
+                f"{source}, {where[i]}: vehicle {veh[i]} travels in both directions (mixed "
+                f"directions): heading {np.degrees(h[i]):.0f} deg against the road's "
+                f"{np.degrees(seed.heading(ss[i])):.0f} deg at frame {g['frame'].iloc[i]}, while "
+                f"most of its track runs the other way ({int(cnt[i])} such row(s)); a track "
+                f"must keep one direction of travel (remove or split it)"
+            )
+        n_pos = int((sign_v > 0).sum())
+        n_neg = int((sign_v < 0).sum())
+        main = 1 if n_pos >= n_neg else -1
+        for sgn in (main, -main):
+            rows = np.flatnonzero(sign == sgn)
+            if not len(rows):
+                continue
+            vids = np.unique(veh[rows])
+            name = rec if sgn == main else rec + REVERSE_SUFFIX
+            if sgn != main:
+                if direction == "error":
+                    i = int(rows[0])
+                    raise DataError(
+                        f"{source}, {where[i]}: vehicle {veh[i]} travels against the recording's main "
+                        f"direction ({len(vids)} vehicle(s) do; mixed directions); pass "
+                        f"direction='split' to put them in recording {name!r} or 'forward' to drop them"
+                    )
+                if direction == "forward":
+                    dropped["vehicles_against_the_main_direction"] = dropped.get(
+                        "vehicles_against_the_main_direction", 0
+                    ) + len(vids)
+                    dropped["rows_against_the_main_direction"] = dropped.get(
+                        "rows_against_the_main_direction", 0
+                    ) + len(rows)
+                    continue
+                n_rev += len(vids)
+            else:
+                n_main += len(vids)
+            sub = g.iloc[rows]
+            P = X[rows]
+            info: dict = {
+                "direction": "main" if sgn == main else "reverse",
+                "vehicles": int(len(vids)),
+            }
+            if road is not None:
+                key = sgn  # +1 along the seed, -1 against
+                if key not in road.directions:
+                    i = int(rows[0])
+                    raise DataError(
+                        f"{source}, {where[i]}: vehicle {veh[i]} travels "
+                        f"{'along' if key > 0 else 'against'} the map's main lanelet chain, but "
+                        f"{map_name} has no lanelets in that direction: the map does not cover the tracks"
+                    )
+                droad = road.directions[key]
+                ref = droad.ref
+                s, d = ref.to_frenet(P)
+                lane, lid, margin = droad.locate(s, d, map_tolerance)
+                out = np.flatnonzero(lane == 0)
+                if len(out):
+                    i = int(out[0])
+                    far = -margin[i]
+                    far_s = (
+                        "no lanelet spans its position along the road"
+                        if not np.isfinite(far)
+                        else f"{far:.1f} m outside the nearest lanelet"
+                    )
+                    raise DataError(
+                        f"{source}, {where[rows[i]]}: vehicle {veh[rows[i]]} at {_fmt_xy(*P[i])} "
+                        f"(frame {sub['frame'].iloc[i]}) lies outside every lanelet of {map_name} "
+                        f"({far_s}; tolerance {map_tolerance:g} m; {len(out)} such row(s)): the map's "
+                        f"lanelets do not cover the tracks (wrong map, or wrong origin?)"
+                    )
+                table = droad.lane_table()
+                info["reference"] = "map: left bound of the leftmost lanelets"
+                info["lanelets"] = [int(x) for x in droad.lanelet_ids]
+                info["lanelet_lanes"] = {int(k): int(v) for k, v in droad.lane_of.items()}
+            else:
+                if len(rows) < _MIN_FRAMES:  # too little to fit a frame to
+                    dropped["rows_in_segments_shorter_than_5_frames"] = dropped.get(
+                        "rows_in_segments_shorter_than_5_frames", 0
+                    ) + len(rows)
+                    continue
+                ref, fit = fit_reference(P[:, 0], P[:, 1], heading=h[rows], lane_width=lane_width)
+                s, d = ref.to_frenet(P)
+                centres = np.asarray(fit["lane_centres_m"], np.float64)
+                lane = 1 + np.argmin(np.abs(d[:, None] - centres[None, :]), axis=1)
+                lo, hi = float(min(s.min(), 0.0)) - 50.0, float(max(s.max(), ref.length)) + 50.0
+                table = pd.DataFrame(
+                    {
+                        "lane_id": np.arange(1, len(centres) + 1),
+                        "s_start": lo,
+                        "s_end": hi,
+                        "d_centre": centres,
+                        "width": fit["lane_width_m"],
+                        "lanelet_id": 0,
+                    }
+                )[LANE_TABLE_COLUMNS]
+                info["reference"] = "fitted to the traffic (svo_infer.data.roadframe.fit_reference)"
+                info.update(
+                    {k: fit[k] for k in ("rms_residual_m", "lane_centres_m", "lane_width_m")}
+                )
+            info["reference_length_m"] = float(ref.length)
+            info["reference_xy"] = np.round(ref.vertices, 4).tolist()
+            # contiguous segments; shorter than 5 frames: dropped and counted
+            fr = sub["frame"].to_numpy(np.int64)
+            vv = veh[rows]
+            starts = segment_starts([vv], fr)
+            lens = np.diff(np.r_[starts, len(fr)])
+            keep = np.repeat(lens >= _MIN_FRAMES, lens)
+            if (~keep).any():
+                dropped["rows_in_segments_shorter_than_5_frames"] = dropped.get(
+                    "rows_in_segments_shorter_than_5_frames", 0
+                ) + int((~keep).sum())
+            if not keep.any():
+                continue
+            s, d, lane, fr, vv = s[keep], d[keep], lane[keep], fr[keep], vv[keep]
+            sub = sub[keep]
+            starts = segment_starts([vv], fr)
+            sm = smooth_frenet(s, d, starts, win, dt)
+            kd = np.abs(ref.curvature(s) * d)
+            info["max_abs_kappa_d"] = float(kd.max()) if len(kd) else 0.0
+            info["lanes"] = sorted(int(x) for x in np.unique(lane))
+            piece = pd.DataFrame(
+                {
+                    "recording": name,
+                    "vehicle_id": vv,
+                    "frame": fr,
+                    "t": fr * dt,
+                    **sm,
+                    "length": sub["length"].to_numpy(np.float64),
+                    "width": sub["width"].to_numpy(np.float64),
+                    "lane_id": lane.astype(np.int64),
+                }
+            )
+            piece["speed"] = np.hypot(piece["vx"], piece["vy"])
+            pieces.append(piece)
+            where_out.append(sub["where"].to_numpy())
+            table = table.copy()
+            table.insert(0, "recording", name)
+            tables.append(table)
+            rec_report[name] = info
+    if not pieces:
+        raise DataError(f"{source}: no vehicle track of at least {_MIN_FRAMES} frames")
+    df = pd.concat(pieces, ignore_index=True)
+    where_all = np.concatenate(where_out)
+    lanes = pd.concat(tables, ignore_index=True)
+    df = assign_neighbours(df, lane_width=lane_width, only_missing=False, lanes=lanes)
+    order = np.lexsort(
+        (
+            df["frame"].to_numpy(),
+            df["vehicle_id"].to_numpy(),
+            df["recording"].astype(str).to_numpy(),
+        )
+    )
+    df = df.iloc[order].reset_index(drop=True)
+    where_all = where_all[order]
+    road_attrs = {
+        "reference": "map" if road is not None else "fitted",
+        "map": map_info,
+        "smooth_s": float(smooth_s),
+        "smooth_window_frames": int(win),
+        "direction_handling": direction,
+        "vehicles_main_direction": int(n_main),
+        "vehicles_reverse_direction": int(n_rev),
+        "ignored_lanelets": list(road.ignored) if road is not None else [],
+        "recordings": rec_report,
+    }
+    tracks = finalize_tracks(
+        df,
+        source=source,
+        fmt=fmt,
+        frame_rate=frame_rate,
+        dropped=dropped,
+        road=road_attrs,
+        lanes={c: lanes[c].tolist() for c in lanes.columns},
+        **attrs,
+    )
+    if check:
+        check_plausible(tracks, source=source, where=where_all)
+    return tracks

@@ -1,0 +1,92 @@
+"""Posterior inference for α (and β) given a built likelihood: the exact 1-D/2-D posterior by
+quadrature (``grid``), the batched HMC kernel (``hmc``), the Pyro model that NUTS runs
+(``pyro_model``), the sampler configurations handed to :func:`estimate` (``samplers``: ``Grid``,
+``HMC``, ``PaperHMC``, ``NUTS``), the :class:`Posterior` with its ArviZ diagnostics
+(``posterior``) and the entry point :func:`estimate` (``estimate``).
+
+May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`.
+"""
+
+from svo_infer.infer.grid import (
+    grid_posterior,
+    grid_draws,
+    information,
+)
+from svo_infer.infer.hmc import (
+    BatchedHMC,
+    HMCResult,
+    IndependenceProposal,
+    quadrature_inverse_mass,
+    warmup_windows,
+)
+from svo_infer.infer.pyro_model import (
+    svo_model,
+    svo_rational_model,
+    SVOPotential,
+    BoundedSVOPotential,
+)
+from svo_infer.infer.posterior import (
+    Posterior,
+    load_posterior,
+    RHAT_MAX,
+    ESS_MIN,
+    DiagnosticsWarning,
+    SVO_CLASSES,
+    svo_class,
+    class_shares,
+    mcmc_diagnostics,
+)
+from svo_infer.infer.samplers import (
+    Sampler,
+    Grid,
+    HMC,
+    PaperHMC,
+    NUTS,
+    SAMPLERS,
+    as_sampler,
+    make_sampler,
+    SamplerOutput,
+)
+from svo_infer.infer.estimate import (
+    estimate,
+    default_prior,
+    IdentifiabilityWarning,
+    build_likelihood,
+)
+
+__all__ = [
+    "grid_posterior",
+    "grid_draws",
+    "information",
+    "BatchedHMC",
+    "HMCResult",
+    "IndependenceProposal",
+    "quadrature_inverse_mass",
+    "warmup_windows",
+    "svo_model",
+    "svo_rational_model",
+    "SVOPotential",
+    "BoundedSVOPotential",
+    "Posterior",
+    "load_posterior",
+    "RHAT_MAX",
+    "ESS_MIN",
+    "DiagnosticsWarning",
+    "SVO_CLASSES",
+    "svo_class",
+    "class_shares",
+    "mcmc_diagnostics",
+    "Sampler",
+    "Grid",
+    "HMC",
+    "PaperHMC",
+    "NUTS",
+    "SAMPLERS",
+    "as_sampler",
+    "make_sampler",
+    "SamplerOutput",
+    "estimate",
+    "default_prior",
+    "IdentifiabilityWarning",
+    "build_likelihood",
+]

@@ -1,0 +1,55 @@
+"""α over time along a track: the sequential update rules (``sequential``: exact pooling, moment
+matching, forgetting, the paper's Algorithm 1) and α(t) as a hidden Markov chain on an α grid
+(``hmm``: kernel, exact forward–backward, switch-rate fitting), behind one entry point
+:func:`track`.
+
+May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`, :mod:`svo_infer.infer`.
+"""
+
+from svo_infer.temporal.hmm import (
+    AlphaGrid,
+    alpha_grid,
+    HMMKernel,
+    HMMPosterior,
+    forward_backward,
+    discrete_hmm_log_likelihood,
+    fit_rho,
+    fit_rho_tau,
+    TAU_CANDIDATES,
+    beta_forward_backward,
+    summarise_marginals,
+    parse_hdi_set,
+    sample_paths,
+)
+from svo_infer.temporal.sequential import (
+    track,
+    track_windows,
+    TrackResult,
+    UPDATES,
+    FORGET_MODES,
+    OVERLAPS,
+    overlap_weights,
+)
+
+__all__ = [
+    "AlphaGrid",
+    "alpha_grid",
+    "HMMKernel",
+    "HMMPosterior",
+    "forward_backward",
+    "discrete_hmm_log_likelihood",
+    "fit_rho",
+    "fit_rho_tau",
+    "TAU_CANDIDATES",
+    "beta_forward_backward",
+    "summarise_marginals",
+    "parse_hdi_set",
+    "sample_paths",
+    "track",
+    "track_windows",
+    "TrackResult",
+    "UPDATES",
+    "FORGET_MODES",
+    "OVERLAPS",
+    "overlap_weights",
+]
