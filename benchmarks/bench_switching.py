@@ -90,7 +90,7 @@ def evaluate(wins, sched, lik_kw, quick: bool):
         ("hmm (first-action, learned rho)", dict(update="hmm", likelihood=fa)),
         ("hmm (first-action, learned rho, capped steps censored)",
          dict(update="hmm", likelihood=fa.replace(censor=svo.ConstraintRule()))),
-        ("hmm (first-action, learned rho, tau)", dict(update="hmm", likelihood=fa, tau=None)),
+        ("hmm (first-action, learned rho, tau)", dict(update=svo.HMM(tau=None), likelihood=fa)),
     ][: 3 if quick else None]
     for name, kw in rules:
         t0 = time.time()

@@ -28,13 +28,13 @@ def main(argv=None):
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
     window = svo.LikelihoodSpec(reward=reward, actions="longitudinal")
     first = window.replace(scoring="first-action")
-    # (label, update, sampler, likelihood, extra options)
-    runs = [("forget", "forget", "grid", window, {}),
-            ("hmm (ρ learned)", "hmm", "grid", first, {}),
-            ("hmm (ρ, τ learned)", "hmm", "grid", first, {"tau": None}),
-            ("forget", "forget", "hmc", window, {}),
-            ("exact", "exact", "hmc", window, {}),
-            ("moment", "moment", "hmc", window, {})]
+    # (label, update rule, sampler (None: the HMM's own grid), likelihood)
+    runs = [("forget", "forget", "grid", window),
+            ("hmm (ρ learned)", svo.HMM(), None, first),
+            ("hmm (ρ, τ learned)", svo.HMM(tau=None), None, first),
+            ("forget", "forget", "hmc", window),
+            ("exact", "exact", "hmc", window),
+            ("moment", "moment", "hmc", window)]
     if args.quick:
         runs = runs[:4]
     svo.track(tracks, [2, 1], update="forget", sampler="grid", likelihood=window, progress=False)  # warm-up
@@ -42,21 +42,20 @@ def main(argv=None):
     print("| update | sampler | scoring | windows | seconds | windows/s | × forget-grid | max R-hat | divergences |")
     print("|---|---|---|---|---|---|---|---|---|")
     base = None
-    for label, update, method, spec, extra in runs:
+    for label, update, method, spec in runs:
         times = []
-        for _ in range(3 if method == "grid" else 1):  # the fast rows: the best of 3 (less noise)
+        for _ in range(3 if method in ("grid", None) else 1):  # the fast rows: the best of 3 (less noise)
             t0 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                tab = svo.track(tracks, [2, 1], update=update, sampler=method, likelihood=spec, progress=False,
-                                **extra).table
+                tab = svo.track(tracks, [2, 1], update=update, sampler=method, likelihood=spec, progress=False).table
             times.append(time.perf_counter() - t0)
         dt = min(times)
         base = dt if base is None else base
-        mcmc = method != "grid" and update != "hmm"
+        mcmc = method not in ("grid", None)
         rh = f"{tab.r_hat.max():.3f}" if mcmc else "—"
         dv = f"{int(tab.divergences.sum())}" if mcmc else "—"
-        what = "exact (grid HMM)" if update == "hmm" else method
+        what = "exact (grid HMM)" if method is None else method
         print(f"| {label} | {what} | {spec.scoring} | {len(tab)} | {dt:.2f} | {len(tab) / dt:.0f} | "
               f"{dt / base:.2f} | {rh} | {dv} |", flush=True)
     print("\nhmm: filter + smoother on a 192-point α grid with ρ learned by the marginal likelihood (and τ "

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["DiffusionConfig", "TemporalUNet"]
+__all__ = ["DiffusionConfig", "TemporalUNet", "silu_mlp"]
 
 
 @dataclass
@@ -144,7 +144,9 @@ class AdaLNResBlock(nn.Module):
         return h + self.skip(x)
 
 
-def _mlp(d_in, d_hidden, d_out):
+def silu_mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
+    """A one-hidden-layer MLP ``Linear(d_in, d_hidden) → SiLU → Linear(d_hidden, d_out)``
+    (the denoiser's and the regressor's encoders); maps (..., d_in) to (..., d_out)."""
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.SiLU(), nn.Linear(d_hidden, d_out))
 
 
@@ -162,21 +164,21 @@ class TemporalUNet(nn.Module):
         cfg = self.config = config or DiffusionConfig()
         h, cd = cfg.hidden_dim, cfg.cond_dim
         self.time_dim = cd
-        self.time_mlp = _mlp(cd, cd, cd)
+        self.time_mlp = silu_mlp(cd, cd, cd)
         cond_in = cd
         if cfg.use_svo:
-            self.svo_embed = _mlp(2, cfg.svo_dim, cfg.svo_dim)
+            self.svo_embed = silu_mlp(2, cfg.svo_dim, cfg.svo_dim)
             cond_in += cfg.svo_dim
         if cfg.use_history:
             flat = cfg.history_len * cfg.in_features
-            self.target_enc = _mlp(flat, h, h)
-            self.other_enc = _mlp(flat + cfg.history_len, h, h)
-            self.hist_out = _mlp(2 * h, h, h)
+            self.target_enc = silu_mlp(flat, h, h)
+            self.other_enc = silu_mlp(flat + cfg.history_len, h, h)
+            self.hist_out = silu_mlp(2 * h, h, h)
             cond_in += h
         if cfg.use_plan:
-            self.plan_enc = _mlp(cfg.future_len * cfg.out_dim, h, h)
+            self.plan_enc = silu_mlp(cfg.future_len * cfg.out_dim, h, h)
             cond_in += h
-        self.cond_mlp = _mlp(cond_in, cd, cd)
+        self.cond_mlp = silu_mlp(cond_in, cd, cd)
 
         chans, dils, k, g = cfg.channels, cfg.dilations, cfg.kernel_size, cfg.groups
         self.inp = nn.Conv1d(cfg.out_dim, chans[0], k, padding=k // 2)

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from .features import as_alpha_draws, decode_future, encode, fit_stats
-from .model import DiffusionConfig, _mlp
+from .model import DiffusionConfig, silu_mlp
 
 __all__ = ["Regressor", "RegressorResult", "train_regressor", "regress"]
 
@@ -34,14 +34,14 @@ class Regressor(nn.Module):
         cfg = self.config = config or DiffusionConfig()
         h = cfg.hidden_dim
         flat = cfg.history_len * cfg.in_features
-        self.target_enc = _mlp(flat, h, h)
-        self.other_enc = _mlp(flat + cfg.history_len, h, h)
+        self.target_enc = silu_mlp(flat, h, h)
+        self.other_enc = silu_mlp(flat + cfg.history_len, h, h)
         d = 2 * h
         if cfg.use_plan:
-            self.plan_enc = _mlp(cfg.future_len * cfg.out_dim, h, h)
+            self.plan_enc = silu_mlp(cfg.future_len * cfg.out_dim, h, h)
             d += h
         if cfg.use_svo:
-            self.svo_embed = _mlp(2, cfg.svo_dim, cfg.svo_dim)
+            self.svo_embed = silu_mlp(2, cfg.svo_dim, cfg.svo_dim)
             d += cfg.svo_dim
         self.head = nn.Sequential(
             nn.Linear(d, width),

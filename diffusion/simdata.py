@@ -5,9 +5,10 @@ futures depend on their SVO; the scene design, simulation and SVO estimation liv
 This module only caches them and wraps them for the predictor (:class:`SimClips`: slicing,
 matching a :func:`svo_infer.data.split` part back to its rows).
 
-Cache: two files per parameter set (keyed by every parameter) under ``cache_dir`` (default
-``$SVO_INFER_CACHE`` or ``<tempdir>/svo_infer_cache``; ``cache_dir=False``: always
-regenerate), both ``.npz`` without pickles and readable by ``svo-infer predict``:
+Cache: two files per parameter set (keyed by every parameter of ``prediction_dataset``,
+defaults included) under ``cache_dir`` (default :func:`svo_infer.cache_directory`:
+``$SVO_INFER_CACHE`` or ``./.cache/svo_infer``; ``cache_dir=False``: always regenerate),
+both ``.npz`` without pickles and readable by ``svo-infer predict``:
 ``simclips-KEY-clips.npz`` (:meth:`Clips.save <svo_infer.data.containers.Clips.save>`; the
 ``--clips`` file) and ``simclips-KEY-alpha.npz`` (``draws`` (N, S) — the ``--alpha`` file —
 plus ``alpha``, ``post_mean``, ``post_sd``, ``merges``, ``timings``).
@@ -16,22 +17,21 @@ plus ``alpha``, ``post_mean``, ``post_sd``, ``merges``, ``timings``).
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
-import tempfile
-import uuid
 from dataclasses import dataclass
 
 import numpy as np
 
-from svo_infer import Clips
+from svo_infer import Clips, atomic_write, cache_directory
 from svo_infer.sim import PREDICTION_ALPHAS, PREDICTION_REWARD, prediction_dataset
 
 __all__ = ["SimClips", "simulated_clips", "SIM_ALPHAS", "SIM_REWARD"]
 
 SIM_ALPHAS = PREDICTION_ALPHAS
 SIM_REWARD = PREDICTION_REWARD
-_VERSION = 2  # 2: clips in Clips.save format, a separate α file
+_VERSION = 3  # 2: clips in Clips.save format, a separate α file; 3: key from the signature
 _ARRAYS = ("alpha", "draws", "post_mean", "post_sd", "merges")
 
 
@@ -91,14 +91,7 @@ def _save(stem, data):
     data.clips.save(stem + "-clips.npz", compress=True)
     arrays = {k: getattr(data, k) for k in _ARRAYS}
     arrays["timings"] = np.array([data.timings["sim_s"], data.timings["posterior_s"]])
-    tmp = f"{stem}.{uuid.uuid4().hex[:8]}.tmp"
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, stem + "-alpha.npz")
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(stem + "-alpha.npz", lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def _load(stem):
@@ -111,86 +104,52 @@ def _load(stem):
     return cl, out, {"sim_s": sim_s, "posterior_s": posterior_s}
 
 
-def _cache_dir(cache_dir):
-    if cache_dir is False:
-        return None
-    if cache_dir is None:
-        cache_dir = os.environ.get("SVO_INFER_CACHE") or os.path.join(
-            tempfile.gettempdir(), "svo_infer_cache"
-        )
-    return os.fspath(cache_dir)
+def _json_ready(v):
+    """``v`` as plain JSON values for the cache key: mappings sorted by key, sequences as
+    lists, numpy scalars as Python numbers."""
+    if isinstance(v, dict):
+        return {str(k): _json_ready(x) for k, x in sorted(v.items())}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_json_ready(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _parameters(n_scenes, seed, kwargs) -> dict:
+    """Every parameter of :func:`prediction_dataset` for this call, defaults filled in
+    (``progress`` left out, ``reward=None`` as the reward it stands for); a wrong keyword
+    raises ``TypeError`` naming it."""
+    sig = inspect.signature(prediction_dataset)
+    try:
+        bound = sig.bind(n_scenes, seed, **kwargs)
+    except TypeError as exc:
+        raise TypeError(
+            f"simulated_clips: {exc}; prediction_dataset takes {', '.join(sig.parameters)}"
+        ) from None
+    bound.apply_defaults()
+    p = dict(bound.arguments)
+    p.pop("progress", None)
+    if p["reward"] is None:
+        p["reward"] = SIM_REWARD
+    return _json_ready(p)
 
 
 def simulated_clips(
-    n_scenes: int = 400,
-    seed: int = 0,
-    *,
-    alphas=SIM_ALPHAS,
-    merge_prob: float = 0.75,
-    speed=(8.0, 14.0),
-    closing=(3.0, 5.0),
-    duration: float = 8.0,
-    stride: int = 5,
-    noise: float = 1.0,
-    reward: dict | None = None,
-    draws: int = 100,
-    grid_size: int = 256,
-    cache_dir=None,
-    progress: bool = False,
+    n_scenes: int = 400, seed: int = 0, *, cache_dir=None, progress: bool = False, **kwargs
 ) -> SimClips:
-    """Simulator merge clips whose futures depend on the target's SVO, cached.
+    """:func:`svo_infer.sim.prediction_dataset` ``(n_scenes, seed, progress=progress,
+    **kwargs)`` (its parameters and defaults; the same results for the same seed), cached
+    and wrapped as :class:`SimClips`.
 
-    The data are :func:`svo_infer.sim.prediction_dataset`'s (same parameters, same results
-    for the same seed); see the module docstring for the cache.
-
-    Parameters
-    ----------
-    n_scenes : int, default 400
-        Scenes (one target each). With ``duration`` 8 s each target gives one clip (origin
-        2.8 s); a longer duration gives one more clip per ``stride`` frames.
-    seed : int, default 0
-        Seeds the scenes, the simulator's MaxEnt noise and the posterior draws.
-    alphas : sequence of float
-        SVO values [rad], assigned in turn to the targets (then shuffled).
-    merge_prob : float, default 0.75
-        Probability that the merger changes into the target's lane.
-    speed, closing : (float, float)
-        Ranges [m/s] of the target's speed (= desired speed) and of the merger's excess speed.
-    duration : float, default 8.0
-        Simulated seconds (≥ 8: 15 history + 25 future frames at 5 Hz from t = 0).
-    stride : int, default 5
-        Clip stride [frames at 5 Hz].
-    noise : float, default 1.0
-        The simulator's MaxEnt noise scale.
-    reward : dict, optional
-        Reward weights for simulation and estimation (default :data:`SIM_REWARD`).
-    draws : int, default 100
-        Posterior draws per clip.
-    grid_size : int, default 256
-        Grid points of the posterior quadrature.
-    cache_dir : path, None or False
-        Where the ``.npz`` cache files live (None: ``$SVO_INFER_CACHE`` or
-        ``<tempdir>/svo_infer_cache``; False: no cache).
-    progress : bool
-        Progress bars of the estimator.
+    What this adds: ``cache_dir`` (path, None or False), the folder of the ``.npz`` cache
+    files (see the module docstring; None: :func:`svo_infer.cache_directory`; False: no
+    cache), and ``info`` on the result: the parameters, whether it came from the cache
+    (``cached``, ``cache_path``) and the timings [s].
     """
-    p = {
-        "version": _VERSION,
-        "n_scenes": int(n_scenes),
-        "seed": int(seed),
-        "alphas": [float(a) for a in alphas],
-        "merge_prob": float(merge_prob),
-        "speed": [float(s) for s in speed],
-        "closing": [float(s) for s in closing],
-        "duration": float(duration),
-        "stride": int(stride),
-        "noise": float(noise),
-        "reward": {k: float(v) for k, v in sorted((reward or SIM_REWARD).items())},
-        "draws": int(draws),
-        "grid_size": int(grid_size),
-    }
+    p = {"version": _VERSION, **_parameters(n_scenes, seed, kwargs)}
     key = hashlib.sha1(json.dumps(p, sort_keys=True).encode()).hexdigest()[:16]
-    cdir = _cache_dir(cache_dir)
+    cdir = None if cache_dir is False else cache_directory(cache_dir)
     stem = None if cdir is None else os.path.join(cdir, f"simclips-{key}")
     loaded = None
     if stem is not None and os.path.exists(stem + "-alpha.npz"):
@@ -199,10 +158,8 @@ def simulated_clips(
         except Exception:  # a corrupt or stale entry: regenerate
             loaded = None
     if loaded is None:
-        kw = {k: v for k, v in p.items() if k not in ("version", "n_scenes", "seed")}
-        data = prediction_dataset(p["n_scenes"], p["seed"], progress=progress, **kw)
+        data = prediction_dataset(n_scenes, seed, progress=progress, **kwargs)
         if stem is not None:
-            os.makedirs(cdir, exist_ok=True)
             _save(stem, data)
         cl, arrays, timings = data.clips, {k: getattr(data, k) for k in _ARRAYS}, data.timings
     else:

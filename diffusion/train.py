@@ -32,6 +32,8 @@ from dataclasses import asdict, dataclass, field
 
 import torch
 
+from svo_infer import atomic_write
+
 from .features import Features, as_alpha_draws, encode, fit_stats
 from .model import DiffusionConfig, TemporalUNet
 from .predict import Predictor
@@ -416,7 +418,7 @@ def save_checkpoint(path, result: TrainResult | Predictor, train_config: TrainCo
     Contents (plain dicts, lists, numbers and tensors only): ``format``, ``config``
     (DiffusionConfig as a dict), ``state_dict`` (the EMA weights), ``raw_state_dict`` (when
     a TrainResult is given), ``stats`` (normalisation tensors), ``train_config``,
-    ``losses``. The file is written atomically (temporary file, then rename).
+    ``losses``. The file is written atomically (:func:`svo_infer.atomic_write`).
     """
     pred = result.predictor if isinstance(result, TrainResult) else result
     ckpt = {
@@ -436,9 +438,7 @@ def save_checkpoint(path, result: TrainResult | Predictor, train_config: TrainCo
     elif train_config is not None:
         ckpt["train_config"] = train_config.to_dict()
     path = os.fspath(path)
-    tmp = path + ".tmp"
-    torch.save(ckpt, tmp)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: torch.save(ckpt, tmp))
     return path
 
 

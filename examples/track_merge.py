@@ -55,7 +55,9 @@ def main(argv=None):
 
     ids = [int(v) for v in args.vehicles.split(",")]
     tracks = svo.resample(svo.read_tracks(args.path), hz=5)
-    sampler = make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples)
+    # the HMM is exact on its own α grid; the other rules draw each window's posterior with a sampler
+    sampler = (None if args.update == "hmm" else
+               make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples))
     # the HMM's emissions are each step's new (first) action; the other rules score whole windows
     scoring = "first-action" if args.update == "hmm" else "window"
     likelihood = svo.LikelihoodSpec(reward=reward, actions=args.actions, scoring=scoring)

@@ -12,17 +12,22 @@ posterior, with ArviZ diagnostics.
 >>> post.summary()                                                  # doctest: +SKIP
 """
 
-from svo_infer.analysis.events import merges
+from svo_infer import sim
+from svo_infer.analysis.events import find_merges
 from svo_infer.analysis.validity import ValidityReport, validate_merges
 from svo_infer.data import (
     Clips,
     DataError,
     Windows,
     assign_neighbours,
+    atomic_write,
+    cache_directory,
     clips,
     describe,
+    read_commonroad,
     read_csp_mat,
     read_highd,
+    read_interaction,
     read_ngsim,
     read_tracks,
     resample,
@@ -39,31 +44,17 @@ from svo_infer.infer.posterior import (
     svo_class,
 )
 from svo_infer.infer.samplers import HMC, NUTS, Grid, PaperHMC, Sampler
-from svo_infer.model.attention import TemporalAttention
 from svo_infer.model.constraints import ConstraintRule
-from svo_infer.model.distributions import TruncatedNormal, fit_truncated_normal
-from svo_infer.model.likelihood import (
-    ChebyshevLogLik,
-    LaplaceLikelihood,
-    LikelihoodSpec,
-    RationalityPrior,
-    WindowLikelihood,
-)
+from svo_infer.model.distributions import TruncatedNormal
+from svo_infer.model.likelihood import LikelihoodSpec, RationalityPrior
 from svo_infer.model.priors import default_prior
-from svo_infer.model.reward import FEATURES, RewardModel
-from svo_infer.temporal.hmm import (
-    AlphaGrid,
-    HMMKernel,
-    HMMPosterior,
-    alpha_grid,
-    fit_rho,
-    fit_rho_tau,
-    forward_backward,
-)
+from svo_infer.model.reward import RewardModel
+from svo_infer.temporal.hmm import HMMPosterior
 from svo_infer.temporal.sequential import TrackResult, track, track_windows
-from svo_infer.workflows.batch import estimate_dataset
+from svo_infer.temporal.updates import HMM, Exact, Forget, Moment, Paper, UpdateRule
+from svo_infer.workflows.batch import estimate_dataset, local_client
 from svo_infer.workflows.population import PopulationFit, fit_population
-from svo_infer.workflows.reward_learning import FitResult, fit_reward, marginal_log_likelihood
+from svo_infer.workflows.reward_learning import FitResult, fit_reward
 
 __version__ = "0.1.0"
 
@@ -79,12 +70,14 @@ def sample_data_path(name: str = "") -> str:
 
 
 __all__ = [
-    # data
+    # data: readers, windows and clips
     "DataError",
     "read_tracks",
     "read_ngsim",
     "read_highd",
     "read_csp_mat",
+    "read_interaction",
+    "read_commonroad",
     "resample",
     "assign_neighbours",
     "describe",
@@ -94,57 +87,88 @@ __all__ = [
     "clips",
     "split",
     "sample_data_path",
-    # distributions and priors
-    "TruncatedNormal",
-    "fit_truncated_normal",
-    "default_prior",
-    # estimation: reward, likelihood, samplers
+    # the model: reward, likelihood, prior
     "RewardModel",
-    "FEATURES",
     "LikelihoodSpec",
     "RationalityPrior",
     "ConstraintRule",
-    "WindowLikelihood",
-    "LaplaceLikelihood",
-    "ChebyshevLogLik",
+    "TruncatedNormal",
+    "default_prior",
+    # estimation: samplers, one window set, the posterior
     "Sampler",
     "Grid",
     "HMC",
     "PaperHMC",
     "NUTS",
     "estimate",
-    "IdentifiabilityWarning",
-    # posterior
     "Posterior",
     "load_posterior",
-    "DiagnosticsWarning",
     "SVO_CLASSES",
     "svo_class",
     "class_shares",
-    # sequential
+    "IdentifiabilityWarning",
+    "DiagnosticsWarning",
+    # α over time: track and its update rules
     "track",
     "track_windows",
     "TrackResult",
-    # α(t) as a hidden Markov chain (track(..., update="hmm"))
-    "AlphaGrid",
-    "alpha_grid",
-    "HMMKernel",
     "HMMPosterior",
-    "forward_backward",
-    "fit_rho",
-    "fit_rho_tau",
-    # batch
+    "UpdateRule",
+    "HMM",
+    "Exact",
+    "Moment",
+    "Forget",
+    "Paper",
+    # workflows: recordings in batch, reward learning, the population
     "estimate_dataset",
-    # learning
+    "local_client",
     "fit_reward",
     "FitResult",
-    "marginal_log_likelihood",
-    "TemporalAttention",
-    # population
     "fit_population",
     "PopulationFit",
-    # merge events and the validity of SVO for them
-    "merges",
+    # analysis: merge events and the validity of SVO for them
+    "find_merges",
     "validate_merges",
     "ValidityReport",
+    # files
+    "atomic_write",
+    "cache_directory",
+    # the simulator (a module)
+    "sim",
 ]
+
+# Machinery that earlier releases exported from the root: importable from its sub-package;
+# the root name still works, with a DeprecationWarning.
+_MOVED = {
+    "ChebyshevLogLik": "svo_infer.model.likelihood",
+    "LaplaceLikelihood": "svo_infer.model.likelihood",
+    "WindowLikelihood": "svo_infer.model.likelihood",
+    "FEATURES": "svo_infer.model.reward",
+    "TemporalAttention": "svo_infer.model.attention",
+    "fit_truncated_normal": "svo_infer.model.distributions",
+    "AlphaGrid": "svo_infer.temporal.hmm",
+    "alpha_grid": "svo_infer.temporal.hmm",
+    "HMMKernel": "svo_infer.temporal.hmm",
+    "forward_backward": "svo_infer.temporal.hmm",
+    "fit_rho": "svo_infer.temporal.hmm",
+    "fit_rho_tau": "svo_infer.temporal.hmm",
+    "marginal_log_likelihood": "svo_infer.workflows.reward_learning",
+}
+_RENAMED = {"merges": ("svo_infer.analysis.events", "find_merges")}
+
+
+def __getattr__(name):
+    import importlib
+    import warnings
+
+    if name in _MOVED:
+        where = _MOVED[name]
+        warnings.warn(f"svo_infer.{name} is deprecated; import it from {where}", DeprecationWarning,
+                      stacklevel=2)
+        return getattr(importlib.import_module(where), name)
+    if name in _RENAMED:
+        where, new = _RENAMED[name]
+        warnings.warn(f"svo_infer.{name} is deprecated; use svo_infer.{new}", DeprecationWarning,
+                      stacklevel=2)
+        return getattr(importlib.import_module(where), new)
+    raise AttributeError(f"module 'svo_infer' has no attribute {name!r}")

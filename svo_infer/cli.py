@@ -87,7 +87,7 @@ def _sampler(args):
     """The Sampler of --sampler with the --num-* options that apply to it."""
     from svo_infer.infer.samplers import make_sampler
 
-    return make_sampler(args.sampler, num_warmup=args.num_warmup, num_samples=args.num_samples,
+    return make_sampler(args.sampler or "grid", num_warmup=args.num_warmup, num_samples=args.num_samples,
                         num_chains=args.num_chains)
 
 
@@ -131,27 +131,47 @@ def _cmd_estimate(args):
     return 0
 
 
+def _update_rule(args):
+    """The update rule of --update with the options that apply to it (others refused)."""
+    from svo_infer.temporal.updates import HMM, UPDATE_RULES, Forget
+
+    given = {k: getattr(args, k) for k in ("rho", "forget", "overlap") if getattr(args, k) is not None}
+    if args.tau != "0":
+        given["tau"] = args.tau
+    applies = {"hmm": {"rho", "tau"}, "forget": {"forget", "overlap"}, "exact": {"overlap"},
+               "moment": {"overlap"}, "paper": set()}[args.update]
+    wrong = sorted(set(given) - applies)
+    if wrong:
+        raise SystemExit(f"svo-infer track: {', '.join('--' + w for w in wrong)} do(es) not apply to "
+                         f"--update {args.update}")
+    if args.update == "hmm":
+        if args.sampler not in (None, "grid"):
+            raise SystemExit(f"svo-infer track: --update hmm is exact on its own α grid; --sampler "
+                             f"{args.sampler} applies to --update forget/exact/moment/paper")
+        try:
+            rho = None if args.rho in (None, "learn") else float(args.rho)
+            tau = None if args.tau == "learn" else float(args.tau)
+        except ValueError:
+            raise SystemExit(f"svo-infer track: --rho and --tau take a number or 'learn'; found "
+                             f"--rho {args.rho!r} --tau {args.tau!r}") from None
+        if tau is None and rho is not None:
+            raise SystemExit("svo-infer track: --tau learn needs --rho learned too (they are fitted jointly)")
+        return HMM(rho=rho, tau=tau)
+    opts = {"overlap": args.overlap} if args.overlap is not None else {}
+    if args.update == "forget":
+        return Forget(lam=0.9 if args.forget is None else args.forget, **opts)
+    return UPDATE_RULES[args.update](**opts)
+
+
 def _cmd_track(args):
     from svo_infer.analysis.plots import plot_case_study
     from svo_infer.temporal.sequential import track
 
     tracks = _load_tracks(args.path, map_osm=args.map)
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
-    hmm_opts = {}
-    if args.update == "hmm":
-        try:
-            hmm_opts["rho"] = None if args.rho in (None, "learn") else float(args.rho)
-            hmm_opts["tau"] = None if args.tau == "learn" else float(args.tau)
-        except ValueError:
-            raise SystemExit(f"svo-infer track: --rho and --tau take a number or 'learn'; found "
-                             f"--rho {args.rho!r} --tau {args.tau!r}") from None
-        if hmm_opts["tau"] is None and hmm_opts["rho"] is not None:
-            raise SystemExit("svo-infer track: --tau learn needs --rho learned too (they are fitted jointly)")
-    elif args.rho is not None:
-        raise SystemExit(f"svo-infer track: --rho applies to --update hmm only, found --update {args.update}")
-    result = track(tracks, ids, length=args.length, stride=args.stride, update=args.update,
-                   forget=args.forget, overlap=args.overlap, likelihood=_likelihood(args),
-                   sampler=_sampler(args), seed=args.seed, progress=not args.quiet, **hmm_opts)
+    result = track(tracks, ids, length=args.length, stride=args.stride, update=_update_rule(args),
+                   likelihood=_likelihood(args), sampler=None if args.update == "hmm" else _sampler(args),
+                   seed=args.seed, progress=not args.quiet)
     table = result.table
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -165,7 +185,7 @@ def _cmd_track(args):
 
         truth = pd.read_csv(truth_path)
         truth = truth[truth["vehicle_id"].isin(ids)]
-    what = "hmm-grid" if args.update == "hmm" else args.sampler
+    what = "hmm-grid" if args.update == "hmm" else (args.sampler or "grid")
     plot_case_study(table, tracks, ids, truth=truth, path=out / "svo_track.png",
                     title=f"SVO along {Path(args.path).name} (update={args.update}, sampler={what})")
     figures = [out / "svo_track.png"]
@@ -245,7 +265,7 @@ def _cmd_batch(args):
     div = int((table["divergences"] > 0).sum())
     rhat = int((table["r_hat"] > 1.01).sum())
     print(f"diagnostics: {div} window(s) with divergences, {rhat} with R-hat > 1.01"
-          + (" (grid: exact quadrature, no MCMC)" if args.sampler == "grid" else ""))
+          + (" (grid: exact quadrature, no MCMC)" if args.sampler in (None, "grid") else ""))
     return 0
 
 
@@ -345,7 +365,7 @@ def _add_likelihood(p):
 def _add_sampler(p):
     from svo_infer.infer.samplers import SAMPLERS
 
-    p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default="grid",
+    p.add_argument("--sampler", "--method", dest="sampler", choices=list(SAMPLERS), default=None,
                    help="grid: the exact posterior by quadrature (default); hmc: batched HMC with independence "
                         "jumps from the grid posterior; paper-hmc: the paper's fixed-step HMC; nuts: Pyro NUTS")
     p.add_argument("--num-warmup", type=int, default=None, help="MCMC warm-up iterations (sampler default 200)")
@@ -388,9 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--tau", default="0",
                     help="hmm: random-walk scale [rad/step] (default 0; 'learn' fits it with ρ)")
     tr.add_argument("--stride", type=int, default=1)
-    tr.add_argument("--forget", type=float, default=0.9, help="λ of the forget rule (memory 1/(1-λ) windows)")
-    tr.add_argument("--overlap", choices=["share", "count"], default="share",
-                    help="share: overlapping windows count every action once (default); count: the paper's product")
+    tr.add_argument("--forget", type=float, default=None,
+                    help="forget: λ of the rule (default 0.9; memory 1/(1-λ) windows)")
+    tr.add_argument("--overlap", choices=["share", "count"], default=None,
+                    help="forget/exact/moment: share: overlapping windows count every action once (default); "
+                         "count: the paper's product")
     tr.add_argument("--truth", default=None, help="truth.csv (vehicle_id, t, alpha) to draw, if known")
     tr.add_argument("--out", required=True)
     tr.add_argument("--map", default=None, help="lanelet2 .osm map of an INTERACTION vehicle_tracks_NNN.csv")

@@ -7,32 +7,34 @@ May import: every layer below (:mod:`svo_infer.data` … :mod:`svo_infer.tempora
 """
 
 from svo_infer.analysis.events import (
-    merges,
-    bare_table,
     EVENT_COLUMNS,
     OUTCOMES,
+    bare_table,
+    find_merges,
+    merges,
 )
 from svo_infer.analysis.plots import (
-    plot_svo_trace,
-    plot_speed_profiles,
-    plot_road_snapshot,
+    DPI,
+    SVO_REFERENCES,
     plot_case_study,
     plot_posterior,
+    plot_road_snapshot,
+    plot_speed_profiles,
     plot_svo_heatmap,
-    SVO_REFERENCES,
-    DPI,
+    plot_svo_trace,
 )
-from svo_infer.analysis.validity import (
-    ValidityReport,
-    validate_merges,
+from svo_infer.analysis.statistics import (
     auc,
-    roc_curve,
+    bootstrap_auc,
+    cross_validate,
     fit_logistic,
     predict_logistic,
-    cross_validate,
+    roc_curve,
 )
+from svo_infer.analysis.validity import ValidityReport, validate_merges
 
 __all__ = [
+    "find_merges",
     "merges",
     "bare_table",
     "EVENT_COLUMNS",
@@ -48,6 +50,7 @@ __all__ = [
     "ValidityReport",
     "validate_merges",
     "auc",
+    "bootstrap_auc",
     "roc_curve",
     "fit_logistic",
     "predict_logistic",

@@ -44,7 +44,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["merges", "bare_table", "EVENT_COLUMNS", "OUTCOMES"]
+__all__ = [
+    "find_merges",
+    "merges", "bare_table", "EVENT_COLUMNS", "OUTCOMES"]
 
 OUTCOMES = ("yield", "merge_behind", "none")
 EVENT_COLUMNS = [
@@ -124,7 +126,7 @@ def _lane_ends_from_data(g: pd.DataFrame, ramp_m: float):
     return end
 
 
-def merges(
+def find_merges(
     tracks: pd.DataFrame,
     *,
     distance: float = 40.0,
@@ -318,3 +320,11 @@ def _event(rec, vid, d, i, a, b, by_frame, by_veh, distance, n_ref, step, ends, 
         "yielded": bool(yielded),
         "start_censored": bool(censored),
     }
+
+
+def merges(*args, **kwargs) -> pd.DataFrame:
+    """Deprecated name of :func:`find_merges` (``svo_infer.sim.merges`` is the merge scenario)."""
+    import warnings
+
+    warnings.warn("svo_infer.merges is deprecated; use svo_infer.find_merges", DeprecationWarning, stacklevel=2)
+    return find_merges(*args, **kwargs)

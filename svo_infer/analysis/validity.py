@@ -64,173 +64,22 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from svo_infer.analysis.events import bare_table, merges
+from svo_infer.analysis.merge_estimates import _estimate_table
+from svo_infer.analysis.statistics import (
+    auc,
+    bootstrap_auc,
+    cross_validate,
+    fit_logistic,
+    roc_curve,
+)
 
-
-def _expit(z):
-    """The logistic function, overflow-free (0.5 (1 + tanh(z/2)))."""
-    return 0.5 * (1.0 + np.tanh(0.5 * np.asarray(z)))
-
-__all__ = [
-    "ValidityReport",
-    "validate_merges",
-    "auc",
-    "roc_curve",
-    "fit_logistic",
-    "predict_logistic",
-    "cross_validate",
-]
-
-_EPS_T = 1e-6  # [s] tolerance on window end times
-
-
-# ---------------------------------------------------------------------------- statistics
-def auc(score, label) -> float:
-    """Area under the ROC curve of ``score`` for the binary ``label`` (Mann–Whitney form,
-    ties count ½); NaN unless both classes are present."""
-    s = np.asarray(score, np.float64)
-    y = np.asarray(label, bool)
-    n1, n0 = int(y.sum()), int((~y).sum())
-    if n1 == 0 or n0 == 0:
-        return math.nan
-    from scipy import stats  # lazy: scipy.stats costs ~0.6 s at import
-
-    r = stats.rankdata(s)
-    return float((r[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
-
-
-def roc_curve(score, label):
-    """ROC curve: ``(fpr, tpr)`` arrays from (0, 0) to (1, 1), one step per distinct score
-    (descending thresholds)."""
-    s = np.asarray(score, np.float64)
-    y = np.asarray(label, bool)
-    order = np.argsort(-s, kind="stable")
-    s, y = s[order], y[order]
-    last = np.r_[np.flatnonzero(np.diff(s) != 0), len(s) - 1]
-    tp = np.cumsum(y)[last]
-    fp = np.cumsum(~y)[last]
-    P, N = max(int(y.sum()), 1), max(int((~y).sum()), 1)
-    return np.r_[0.0, fp / N], np.r_[0.0, tp / P]
-
-
-def fit_logistic(X, y, ridge: float = 1.0, max_iter: int = 100):
-    """Ridge-penalised logistic regression by Newton's method.
-
-    Parameters
-    ----------
-    X : (n, p) features (standardised inside: mean 0, sd 1 on these rows).
-    y : (n,) 0/1 labels.
-    ridge : L2 penalty on the standardised coefficients (not the intercept).
-
-    Returns
-    -------
-    dict with ``coef`` (p + 1,: intercept first, on the standardised scale), ``mean``, ``sd``
-    (of the features) and ``converged``.
-    """
-    X = np.asarray(X, np.float64).reshape(len(y), -1)
-    y = np.asarray(y, np.float64)
-    mu = X.mean(0)
-    sd = X.std(0)
-    sd[~(sd > 1e-12)] = 1.0
-    Z = np.c_[np.ones(len(y)), (X - mu) / sd]
-    pen = np.r_[0.0, np.full(X.shape[1], float(ridge))]
-    w = np.zeros(Z.shape[1])
-    ybar = np.clip(y.mean(), 1e-6, 1 - 1e-6)
-    w[0] = math.log(ybar / (1 - ybar))
-    converged = False
-    for _ in range(max_iter):
-        p = _expit(Z @ w)
-        g = Z.T @ (y - p) - pen * w
-        H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(pen) + 1e-9 * np.eye(len(w))
-        step = np.linalg.solve(H, g)
-        w = w + step
-        if np.abs(step).max() < 1e-9:
-            converged = True
-            break
-    return {"coef": w, "mean": mu, "sd": sd, "converged": converged}
-
-
-def predict_logistic(model: dict, X) -> np.ndarray:
-    """Probabilities of label 1 under a :func:`fit_logistic` model."""
-    X = np.asarray(X, np.float64).reshape(len(X), -1)
-    Z = np.c_[np.ones(len(X)), (X - model["mean"]) / model["sd"]]
-    return _expit(Z @ model["coef"])
-
-
-def _log_loss(p, y):
-    p = np.clip(p, 1e-12, 1 - 1e-12)
-    return -(y * np.log(p) + (1 - y) * np.log1p(-p))
-
-
-def _folds(y, k, rng):
-    """Stratified fold numbers (0..k-1) for labels y."""
-    f = np.empty(len(y), np.int64)
-    for c in (False, True):
-        idx = np.flatnonzero(y == c)
-        idx = idx[rng.permutation(len(idx))]
-        f[idx] = np.arange(len(idx)) % k
-    return f
-
-
-def cross_validate(
-    X_sets: dict, y, *, k_folds: int = 5, repeats: int = 20, ridge: float = 1.0, seed: int = 0
-) -> dict:
-    """Repeated stratified k-fold cross-validation of logistic models on the same folds.
-
-    Parameters
-    ----------
-    X_sets : ``{name: (n, p) features}`` (``p = 0`` gives the intercept-only model).
-    y : (n,) 0/1 labels.
-    k_folds : folds (at most the smaller class's count).
-    repeats : reshufflings of the folds.
-
-    Returns
-    -------
-    dict ``{name: {"prob": (n,) out-of-fold probability averaged over repeats,
-    "loss": (n,) held-out log-loss [nats] averaged over repeats}}`` and ``"k"``.
-    """
-    y = np.asarray(y, bool)
-    k = int(min(k_folds, y.sum(), (~y).sum()))
-    if k < 2:
-        raise ValueError(
-            f"cross_validate: need at least 2 events of each outcome (have {int(y.sum())} "
-            f"and {int((~y).sum())})"
-        )
-    rng = np.random.default_rng(seed)
-    out = {name: {"prob": np.zeros(len(y)), "loss": np.zeros(len(y))} for name in X_sets}
-    for _ in range(int(repeats)):
-        fold = _folds(y, k, rng)
-        for name, X in X_sets.items():
-            X = np.asarray(X, np.float64).reshape(len(y), -1)
-            p = np.empty(len(y))
-            for j in range(k):
-                te = fold == j
-                if X.shape[1] == 0:
-                    p[te] = np.clip(y[~te].mean(), 1e-6, 1 - 1e-6)
-                else:
-                    m = fit_logistic(X[~te], y[~te], ridge)
-                    p[te] = predict_logistic(m, X[te])
-            out[name]["prob"] += p / repeats
-            out[name]["loss"] += _log_loss(p, y) / repeats
-    out["k"] = k
-    return out
-
-
-def _boot_auc(score, y, n_boot, rng):
-    y = np.asarray(y, bool)
-    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
-    vals = np.empty(n_boot)
-    for b in range(n_boot):
-        i = np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
-        vals[b] = auc(score[i], y[i])
-    return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
+__all__ = ["ValidityReport", "validate_merges"]
 
 
 # ---------------------------------------------------------------------------- the report
@@ -425,64 +274,6 @@ class ValidityReport:
             fig.savefig(path, dpi=DPI)
         return fig
 
-
-def _runs_ok(t5: pd.DataFrame, keys, length: int):
-    """The (recording, vehicle) keys with at least ``length`` consecutive 5 Hz frames."""
-    step = int(t5.attrs.get("frame_step", 1)) or 1
-    out = set()
-    for (rec, vid), g in t5.groupby(["recording", "vehicle_id"], sort=False):
-        if (str(rec), int(vid)) not in keys:
-            continue
-        f = g["frame"].to_numpy()
-        brk = np.flatnonzero(np.diff(f) != step)
-        lens = np.diff(np.r_[0, brk + 1, len(f)])
-        if len(lens) and lens.max() >= length:
-            out.add((str(rec), int(vid)))
-    return out
-
-
-def _pooled(wins, lik, sets, prior, seed):
-    """Pooled exact posterior (mean, sd) of each set of window rows (module docstring)."""
-    from svo_infer.infer.estimate import estimate
-    from svo_infer.infer.samplers import Grid
-    from svo_infer.temporal.sequential import overlap_weights
-
-    sets = [np.asarray(s, np.int64) for s in sets]
-    n = len(sets)
-    mean = np.full(n, np.nan)
-    sd = np.full(n, np.nan)
-    live = [i for i, s in enumerate(sets) if len(s)]
-    if not live:
-        return mean, sd
-    flat = np.concatenate([sets[i] for i in live])
-    sub = wins[flat]
-    # each set as its own sequence: consecutive positions in the concatenation
-    bounds = np.cumsum([0] + [len(sets[i]) for i in live])
-    seqs = [np.arange(bounds[j], bounds[j + 1]) for j in range(len(live))]
-    scored = lik.subset(flat)
-    if getattr(lik, "scoring", "window") != "first-action":  # as track_windows: each action once
-        scored = scored.scaled(overlap_weights(sub, seqs, "share"))
-    comp = scored.composite(seqs, 1.0)
-    last = bounds[1:] - 1
-    post = estimate(
-        sub[last],
-        prior=prior,
-        likelihood=comp.subset(last),
-        sampler=Grid(num_chains=2, num_samples=50),
-        seed=seed,
-        progress=False,
-        warn=False,
-    )
-    mean[live] = post.mean
-    sd[live] = post.sd
-    return mean, sd
-
-
-def _select(t_end, a, b):
-    """Rows with a < t_end <= b [s]."""
-    return np.flatnonzero((t_end > a + _EPS_T) & (t_end <= b + _EPS_T))
-
-
 def validate_merges(
     tracks,
     events=None,
@@ -511,7 +302,7 @@ def validate_merges(
     tracks : a canonical track table, or a list of them (e.g. several recordings of one
         location, each read with its own loader call); any rate (windows are built at 5 Hz
         after :func:`svo_infer.resample`). The events of all tables are pooled.
-    events : the events (default ``merges(table, **merge_options)`` per table), a DataFrame
+    events : the events (default ``find_merges(table, **merge_options)`` per table), a DataFrame
         or a list matching ``tracks``.
     prior, reward, likelihood : as :func:`svo_infer.estimate` (``likelihood`` a
         :class:`~svo_infer.LikelihoodSpec`; simulated files want their ``reward.json`` and
@@ -617,165 +408,6 @@ def validate_merges(
     )
 
 
-def _estimate_table(tracks, events, spec, p0, opts, merge_options):
-    """Events of one table with the SVO columns, the compared vehicles, and counts."""
-    from svo_infer.data import resample
-    from svo_infer.data import windows as make_windows
-    from svo_infer.infer.estimate import estimate
-    from svo_infer.infer.samplers import Grid
-
-    length, stride, seed = opts["length"], opts["stride"], opts["seed"]
-    low, high = float(p0.low), float(p0.high)
-    if events is None:
-        events = merges(tracks, **merge_options)
-    events = events.copy()
-    fr = float(tracks.attrs.get("frame_rate", 5.0))
-    bare = bare_table(tracks)  # pandas copies attrs on every operation: keep only the small ones
-    t5 = bare if abs(fr - 5.0) < 1e-9 else resample(bare, hz=5)
-    counts = {
-        "events": int(len(events)),
-        "on_ramp": int((events["kind"] == "on_ramp").sum()),
-        "lane_change": int((events["kind"] == "lane_change").sum()),
-        "with_lag": int((events["lag_id"] > 0).sum()),
-        "yield": int((events["outcome"] == "yield").sum()),
-        "merge_behind": int((events["outcome"] == "merge_behind").sum()),
-        "none": int((events["outcome"] == "none").sum()),
-    }
-    lagged = (events["lag_id"] > 0).to_numpy()
-    lag_keys = [
-        (str(r), int(v)) for r, v in zip(events["recording"], events["lag_id"], strict=True)
-    ]
-    need = {k for k, m in zip(lag_keys, lagged, strict=True) if m}
-    need |= {
-        (str(r), int(v)) for r, v in zip(events["recording"], events["merging_id"], strict=True)
-    }
-    ok = _runs_ok(t5, need, length) if need else set()
-    for c in (
-        "alpha_pre",
-        "sd_pre",
-        "n_pre",
-        "alpha_early",
-        "sd_early",
-        "n_early",
-        "alpha_pre_wmean",
-        "alpha_merging",
-        "sd_merging",
-        "n_merging",
-    ):
-        events[c] = np.nan
-    if opts["progress"]:
-        print(
-            f"validate: {tracks.attrs.get('source', '')}: {len(events)} event(s); windows of "
-            f"{len(ok)} vehicle(s)"
-        )
-    sets = {"pre": [], "early": [], "merging": []}
-    wins = None
-    if ok:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            wins = make_windows(
-                t5,
-                vehicle_id=sorted(ok),
-                length=length,
-                stride=stride,
-                desired_speed=opts["desired_speed"],
-            )
-        rec = np.asarray(wins.recording).astype(str)
-        vid = np.asarray(wins.vehicle_id)
-        t_end = np.asarray(wins.t_end, np.float64)
-        rows_of = {
-            (str(k[0]), int(k[1])): np.asarray(v)
-            for k, v in pd.Series(np.arange(len(wins)))
-            .groupby([rec, vid])
-            .apply(np.asarray)
-            .items()
-        }
-    first_cross = {
-        (str(k[0]), int(k[1])): float(v)
-        for k, v in events.groupby(["recording", "merging_id"])["t_cross"].min().items()
-    }
-    empty = np.zeros(0, np.int64)
-    for e, lag_key in zip(events.itertuples(index=False), lag_keys, strict=True):
-        for key in sets:
-            sets[key].append(empty)
-        m_key = (str(e.recording), int(e.merging_id))
-        if wins is not None and m_key in ok:
-            rows = rows_of.get(m_key, empty)
-            sets["merging"][-1] = rows[_select(t_end[rows], -np.inf, first_cross[m_key])]
-        if e.lag_id <= 0 or lag_key not in ok or wins is None:
-            continue
-        rows = rows_of.get(lag_key, empty)
-        te = t_end[rows]
-        pre = rows[_select(te, e.t_start, e.t_cross)]
-        if not len(pre):  # none ends inside the interaction: the last one before the crossing
-            before = rows[te <= e.t_cross + _EPS_T]
-            pre = before[np.argsort(t_end[before])[-1:]]
-        sets["pre"][-1] = pre
-        inside = te[(te >= e.t_start - _EPS_T) & (te <= e.t_cross + _EPS_T)]
-        if len(inside):
-            e0 = inside.min()
-            sets["early"][-1] = rows[
-                _select(te, e0 - 2 * _EPS_T, min(e0 + opts["early_s"], e.t_cross))
-            ]
-    vehicles = pd.DataFrame(
-        columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
-    )
-    if wins is not None:
-        used = np.unique(np.concatenate([np.concatenate(v) for v in sets.values()])).astype(
-            np.int64
-        )
-        if len(used):
-            if opts["progress"]:
-                print(f"validate: likelihood of {len(used)} window(s)")
-            pos = np.full(len(wins), -1, np.int64)
-            pos[used] = np.arange(len(used))
-            wu = wins[used]
-            lik = spec.build(wu, low, high)
-            lik.interpolant()
-            per = estimate(
-                wu,
-                prior=p0,
-                likelihood=lik,
-                sampler=Grid(num_chains=2, num_samples=20),
-                seed=seed,
-                progress=False,
-                warn=False,
-            ).mean
-            for key in sets:
-                idx = [pos[x] for x in sets[key]]
-                m, sd = _pooled(wu, lik, idx, p0, seed)
-                events[f"alpha_{key}"] = m
-                events[f"sd_{key}"] = sd
-                events[f"n_{key}"] = [len(x) for x in idx]
-                if key == "pre":
-                    events["alpha_pre_wmean"] = [
-                        float(per[x].mean()) if len(x) else np.nan for x in idx
-                    ]
-    if opts["compare"]:
-        vehicles = _compare(
-            t5,
-            events,
-            length,
-            opts["compare_stride"],
-            opts["desired_speed"],
-            spec,
-            p0,
-            low,
-            high,
-            seed,
-            opts["progress"],
-        )
-    short = sum(1 for k, m in zip(lag_keys, lagged, strict=True) if m and k not in ok)
-    counts["left_out"] = {
-        "no lag vehicle within the interaction distance": int((~lagged).sum()),
-        "the lag vehicle's track is shorter than one window": int(short),
-        "no window of the lag vehicle ends before the crossing": int(
-            (lagged & events["alpha_pre"].isna().to_numpy()).sum() - short
-        ),
-    }
-    return events, vehicles, counts
-
-
 def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     ev = events[
         events["yielded"].notna()
@@ -791,7 +423,7 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
         return m, {}
     rng = np.random.default_rng(seed)
     m["auc_svo"] = auc(a, y)
-    m["auc_svo_low"], m["auc_svo_high"] = _boot_auc(a, y, int(n_boot), rng)
+    m["auc_svo_low"], m["auc_svo_high"] = bootstrap_auc(a, y, int(n_boot), rng)
     from scipy import stats
 
     m["p_mannwhitney"] = float(stats.mannwhitneyu(a[y], a[~y], alternative="two-sided").pvalue)
@@ -821,58 +453,6 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
         "baseline + SVO (CV)": (*roc_curve(cv["full"]["prob"], y), m["auc_full"]),
     }
     return m, curves
-
-
-def _compare(t5, events, length, stride, desired_speed, spec, p0, low, high, seed, progress):
-    """Pooled SVO of merging vehicles (before their first crossing) and of vehicles that never
-    change lanes (all their windows at ``stride``)."""
-    from svo_infer.data import windows as make_windows
-
-    rows = []
-    merging = events.dropna(subset=["alpha_merging"]).drop_duplicates(["recording", "merging_id"])
-    for _, e in merging.iterrows():
-        rows.append(
-            (
-                str(e["recording"]),
-                int(e["merging_id"]),
-                "merging",
-                float(e["alpha_merging"]),
-                float(e["sd_merging"]),
-                int(e["n_merging"]),
-            )
-        )
-    if not rows:  # no merging vehicle to compare with
-        return pd.DataFrame(
-            rows, columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
-        )
-    changed = set()
-    for (rec, vid), g in t5.groupby(["recording", "vehicle_id"], sort=False):
-        if g["lane_id"].nunique() > 1:
-            changed.add((str(rec), int(vid)))
-    keys = {
-        (str(r), int(v))
-        for r, v in t5[["recording", "vehicle_id"]].drop_duplicates().itertuples(index=False)
-    }
-    keys -= changed
-    ok = sorted(_runs_ok(t5, keys, length))
-    if ok:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            w = make_windows(
-                t5, vehicle_id=ok, length=length, stride=stride, desired_speed=desired_speed
-            )
-        if progress:
-            print(f"validate: {len(ok)} non-merging vehicle(s), {len(w)} window(s)")
-        lik = spec.build(w, low, high)
-        rec = np.asarray(w.recording).astype(str)
-        vid = np.asarray(w.vehicle_id)
-        groups = pd.Series(np.arange(len(w))).groupby([rec, vid]).apply(np.asarray)
-        m, s = _pooled(w, lik, list(groups.to_numpy()), p0, seed)
-        for (r, v), mm, ss, idx in zip(groups.index, m, s, groups.to_numpy(), strict=True):
-            rows.append((str(r), int(v), "non_merging", float(mm), float(ss), int(len(idx))))
-    return pd.DataFrame(
-        rows, columns=["recording", "vehicle_id", "group", "alpha", "sd", "n_windows"]
-    )
 
 
 def _comparison(veh: pd.DataFrame) -> dict:

@@ -4,6 +4,7 @@ loaders into the canonical track table (:mod:`svo_infer.data.schema`), road fram
 resampling, neighbours, and the builders of SVO-estimation windows and prediction clips."""
 
 from svo_infer.data.containers import ACTION_LAYOUT, CLIP_STATE_LAYOUT, STATE_LAYOUT, Clips, Windows
+from svo_infer.data.files import CACHE_ENV, DEFAULT_CACHE, atomic_write, cache_directory
 from svo_infer.data.freeflow import free_flow_speed
 from svo_infer.data.io import describe, format_description, read_tracks
 from svo_infer.data.lanes import Lanelet, RoadMap, read_lanelet_osm, write_lanelet_osm
@@ -62,4 +63,8 @@ __all__ = [
     "windows",
     "clips",
     "split",
+    "atomic_write",
+    "cache_directory",
+    "CACHE_ENV",
+    "DEFAULT_CACHE",
 ]

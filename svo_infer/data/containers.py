@@ -19,14 +19,13 @@ and numpy arrays with their dtype; string arrays as numpy unicode), plus ``__hea
 from __future__ import annotations
 
 import json
-import os
-import uuid
 from dataclasses import dataclass, fields
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
+
+from svo_infer.data.files import atomic_write
 
 __all__ = ["Windows", "Clips", "STATE_LAYOUT", "ACTION_LAYOUT", "CLIP_STATE_LAYOUT", "NPZ_VERSION"]
 
@@ -107,8 +106,8 @@ class _Batched:
         Parameters
         ----------
         path : str or PathLike
-            Target file, written as given (no suffix added) and atomically (a temporary file
-            in the same directory, then ``os.replace``).
+            Target file, written as given (no suffix added) and atomically
+            (:func:`svo_infer.data.files.atomic_write`).
         compress : bool, default False
             ``np.savez_compressed`` instead of ``np.savez`` (smaller, slower; read the same).
         """
@@ -142,15 +141,13 @@ class _Batched:
             "scalars": scalars,
         }
         arrays[_HEADER] = np.array(json.dumps(header))
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-        try:
-            with open(tmp, "wb") as fh:
-                (np.savez_compressed if compress else np.savez)(fh, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        savez = np.savez_compressed if compress else np.savez
+
+        def write(tmp):
+            with open(tmp, "wb") as fh:  # a file object: no ".npz" appended to the name
+                savez(fh, **arrays)
+
+        atomic_write(path, write)
 
     @classmethod
     def load(cls, path):

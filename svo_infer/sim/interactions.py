@@ -56,7 +56,6 @@ import json
 import math
 import os
 import time
-import uuid
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +65,7 @@ import torch
 from svo_infer.data import resample
 from svo_infer.data import windows as make_windows
 from svo_infer.data.containers import Clips
+from svo_infer.data.files import atomic_write, cache_directory
 from svo_infer.infer import Grid, estimate
 from svo_infer.model import LikelihoodSpec, RationalityPrior
 from svo_infer.model.reward import RewardModel
@@ -430,14 +430,8 @@ def interaction_chunk(
 def _save_chunk(stem, d):
     d["clips"].save(stem + "-clips.npz", compress=True)
     arrays = {k: d[k] for k in _ARRAYS + ("timings",)}
-    tmp = f"{stem}.{uuid.uuid4().hex[:8]}.tmp"
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, stem + "-arrays.npz")  # last: its presence marks a complete chunk
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # last: its presence marks a complete chunk
+    atomic_write(stem + "-arrays.npz", lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def _load_chunk(stem):
@@ -448,10 +442,6 @@ def _load_chunk(stem):
         raise ValueError(f"{stem}: clips and arrays differ in length")
     d["clips"] = cl
     return d
-
-
-def _default_cache():
-    return os.environ.get("SVO_INFER_CACHE") or os.path.join(os.getcwd(), ".cache", "svo_infer")
 
 
 def _run_chunk(args):
@@ -526,7 +516,7 @@ def interaction_dataset(
     )
     key = hashlib.sha1(json.dumps({"v": _VERSION, **kw}, sort_keys=True).encode()).hexdigest()[:12]
     n_chunks = -(-int(n_scenes) // int(chunk_size))
-    cdir = None if cache_dir is False else os.fspath(cache_dir or _default_cache())
+    cdir = None if cache_dir is False else cache_directory(cache_dir)
     stems = [
         None if cdir is None else os.path.join(cdir, f"ix-{key}-c{c:04d}") for c in range(n_chunks)
     ]

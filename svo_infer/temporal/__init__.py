@@ -7,28 +7,38 @@ May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`, :mod:`svo_infer.infer
 """
 
 from svo_infer.temporal.hmm import (
+    TAU_CANDIDATES,
     AlphaGrid,
-    alpha_grid,
     HMMKernel,
     HMMPosterior,
-    forward_backward,
+    alpha_grid,
+    beta_forward_backward,
     discrete_hmm_log_likelihood,
     fit_rho,
     fit_rho_tau,
-    TAU_CANDIDATES,
-    beta_forward_backward,
-    summarise_marginals,
+    forward_backward,
     parse_hdi_set,
     sample_paths,
+    summarise_marginals,
 )
 from svo_infer.temporal.sequential import (
+    UPDATES,
+    TrackResult,
+    overlap_weights,
     track,
     track_windows,
-    TrackResult,
-    UPDATES,
+)
+from svo_infer.temporal.updates import (
     FORGET_MODES,
+    HMM,
     OVERLAPS,
-    overlap_weights,
+    UPDATE_RULES,
+    Exact,
+    Forget,
+    Moment,
+    Paper,
+    UpdateRule,
+    as_update,
 )
 
 __all__ = [
@@ -49,6 +59,14 @@ __all__ = [
     "track_windows",
     "TrackResult",
     "UPDATES",
+    "UpdateRule",
+    "HMM",
+    "Exact",
+    "Moment",
+    "Forget",
+    "Paper",
+    "UPDATE_RULES",
+    "as_update",
     "FORGET_MODES",
     "OVERLAPS",
     "overlap_weights",

@@ -27,16 +27,16 @@ vehicle's k-th window (in time order). Update rules (DESIGN.md, "Sequential upda
     steady-state evidence is Σ λ^j/14 ≈ 0.71 of one window at λ = 0.9, so its bands are wider
     than one window's). Two modes:
 
-    * ``forget_mode="temper"`` (default): exponential forgetting of the likelihood product,
+    * ``Forget(mode="temper")`` (default): exponential forgetting of the likelihood product,
       ``p_k(α) ∝ p_0(α) · Π_{j≤k} L_j(α)^{λ^{k−j}}``, i.e. ``p_k ∝ p_0 · (p_{k−1}/p_0)^λ · L_k``
       (the previous posterior raised to the power λ, with the initial prior kept at full
       weight — "stabilised forgetting", so the carried belief never becomes flatter than
       the prior). The effective memory is ``1/(1 − λ)`` windows (10 at λ = 0.9).
-    * ``forget_mode="inflate"``: moment matching with the carried variance multiplied by 1/λ
+    * ``Forget(mode="inflate")``: moment matching with the carried variance multiplied by 1/λ
       (clamped below the largest variance a truncated normal of that mean can have,
       counted in the ``prior_clamped`` column).
 
-    ``forget=1`` gives ``exact`` (temper) or ``moment`` (inflate).
+    ``Forget(lam=1)`` gives ``exact`` (temper) or ``moment`` (inflate).
 
 Why ``hmm`` is the default: the true SVO of a merging driver changes within an episode (the
 paper's case study); ``exact`` and ``moment`` weight the first window as much as the last, so
@@ -71,7 +71,6 @@ the product of the weighted likelihoods, and ``forget``'s memory of ``1/(1 − �
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -93,12 +92,20 @@ from svo_infer.model.distributions import (
 from svo_infer.model.likelihood import LikelihoodSpec, WindowLikelihood
 from svo_infer.model.priors import as_prior
 from svo_infer.model.reward import RewardModel
+from svo_infer.temporal.updates import (
+    FORGET_MODES,
+    HMM,
+    OVERLAPS,
+    UPDATE_RULES,
+    Forget,
+    Paper,
+    UpdateRule,
+    as_update,
+)
 
 __all__ = ["track", "track_windows", "TrackResult", "UPDATES", "FORGET_MODES", "OVERLAPS", "overlap_weights"]
 
-UPDATES = ("hmm", "forget", "exact", "moment", "paper")
-OVERLAPS = ("share", "count")
-FORGET_MODES = ("temper", "inflate")
+UPDATES = tuple(UPDATE_RULES)
 _MAX_VAR_FRACTION = 0.99  # carried variance cap, fraction of the TN maximum for that mean (fits are
 # well conditioned up to ~0.995; beyond, the near-exponential limit loses digits)
 _EDGE = 1e-3  # [rad] carried means are kept this far inside the support
@@ -132,33 +139,12 @@ class TrackResult:
         return self.posterior[np.flatnonzero(self.table["step"].to_numpy() == k)]
 
 
-def _check_overlap(overlap):
-    if overlap not in OVERLAPS:
-        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
-
-
-def _check_args(update, forget, forget_mode, hdi_prob, overlap):
-    _check_overlap(overlap)
-    if update not in UPDATES:
-        raise ValueError(f"track: update must be one of {UPDATES}, found {update!r}")
-    if forget_mode not in FORGET_MODES:
-        raise ValueError(f"track: forget_mode must be one of {FORGET_MODES}, found {forget_mode!r}")
-    try:
-        lam = float(forget)
-    except (TypeError, ValueError):
-        raise ValueError(f"track: forget must be a number in (0, 1], found {forget!r}") from None
-    if not (0.0 < lam <= 1.0) or not math.isfinite(lam):
-        raise ValueError(f"track: forget (λ) must lie in (0, 1], found {forget!r}")
-    if not 0.0 < float(hdi_prob) < 1.0:
-        raise ValueError(f"track: hdi_prob must lie in (0, 1), found {hdi_prob!r}")
-    return lam
-
-
 def overlap_weights(wins, seqs=None, overlap: str = "share") -> torch.Tensor | None:
     """Per-window likelihood powers (N,) of the ``overlap`` rule (module docstring); None for
     ``"count"``. ``seqs``: the windows of each track in time order (default: grouped by
     recording and vehicle)."""
-    _check_overlap(overlap)
+    if overlap not in OVERLAPS:
+        raise ValueError(f"track: overlap must be one of {OVERLAPS}, found {overlap!r}")
     if overlap == "count":
         return None
     seqs = _sequences(wins) if seqs is None else seqs
@@ -182,12 +168,10 @@ def _sequences(wins):
 
 
 def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 1,
-          desired_speed=None, update: str = "hmm", forget: float = 0.9,
-          forget_mode: str = "temper", overlap: str = "share", hdi_prob: float = 0.9,
+          desired_speed=None, update: UpdateRule | str | None = None, hdi_prob: float = 0.9,
           prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
-          likelihood: LikelihoodSpec | None = None, sampler: Sampler | str = "grid",
-          seed: int = 0, progress: bool = True, rho: float | None = None, tau: float = 0.0,
-          grid_size: int = 192, mode_share: float = 0.1) -> TrackResult:
+          likelihood: LikelihoodSpec | None = None, sampler: Sampler | str | None = None,
+          seed: int = 0, progress: bool = True, **legacy) -> TrackResult:
     """Sequential SVO posterior along the tracks of ``vehicle_ids``.
 
     Parameters
@@ -198,24 +182,25 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
         :class:`~svo_infer.data.DataError`).
     length, stride : frames per window (H = 15) and the step between window starts [frames].
     desired_speed : passed to :func:`~svo_infer.data.windows`.
-    update : ``"hmm"`` (default: α(t) as a hidden Markov chain, exact filter and smoother,
-        :mod:`svo_infer.temporal.hmm`), ``"forget"``, ``"exact"``, ``"moment"`` or ``"paper"`` (the
-        paper's Algorithm 1: ``moment`` with ``overlap="count"``); see the module docstring.
-    forget : λ ∈ (0, 1] of the ``forget`` rule (0.9: a memory of ~10 new actions with ``share``).
-    forget_mode : ``"temper"`` (default; exponential forgetting of the likelihood product) or
-        ``"inflate"`` (carried variance × 1/λ).
-    overlap : ``"share"`` (default; each window's likelihood raised to the power of its share
-        of new actions, so that overlapping windows count every action once) or ``"count"``
-        (the paper: every window counted in full). See the module docstring.
+    update : an update rule (:mod:`svo_infer.temporal.updates`) carrying its options:
+        :class:`~svo_infer.temporal.updates.HMM` (default; α(t) as a hidden Markov chain,
+        ``HMM(rho=None, tau=0.0, grid_size=192, mode_share=0.1)``), ``Forget(lam, mode, overlap)``,
+        ``Exact(overlap)``, ``Moment(overlap)`` or ``Paper()`` (the paper's Algorithm 1), or one of
+        their names (``"hmm"``, ``"forget"``, ``"exact"``, ``"moment"``, ``"paper"``) for the
+        defaults; see the module docstring. ``overlap``: ``"share"`` (default; each window's
+        likelihood raised to the power of its share of new actions, so that every action counts
+        once) or ``"count"`` (the paper: every window counted in full).
     hdi_prob : probability of the reported highest-density interval.
     prior : scalar :class:`TruncatedNormal`, the prior of every vehicle's first window
         (default TN(0, π/4) on [−π/2, π]).
     reward, likelihood : the likelihood (:class:`~svo_infer.model.likelihood.LikelihoodSpec`).
-    sampler : :class:`~svo_infer.infer.samplers.Sampler` or name (default ``"grid"``, exact).
+    sampler : :class:`~svo_infer.infer.samplers.Sampler` or name for the rules that sample
+        (default ``"grid"``, exact); :class:`HMM` is exact on its own grid and takes none (a
+        sampler other than ``"grid"`` given with it raises ValueError).
     seed, progress : as in :func:`~svo_infer.estimate`.
-    rho, tau, grid_size, mode_share : ``update="hmm"`` only (:func:`track_windows`): switch
-        probability per step (None: learned), random-walk scale [rad/step] (0: none; None:
-        learned), grid points, the mass a reported mode must hold.
+    **legacy : the flat keywords of earlier releases (``forget, forget_mode, overlap, rho, tau,
+        grid_size, mode_share``), deprecated: folded into the rule; one that does not apply to
+        the rule raises ValueError.
 
     Returns
     -------
@@ -244,53 +229,58 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
         tracks = resample(tracks, hz=5)
     wins = make_windows(tracks, vehicle_id=ids, length=int(length), stride=int(stride),
                         desired_speed=desired_speed)
-    return track_windows(wins, update=update, forget=forget, forget_mode=forget_mode, overlap=overlap,
-                         hdi_prob=hdi_prob, prior=prior, reward=reward, likelihood=likelihood,
-                         sampler=sampler, seed=seed, progress=progress, rho=rho, tau=tau,
-                         grid_size=grid_size, mode_share=mode_share)
+    return track_windows(wins, update=as_update(update, legacy, "track"), hdi_prob=hdi_prob,
+                         prior=prior, reward=reward, likelihood=likelihood, sampler=sampler, seed=seed,
+                         progress=progress)
 
 
-def track_windows(wins, *, update: str = "hmm", forget: float = 0.9, forget_mode: str = "temper",
-                  overlap: str = "share", hdi_prob: float = 0.9, prior: TruncatedNormal | None = None,
-                  reward: RewardModel | None = None,
+def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: float = 0.9,
+                  prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
                   likelihood: LikelihoodSpec | WindowLikelihood | None = None,
-                  sampler: Sampler | str = "grid", seed: int = 0, progress: bool = True,
-                  rho: float | None = None, tau: float = 0.0, grid_size: int = 192,
-                  mode_share: float = 0.1) -> TrackResult:
+                  sampler: Sampler | str | None = None, seed: int = 0, progress: bool = True,
+                  **legacy) -> TrackResult:
     """:func:`track` on prebuilt :class:`~svo_infer.data.Windows` (grouped into sequences by
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
     ``likelihood`` may also be a prebuilt likelihood of exactly these windows.
 
-    ``update="hmm"`` (:mod:`svo_infer.temporal.hmm`): α_t is a hidden Markov chain on a ``grid_size``-point
-    grid of the prior's support, kernel ``(1 − ρ) K_τ + ρ p_0`` (stay/switch to a fresh prior
-    draw, optional reflected random walk of scale ``tau`` [rad/step]); exact filtering and
-    smoothing; ``rho=None`` learns ρ and ``tau=None`` learns τ by the tracks' summed marginal
-    likelihood (:func:`svo_infer.temporal.hmm.fit_rho`, :func:`svo_infer.temporal.hmm.fit_rho_tau`). Needs
-    first-action scoring (``likelihood=None`` uses the default spec with
-    ``scoring="first-action"``; another scoring raises ValueError); ``sampler``, ``forget``,
-    ``forget_mode`` and ``overlap`` are not used. The table's ``mean, sd, hdi_*`` are of the
-    smoothed marginal, ``filt_*`` of the filtered one, plus ``map, hdi_set, hdi_n, n_modes,
-    modes`` (modes holding ≥ ``mode_share``), ``track_loglik``, ``rho, tau``; ``table.attrs``
-    holds ``rho, tau, loglik`` (per track) and the rest of the fit; ``result.marginals`` the
-    grid densities."""
+    ``update=HMM(...)`` (:mod:`svo_infer.temporal.hmm`): α_t is a hidden Markov chain on a
+    ``grid_size``-point grid of the prior's support, kernel ``(1 − ρ) K_τ + ρ p_0`` (stay/switch
+    to a fresh prior draw, optional reflected random walk of scale ``tau`` [rad/step]); exact
+    filtering and smoothing; ``rho=None`` learns ρ and ``tau=None`` learns τ by the tracks' summed
+    marginal likelihood (:func:`svo_infer.temporal.hmm.fit_rho`,
+    :func:`svo_infer.temporal.hmm.fit_rho_tau`). Needs first-action scoring (``likelihood=None``
+    uses the default spec with ``scoring="first-action"``; another scoring raises ValueError).
+    The table's ``mean, sd, hdi_*`` are of the smoothed marginal, ``filt_*`` of the filtered one,
+    plus ``map, hdi_set, hdi_n, n_modes, modes`` (modes holding ≥ ``mode_share``),
+    ``track_loglik``, ``rho, tau``; ``table.attrs`` holds ``rho, tau, loglik`` (per track) and
+    the rest of the fit; ``result.marginals`` the grid densities."""
     t0 = time.perf_counter()
-    lam = _check_args(update, forget, forget_mode, hdi_prob, overlap)
-    label = update
-    if update == "paper":  # Algorithm 1: moment-matched TN prior, every window counted in full
+    rule = as_update(update, legacy, "track")
+    if not 0.0 < float(hdi_prob) < 1.0:
+        raise ValueError(f"track: hdi_prob must lie in (0, 1), found {hdi_prob!r}")
+    if not rule.uses_sampler and sampler not in (None, "grid"):
+        raise ValueError(f"track: update={type(rule).__name__}() is exact on its own α grid and takes no "
+                         f"sampler (found sampler={sampler!r}); its grid is HMM(grid_size=...)")
+    label = rule.name
+    lam = float(rule.lam) if isinstance(rule, Forget) else 1.0
+    forget_mode = rule.mode if isinstance(rule, Forget) else "temper"
+    overlap = getattr(rule, "overlap", "share")
+    update = "moment" if isinstance(rule, Paper) else rule.name
+    if isinstance(rule, Paper):  # Algorithm 1: moment-matched TN prior, every window counted in full
         if isinstance(likelihood, LikelihoodSpec) and likelihood.scoring != "window":
             raise ValueError("track: update='paper' scores whole windows (the paper's likelihood); found "
                              f"scoring={likelihood.scoring!r}")
         if likelihood is None:  # the paper's algorithm on the paper's likelihood
             likelihood = LikelihoodSpec.paper(**({} if reward is None else {"reward": reward}))
             reward = None
-        update, overlap = "moment", "count"
-    sampler = as_sampler(sampler, "track")
+        overlap = "count"
+    sampler = as_sampler("grid" if sampler is None else sampler, "track")
     if len(wins) == 0:
         raise ValueError("track: no windows")
     p0 = as_prior(prior, scalar=True, where="track")
     low, high = float(p0.low), float(p0.high)
-    if update == "hmm":
-        return _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode_share, seed, t0)
+    if isinstance(rule, HMM):
+        return _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0)
     lik = build_likelihood(wins, likelihood, reward, low, high, where="track")
     lik.interpolant()  # the expensive part: once for all windows
     seqs = _sequences(wins)
@@ -413,10 +403,10 @@ def _warn_likelihood(lik, wins):
                       f"restricted: {names}", stacklevel=3)
 
 
-def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode_share, seed, t0):
+def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0):
     """The ``update="hmm"`` branch of :func:`track_windows` (see :mod:`svo_infer.temporal.hmm`)."""
     from svo_infer.model.likelihood import as_spec
-    from svo_infer.temporal.hmm import track_hmm
+    from svo_infer.temporal.hmm.tracking import track_hmm
 
     if likelihood is None:
         likelihood = as_spec(None, reward, "track").replace(scoring="first-action")
@@ -427,8 +417,8 @@ def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rho, tau, grid_size, mode
     lik = build_likelihood(wins, likelihood, reward, float(p0.low), float(p0.high), where="track")
     _warn_likelihood(lik, wins)
     seqs = _sequences(wins)
-    table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rho, tau=tau, hdi_prob=hdi_prob,
-                                         grid_size=grid_size, mode_share=mode_share, seed=seed)
+    table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rule.rho, tau=rule.tau, hdi_prob=hdi_prob,
+                                         grid_size=rule.grid_size, mode_share=rule.mode_share, seed=seed)
     table["update"] = "hmm"
     table["forget"] = 1.0
     table["forget_mode"] = ""

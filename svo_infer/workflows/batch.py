@@ -44,7 +44,6 @@ import json
 import logging
 import os
 import tempfile
-import uuid
 import warnings
 from pathlib import Path
 
@@ -53,6 +52,7 @@ import pandas as pd
 import torch
 
 from svo_infer.data import DataError, Windows, read_tracks, resample
+from svo_infer.data.files import atomic_write
 from svo_infer.data import windows as build_windows
 
 __all__ = ["estimate_dataset", "local_client", "MANIFEST_VERSION"]
@@ -62,23 +62,8 @@ MANIFEST_VERSION = 2  # 2: sampler objects and likelihood specs in the plan
 logger = logging.getLogger(__name__)
 
 # ---------------------------------------------------------------------------------- writes
-def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` into a temporary file in ``path``'s directory, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _write_bytes(path, data: bytes):
-    _atomic(path, lambda tmp: Path(tmp).write_bytes(data))
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
 
 
 def _write_json(path, obj):
@@ -241,7 +226,7 @@ def _finish_chunk(out: Path, manifest: dict, chunk: dict, table: pd.DataFrame, n
     table.insert(1, "source", source_name)
     table.insert(2, "window_index", np.arange(chunk["start"], chunk["stop"]))
     cdir = out / "chunks"
-    _atomic(cdir / f"{chunk['id']}.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    atomic_write(cdir / f"{chunk['id']}.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     _write_bytes(cdir / f"{chunk['id']}.nc", nc)
     manifest["done"][chunk["id"]] = {"rows": len(table),
                                      "finished": datetime.datetime.now(datetime.timezone.utc).isoformat()}
@@ -438,7 +423,7 @@ def estimate_dataset(sources, out, *, length: int = 15, stride: int = 5, chunk_s
         if old is not None and old.get("plan_id") == plan_id and old.get("chunks") == chunks:
             manifest["done"] = dict(old.get("done", {}))  # the same plan: finished chunks stay
         for i, (wins, _) in enumerate(good):
-            _atomic(_spill_path(out, i), wins.save)
+            atomic_write(_spill_path(out, i), wins.save)
         del good
         _write_json(mpath, manifest)
     for s in skipped:
@@ -464,8 +449,8 @@ def estimate_dataset(sources, out, *, length: int = 15, stride: int = 5, chunk_s
     # 4. one table, in plan order
     table = pd.concat([pd.read_parquet(cdir / f"{c['id']}.parquet") for c in manifest["chunks"]],
                       ignore_index=True)
-    _atomic(out / "summary.parquet", lambda tmp: table.to_parquet(tmp, index=False))
-    _atomic(out / "summary.csv", lambda tmp: table.to_csv(tmp, index=False))
+    atomic_write(out / "summary.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    atomic_write(out / "summary.csv", lambda tmp: table.to_csv(tmp, index=False))
     table.attrs.update({"out": str(out), "skipped": skipped, "sources": manifest["sources"],
                         "computed": len(todo), "reused": len(manifest["chunks"]) - len(todo)})
     return table

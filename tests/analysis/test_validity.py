@@ -19,8 +19,8 @@ from scipy.special import expit
 
 import svo_infer as svo
 import svo_infer.data as D
-from svo_infer.analysis.validity import (
-    _pooled,
+from svo_infer.analysis.merge_estimates import _pooled
+from svo_infer.analysis.statistics import (
     auc,
     cross_validate,
     fit_logistic,

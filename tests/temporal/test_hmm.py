@@ -24,6 +24,7 @@ from svo_infer.temporal.hmm import (
     sample_paths,
     summarise_marginals,
 )
+from svo_infer.temporal.updates import HMM, Moment
 
 F64 = torch.float64
 
@@ -233,7 +234,7 @@ def _spec(**kw):
 
 def test_track_hmm_on_merge(merge_tracks, tmp_path):
     res = svo.track(
-        merge_tracks, [2, 1], update="hmm", likelihood=_spec(), progress=False, grid_size=96
+        merge_tracks, [2, 1], update=HMM(grid_size=96), likelihood=_spec(), progress=False
     )
     t = res.table
     assert list(pd_unique(t["vehicle_id"])) == [2, 1]
@@ -266,12 +267,9 @@ def test_track_hmm_on_merge(merge_tracks, tmp_path):
     res2 = svo.track(
         merge_tracks,
         [2],
-        update="hmm",
+        update=HMM(rho=0.05, tau=0.02, grid_size=96),
         likelihood=_spec(),
         progress=False,
-        grid_size=96,
-        rho=0.05,
-        tau=0.02,
     )
     assert res2.table.attrs["rho"] == 0.05 and res2.table.attrs["tau"] == 0.02
     from svo_infer.analysis.plots import plot_svo_heatmap
@@ -285,11 +283,9 @@ def test_track_hmm_with_rationality(merge_tracks):
     res = svo.track(
         merge_tracks,
         [2],
-        update="hmm",
+        update=HMM(rho=0.05, grid_size=64),
         likelihood=_spec(rationality=svo.RationalityPrior()),
         progress=False,
-        grid_size=64,
-        rho=0.05,
     )
     t = res.table
     assert (t["beta_mean"] > 0).all() and np.isfinite(t.attrs["loglik_total"])
@@ -346,7 +342,7 @@ def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
 def test_update_paper_is_moment_with_every_window_counted(merge_tracks):
     spec = _spec().replace(scoring="window")
     a = svo.track(merge_tracks, [1], update="paper", likelihood=spec, progress=False).table
-    b = svo.track(merge_tracks, [1], update="moment", overlap="count", likelihood=spec, progress=False).table
+    b = svo.track(merge_tracks, [1], update=Moment(overlap="count"), likelihood=spec, progress=False).table
     assert (a["update"] == "paper").all() and (a["overlap"] == "count").all()
     assert np.allclose(a["mean"], b["mean"], atol=1e-12) and np.allclose(a["sd"], b["sd"], atol=1e-12)
     with pytest.raises(ValueError, match="update='paper' scores whole windows"):
@@ -390,7 +386,7 @@ def test_track_hmm_respects_a_restricted_support():
     lik = spec.build(w)
     iv = lik.support_intervals()
     with pytest.warns(UserWarning, match="support is\\s+restricted|support is restricted"):
-        res = svo.track_windows(w, likelihood=spec, rho=0.05, progress=False)
+        res = svo.track_windows(w, likelihood=spec, update=HMM(rho=0.05), progress=False)
     m = res.marginals
     assert (res.table["update"] == "hmm").all()
     for r in range(len(res.table)):

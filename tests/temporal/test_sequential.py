@@ -19,6 +19,7 @@ from svo_infer.model.likelihood import LikelihoodSpec
 from svo_infer.model.priors import default_prior
 from svo_infer.model.reward import RewardModel
 from svo_infer.temporal.sequential import TrackResult, track, track_windows
+from svo_infer.temporal.updates import HMM, Exact, Forget
 
 OLD, NEW = 3 * math.pi / 4, math.pi / 8
 K = 60  # windows per vehicle; α switches after K/2
@@ -176,12 +177,12 @@ def test_forget_hmc_matches_grid(switching):
 def test_inflate_and_temper_modes_differ_but_both_follow(switching):
     w, truth = switching
     sel = np.arange(0, K)
-    t = track_windows(w[sel], update="forget", forget_mode="inflate", progress=False).table
+    t = track_windows(w[sel], update=Forget(mode="inflate"), progress=False).table
     assert (t["prior_scale"].iloc[1:] > 0).all()
     last = t["mean"].to_numpy()[-5:]
     assert np.all(np.abs(last - NEW) < np.abs(last - OLD))
     # λ = 1: forget/temper is exact
-    a = track_windows(w[sel[:8]], update="forget", forget=1.0, progress=False).table
+    a = track_windows(w[sel[:8]], update=Forget(lam=1.0), progress=False).table
     b = track_windows(w[sel[:8]], update="exact", progress=False).table
     np.testing.assert_allclose(a["mean"], b["mean"], atol=1e-12)
 
@@ -211,7 +212,7 @@ def tracks():
 
 
 def test_track_on_tracks_table(tracks):
-    tab = track(tracks, [1, 2], sampler=Grid(num_samples=50), progress=False).table
+    tab = track(tracks, [1, 2], progress=False).table
     assert set(tab.vehicle_id) == {1, 2}
     assert list(dict.fromkeys(tab.vehicle_id)) == [1, 2]
     per = tab.groupby("vehicle_id").size()
@@ -225,15 +226,39 @@ def test_track_on_tracks_table(tracks):
 
 @pytest.mark.parametrize("kw, match", [
     (dict(update="bayes"), "update must be one of"),
-    (dict(forget=0.0), r"forget \(λ\) must lie in \(0, 1\]"),
-    (dict(forget=1.5), r"forget \(λ\) must lie in \(0, 1\]"),
-    (dict(forget_mode="shrink"), "forget_mode must be one of"),
-    (dict(sampler="vi"), "sampler must be"),
+    (dict(update="forget", forget=0.0), r"Forget: lam \(λ\) must lie in \(0, 1\]"),
+    (dict(update="forget", forget=1.5), r"Forget: lam \(λ\) must lie in \(0, 1\]"),
+    (dict(update="forget", forget_mode="shrink"), "Forget: mode must be one of"),
+    (dict(forget=0.9), r"forget= applies to Forget, not to update=HMM\(\)"),
+    (dict(overlap="count"), r"overlap= applies to Exact / Moment / Forget, not to update=HMM"),
+    (dict(update="exact", rho=0.1), r"rho= applies to HMM, not to update=Exact"),
+    (dict(sampler="nuts"), r"update=HMM\(\) is exact on its own α grid and takes no sampler"),
+    (dict(update="exact", sampler="vi"), "sampler must be"),
     (dict(length=1), "length must be"),
 ])
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_bad_arguments(tracks, kw, match):
     with pytest.raises(ValueError, match=match):
         track(tracks, [1], progress=False, **kw)
+
+
+def test_rule_objects_check_their_options():
+    with pytest.raises(ValueError, match=r"HMM: rho must lie in \[0, 1\]"):
+        HMM(rho=1.5)
+    with pytest.raises(ValueError, match="needs rho=None too"):
+        HMM(rho=0.1, tau=None)
+    with pytest.raises(ValueError, match="Exact: overlap must be one of"):
+        Exact(overlap="half")
+    assert Forget(lam=0.8).to_dict() == {"update": "forget", "lam": 0.8, "mode": "temper", "overlap": "share"}
+
+
+def test_legacy_flat_keywords_warn_and_map_to_the_rule():
+    from svo_infer.temporal.updates import as_update
+    with pytest.warns(DeprecationWarning, match=r"pass update=Forget\(lam=0.8\)"):
+        rule = as_update("forget", {"forget": 0.8})
+    assert rule == Forget(lam=0.8)
+    with pytest.warns(DeprecationWarning):
+        assert as_update(None, {"rho": 0.05, "grid_size": 96}) == HMM(rho=0.05, grid_size=96)
 
 
 def test_unknown_vehicle(tracks):
@@ -274,7 +299,7 @@ def test_overlap_weights_count_each_action_once(tracks):
     assert share["mean"].iloc[-1] == pytest.approx(float(mean[0]), abs=1e-8)
     assert share["sd"].iloc[-1] == pytest.approx(float(sd[0]), abs=1e-8)
     with pytest.raises(ValueError, match="overlap must be one of"):
-        track(tracks, [1], overlap="half", progress=False)
+        track(tracks, [1], update=Exact(overlap="half"), progress=False)
 
 
 # --------------------------------------------------------------- (f) the simulator's merge
@@ -319,7 +344,7 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
     seeds = (0, 1, 2)
     forget = _merge_runs(seeds, update="forget")
     exact = _merge_runs(seeds, update="exact")
-    count = _merge_runs(seeds, update="forget", overlap="count")
+    count = _merge_runs(seeds, update=Forget(overlap="count"))
     report = []
     for f, e, c, seed in zip(forget, exact, count, seeds, strict=True):
         for v, sw in MERGE_SWITCH.items():

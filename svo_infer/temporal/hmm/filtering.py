@@ -1,0 +1,268 @@
+"""Exact scaled forward filtering and backward smoothing on the α grid, batched over tracks; the
+same evidence by Pyro's ``DiscreteHMM``; and the outer quadrature over a track's rationality β
+(see :mod:`svo_infer.temporal.hmm`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from svo_infer.temporal.hmm.kernel import HMMKernel
+
+__all__ = ["HMMPosterior", "forward_backward", "discrete_hmm_log_likelihood", "beta_forward_backward"]
+
+_F64 = torch.float64
+_LOG2PI = math.log(2 * math.pi)
+
+
+# ---------------------------------------------------------------------------- forward-backward
+@dataclass
+class HMMPosterior:
+    """What :func:`forward_backward` returns (B tracks, T steps, G grid points).
+
+    filtered : (B, T, G) masses of ``α_t | a_{0..t}``
+    smoothed : (B, T, G) masses of ``α_t | a_{0..T_b−1}`` (None with ``smooth=False``)
+    log_norm : (B, T) log normalisers ``log p(a_t | a_{<t})`` [nats] (0 on padded steps)
+    loglik : (B,) track log marginal likelihood ``log p(a_{0..T_b−1})`` [nats]
+    """
+
+    filtered: torch.Tensor
+    smoothed: torch.Tensor | None
+    log_norm: torch.Tensor
+    loglik: torch.Tensor
+
+
+def _prep(log_emission, mask, gaps):
+    le = torch.as_tensor(log_emission, dtype=_F64)
+    if le.ndim != 3:
+        raise ValueError(f"log_emission must be (B, T, G), found {tuple(le.shape)}")
+    B, T, _ = le.shape
+    m = (
+        torch.ones(B, T, dtype=torch.bool)
+        if mask is None
+        else torch.as_tensor(mask, dtype=torch.bool)
+    )
+    if m.shape != (B, T):
+        raise ValueError(f"mask must be (B, T) = {(B, T)}, found {tuple(m.shape)}")
+    n = (
+        torch.ones(B, T, dtype=torch.long)
+        if gaps is None
+        else torch.as_tensor(gaps, dtype=torch.long)
+    )
+    if n.shape != (B, T):
+        raise ValueError(f"gaps must be (B, T) = {(B, T)}, found {tuple(n.shape)}")
+    n = torch.where(m, n, torch.ones_like(n))
+    if bool((n < 1).any()):
+        raise ValueError("gaps must be ≥ 1 step")
+    le = torch.where(m[..., None], le, torch.zeros_like(le))
+    return le, m, n
+
+
+def forward_backward(
+    log_emission, kernel: HMMKernel, mask=None, gaps=None, smooth: bool = True
+) -> HMMPosterior:
+    """Exact filtering and smoothing of α_t on the grid, batched over tracks.
+
+    Parameters
+    ----------
+    log_emission : (B, T, G) ``log p(a_t | α_t = α_g)`` [nats]; −inf allowed (zero likelihood)
+        but not on a whole row of a valid step.
+    kernel : HMMKernel (its grid's prior is the law of α_0).
+    mask : (B, T) bool, True on a track's steps (padding at the end; default all True).
+    gaps : (B, T) int, steps between action t − 1 and action t (entry 0 unused; default 1).
+    smooth : also run the backward pass.
+
+    Returns
+    -------
+    HMMPosterior
+    """
+    le, m, n = _prep(log_emission, mask, gaps)
+    B, T, G = le.shape
+    mx = le.max(-1, keepdim=True).values
+    mx = torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
+    e = torch.exp(le - mx)  # (B, T, G) in [0, 1]
+    pred = kernel.grid.prior.expand(B, G)
+    filt, logc = [], []
+    for t in range(T):
+        if t > 0:
+            pred = kernel.predict(filt[-1], n[:, t])
+        u = pred * e[:, t]
+        c = u.sum(-1, keepdim=True)
+        filt.append(u / c)
+        logc.append(c[:, 0].log() + mx[:, t, 0])
+    filtered = torch.stack(filt, 1)
+    log_norm = torch.where(m, torch.stack(logc, 1), torch.zeros(B, T, dtype=_F64))
+    loglik = log_norm.sum(-1)
+    smoothed = None
+    if smooth:
+        c = torch.exp(torch.stack(logc, 1) - mx[..., 0])  # (B, T) scaled normalisers
+        b = torch.ones(B, G, dtype=_F64)
+        sm = [None] * T
+        sm[T - 1] = filt[T - 1]
+        for t in range(T - 2, -1, -1):
+            b = kernel.back(e[:, t + 1] * b, n[:, t + 1]) / c[:, t + 1, None]
+            g = filt[t] * b
+            sm[t] = g / g.sum(-1, keepdim=True)
+        smoothed = torch.stack(sm, 1)
+    return HMMPosterior(filtered, smoothed, log_norm, loglik)
+
+
+# ---------------------------------------------------------------------------- Pyro
+def _tabulated_dist(G: int):
+    """An observation law for :class:`pyro.distributions.DiscreteHMM` whose 'observation' at a
+    step is the emission table itself: state g scores ``value[..., g]``."""
+    from pyro.distributions import TorchDistribution
+    from torch.distributions import constraints
+
+    class _Tabulated(TorchDistribution):
+        arg_constraints: dict = {}
+        support = constraints.real_vector
+
+        def __init__(self):
+            super().__init__(
+                batch_shape=torch.Size([G]), event_shape=torch.Size([G]), validate_args=False
+            )
+
+        def log_prob(self, value):  # value (..., 1, G) → (..., G): state g's entry g
+            v = value.expand(*value.shape[:-2], G, G)
+            return torch.diagonal(v, dim1=-2, dim2=-1)
+
+    return _Tabulated()
+
+
+def discrete_hmm_log_likelihood(
+    log_emission, kernel: HMMKernel, mask=None, gaps=None
+) -> torch.Tensor:
+    """Track log marginal likelihoods (B,) [nats] by :class:`pyro.distributions.DiscreteHMM`.
+
+    Same arguments as :func:`forward_backward`. The first step's law is the grid prior (a first
+    transition whose every row is π), later steps use ``T^n`` (dense, O(B T G²) memory);
+    differentiable in ``kernel.rho`` and (a tensor) ``kernel.tau``.
+    """
+    from pyro.distributions import DiscreteHMM
+
+    le, m, n = _prep(log_emission, mask, gaps)
+    B, T, G = le.shape
+    logpi = kernel.grid.log_prior
+    if kernel.walk is None:
+        r = kernel.rho_n(n.to(_F64))[..., None, None]  # (B, T, 1, 1)
+        mat = (1 - r) * torch.eye(G, dtype=_F64) + r * kernel.grid.prior
+    else:
+        if bool((n != 1).any()):
+            raise ValueError("discrete_hmm_log_likelihood: gaps of more than one step need tau = 0")
+        mat = kernel.matrix().expand(B, T, G, G)
+    logits = torch.log(mat)
+    logits = torch.cat([logpi.expand(B, 1, G, G), logits[:, 1:]], 1)
+    hmm = DiscreteHMM(logpi, logits, _tabulated_dist(G), validate_args=False)
+    return hmm.log_prob(le)
+
+
+
+# ---------------------------------------------------------------------------- β quadrature
+def _parts_emission(Q, L, dof, beta):
+    """log e (B, K, T, G) for β nodes (B, K): β Q + (dof/2) log β + ½ L − (dof/2) log 2π."""
+    b = beta[:, :, None, None]
+    d = dof[:, None, :, None]
+    return b * Q[:, None] + 0.5 * d * torch.log(b) + 0.5 * L[:, None] - 0.5 * d * _LOG2PI
+
+
+def _beta_nodes(lo, hi, K):
+    """(B, K) log-β nodes uniform on [lo, hi] (B,) and log trapezoid weights (of d log β)."""
+    t = torch.linspace(0, 1, K, dtype=_F64)
+    u = lo[:, None] + (hi - lo)[:, None] * t
+    h = (hi - lo)[:, None] / (K - 1)
+    w = torch.ones(K, dtype=_F64)
+    w[0] = w[-1] = 0.5
+    return u, torch.log(h * w)
+
+
+def beta_forward_backward(
+    Q,
+    L,
+    dof,
+    kernel: HMMKernel,
+    rationality,
+    mask=None,
+    gaps=None,
+    n_beta: int = 48,
+    smooth: bool = True,
+) -> dict:
+    """HMM over α_t with one β per track integrated out by quadrature in log β.
+
+    Parameters
+    ----------
+    Q, L : (B, T, G) the data term and log-determinant of each step on the grid (padded steps
+        arbitrary; they are masked).
+    dof : (B, T) scored entries per step.
+    kernel : HMMKernel.
+    rationality : :class:`~svo_infer.model.likelihood.RationalityPrior` (Gamma(shape, rate) on β).
+    mask, gaps : as in :func:`forward_backward`.
+    n_beta : β nodes per stage (two stages).
+
+    Returns
+    -------
+    dict ``filtered, smoothed`` (B, T, G) masses, ``loglik`` (B,) [nats], ``beta_mean, beta_sd``
+    (B,) posterior moments of β given the whole track, ``beta_nodes`` (B, K), ``beta_weights``
+    (B, K) posterior weights.
+    """
+    from scipy.stats import gamma as gamma_law
+
+    Q, L = torch.as_tensor(Q, dtype=_F64), torch.as_tensor(L, dtype=_F64)
+    dof = torch.as_tensor(dof, dtype=_F64)
+    B, T, G = Q.shape
+    a, r = float(rationality.shape), float(rationality.rate)
+    K = int(n_beta)
+    m = (
+        torch.ones(B, T, dtype=torch.bool)
+        if mask is None
+        else torch.as_tensor(mask, dtype=torch.bool)
+    )
+    mk = m[:, None].expand(B, K, T).reshape(B * K, T)
+    nk = None if gaps is None else torch.as_tensor(gaps)[:, None].expand(B, K, T).reshape(B * K, T)
+
+    def log_prior_u(u):  # log density of u = log β under Gamma(a, r)
+        return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
+
+    def run(u, do_smooth):
+        le = _parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G)
+        return forward_backward(le, kernel, mk, nk, smooth=do_smooth)
+
+    lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
+    hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
+    u1, lw1 = _beta_nodes(lo, hi, K)
+    with torch.no_grad():
+        lp1 = run(u1, False).loglik.reshape(B, K) + log_prior_u(u1)
+    keep = lp1 > lp1.max(-1, keepdim=True).values - 30.0
+    idx = torch.arange(K)
+    first = torch.where(keep, idx, K).min(-1).values
+    last = torch.where(keep, idx, -1).max(-1).values
+    lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
+    hi2 = u1.gather(1, (last + 1).clamp(max=K - 1)[:, None])[:, 0]
+    u, lw = _beta_nodes(lo2, hi2, K)
+    post = run(u, smooth)
+    ll = post.loglik.reshape(B, K)
+    base = lw + log_prior_u(u)  # (B, K) prior quadrature weights in log β
+    logw = base + ll
+    loglik = torch.logsumexp(logw, -1)
+    w = torch.softmax(logw, -1)
+    # filtered: β weights given the actions up to t
+    cum = post.log_norm.reshape(B, K, T).cumsum(-1)
+    wt = torch.softmax(base[..., None] + cum, 1)  # (B, K, T)
+    filtered = (wt[..., None] * post.filtered.reshape(B, K, T, G)).sum(1)
+    smoothed = None
+    if smooth:
+        smoothed = (w[..., None, None] * post.smoothed.reshape(B, K, T, G)).sum(1)
+    beta = torch.exp(u)
+    bm = (w * beta).sum(-1)
+    bsd = ((w * (beta - bm[:, None]) ** 2).sum(-1)).clamp(min=0).sqrt()
+    return {
+        "filtered": filtered,
+        "smoothed": smoothed,
+        "loglik": loglik,
+        "beta_mean": bm,
+        "beta_sd": bsd,
+        "beta_nodes": beta,
+        "beta_weights": w,
+    }
