@@ -8,7 +8,7 @@ export PYTHONHASHSEED := 0
 export OMP_NUM_THREADS ?= 2
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test test-full bench lint format sample clean
+.PHONY: venv demo test test-fast test-statistical test-full bench lint format sample clean
 
 venv: $(STAMP)
 
@@ -29,6 +29,14 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
+# the developer's inner loop: every unit, no statistical check (under 3 minutes on 2 cores)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not statistical" tests
+
+# SBC, recovery, calibration (tests/statistical/ and the tests marked slow), reduced sizes
+test-statistical: $(STAMP)
+	$(BIN)/python -m pytest -q -m statistical tests
+
 test-full: $(STAMP)
 	$(BIN)/python -m pytest -q --runslow tests
 
@@ -38,9 +46,10 @@ bench: $(STAMP)
 sample: $(STAMP)
 	$(BIN)/python scripts/make_sample_data.py
 
+# the import contracts (.importlinter: layers, svo_infer never imports diffusion) and ruff's rules
 lint: $(STAMP)
-	$(BIN)/ruff check svo_infer diffusion tests examples benchmarks scripts
-	$(BIN)/ruff format --check svo_infer diffusion tests examples benchmarks scripts
+	$(BIN)/lint-imports
+	$(BIN)/ruff check svo_infer diffusion tests examples benchmarks scripts experiments
 
 format: $(STAMP)
 	$(BIN)/ruff format svo_infer diffusion tests examples benchmarks scripts

@@ -79,15 +79,14 @@ def clips_from_recordings(
         No clip could be cut from the recordings.
     """
     import svo_infer
+    from svo_infer import Clips, read_tracks, resample
     from svo_infer import clips as make_clips
-    from svo_infer import read_tracks, resample
     from svo_infer import windows as make_windows
-    from svo_infer import Clips
 
     if isinstance(paths, (str, bytes)) or not hasattr(paths, "__iter__"):
         paths = [paths]
     spec = likelihood or svo_infer.LikelihoodSpec(reward=reward or svo_infer.RewardModel())
-    sampler = svo_infer.Grid(size=int(grid_size), num_chains=1, num_samples=int(draws))
+    sampler = svo_infer.Grid(grid_size=int(grid_size), num_chains=1, num_samples=int(draws))
     parts, d_all, m_all, s_all, report = [], [], [], [], {"files": 0, "clips": 0}
     for path in paths:
         t5 = resample(read_tracks(str(path)), 5)

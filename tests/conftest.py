@@ -1,5 +1,10 @@
 """Shared test configuration and fixtures.
 
+Tiers
+-----
+The statistical tier (``-m statistical``): every test in ``tests/statistical/`` and every test
+marked ``slow``; ``make test-fast`` runs the rest (``-m "not statistical"``), ``make test`` both.
+
 Options
 -------
 ``--runslow``
@@ -48,6 +53,14 @@ def pytest_addoption(parser):
         default=False,
         help="run the full set of slow statistical checks (default: a reduced set)",
     )
+
+
+def pytest_collection_modifyitems(config, items):
+    """The statistical tier: tests in ``tests/statistical/`` and tests marked ``slow`` get the
+    ``statistical`` marker (``make test-fast`` runs ``-m "not statistical"``)."""
+    for item in items:
+        if "statistical" in item.path.parts or item.get_closest_marker("slow") is not None:
+            item.add_marker(pytest.mark.statistical)
 
 
 @pytest.fixture(scope="session")

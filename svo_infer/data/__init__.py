@@ -1,7 +1,11 @@
 """Dataset layer: NGSIM, HighD, INTERACTION, CommonRoad and conv-social-pooling ``.mat``
 loaders into the canonical track table (:mod:`svo_infer.data.schema`), road frames
 (:mod:`svo_infer.data.roadframe`, :mod:`svo_infer.data.lanes`), plausibility checks,
-resampling, neighbours, and the builders of SVO-estimation windows and prediction clips."""
+resampling, neighbours, and the builders of SVO-estimation windows and prediction clips.
+
+May import: nothing of the package (the lowest layer); numpy, pandas, scipy, torch, and the map
+libraries (lanelet2, commonroad-io) when installed.
+"""
 
 from svo_infer.data.containers import ACTION_LAYOUT, CLIP_STATE_LAYOUT, STATE_LAYOUT, Clips, Windows
 from svo_infer.data.files import CACHE_ENV, DEFAULT_CACHE, atomic_write, cache_directory

@@ -7,9 +7,15 @@ quadrature (``grid``), the batched HMC kernel (``hmc``), the Pyro model that NUT
 May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`.
 """
 
+from svo_infer.infer.estimate import (
+    IdentifiabilityWarning,
+    build_likelihood,
+    default_prior,
+    estimate,
+)
 from svo_infer.infer.grid import (
-    grid_posterior,
     grid_draws,
+    grid_posterior,
     information,
 )
 from svo_infer.infer.hmc import (
@@ -19,39 +25,33 @@ from svo_infer.infer.hmc import (
     quadrature_inverse_mass,
     warmup_windows,
 )
+from svo_infer.infer.posterior import (
+    ESS_MIN,
+    RHAT_MAX,
+    SVO_CLASSES,
+    DiagnosticsWarning,
+    Posterior,
+    class_shares,
+    load_posterior,
+    mcmc_diagnostics,
+    svo_class,
+)
 from svo_infer.infer.pyro_model import (
+    BoundedSVOPotential,
+    SVOPotential,
     svo_model,
     svo_rational_model,
-    SVOPotential,
-    BoundedSVOPotential,
-)
-from svo_infer.infer.posterior import (
-    Posterior,
-    load_posterior,
-    RHAT_MAX,
-    ESS_MIN,
-    DiagnosticsWarning,
-    SVO_CLASSES,
-    svo_class,
-    class_shares,
-    mcmc_diagnostics,
 )
 from svo_infer.infer.samplers import (
-    Sampler,
-    Grid,
     HMC,
-    PaperHMC,
     NUTS,
     SAMPLERS,
+    Grid,
+    PaperHMC,
+    Sampler,
+    SamplerOutput,
     as_sampler,
     make_sampler,
-    SamplerOutput,
-)
-from svo_infer.infer.estimate import (
-    estimate,
-    default_prior,
-    IdentifiabilityWarning,
-    build_likelihood,
 )
 
 __all__ = [

@@ -36,7 +36,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import InitVar, dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -153,26 +154,30 @@ class Sampler:
 
 @dataclass(frozen=True, eq=False)
 class Grid(Sampler):
-    """Exact quadrature (``size`` points per stage, see :func:`svo_infer.infer.grid.grid_posterior`);
+    """Exact quadrature (``grid_size`` points per stage, see :func:`svo_infer.infer.grid.grid_posterior`);
     ``num_chains × num_samples`` independent inverse-CDF draws per window. The one sampler that
     accepts a restricted support (``LikelihoodSpec(indefinite="restrict")``): the density is 0
     where the likelihood is; HMC, PaperHMC and NUTS refuse such windows with a ValueError."""
 
-    size: int = 512
+    grid_size: int = 512
     num_chains: int = 4
     num_samples: int = 200
+    size: InitVar[int | None] = None  # deprecated name of grid_size
     name: ClassVar[str] = "grid"
     mcmc: ClassVar[bool] = False
 
-    def __post_init__(self):
-        _positive_int("Grid: size", self.size, 8)
+    def __post_init__(self, size=None):
+        if size is not None:
+            warnings.warn("Grid(size=...) is deprecated; use Grid(grid_size=...)", DeprecationWarning, stacklevel=3)
+            object.__setattr__(self, "grid_size", size)
+        _positive_int("Grid: grid_size", self.grid_size, 8)
         _positive_int("Grid: num_chains", self.num_chains)
         _positive_int("Grid: num_samples", self.num_samples)
 
     def run(self, loglik, prior, *, seed=0, progress=True, temper=1.0):
         gen = torch.Generator().manual_seed(int(seed))
         C, S = int(self.num_chains), int(self.num_samples)
-        grid, dens, mean, sd = grid_posterior(loglik, prior, self.size, temper)
+        grid, dens, mean, sd = grid_posterior(loglik, prior, self.grid_size, temper)
         draws = grid_draws(grid, dens, C * S, gen).T.reshape(C, S, -1)
         out = SamplerOutput(draws.numpy(), {}, {}, (mean.numpy(), sd.numpy()), (grid.numpy(), dens.numpy()))
         return _with_beta(out, loglik, seed)

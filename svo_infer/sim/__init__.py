@@ -3,7 +3,12 @@ estimator's reward family ``R_α``) among IDM background traffic; seeded scenari
 multi-lane highway and a merge shaped like the paper's case study) and writers of NGSIM and
 HighD files plus a truth table; simulated prediction clips with true α and SVO posterior
 draws (:func:`prediction_dataset`), and two-interaction scenes whose earlier meeting reveals
-the SVO that the later one depends on (:func:`interaction_dataset`). See :mod:`svo_infer.sim.core` for the conventions."""
+the SVO that the later one depends on (:func:`interaction_dataset`). See
+:mod:`svo_infer.sim.core` for the conventions.
+
+May import: every layer below (:mod:`svo_infer.data` … :mod:`svo_infer.temporal`); not
+:mod:`svo_infer.analysis`, :mod:`svo_infer.workflows` or the CLI. ``diffusion`` imports it.
+"""
 
 from svo_infer.sim.core import (
     HORIZON,

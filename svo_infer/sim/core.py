@@ -253,8 +253,8 @@ def simulate(
             ax[i] = scripted_accel(vehicles[i], t, s[i, 2])
         if len(ctrl) and k % commit:  # keep executing the committed sample of the last plan
             a_c = u_exec[:, 2 * (k % commit)].numpy().copy()
-            ax[ctrl], hits = _safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
-            interventions += hits
+            ax[ctrl], hits = safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+            interventions += int(hits.sum())
         elif len(ctrl):
             # warm start: the previous plan shifted by one step; lateral actions prescribed
             u0 = torch.cat([u_plan[:, 2:], u_plan[:, -2:]], dim=1)
@@ -271,16 +271,11 @@ def simulate(
             u_plan = u_opt
             u_exec = u_s
             a_c = u_s[:, 0].numpy().copy()
-            ax[ctrl], hits = _safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
-            interventions += hits
+            ax[ctrl], hits = safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+            interventions += int(hits.sum())
         ax = np.maximum(ax, -s[:, 2] / dt)  # no reversing
         A[k, :, 0], A[k, :, 1] = ax, ay
-        nxt = s.copy()
-        nxt[:, 0] = s[:, 0] + s[:, 2] * dt + 0.5 * ax * dt * dt
-        nxt[:, 2] = s[:, 2] + ax * dt
-        for i, v in enumerate(vehicles):  # lateral state from the prescribed path
-            y, vy, _ = lateral_state(v, np.array([t + dt]), lane_width)
-            nxt[i, 1], nxt[i, 3] = y[0], vy[0]
+        nxt = step_state(s, ax, vehicles, t, dt, lane_width)
         S[k + 1] = nxt
         a_prev = A[k].copy()
 
@@ -305,13 +300,27 @@ def simulate(
     return tracks, truth
 
 
-def _safety_cap(a_planned, v, gap, dv, safety):
-    """Lower planned accelerations above the safety layer's IDM bound; returns (a, count)."""
+def safety_cap(a_planned, v, gap, dv, safety):
+    """The safety layer (:mod:`svo_infer.sim.idm`): planned accelerations [m/s²] above its IDM
+    bound are lowered to it; returns ``(a, hit)`` with ``hit`` the (n,) mask of capped drivers."""
     if safety is None:
-        return a_planned, 0
+        return a_planned, np.zeros(len(a_planned), bool)
     a_safe = idm_accel(v, np.inf, gap, dv, safety, free_term=False)
     hit = a_planned > a_safe + 1e-9
-    return np.where(hit, a_safe, a_planned), int(hit.sum())
+    return np.where(hit, a_safe, a_planned), hit
+
+
+def step_state(s, ax, vehicles, t, dt, lane_width):
+    """One simulator step: states ``s`` (M, 4) ``(x, y, vx, vy)`` at time ``t`` [s] → ``t + dt``,
+    longitudinally the double integrator under ``ax`` (M,) [m/s²], laterally each vehicle's
+    prescribed path (:func:`lateral_state`)."""
+    nxt = s.copy()
+    nxt[:, 0] = s[:, 0] + s[:, 2] * dt + 0.5 * ax * dt * dt
+    nxt[:, 2] = s[:, 2] + ax * dt
+    for i, v in enumerate(vehicles):
+        y, vy, _ = lateral_state(v, np.array([t + dt]), lane_width)
+        nxt[i, 1], nxt[i, 3] = y[0], vy[0]
+    return nxt
 
 
 def planning_windows(s, ctrl, L, W, v0, a_prev, u0, T, dt, K, ids):

@@ -368,7 +368,7 @@ def interaction_chunk(
         actions="longitudinal",
         rationality=RationalityPrior(),
     )
-    sampler = Grid(size=int(grid_size), num_chains=1, num_samples=int(draws))
+    sampler = Grid(grid_size=int(grid_size), num_chains=1, num_samples=int(draws))
     res = track_windows(
         wins, update="exact", likelihood=spec, sampler=sampler, seed=cseed, progress=False
     )
@@ -466,7 +466,7 @@ def interaction_dataset(
     grid_size: int = 256,
     cache_dir=None,
     client=None,
-    progress: bool = False,
+    progress: bool = True,
 ) -> InteractionData:
     """Two-meeting clips (module docstring): ``ceil(n_scenes / chunk_size)`` chunks, each
     simulated, estimated and cached (resumable); ``client`` (a ``dask.distributed.Client``)

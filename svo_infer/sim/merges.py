@@ -76,9 +76,10 @@ from svo_infer.sim.core import (
     LANE_WIDTH,
     Vehicle,
     lane_centre,
-    lateral_state,
     plan_lateral_actions,
     planning_windows,
+    safety_cap,
+    step_state,
     tracks_output,
     truth_table,
 )
@@ -127,15 +128,6 @@ def _front_gap_needed(v_m, v_a):
 def _rear_gap_needed(v_m, v_b):
     """M's accepted bumper gap [m] to the lane-2 vehicle behind (speeds [m/s])."""
     return 2.0 + 0.3 * v_b + 1.5 * max(0.0, v_b - v_m)
-
-
-def _safety_cap_each(a_planned, v, gap, dv, safety):
-    """The simulator's safety layer (:mod:`svo_infer.sim.idm`) per driver: (a, hit mask)."""
-    if safety is None:
-        return a_planned, np.zeros(len(a_planned), bool)
-    a_safe = idm_accel(v, np.inf, gap, dv, safety, free_term=False)
-    hit = a_planned > a_safe + 1e-9
-    return np.where(hit, a_safe, a_planned), hit
 
 
 def _lane_table(recording, n_pairs, spacing, ramp_end, S):
@@ -379,18 +371,13 @@ def merge_pairs(
             u_plan[rows], u_exec[rows] = u_opt, u_s
             age[rows] = 0
         a_c = u_exec[torch.as_tensor(np.arange(len(ctrl))), torch.as_tensor(2 * age)].numpy().copy()
-        ax[ctrl], hit = _safety_cap_each(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
+        ax[ctrl], hit = safety_cap(a_c, s[ctrl, 2], gap[ctrl], dv[ctrl], safety)
         interventions += int(hit.sum())
         early_hits += int((hit & ~crossed[pair_of[ctrl]]).sum())
         age += 1
         ax = np.maximum(ax, -s[:, 2] / dt)  # no reversing
         A[k, :, 0], A[k, :, 1] = ax, ay
-        nxt = s.copy()
-        nxt[:, 0] = s[:, 0] + s[:, 2] * dt + 0.5 * ax * dt * dt
-        nxt[:, 2] = s[:, 2] + ax * dt
-        for i, v in enumerate(vehicles):
-            y, vy, _ = lateral_state(v, np.array([t + dt]), LANE_WIDTH)
-            nxt[i, 1], nxt[i, 3] = y[0], vy[0]
+        nxt = step_state(s, ax, vehicles, t, dt, LANE_WIDTH)
         for i in mergers:
             p = pair_of[i]
             if not crossed[p] and nxt[i, 1] >= boundary:

@@ -197,7 +197,7 @@ def prediction_dataset(
     reward: dict | None = None,
     draws: int = 100,
     grid_size: int = 256,
-    progress: bool = False,
+    progress: bool = True,
 ) -> PredictionData:
     """Simulated merge clips whose futures depend on the target's SVO, with true α and the
     SVO posterior draws of each clip (see the module docstring).
@@ -309,7 +309,7 @@ def prediction_dataset(
     post = estimate(
         w,
         reward=reward,
-        sampler=Grid(size=int(grid_size), num_chains=1, num_samples=int(draws)),
+        sampler=Grid(grid_size=int(grid_size), num_chains=1, num_samples=int(draws)),
         seed=seed,
         progress=progress,
         warn=False,

@@ -7,25 +7,25 @@ May import: every layer below (:mod:`svo_infer.data` … :mod:`svo_infer.tempora
 """
 
 from svo_infer.workflows.batch import (
+    MANIFEST_VERSION,
     estimate_dataset,
     local_client,
-    MANIFEST_VERSION,
-)
-from svo_infer.workflows.reward_learning import (
-    fit_reward,
-    FitResult,
-    marginal_log_likelihood,
-    learning_spec,
-    LEARNABLE,
-    IDENTIFIABLE,
-    REGULARISED_WARN,
-    SMOOTHING_STEPS,
-    SMOOTHED_FEATURES,
 )
 from svo_infer.workflows.population import (
+    PopulationFit,
     fit_population,
     population_model,
-    PopulationFit,
+)
+from svo_infer.workflows.reward_learning import (
+    IDENTIFIABLE,
+    LEARNABLE,
+    REGULARISED_WARN,
+    SMOOTHED_FEATURES,
+    SMOOTHING_STEPS,
+    FitResult,
+    fit_reward,
+    learning_spec,
+    marginal_log_likelihood,
 )
 
 __all__ = [

@@ -52,8 +52,8 @@ import pandas as pd
 import torch
 
 from svo_infer.data import DataError, Windows, read_tracks, resample
-from svo_infer.data.files import atomic_write
 from svo_infer.data import windows as build_windows
+from svo_infer.data.files import atomic_write
 
 __all__ = ["estimate_dataset", "local_client", "MANIFEST_VERSION"]
 

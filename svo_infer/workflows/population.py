@@ -82,7 +82,7 @@ class PopulationFit:
 
 def fit_population(windows, *, reward: RewardModel | None = None, likelihood=None, sampler=None,
                    low: float = -math.pi / 2, high: float = math.pi, mu_scale: float = 1.0,
-                   sigma_scale: float = 0.5, seed: int = 0, progress: bool = False,
+                   sigma_scale: float = 0.5, seed: int = 0, progress: bool = True,
                    jit: bool = True) -> PopulationFit:
     """Fit the population model to N windows (one per driver, or several) with Pyro NUTS.
 

@@ -7,7 +7,7 @@ Objective (maximised; we minimise its negative mean per window)::
         ≈ Σ_n logsumexp_j [ log P(u_n | α_j, θ) + log p(α_j) + log w_j ]
 
 ``P(u | α, θ)`` is the demo-mode Laplace likelihood (:func:`svo_infer.model.likelihood.laplace_log_likelihood`);
-the α integral is Gauss–Legendre quadrature with ``grid`` nodes ``α_j`` and weights ``w_j`` on
+the α integral is Gauss–Legendre quadrature with ``grid_size`` nodes ``α_j`` and weights ``w_j`` on
 the prior's support (fixed during the fit). A window's ``−H(α)`` that is not positive definite
 with margin at a node is evaluated with the library's smooth eigenvalue floor (as everywhere
 else); the share of such (node, window) pairs is reported in the history.
@@ -157,6 +157,19 @@ class _Derivs:
         return None, grad, 0.5 * (hess + hess.transpose(-1, -2))
 
 
+def _grid_size(grid_size, legacy: dict) -> int:
+    """``grid_size``, or the deprecated keyword ``grid`` of earlier releases."""
+    unknown = set(legacy) - {"grid"}
+    if unknown:
+        raise TypeError(f"unexpected keyword argument(s) {sorted(unknown)}")
+    if "grid" in legacy:
+        import warnings
+
+        warnings.warn("grid= is deprecated; use grid_size=", DeprecationWarning, stacklevel=3)
+        return int(legacy["grid"])
+    return int(grid_size)
+
+
 def _quadrature(prior: TruncatedNormal, grid: int):
     """Gauss–Legendre nodes (G,) on a scalar prior's support and log(prior × weight) (G,)."""
     low, high = float(prior.low), float(prior.high)
@@ -236,8 +249,8 @@ def _demo_spec(likelihood, reward, where, spec: LikelihoodSpec | None = None) ->
 
 
 def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
-                            likelihood: LikelihoodSpec | None = None, grid: int = 64, step_weights=None,
-                            chunk: int = 256) -> torch.Tensor:
+                            likelihood: LikelihoodSpec | None = None, grid_size: int = 64, step_weights=None,
+                            chunk: int = 256, **legacy) -> torch.Tensor:
     """Per-window marginal log-likelihood ``log ∫ P(u_n | α) p(α) dα`` (N,) [nats].
 
     Parameters
@@ -247,13 +260,13 @@ def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, re
     reward, likelihood : the likelihood (``LikelihoodSpec``, default the default model), scored
         with :func:`learning_spec` of it (demo expansion, window scoring, β = 1; ``actions`` and
         ``attention`` are honoured; an explicit spec that differs is warned about).
-    grid : Gauss–Legendre nodes on the prior's support.
+    grid_size : Gauss–Legendre nodes on the prior's support (``grid`` is its deprecated name).
     step_weights : (N, T) per-step weights overriding the spec's attention.
     chunk : windows per block (memory bound).
     """
     spec = _demo_spec(likelihood, reward, "marginal_log_likelihood")
     prior = as_prior(prior, scalar=True, where="marginal_log_likelihood")
-    nodes, logw = _quadrature(prior, grid)
+    nodes, logw = _quadrature(prior, _grid_size(grid_size, legacy))
     theta = spec.reward.weight_vector()
     out = []
     with torch.no_grad():
@@ -270,9 +283,9 @@ def marginal_log_likelihood(windows, *, prior: TruncatedNormal | None = None, re
 def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = None,
                reward: RewardModel | None = None, likelihood: LikelihoodSpec | None = None, learn=None, learn_gamma: bool = False, attention=None, epochs: int = 100,
                lr: float = 0.05, lr_attention: float = 3e-3, batch_size: int = 256, patience: int = 10,
-               grid: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
+               grid_size: int = 64, seed: int = 0, progress: bool = True, min_delta: float = 1e-5,
                optimizer: str = "adam", lbfgs_iter: int = 10, weight_bounds=(0.01, 100.0),
-               smoothing_s: float | None = None) -> FitResult:
+               smoothing_s: float | None = None, **legacy) -> FitResult:
     """Learn the reward's feature weights by maximising the marginal likelihood.
 
     Parameters
@@ -314,7 +327,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         search), one epoch = ``lbfgs_iter`` iterations over the whole training split (the
         batches of ``batch_size`` only bound memory); converges in a few epochs on small
         problems. ``lr`` is ignored by L-BFGS (step 1, line search).
-    grid : Gauss–Legendre nodes for the α integral.
+    grid_size : Gauss–Legendre nodes for the α integral (``grid`` is its deprecated name).
     seed : seeds the batch order and the attention's initialisation.
     progress : log one line per epoch (logger ``svo_infer.workflows.reward_learning``, level INFO) and show a tqdm bar.
     """
@@ -355,7 +368,8 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
     rng = np.random.default_rng(int(seed))
     reward0 = spec.reward
     prior = as_prior(prior, scalar=True, where="fit_reward")
-    nodes, logw = _quadrature(prior, grid)
+    grid_size = _grid_size(grid_size, legacy)
+    nodes, logw = _quadrature(prior, grid_size)
 
     if attention is True:
         attention = TemporalAttention()
@@ -511,7 +525,7 @@ def fit_reward(windows_train, windows_val, *, prior: TruncatedNormal | None = No
         reward=fitted, history=pd.DataFrame(rows), val_loglik_default=-va0, val_loglik_fitted=-best,
         attention_state=attention.state_json() if attention is not None else None, attention=attention,
         best_epoch=best_epoch, n_val=n_va,
-        extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid": int(grid),
+        extra={"mode": mode, "train_loglik_default": -tr0, "learn": tuple(learn), "grid_size": int(grid_size),
                "at_bound": at_bound, "regularised": reg_share, "not_learned_smoothing": smoothed_out},
         intervals=intervals,
         likelihood=user_spec.replace(reward=fitted, attention=attention),

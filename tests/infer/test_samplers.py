@@ -81,8 +81,10 @@ def test_sampler_objects_check_their_options():
         HMC(mass="diag")
     with pytest.raises(ValueError, match="mode_jumps needs space='bounded'"):
         HMC(space="unconstrained")
-    with pytest.raises(ValueError, match="Grid: size"):
-        Grid(size=2)
+    with pytest.raises(ValueError, match="Grid: grid_size"):
+        Grid(grid_size=2)
+    with pytest.warns(DeprecationWarning, match="use Grid\\(grid_size"):
+        assert Grid(size=64).grid_size == 64
     with pytest.raises(ValueError, match="NUTS: num_samples"):
         NUTS(num_samples=0)
     with pytest.raises(ValueError, match="sampler must be"):

@@ -76,11 +76,11 @@ def test_closed_form_normaliser_by_quadrature(d):
         mode = np.linalg.solve(-H, gv)
         sd = np.sqrt(np.diag(np.linalg.inv(-H)))
 
-        def f(*x):
+        def f(*x, r0=r0, gv=gv, H=H):
             x = np.asarray(x[::-1])  # dblquad passes (y, x)
             return math.exp(r0 + gv @ x + 0.5 * x @ H @ x)
 
-        lim = [(m - 12 * s, m + 12 * s) for m, s in zip(mode, sd)]
+        lim = [(m - 12 * s, m + 12 * s) for m, s in zip(mode, sd, strict=True)]
         if d == 1:
             Z, _ = scipy.integrate.quad(f, *lim[0], epsabs=0, epsrel=1e-12, limit=200)
         else:
@@ -109,8 +109,8 @@ def test_demo_and_optimum_agree_on_quadratic_reward():
     truth = np.empty(alpha.shape)
     for p in range(alpha.shape[0]):
         a = alpha[p]
-        gv = torch.autograd.functional.jacobian(lambda x: rm.reward(w, x, a).sum(), u)
-        H = torch.autograd.functional.hessian(lambda x: rm.reward(w, x, a).sum(), u)
+        gv = torch.autograd.functional.jacobian(lambda x, a=a: rm.reward(w, x, a).sum(), u)
+        H = torch.autograd.functional.hessian(lambda x, a=a: rm.reward(w, x, a).sum(), u)
         for n in range(len(w)):
             A = -H[n, :, n].numpy()
             cov = np.linalg.inv(A)

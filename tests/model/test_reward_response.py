@@ -19,6 +19,7 @@ from _windows import synthetic_windows
 import svo_infer as svo
 from svo_infer.data.containers import Windows
 from svo_infer.data.dynamics import recover_actions, rollout
+from svo_infer.model.likelihood import LaplaceLikelihood
 from svo_infer.model.reward import (
     FEATURE_SETS,
     FEATURE_SPECS,
@@ -240,7 +241,7 @@ def test_response_negative_hessian_pd_on_default_support():
     # the response is active on these windows (a follower 14-26 m behind)
     D = rm.derivatives(w)
     assert (D.value[:, rm.feature_names.index("follower_braking")] < -0.5).all()
-    lik = svo.LaplaceLikelihood(w, rm, laplace="demo")
+    lik = LaplaceLikelihood(w, rm, laplace="demo")
     lik.interpolant()
     assert lik.diagnostics()["n_regularised"] == 0
 

@@ -123,7 +123,7 @@ def test_crash_then_resume(files, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="different plan.*sources"):
         estimate_dataset(files[:1], out, sampler="grid", chunk_size=16, progress=False)
     with pytest.raises(ValueError, match="different plan.*sampler"):  # the sampler's options are the plan's
-        estimate_dataset(files[:2], out, sampler=Grid(size=256), chunk_size=16, progress=False)
+        estimate_dataset(files[:2], out, sampler=Grid(grid_size=256), chunk_size=16, progress=False)
 
 
 @pytest.mark.parametrize("corruption", ["nan", "missing"])

@@ -53,7 +53,7 @@ def recovery():
     w, _, _ = _site(300, RewardModel(weights=TRUE_W), seed=1)
     tr, va = w[np.arange(240)], w[np.arange(240, 300)]
     start = RewardModel(weights={k: v for k, v in TRUE_W.items() if k not in LEARN})  # defaults for LEARN
-    res = fit_reward(tr, va, reward=start, learn=LEARN, optimizer="lbfgs", epochs=3, patience=1, grid=32,
+    res = fit_reward(tr, va, reward=start, learn=LEARN, optimizer="lbfgs", epochs=3, patience=1, grid_size=32,
                      progress=False)
     return res, tr, va
 
@@ -97,13 +97,13 @@ def test_attention_weights_and_not_worse(recovery):
     w0 = att.step_weights(tr)
     torch.testing.assert_close(w0, torch.ones_like(w0))  # fresh head: attention off exactly
     res_on = fit_reward(tr, va, reward=res_off.reward, learn=LEARN, attention=att, optimizer="lbfgs",
-                        epochs=2, patience=1, grid=32, progress=False, lbfgs_iter=8)
+                        epochs=2, patience=1, grid_size=32, progress=False, lbfgs_iter=8)
     w = res_on.step_weights(va)
     T = va.horizon - 1
     assert w.shape == (len(va), T)
     assert torch.isfinite(w).all() and (w > 0).all()
     torch.testing.assert_close(w.sum(-1), torch.full((len(va),), float(T), dtype=torch.float64))
-    off = float(marginal_log_likelihood(va, reward=res_off.reward, grid=32).mean())
+    off = float(marginal_log_likelihood(va, reward=res_off.reward, grid_size=32).mean())
     on = res_on.val_loglik_fitted
     print(f"held-out marginal loglik per window: attention off {off:.4f}, on {on:.4f}")
     assert on >= off - 0.02
@@ -128,12 +128,12 @@ def _attention_gain(parts, inputs):
     """Held-out (test split) marginal loglik per window: (reward only, reward + attention, fit)."""
     tr, va, te = parts
     learn = ("speed", "jerk", "lateral", "proximity")
-    off = fit_reward(tr, va, reward=RewardModel(), learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid=32,
+    off = fit_reward(tr, va, reward=RewardModel(), learn=learn, optimizer="lbfgs", epochs=3, patience=1, grid_size=32,
                      progress=False)  # the paper's feature set: the one the windows were drawn with
     on = fit_reward(tr, va, reward=off.reward, learn=learn, attention=TemporalAttention(inputs=inputs),
-                    epochs=20, patience=5, grid=32, progress=False, batch_size=100, lr=0.01)
-    ll_off = float(marginal_log_likelihood(te, reward=off.reward, grid=32).mean())
-    ll_on = float(marginal_log_likelihood(te, likelihood=on.likelihood, grid=32).mean())
+                    epochs=20, patience=5, grid_size=32, progress=False, batch_size=100, lr=0.01)
+    ll_off = float(marginal_log_likelihood(te, reward=off.reward, grid_size=32).mean())
+    ll_on = float(marginal_log_likelihood(te, likelihood=on.likelihood, grid_size=32).mean())
     return ll_off, ll_on, on
 
 
@@ -152,7 +152,7 @@ def test_context_attention_learns_context_weights_and_no_gain_without_them(capsy
     off, on, fit = _attention_gain(parts, "context")
     w = fit.step_weights(parts[2]).detach()
     corr = float(np.corrcoef(w.numpy().ravel(), w_star.numpy().ravel())[0, 1])
-    truth = float(marginal_log_likelihood(parts[2], reward=RewardModel(), grid=32, step_weights=w_star).mean())
+    truth = float(marginal_log_likelihood(parts[2], reward=RewardModel(), grid_size=32, step_weights=w_star).mean())
     parts1, _ = _attention_site(None)
     off1, on1, _ = _attention_gain(parts1, "context")
     with capsys.disabled():
@@ -194,7 +194,7 @@ def test_fit_reward_learns_discount():
     w, _, _ = _site(n + 60, RewardModel(gamma=0.8), seed=7)
     res = fit_reward(w[np.arange(n)], w[np.arange(n, n + 60)], reward=RewardModel(gamma=0.95),
                      learn=("speed", "lateral"), learn_gamma=True, optimizer="lbfgs", epochs=3, patience=1,
-                     grid=32, progress=False)
+                     grid_size=32, progress=False)
     assert res.reward.gamma == pytest.approx(0.8, abs=0.02)
     assert res.val_loglik_fitted > res.val_loglik_default
     assert "gamma" in res.history.columns
@@ -265,13 +265,13 @@ def test_one_likelihood_for_learning_and_estimation(actions):
     nodes, logw = _quadrature(prior, 48)
     ll = spec.build(w).log_prob(nodes[:, None].expand(-1, len(w)))
     ref = torch.logsumexp(ll + logw[:, None], 0)
-    got = marginal_log_likelihood(w, likelihood=spec, grid=48)
+    got = marginal_log_likelihood(w, likelihood=spec, grid_size=48)
     torch.testing.assert_close(got, ref, rtol=0, atol=1e-8)
     if actions == "longitudinal":
-        both = marginal_log_likelihood(w, grid=48)
+        both = marginal_log_likelihood(w, grid_size=48)
         assert (got - both).abs().max() > 0.5  # the lateral entries are not scored
         res = fit_reward(w[np.arange(4)], w[np.arange(4, 5)], likelihood=spec, learn=("speed",), epochs=2,
-                         grid=16, progress=False)
+                         grid_size=16, progress=False)
         assert res.likelihood.actions == "longitudinal" and res.likelihood.reward is res.reward
 
 
@@ -287,7 +287,7 @@ def test_fit_reward_reports_intervals_and_bounds(recovery):
     with pytest.warns(UserWarning, match="at their bound"):
         tight = fit_reward(tr, va, reward=RewardModel(), learn=("speed",), weight_bounds=(0.9, 1.1), optimizer="lbfgs",
                            epochs=2,
-                           patience=1, grid=16, progress=False)
+                           patience=1, grid_size=16, progress=False)
     assert tight.extra["at_bound"] == ["speed"]  # the truth is 2× the start
     assert tight.reward.weights["speed"] == pytest.approx(1.1 * default_weights()["speed"])
 
@@ -296,7 +296,7 @@ def test_smoothed_positions_keep_jerk_and_accel_unlearned(recovery):
     """Positions smoothed over more than 3 window steps (NGSIM's 2.1 s): jerk is not learned
     (it would fit the filter), with a warning; at 0.4 s it is."""
     _, tr, va = recovery
-    kw = dict(reward=RewardModel(), learn=("speed", "jerk"), optimizer="lbfgs", epochs=2, patience=1, grid=16,
+    kw = dict(reward=RewardModel(), learn=("speed", "jerk"), optimizer="lbfgs", epochs=2, patience=1, grid_size=16,
               progress=False)
     with pytest.warns(UserWarning, match=r"not learning \['jerk'\].*smoothed over 2.1 s"):
         res = fit_reward(tr, va, smoothing_s=2.1, **kw)

@@ -41,24 +41,31 @@ class AlphaGrid:
 
 def alpha_grid(
     prior: TruncatedNormal | None = None,
-    size: int = 192,
+    grid_size: int = 192,
     low: float | None = None,
     high: float | None = None,
+    *,
+    size: int | None = None,
 ) -> AlphaGrid:
-    """A grid of ``size`` points on ``[low, high]`` with the prior's masses.
+    """A grid of ``grid_size`` points on ``[low, high]`` with the prior's masses.
 
     Parameters
     ----------
     prior : scalar TruncatedNormal, or None for a uniform prior on ``[low, high]`` (default the
         package prior, :func:`~svo_infer.model.priors.default_prior`, when ``low``/``high`` are None too).
-    size : G ≥ 2.
+    grid_size : G ≥ 2 (``size`` is its deprecated name).
     low, high : support [rad] (default the prior's).
     """
     from svo_infer.model.priors import as_prior
 
-    G = int(size)
+    if size is not None:
+        import warnings
+
+        warnings.warn("alpha_grid(size=...) is deprecated; use grid_size=", DeprecationWarning, stacklevel=2)
+        grid_size = size
+    G = int(grid_size)
     if G < 2:
-        raise ValueError(f"alpha_grid: size must be ≥ 2, found {size!r}")
+        raise ValueError(f"alpha_grid: grid_size must be ≥ 2, found {grid_size!r}")
     if prior is None and low is not None and high is not None:
         lo, hi = float(low), float(high)
         logp = None
