@@ -8,6 +8,7 @@ Sub-commands registered by other installed packages (entry-point group
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import warnings
 from importlib.metadata import entry_points
@@ -474,11 +475,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to the current ``sys.stderr`` (looked up at each message, so that a redirected or
+    captured stderr gets it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+def _log_to_stderr(quiet: bool) -> None:
+    """The library's log messages (``svo_infer.*``, ``diffusion.*``: what a long job is doing) on
+    stderr at INFO, or only warnings with ``--quiet``; one handler however often ``main`` runs."""
+    for name in ("svo_infer", "diffusion"):
+        log = logging.getLogger(name)
+        if not any(getattr(h, "_svo_cli", False) for h in log.handlers):
+            handler = _StderrHandler()
+            handler.setFormatter(logging.Formatter("%(message)s"))
+            handler._svo_cli = True
+            log.addHandler(handler)
+        log.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 def main(argv=None) -> int:
     from svo_infer.data import DataError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    _log_to_stderr(bool(getattr(args, "quiet", False)))
     try:
         return int(args.func(args) or 0)
     except (DataError, FileNotFoundError, ValueError) as exc:
