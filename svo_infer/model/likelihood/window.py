@@ -1,0 +1,478 @@
+"""LaplaceLikelihood: the likelihood that computes, from a set of windows under a reward model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from svo_infer.model.likelihood.base import LikelihoodParts, WindowLikelihood
+from svo_infer.model.likelihood.constants import (
+    _CLIP_DEPTH,
+    _CLIP_SOFT,
+    _LOG2PI,
+    _MARGIN,
+    _NODE_CHUNK,
+    _SUPPORT_BISECT,
+    _SUPPORT_BISECT_OPTIMUM,
+    _SUPPORT_SCAN,
+    _SUPPORT_SCAN_OPTIMUM,
+    ACTION_SETS,
+    DEFAULT_DEGREE,
+    INTERP_TOL,
+    MAX_DEGREE,
+    REG_FLOOR,
+)
+from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, _pad
+from svo_infer.model.likelihood.laplace import demo_parts_at_nodes, select_actions
+from svo_infer.model.likelihood.linalg import (
+    _chol_solve,
+    _demo_at_nodes,
+    _floored_inverse,
+    _floored_step,
+    _quad_logdet,
+    _restricted_quad_logdet,
+    _weyl_lower_bound,
+    eigenvalue_floor,
+)
+from svo_infer.model.likelihood.newton import _OPT_BLOCK, _OptimumSolver
+from svo_infer.model.likelihood.spec import LikelihoodSpec, RationalityPrior
+from svo_infer.model.likelihood.support import _restricted_rows, _support_table
+from svo_infer.model.reward import RewardDerivatives, RewardModel, trig_combine
+
+
+class LaplaceLikelihood(WindowLikelihood):
+    """``log P(u_n | α)`` for N windows under a reward model (Laplace-approximated log Z).
+
+    Usually built by :meth:`LikelihoodSpec.build`.
+
+    Parameters
+    ----------
+    windows : Windows
+    reward : RewardModel, optional (default weights)
+    laplace : "demo" | "optimum"
+    low, high : float, support of α [rad] for the interpolant
+    degree : int, Chebyshev degree of the interpolants (:data:`DEFAULT_DEGREE`)
+    step_weights : (N, T) optional per-step weights
+    derivatives : RewardDerivatives, optional, precomputed at the demonstration
+    newton_steps : int, Newton iterations of the optimum expansion
+    actions : "both" | "longitudinal" | "lateral", the scored action entries (one axis: its
+        conditional law given the other; at the optimum, the conditional optimum)
+    rationality : RationalityPrior, optional; β integrated out (None: β = 1)
+    scoring : "window" | "first-action" (see :class:`LikelihoodSpec`)
+    censor : ConstraintRule, optional (see :class:`LikelihoodSpec`); ``censored`` (N,) bool and
+        ``censor_reasons`` hold what it found
+    indefinite : "restrict" | "floor" (see :class:`LikelihoodSpec`). With ``"restrict"``,
+        ``regularised`` lists the windows with α where −H(α) is not positive definite: their
+        interpolants are fitted to the eigenvalue-floored values (a smooth extension across the
+        excluded α) and masked outside the support, found on a 257-point scan of [low, high]
+        with each boundary bisected to ~1e-12 rad (65 points and ~4e-9 rad at the optimum;
+        :meth:`support_intervals`).
+    """
+
+    def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
+                 low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
+                 step_weights=None, derivatives: RewardDerivatives | None = None,
+                 newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None,
+                 scoring: str = "window", censor=None, indefinite: str = "restrict"):
+        spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
+                              newton_steps=newton_steps, rationality=rationality,
+                              scoring=scoring, censor=censor, indefinite=indefinite)  # validates the options
+        if not high > low:
+            raise ValueError(f"support must have low < high, found [{low}, {high}]")
+        self.spec = spec
+        self.windows = windows
+        self.reward = spec.reward
+        self.laplace = laplace
+        self.rationality = rationality
+        self.scoring = scoring
+        self.indefinite = indefinite
+        self.censor = censor
+        self.low, self.high, self.degree = float(low), float(high), int(degree)
+        self.step_weights = step_weights
+        self.newton_steps = int(newton_steps)
+        self.actions = actions
+        self.derivs = derivatives or self.reward.derivatives(windows, step_weights=step_weights)
+        self.theta = self.reward.weight_vector()
+        self.groups = select_actions(self.derivs.groups(self.theta), actions)
+        full_d = self.derivs.grad.shape[-1]
+        sel = ACTION_SETS[actions]
+        self._entries = torch.arange(full_d) if sel is None else torch.arange(sel, full_d, 2)
+        self._parts: LikelihoodParts | None = None
+        self._interp = None
+        self.regularised = torch.zeros(len(windows), dtype=torch.bool)
+        self.newton_failures = 0
+        self.censor_reasons = {} if censor is None else censor.flags(windows)
+        self.censored = self.censor_reasons.get("censored", torch.zeros(len(windows), dtype=torch.bool))
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    @property
+    def d(self) -> int:
+        """Number of action entries a window's plan has in the scored set (28 for both, 14 for
+        one axis)."""
+        return self.groups[1].shape[-1]
+
+    @property
+    def dof(self) -> int:
+        """Scored entries per window: ``d`` (window scoring) or the first action's (2 or 1)."""
+        if self.scoring == "window":
+            return self.d
+        return 2 if self.actions == "both" else 1
+
+    # ----------------------------------------------------------------- direct
+    def direct_parts(self, alpha: torch.Tensor):
+        """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad] (the
+        values the interpolants fit: floored on ``regularised`` windows; unmasked)."""
+        q, ld, _ = self._eval(alpha, self.regularised)
+        return q, ld
+
+    def _eval(self, alpha: torch.Tensor, floor: torch.Tensor | None = None):
+        """Q, L and pd (P, N) at alpha (P, N): pd is True where −H(α) at the expansion point is
+        positive definite (and, at the optimum, Newton converged). ``floor`` (N,) bool: windows
+        evaluated with the eigenvalue floor at every α. With ``indefinite="floor"`` the previous
+        rule applies (the floor also on elements that are not positive definite with margin)."""
+        old = self.indefinite == "floor"
+        if self.laplace == "optimum":
+            return self._optimum_parts(alpha, floor)
+        _, grad, hess = self.groups
+        g = trig_combine(grad, alpha)
+        A = -trig_combine(hess, alpha)
+        if self.scoring == "window":
+            if old:
+                quad, logdet, ok = _quad_logdet(A, g, None if floor is None else floor.expand(alpha.shape))
+                return -0.5 * quad, logdet, ok
+            quad, logdet, pd = _restricted_quad_logdet(A, g, floor)
+            return -0.5 * quad, logdet, pd
+        # the plan's Gaussian at the demonstration: mean u + A⁻¹g, covariance A⁻¹
+        if old:
+            q, ld = self._first_action_parts(A, -torch.linalg.solve(A, g[..., None])[..., 0])
+            return q, ld, torch.ones_like(q, dtype=torch.bool)
+        return self._first_action_restricted(A, g, None, floor)
+
+    def _first_action_parts(self, A: torch.Tensor, resid: torch.Tensor):
+        """Q, L of the first action's marginal: resid (…, d) = observed − plan mean, A (…, d, d)
+        the plan's precision (−H) on the scored entries."""
+        k = self.dof
+        S = _floored_inverse(A)[..., :k, :k]
+        r = resid[..., :k]
+        L = torch.linalg.cholesky(S)
+        z = torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0]
+        return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+
+    def _first_action_restricted(self, A, g, resid, floor):
+        """First-action parts with ``indefinite="restrict"``: Cholesky where −H is positive
+        definite (exact; the marginal covariance from the factor), the floor elsewhere and on
+        ``floor`` windows. ``g`` (…, d): the plan's mean is u + A⁻¹g (demo); or ``resid`` given."""
+        k = self.dof
+        L, info = torch.linalg.cholesky_ex(A)
+        pd = info == 0
+        use = pd if floor is None else pd & ~floor.expand(pd.shape)
+        if resid is None:
+            resid = torch.zeros_like(g)
+            resid[use] = -_chol_solve(L[use], g[use])
+            if (~use).any():
+                resid[~use] = -_floored_step(A[~use], g[~use])
+        S = torch.empty(*A.shape[:-2], k, k, dtype=A.dtype)
+        if use.any():
+            eye = torch.eye(A.shape[-1], dtype=A.dtype)[:, :k].expand(int(use.sum()), -1, -1)
+            W = torch.linalg.solve_triangular(L[use], eye, upper=False)  # L⁻¹ E_k
+            S[use] = W.transpose(-1, -2) @ W  # [A⁻¹]_{:k, :k}
+        if (~use).any():
+            lam, V = torch.linalg.eigh(A[~use])
+            S[~use] = ((V / eigenvalue_floor(lam)[..., None, :]) @ V.transpose(-1, -2))[..., :k, :k]
+        Ls = torch.linalg.cholesky(S)
+        z = torch.linalg.solve_triangular(Ls, resid[..., :k, None], upper=False)[..., 0]
+        return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(Ls, dim1=-2, dim2=-1)).sum(-1), pd
+
+    def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
+        """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]; −inf outside the
+        support (``indefinite="restrict"``)."""
+        alpha = torch.as_tensor(alpha, dtype=torch.float64)
+        squeeze = alpha.dim() == 1
+        alpha = alpha[None] if squeeze else alpha
+        parts = self.parts()  # the regularised windows and the support are known once the parts are
+        q, ld = self.direct_parts(alpha)
+        dof = torch.full((alpha.shape[-1],), float(self.dof), dtype=torch.float64)
+        if self.rationality is None:
+            ll = q + 0.5 * ld - 0.5 * dof * _LOG2PI
+        else:
+            ll = self.rationality.marginal(q, ld, dof)
+        ll = torch.where(self.censored, torch.zeros_like(ll), ll)  # censored: likelihood power 0
+        ll = parts.data._mask(alpha, ll)
+        return ll[0] if squeeze else ll
+
+    def diagnostics(self) -> dict:
+        """Regularised and censored windows and the largest interpolation error [nats]."""
+        out = super().diagnostics()
+        out["censored"] = np.flatnonzero(self.censored.numpy()).tolist()
+        out["n_censored"] = int(self.censored.sum())
+        out["n_newton_failures"] = int(self.newton_failures)  # (α, window) solves that did not converge
+        return out
+
+    def _solver(self) -> _OptimumSolver:
+        if getattr(self, "_opt_solver", None) is None:
+            self._opt_solver = _OptimumSolver(self.windows, self.reward, self.derivs, self.theta, self._entries,
+                                              self.groups, self.step_weights, self.newton_steps)
+        return self._opt_solver
+
+    def _optimum_parts(self, alpha, floor=None):
+        """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)| (window
+        scoring) or the first action's marginal parts, and pd (P, N), False where Newton did not
+        reach a point with −H(u*) positive definite (the law's Laplace approximation does not
+        exist there). Newton runs over the scored entries (the conditional optimum given the
+        others, for one axis); see :class:`_OptimumSolver`. ``floor`` (N,): windows evaluated
+        with the eigenvalue floor; ``"auto"``: those with an element not positive definite.
+
+        Windows are solved in blocks of about :data:`_OPT_BLOCK` (α, window) elements, ordered
+        by the number of neighbour slots they use (each block's context is trimmed to its
+        maximum)."""
+        P, N = alpha.shape
+        solver = self._solver()
+        order = torch.argsort(solver.slots, stable=True)
+        q_all, ld_all = torch.empty(N, P, dtype=torch.float64), torch.empty(N, P, dtype=torch.float64)
+        ok_all = torch.empty(N, P, dtype=torch.bool)
+        at = alpha.T
+        per = max(1, _OPT_BLOCK // P)
+        old = self.indefinite == "floor"
+        for j in range(0, N, per):
+            win = order[j:j + per]
+            res = solver.solve(at[win].contiguous(), win)
+            n = win.repeat_interleave(P)
+            A, L, pd = res["A"], res["L"], res["pd"]
+            self.newton_failures += int((~res["converged"] & res["bounded"]).sum())
+            if isinstance(floor, str):  # "auto": the floor on every α of a window with an indefinite one
+                fl = (~pd.reshape(-1, P)).any(1).repeat_interleave(P)
+            else:
+                fl = None if floor is None else floor[n]
+            resid = (solver.u_demo[n] - res["u"])[:, self._entries]
+            if old:
+                if self.scoring == "first-action":
+                    q, ld = self._first_action_parts(A, resid)
+                else:
+                    _, ld, _ = _quad_logdet(A, A.new_zeros(A.shape[:-1]), fl)
+                    q = res["q"]
+            elif self.scoring == "first-action":
+                q, ld, _ = self._first_action_restricted(A, None, resid, fl)
+            else:
+                q = res["q"]
+                use = pd if fl is None else pd & ~fl
+                ld = 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+                if not bool(use.all()):
+                    lam = torch.linalg.eigvalsh(A[~use])
+                    ld[~use] = torch.log(eigenvalue_floor(lam)).sum(-1)
+            q_all[win], ld_all[win], ok_all[win] = q.reshape(-1, P), ld.reshape(-1, P), pd.reshape(-1, P)
+        return q_all.T, ld_all.T, ok_all.T
+
+    def _pd_at(self, alpha: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+        """(M, G) bool: −H positive definite at the expansion point for window ``win[i]`` (M,)
+        at the angles alpha (M, G) [rad]."""
+        if self.laplace == "optimum":
+            out = torch.empty(alpha.shape, dtype=torch.bool)
+            per = max(1, _OPT_BLOCK // alpha.shape[1])
+            for j in range(0, len(win), per):
+                res = self._solver().solve(alpha[j:j + per].contiguous(), win[j:j + per])
+                out[j:j + per] = res["pd"].reshape(-1, alpha.shape[1])
+            return out
+        _, _, hess = self.groups
+        coef = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)  # (M, G, 3)
+        k = hess.shape[-1]
+        A = -torch.bmm(coef, hess[win].reshape(len(win), 3, k * k)).reshape(*alpha.shape, k, k)
+        return torch.linalg.cholesky_ex(A)[1] == 0
+
+    def _find_support(self, idx: torch.Tensor) -> list:
+        """Support intervals of windows ``idx``: a :data:`_SUPPORT_SCAN`-point scan of
+        [low, high], each change of status bisected :data:`_SUPPORT_BISECT` times (a gap
+        narrower than the scan's spacing, 0.018 rad on the default support, can be missed); at
+        the optimum :data:`_SUPPORT_SCAN_OPTIMUM` points (0.073 rad) and
+        :data:`_SUPPORT_BISECT_OPTIMUM` bisection steps (to ~4e-9 rad)."""
+        optimum = self.laplace == "optimum"
+        G = _SUPPORT_SCAN_OPTIMUM if optimum else _SUPPORT_SCAN
+        grid = torch.linspace(self.low, self.high, G, dtype=torch.float64)
+        pd = self._pd_at(grid.expand(len(idx), G).contiguous(), idx)  # (M, G)
+        m, j = torch.nonzero(pd[:, 1:] != pd[:, :-1], as_tuple=True)  # a boundary in (grid[j], grid[j+1])
+        lo, hi = grid[j].clone(), grid[j + 1].clone()
+        left_pd = pd[m, j]
+        for _ in range(_SUPPORT_BISECT_OPTIMUM if optimum else _SUPPORT_BISECT):
+            if len(m) == 0:
+                break
+            mid = 0.5 * (lo + hi)
+            ok = self._pd_at(mid[:, None], idx[m])[:, 0]
+            same = ok == left_pd
+            lo, hi = torch.where(same, mid, lo), torch.where(same, hi, mid)
+        edge = torch.where(left_pd, lo, hi)  # the last point known to be inside the support
+        bounds = {}
+        for mm, jj, e in zip(m.tolist(), j.tolist(), edge.tolist(), strict=True):
+            bounds[mm, jj] = e
+        out = []
+        for r in range(len(idx)):
+            ivs, start = [], None
+            for g in range(G):
+                if pd[r, g] and start is None:
+                    start = self.low if g == 0 else bounds[r, g - 1]
+                if start is not None and (g == G - 1 or not pd[r, g + 1]):
+                    ivs.append((float(start), float(self.high if g == G - 1 else bounds[r, g])))
+                    start = None
+            out.append(ivs)
+        return out
+
+    # ----------------------------------------------------------------- parts
+    def _node_values(self, nodes: torch.Tensor):
+        """Q, L (P, N) at shared nodes (P,) and, with ``indefinite="floor"``, the regularised
+        windows (N,) (evaluated with the eigenvalue floor at every node: those where −H is not
+        positive definite with margin at some node); with ``"restrict"``, pd (P, N) instead:
+        where −H is positive definite (the values elsewhere are not used)."""
+        alpha = nodes[:, None].expand(-1, len(self.windows))
+        old = self.indefinite == "floor"
+        with torch.no_grad():
+            if self.laplace == "demo" and self.scoring == "window":
+                cert = _weyl_lower_bound(self.groups[2], nodes) > _MARGIN * REG_FLOOR if old else None
+                qs, lds, bads = [], [], []
+                for j in range(0, len(self.windows), _NODE_CHUNK):  # cache-sized blocks of windows
+                    sl = slice(j, j + _NODE_CHUNK)
+                    grp = tuple(t[sl] for t in self.groups)
+                    if old:
+                        q_j, ld_j, ok_j = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl])
+                        bad_j = ~ok_j.all(0)
+                        if bad_j.any():  # smooth in α: the floor at every node of such a window
+                            q_j, ld_j, _ = demo_parts_at_nodes(grp, nodes, certified=cert[:, sl], regularise=bad_j)
+                    else:
+                        A, g = _demo_at_nodes(grp, nodes)
+                        quad, ld_j, bad_j = _restricted_quad_logdet(A, g, None)  # bad_j: pd (P, n)
+                        q_j = -0.5 * quad
+                    qs.append(q_j)
+                    lds.append(ld_j)
+                    bads.append(bad_j)
+                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads, -1 if not old else 0)
+            if old:
+                ok = torch.ones(len(self.windows), dtype=torch.bool)
+                for j in range(0, len(self.windows), _NODE_CHUNK):  # margin at the demonstration
+                    sl = slice(j, j + _NODE_CHUNK)
+                    A0, _ = _demo_at_nodes(tuple(t[sl] for t in self.groups), nodes)
+                    _, info = torch.linalg.cholesky_ex(A0 - _MARGIN * REG_FLOOR * torch.eye(A0.shape[-1],
+                                                                                          dtype=A0.dtype))
+                    ok[sl] = (info == 0).all(0)
+                self.regularised = ~ok
+                q, ld, _ = self._eval(alpha, self.regularised)
+                return q, ld, self.regularised
+            return self._eval(alpha, None)
+
+    def _sub(self, idx, degree: int) -> LaplaceLikelihood:
+        """The likelihood of windows ``idx`` at another interpolation degree (same derivatives)."""
+        sw = None if self.step_weights is None else self.step_weights[idx]
+        return LaplaceLikelihood(self.windows[idx], self.reward, laplace=self.laplace, low=self.low, high=self.high,
+                                 degree=degree, step_weights=sw, derivatives=self.derivs[idx],
+                                 newton_steps=self.newton_steps, actions=self.actions,
+                                 rationality=self.rationality, scoring=self.scoring, indefinite=self.indefinite)
+
+    def _fill(self, q, ld, nodes, support):
+        """Node values of restricted windows (columns of q, ld (P, n); their support table
+        (n, J, 2)) made fit for a polynomial: outside the support −inf, then each part softly
+        clipped at :data:`_CLIP_DEPTH` nats below its maximum over the support (softness
+        :data:`_CLIP_SOFT`). Near a support boundary the Laplace log-likelihood falls to −inf
+        (log|−H| → −∞, and at the demonstration gᵀ(−H)⁻¹g has a pole); the clip keeps the
+        interpolant smooth and exact wherever a part is within ~_CLIP_DEPTH − 10 nats of its
+        maximum, and the mask makes it −inf outside the support."""
+        chk = ChebyshevLogLik(q.new_zeros(q.shape[1], 1), q.new_zeros(q.shape[1], 1), self.low, self.high,
+                              q.new_zeros(q.shape[1]), support)
+        inside = chk.inside(nodes[:, None].expand(-1, q.shape[1]))  # (P, n)
+        out = []
+        for v in (q, ld):
+            v = torch.where(inside, v, torch.full_like(v, -math.inf))
+            m = v.max(0).values - _CLIP_DEPTH
+            out.append(m + _CLIP_SOFT * torch.nn.functional.softplus((v - m) / _CLIP_SOFT))
+        return out
+
+    def parts(self) -> LikelihoodParts:
+        """The per-window interpolants of Q(α) and L(α) (built once, cached).
+
+        The degree adapts per window: windows whose estimated interpolation error exceeds
+        :data:`INTERP_TOL` nats at ``degree`` are refitted at twice the degree, up to
+        :data:`MAX_DEGREE` (``degree_used`` (N,) records it; coefficient tables are padded with
+        zeros to the largest degree used). With ``"restrict"`` the refinement reuses the nodes
+        already evaluated (Chebyshev–Lobatto nodes of degree 2M contain those of degree M) and
+        evaluates only the M new ones; a window whose law fails at a new node gets its support
+        found then. With ``indefinite="restrict"``, windows with a node
+        where −H is not positive definite are ``restricted``: their support is found
+        (:meth:`_find_support`), both interpolants are fitted to clipped values (:meth:`_fill`)
+        and masked outside it; a window whose support is empty (the law exists at no α of
+        [low, high]) is an error."""
+        if self._parts is None:
+            restrict = self.indefinite == "restrict"
+            nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
+            q, ld, flag = self._node_values(nodes)
+            q_raw, ld_raw = q, ld  # (restricted windows' columns are replaced by filled copies below)
+            support = None
+            per = None
+            if restrict:
+                self.regularised = torch.zeros(len(self.windows), dtype=torch.bool)  # no floor is used
+                bad = ~flag.all(0)
+                if bad.any():
+                    idx = torch.nonzero(bad)[:, 0]
+                    found = self._find_support(idx)
+                    empty = [int(i) for i, iv in zip(idx.tolist(), found, strict=True) if not iv]
+                    if empty:
+                        ids = self.windows.ids()
+                        raise ValueError(
+                            f"{len(empty)} window(s) have −H(α) positive definite at no α of [{self.low:.4g}, "
+                            f"{self.high:.4g}] ({self.laplace} expansion): the MaxEnt law of their actions does not "
+                            f"exist under this reward: {', '.join(ids[i] for i in empty[:8])}. Check the reward's "
+                            f"weights (the effort weight keeps the law proper), or use "
+                            f"LikelihoodSpec(indefinite='floor')")
+                    per = [[(self.low, self.high)] for _ in range(len(self.windows))]
+                    for i, iv in zip(idx.tolist(), found, strict=True):
+                        per[i] = iv
+                    support = _support_table(per, self.low, self.high)
+                    if support is not None:
+                        q, ld = q.clone(), ld.clone()
+                        q[:, idx], ld[:, idx] = self._fill(q[:, idx], ld[:, idx], nodes, support[idx])
+            else:
+                self.regularised = flag
+            fq = ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high)
+            fl = ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high)
+            self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
+            deg = self.degree
+            todo = torch.nonzero(fq.error + 0.5 * fl.error > INTERP_TOL)[:, 0]
+            qn, ldn = q_raw[:, todo], ld_raw[:, todo]  # raw node values of the windows still being refined
+            while len(todo) and 2 * deg <= MAX_DEGREE:
+                sub = self._sub(todo.numpy(), 2 * deg)
+                if restrict:
+                    # Chebyshev–Lobatto nodes nest: those of degree 2M are the M + 1 of degree M
+                    # (even indices) and M new ones (odd indices); only the new ones are evaluated.
+                    new_nodes = ChebyshevLogLik.nodes(self.low, self.high, 2 * deg)[1::2]
+                    q_new, ld_new, pd_new = sub._node_values(new_nodes)
+                    q2 = qn.new_empty(2 * deg + 1, len(todo))
+                    ld2 = q2.clone()
+                    q2[0::2], q2[1::2], ld2[0::2], ld2[1::2] = qn, q_new, ldn, ld_new
+                    newly = ~pd_new.all(0)  # the law fails at a new node: find these windows' support
+                    if support is not None:
+                        newly &= ~_restricted_rows(support[todo], self.low, self.high)
+                    if newly.any():
+                        per = per or [[(self.low, self.high)] for _ in range(len(self.windows))]
+                        for i, iv in zip(todo[newly].tolist(), self._find_support(todo[newly]), strict=True):
+                            per[i] = iv
+                        support = _support_table(per, self.low, self.high)
+                else:
+                    q2, ld2, flag2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, 2 * deg))
+                    self.regularised[todo] = flag2
+                deg = 2 * deg
+                qn, ldn = q2, ld2
+                if support is not None:
+                    q2, ld2 = self._fill(q2, ld2, ChebyshevLogLik.nodes(self.low, self.high, deg), support[todo])
+                gq = ChebyshevLogLik.fit(q2.T.contiguous(), self.low, self.high)
+                gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
+                fq, fl = (_pad(f, deg) for f in (fq, fl))
+                for f, g in ((fq, gq), (fl, gl)):
+                    f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
+                self.degree_used[todo] = deg
+                keep = (gq.error + 0.5 * gl.error) > INTERP_TOL
+                todo, qn, ldn = todo[keep], qn[:, keep], ldn[:, keep]
+            if support is not None:
+                fq, fl = fq.with_support(support), fl.with_support(support)
+            parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
+            if self.censored.any():  # constrained actions carry no evidence about the preference
+                parts = parts.scaled((~self.censored).double())
+            self._parts = parts
+        return self._parts
