@@ -40,7 +40,7 @@ def test_potential_matches_pyro():
     from pyro.infer.mcmc.util import initialize_model
 
     w = synthetic_windows(5, seed=2)
-    L = LaplaceLikelihood(w)
+    L = LaplaceLikelihood(w, laplace="demo", scoring="window", rationality=None)
     interp = L.interpolant()
     prior = as_prior(TruncatedNormal(0.3, 0.9, -math.pi / 2, math.pi), len(w))
 

@@ -15,6 +15,9 @@ from svo_infer.model.likelihood import LaplaceLikelihood, laplace_log_likelihood
 from svo_infer.model.reward import RewardModel, trig_combine
 
 LOW, HIGH = -math.pi / 2, math.pi
+# whole-window scoring with β = 1 (the settings of these closed-form and quadrature checks;
+# LaplaceLikelihood defaults to LikelihoodSpec()'s first-action scoring with β inferred)
+WINDOW = dict(scoring="window", rationality=None)
 
 
 def _spd(d, g, lo, hi):
@@ -102,8 +105,8 @@ def test_demo_and_optimum_agree_on_quadratic_reward():
     w = _no_neighbour_windows(4)
     rm = RewardModel()
     alpha = torch.linspace(LOW, HIGH, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
-    demo = LaplaceLikelihood(w, rm, laplace="demo").log_prob(alpha)
-    opt = LaplaceLikelihood(w, rm, laplace="optimum").log_prob(alpha)
+    demo = LaplaceLikelihood(w, rm, laplace="demo", **WINDOW).log_prob(alpha)
+    opt = LaplaceLikelihood(w, rm, laplace="optimum", **WINDOW).log_prob(alpha)
     # truth: the Gaussian with the autograd Hessian/gradient of R_α at the demo
     u = w.flat_actions()
     truth = np.empty(alpha.shape)
@@ -128,8 +131,8 @@ def test_demo_and_optimum_close_with_far_neighbours():
     w.neighbours = w.neighbours.clone()
     w.neighbours[..., 0] += torch.tensor([300.0, -300.0, 300.0], dtype=torch.float64)[None, :, None]
     alpha = torch.linspace(LOW, HIGH, 5, dtype=torch.float64)[:, None].expand(-1, len(w))
-    demo = LaplaceLikelihood(w, laplace="demo").log_prob(alpha)
-    opt = LaplaceLikelihood(w, laplace="optimum").log_prob(alpha)
+    demo = LaplaceLikelihood(w, laplace="demo", **WINDOW).log_prob(alpha)
+    opt = LaplaceLikelihood(w, laplace="optimum", **WINDOW).log_prob(alpha)
     err = (demo - opt).abs().max().item()
     print(f"far neighbours: max |demo - optimum| = {err:.2e} nats")
     assert err < 1e-6
@@ -149,8 +152,8 @@ def test_log_z_against_importance_sampling(features):
             log_z, se, ess = is_log_z(rm, w1, a, 30000, seed=17 * n + 1)
             at = torch.tensor([[a]], dtype=torch.float64)
             r_demo = float(rm.reward(w1, u[n : n + 1], at[0]))
-            lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum").log_prob(at))
-            lz_demo = r_demo - float(LaplaceLikelihood(w1, rm, laplace="demo").log_prob(at))
+            lz_opt = r_demo - float(LaplaceLikelihood(w1, rm, laplace="optimum", **WINDOW).log_prob(at))
+            lz_demo = r_demo - float(LaplaceLikelihood(w1, rm, laplace="demo", **WINDOW).log_prob(at))
             errs_o.append(lz_opt - log_z)
             errs_d.append(lz_demo - log_z)
             print(f"window {n} α={a:+.3f}: log Z IS {log_z:.4f} ± {se:.4f} (ESS {ess:.0f}); "
@@ -174,7 +177,7 @@ def test_chebyshev_interpolant_matches_exact(features):
     # response reward's smooth gates (a case added with that reward; 10⁴ below INTERP_TOL)
     tol = {"paper": 1e-8, "response": 1e-6}[features]
     for laplace in ("demo", "optimum"):
-        L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48)
+        L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48, **WINDOW)
         interp = L.interpolant()
         g = torch.Generator().manual_seed(3)
         alpha = LOW + (HIGH - LOW) * torch.rand(9, len(w), generator=g, dtype=torch.float64)
@@ -196,7 +199,7 @@ def test_regularised_window_is_listed_and_smooth():
     """The previous rule, ``indefinite="floor"``: a finite, smooth, floored likelihood."""
     w = synthetic_windows(3, seed=6)
     rm = RewardModel(weights={"effort": -1.0})  # −H(α) indefinite for every α here
-    L = LaplaceLikelihood(w, rm, indefinite="floor")
+    L = LaplaceLikelihood(w, rm, laplace="demo", indefinite="floor", **WINDOW)
     diag = L.diagnostics()
     assert diag["n_regularised"] >= 1
     # check indefiniteness truly happens on the listed windows
@@ -265,7 +268,7 @@ def test_law_nowhere_defined_is_an_error():
     """effort −1: −H(α) is positive definite at no α of these windows — no MaxEnt law at all."""
     w = synthetic_windows(3, seed=6)
     with pytest.raises(ValueError, match="positive definite at no α"):
-        LaplaceLikelihood(w, RewardModel(weights={"effort": -1.0})).parts()
+        LaplaceLikelihood(w, RewardModel(weights={"effort": -1.0}), laplace="demo", **WINDOW).parts()
 
 
 @pytest.mark.parametrize("laplace", ["demo", "optimum"])
@@ -355,3 +358,58 @@ def test_named_configurations():
     assert LikelihoodSpec.named("paper", actions="longitudinal").actions == "longitudinal"
     with pytest.raises(ValueError, match="unknown configuration 'nice'"):
         LikelihoodSpec.named("nice")
+
+
+def test_laplace_likelihood_defaults_are_the_default_model():
+    """Without keywords LaplaceLikelihood is LikelihoodSpec()'s model (not the paper's): the same
+    spec, every keyword default equal to the spec's field default, the same numbers."""
+    import dataclasses
+    import inspect
+
+    from svo_infer.model.likelihood import LikelihoodSpec
+
+    spec = LikelihoodSpec()
+    sig = inspect.signature(LaplaceLikelihood).parameters
+    shared = [f for f in dataclasses.fields(LikelihoodSpec) if f.name in sig]
+    assert {f.name for f in shared} >= {"laplace", "actions", "degree", "newton_steps", "rationality", "scoring",
+                                         "censor", "indefinite", "reward"}
+    for f in shared:
+        field_default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        assert sig[f.name].default == field_default, f.name
+    w = synthetic_windows(4, seed=2)
+    bare, built = LaplaceLikelihood(w), spec.build(w)
+    assert bare.spec == spec and bare.laplace == "optimum" and bare.scoring == "first-action"
+    assert bare.rationality == spec.rationality and bare.censor == spec.censor and bare.censor is not None
+    alpha = torch.linspace(LOW, HIGH, 9, dtype=torch.float64)[:, None].expand(-1, len(w))
+    assert torch.equal(bare.log_prob(alpha), built.log_prob(alpha))
+    assert torch.equal(bare(alpha, with_grad=False), built(alpha, with_grad=False))
+    # and not the paper's model
+    paper = LikelihoodSpec.paper().build(w)
+    assert not torch.allclose(bare.log_prob(alpha), paper.log_prob(alpha))
+
+
+def test_spec_choice_annotations_match_the_validated_choices():
+    """The Literal annotations of LikelihoodSpec list exactly the choices __post_init__ accepts."""
+    import typing
+
+    from svo_infer.model.constraints import ConstraintRule
+    from svo_infer.model.likelihood import (
+        ACTION_SETS,
+        INDEFINITE_RULES,
+        LAPLACE_MODES,
+        LikelihoodSpec,
+    )
+    from svo_infer.model.likelihood.constants import SCORINGS
+
+    hints = typing.get_type_hints(LikelihoodSpec)
+    for name, choices in (("laplace", LAPLACE_MODES), ("actions", tuple(ACTION_SETS)), ("scoring", SCORINGS),
+                          ("indefinite", INDEFINITE_RULES)):
+        assert typing.get_origin(hints[name]) is typing.Literal, name
+        assert set(typing.get_args(hints[name])) == set(choices), name
+        for c in choices:  # each accepted at run time
+            LikelihoodSpec(**{name: c})
+        with pytest.raises(ValueError, match=name):
+            LikelihoodSpec(**{name: "nonsense"})
+    args = typing.get_args(hints["censor"])
+    assert ConstraintRule in args and type(None) in args
+    assert typing.Literal["auto"] in args

@@ -240,7 +240,7 @@ def test_response_negative_hessian_pd_on_default_support():
     # the response is active on these windows (a follower 14-26 m behind)
     D = rm.derivatives(w)
     assert (D.value[:, rm.feature_names.index("follower_braking")] < -0.5).all()
-    lik = svo.LaplaceLikelihood(w, rm, laplace="demo")
+    lik = svo.LaplaceLikelihood(w, rm, laplace="demo", scoring="window", rationality=None)
     lik.interpolant()
     assert lik.diagnostics()["n_regularised"] == 0
 

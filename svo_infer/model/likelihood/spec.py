@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import torch
 
@@ -21,6 +21,14 @@ from svo_infer.model.reward import RewardDerivatives, RewardModel
 
 if TYPE_CHECKING:
     from svo_infer.model.likelihood.window import LaplaceLikelihood
+
+
+# the option choices as types (validated at run time against LAPLACE_MODES, ACTION_SETS, SCORINGS
+# and INDEFINITE_RULES)
+LaplaceMode = Literal["optimum", "demo"]
+ActionSet = Literal["both", "longitudinal", "lateral"]
+Scoring = Literal["first-action", "window"]
+IndefiniteRule = Literal["restrict", "floor"]
 
 
 # ---------------------------------------------------------------------------- rationality
@@ -134,15 +142,15 @@ class LikelihoodSpec:
     """
 
     reward: RewardModel | None = None
-    laplace: str = "optimum"
-    actions: str = "both"
+    laplace: LaplaceMode = "optimum"
+    actions: ActionSet = "both"
     degree: int = DEFAULT_DEGREE
     newton_steps: int = 20
     attention: object = None
     rationality: RationalityPrior | None = field(default_factory=lambda: RationalityPrior())
-    scoring: str = "first-action"
-    censor: object = "auto"
-    indefinite: str = "restrict"
+    scoring: Scoring = "first-action"
+    censor: ConstraintRule | Literal["auto"] | None = "auto"
+    indefinite: IndefiniteRule = "restrict"
 
     @classmethod
     def paper(cls, **changes) -> LikelihoodSpec:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import torch
 
+from svo_infer.model.constraints import ConstraintRule
 from svo_infer.model.likelihood.base import LikelihoodParts, WindowLikelihood
 from svo_infer.model.likelihood.constants import (
     _CLIP_DEPTH,
@@ -37,7 +39,14 @@ from svo_infer.model.likelihood.linalg import (
     eigenvalue_floor,
 )
 from svo_infer.model.likelihood.newton import _OPT_BLOCK, _OptimumSolver
-from svo_infer.model.likelihood.spec import LikelihoodSpec, RationalityPrior
+from svo_infer.model.likelihood.spec import (
+    ActionSet,
+    IndefiniteRule,
+    LaplaceMode,
+    LikelihoodSpec,
+    RationalityPrior,
+    Scoring,
+)
 from svo_infer.model.likelihood.support import _restricted_rows, _support_table
 from svo_infer.model.reward import RewardDerivatives, RewardModel, trig_combine
 
@@ -45,13 +54,18 @@ from svo_infer.model.reward import RewardDerivatives, RewardModel, trig_combine
 class LaplaceLikelihood(WindowLikelihood):
     """``log P(u_n | α)`` for N windows under a reward model (Laplace-approximated log Z).
 
-    Usually built by :meth:`LikelihoodSpec.build`.
+    Usually built by :meth:`LikelihoodSpec.build`. The keyword defaults are those of
+    ``LikelihoodSpec()``, the default model: the response reward, the optimum expansion, β
+    inferred under :class:`RationalityPrior` Gamma(2, 2), first-action scoring with
+    constrained actions censored (``censor="auto"``), ``indefinite="restrict"``; so
+    ``LaplaceLikelihood(windows)`` equals ``LikelihoodSpec().build(windows)``. The paper's model
+    is ``LikelihoodSpec.paper().build(windows)``.
 
     Parameters
     ----------
     windows : Windows
-    reward : RewardModel, optional (default weights)
-    laplace : "demo" | "optimum"
+    reward : RewardModel, optional (default :meth:`RewardModel.response`)
+    laplace : "optimum" | "demo"
     low, high : float, support of α [rad] for the interpolant
     degree : int, Chebyshev degree of the interpolants (:data:`DEFAULT_DEGREE`)
     step_weights : (N, T) optional per-step weights
@@ -59,10 +73,10 @@ class LaplaceLikelihood(WindowLikelihood):
     newton_steps : int, Newton iterations of the optimum expansion
     actions : "both" | "longitudinal" | "lateral", the scored action entries (one axis: its
         conditional law given the other; at the optimum, the conditional optimum)
-    rationality : RationalityPrior, optional; β integrated out (None: β = 1)
-    scoring : "window" | "first-action" (see :class:`LikelihoodSpec`)
-    censor : ConstraintRule, optional (see :class:`LikelihoodSpec`); ``censored`` (N,) bool and
-        ``censor_reasons`` hold what it found
+    rationality : RationalityPrior or None; β integrated out (None: β = 1)
+    scoring : "first-action" | "window" (see :class:`LikelihoodSpec`)
+    censor : ConstraintRule, None or "auto" (see :class:`LikelihoodSpec`); ``censored`` (N,) bool
+        and ``censor_reasons`` hold what it found
     indefinite : "restrict" | "floor" (see :class:`LikelihoodSpec`). With ``"restrict"``,
         ``regularised`` lists the windows with α where −H(α) is not positive definite: their
         interpolants are fitted to the eigenvalue-floored values (a smooth extension across the
@@ -71,11 +85,12 @@ class LaplaceLikelihood(WindowLikelihood):
         :meth:`support_intervals`).
     """
 
-    def __init__(self, windows, reward: RewardModel | None = None, laplace: str = "demo",
+    def __init__(self, windows, reward: RewardModel | None = None, laplace: LaplaceMode = "optimum",
                  low: float = -math.pi / 2, high: float = math.pi, degree: int = DEFAULT_DEGREE,
                  step_weights=None, derivatives: RewardDerivatives | None = None,
-                 newton_steps: int = 20, actions: str = "both", rationality: RationalityPrior | None = None,
-                 scoring: str = "window", censor=None, indefinite: str = "restrict"):
+                 newton_steps: int = 20, actions: ActionSet = "both",
+                 rationality: RationalityPrior | None = RationalityPrior(), scoring: Scoring = "first-action",
+                 censor: ConstraintRule | Literal["auto"] | None = "auto", indefinite: IndefiniteRule = "restrict"):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
                               newton_steps=newton_steps, rationality=rationality,
                               scoring=scoring, censor=censor, indefinite=indefinite)  # validates the options
@@ -85,10 +100,10 @@ class LaplaceLikelihood(WindowLikelihood):
         self.windows = windows
         self.reward = spec.reward
         self.laplace = laplace
-        self.rationality = rationality
+        self.rationality = spec.rationality
         self.scoring = scoring
         self.indefinite = indefinite
-        self.censor = censor
+        self.censor = spec.censor  # "auto" resolved by the spec
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
         self.newton_steps = int(newton_steps)
@@ -103,7 +118,7 @@ class LaplaceLikelihood(WindowLikelihood):
         self._interp = None
         self.regularised = torch.zeros(len(windows), dtype=torch.bool)
         self.newton_failures = 0
-        self.censor_reasons = {} if censor is None else censor.flags(windows)
+        self.censor_reasons = {} if self.censor is None else self.censor.flags(windows)
         self.censored = self.censor_reasons.get("censored", torch.zeros(len(windows), dtype=torch.bool))
 
     def __len__(self) -> int:
@@ -365,7 +380,8 @@ class LaplaceLikelihood(WindowLikelihood):
         return LaplaceLikelihood(self.windows[idx], self.reward, laplace=self.laplace, low=self.low, high=self.high,
                                  degree=degree, step_weights=sw, derivatives=self.derivs[idx],
                                  newton_steps=self.newton_steps, actions=self.actions,
-                                 rationality=self.rationality, scoring=self.scoring, indefinite=self.indefinite)
+                                 rationality=self.rationality, scoring=self.scoring, indefinite=self.indefinite,
+                                 censor=None)  # (only its node values are used; censoring applies to the parts)
 
     def _fill(self, q, ld, nodes, support):
         """Node values of restricted windows (columns of q, ld (P, n); their support table
