@@ -143,8 +143,9 @@ def _update_rule(args):
                "moment": {"overlap"}, "paper": set()}[args.update]
     wrong = sorted(set(given) - applies)
     if wrong:
-        raise SystemExit(f"svo-infer track: {', '.join('--' + w for w in wrong)} do(es) not apply to "
-                         f"--update {args.update}")
+        where = {"rho": "hmm", "tau": "hmm", "forget": "forget", "overlap": "forget/exact/moment"}
+        raise SystemExit("svo-infer track: " + "; ".join(f"--{w} applies to --update {where[w]}" for w in wrong)
+                         + f", not to --update {args.update}")
     if args.update == "hmm":
         if args.sampler not in (None, "grid"):
             raise SystemExit(f"svo-infer track: --update hmm is exact on its own α grid; --sampler "
