@@ -1,28 +1,29 @@
 """Benchmark the diffusion predictor: sampling throughput and the ADE cost of fewer steps.
 
 Prints a markdown table: trajectories per second for a batch of 64 clips × K = 20 (1,280
-trajectories) per sampler — DDPM at T = 200 steps, DDIM (η = 0) at T/5 and T/10, and the
-few-step samplers of :data:`diffusion.experiment.FAST_SAMPLERS` (respaced ancestral DDPM,
-DDIM, DPM-Solver++(2M), SDE-DPM-Solver++(2M); the settings chosen on issue 15's validation
-split) at T/5 and T/10 — each with its minADE_20 on held-out toy clips, that ADE relative to
+trajectories) per solver — DDPM at T = 200 steps, DDIM (η = 0) at T/5 and T/10, and the
+few-step solvers of :data:`diffusion.experiment.FAST_SOLVERS` (respaced ancestral DDPM,
+DDIM, DPM-Solver++(2M), SDE-DPM-Solver++(2M); the settings chosen on the validation split
+of the "does SVO help prediction?" suite) at T/5 and T/10 — each with its minADE_20 on held-out toy clips, that ADE relative to
 DDPM's and its speed relative to DDPM's; and training iterations per second (batch 64). The
 model is trained briefly on toy clips (:mod:`diffusion.toy`) first so that the ADE comparison
 means something. ``--quick`` uses small channels and a short training run (CI-sized); without
 it the paper's channels 64-128-256-512 are used.
 
-``--quick`` (or ``--interactions N``) also runs issue 15's suite at the small size on a
+``--quick`` (or ``--interactions N``) also runs the "does SVO help prediction?" suite at the
+small size on a
 small two-interaction data set (:mod:`diffusion.experiment`; N scenes, default 60, cached under
-``.cache/svo_infer``): training iterations/s per model, sampling trajectories/s per sampler
-(:func:`diffusion.experiment.sampler_configs`) and the main table (minADE/minFDE_20, energy
+``.cache/svo_infer``): training iterations/s per model, sampling trajectories/s per solver
+(:func:`diffusion.experiment.solver_configs`) and the main table (minADE/minFDE_20, energy
 score, KDE NLL, 90 % coverage) with the claim's ratios. These are smoke-sized (a few hundred
 iterations, ~40 held-out clips); the converged full-data figures come from ``svo-infer predict
-experiment`` and ``scripts/issue15_samplers.py`` (docs/prediction.md). ``--suite DIR`` prints
+experiment`` and ``experiments/svo_helps_prediction/solver_choice.py`` (docs/prediction.md). ``--suite DIR`` prints
 the tables a finished suite wrote.
 
 ``--quick`` (or ``--sim``) also measures the ADE cost of fewer steps on a model trained on
 simulator merge clips (:func:`diffusion.simdata.simulated_clips`, 160 scenes, true α; cached
 after the first run): minADE_10 on the held-out vehicles for DDPM at T = 50 and the other
-samplers at T/5 = 10 steps.
+solvers at T/5 = 10 steps.
 """
 
 from __future__ import annotations
@@ -42,12 +43,12 @@ from diffusion import (
     toy_posterior_draws,
     train,
 )
-from diffusion.experiment import FAST_SAMPLERS, sampler_configs, sampler_label
+from diffusion.experiment import FAST_SOLVERS, solver_configs, solver_label
 
 
 def _kw(c):
     return dict(
-        sampler=c["kind"],
+        solver=c["kind"],
         steps=c["steps"],
         variance=c.get("variance", "beta"),
         eta=c.get("eta", 0.0),
@@ -71,7 +72,7 @@ def main(argv=None):
         type=int,
         default=None,
         metavar="N",
-        help="scenes of the issue-15 suite table (default 60 with --quick)",
+        help="scenes of the SVO-helps-prediction suite table (default 60 with --quick)",
     )
     p.add_argument("--suite", default=None, help="print the tables of a finished suite folder")
     args = p.parse_args(argv)
@@ -96,13 +97,13 @@ def main(argv=None):
 
     rows = []
     gt = te.target_future
-    for c in sampler_configs(args.steps, FAST_SAMPLERS, (5, 10)):
+    for c in solver_configs(args.steps, FAST_SOLVERS, (5, 10)):
         t0 = time.perf_counter()
         pr = predict(res.predictor, te, draws[1000:], k=args.k, seed=0, **_kw(c))
         dt = time.perf_counter() - t0
         rows.append(
             (
-                sampler_label(c),
+                solver_label(c),
                 c["steps"],
                 args.clips * args.k / dt,
                 dt,
@@ -140,7 +141,7 @@ def main(argv=None):
 
 
 def interaction_table(n_scenes=60, iterations=300, steps=50, k=20):
-    """Issue 15's suite at the small size on a small two-interaction data set."""
+    """The SVO-helps-prediction suite at the small size on a small two-interaction data set."""
     import os
     import tempfile
 
@@ -166,7 +167,7 @@ def interaction_table(n_scenes=60, iterations=300, steps=50, k=20):
         rates.append((name, c["it_per_s"], c["it_per_s"] * 256))
     tables = evaluate_suite(out, splits, k=k, sample_steps=steps // 5, ddpm_clips=20, figures=False)
     print(
-        f"\nIssue-15 suite, small size (16-32-32-64), T = {steps}, {iterations} iterations, "
+        f"\nSVO-helps-prediction suite, small size (16-32-32-64), T = {steps}, {iterations} iterations, "
         f"batch 256, on {len(data)} two-interaction clips ({data.info['n_scenes']} scenes; "
         f"{', '.join(f'{k} {len(v)}' for k, v in splits.items())}; data "
         f"{'from cache' if data.info['cached_chunks'] == data.info['n_chunks'] else f'made in {gen_s:.0f} s'})\n"
@@ -226,11 +227,11 @@ def sim_table(n_scenes=160, iterations=300, steps=50, k=10):
     train_s = time.perf_counter() - t0
     gt = te.clips.target_future
     rows = []
-    for c in sampler_configs(steps, FAST_SAMPLERS, (5,)):
+    for c in solver_configs(steps, FAST_SOLVERS, (5,)):
         t0 = time.perf_counter()
         pr = predict(pred, te.clips, te.alpha, k=k, seed=0, **_kw(c))
         rows.append(
-            (sampler_label(c), c["steps"], time.perf_counter() - t0, min_ade(pr.trajectories, gt))
+            (solver_label(c), c["steps"], time.perf_counter() - t0, min_ade(pr.trajectories, gt))
         )
     from diffusion import constant_velocity
 

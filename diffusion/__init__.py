@@ -3,18 +3,23 @@
 Consumes prediction clips (:class:`svo_infer.data.containers.Clips`) and per-clip posterior
 draws of the SVO angle α from ``svo_infer``; ``svo_infer`` never imports this package.
 
-Modules: :mod:`~diffusion.schedule` (cosine schedule; DDPM, DDIM, DPM-Solver++ samplers),
+Modules: :mod:`~diffusion.schedule` (cosine schedule; the DDPM, DDIM and DPM-Solver++ solvers),
 :mod:`~diffusion.features` (agent-centric normalisation), :mod:`~diffusion.model`
 (temporal U-Net with AdaLN), :mod:`~diffusion.train` (training, curriculum, checkpoints),
 :mod:`~diffusion.predict` (K α draws × M samples, uncertainty split),
 :mod:`~diffusion.evaluate` (metrics, baselines, ablations, tables, figure),
 :mod:`~diffusion.toy` (a toy SVO-dependent clip generator), :mod:`~diffusion.regressor`
 (the deterministic baseline), :mod:`~diffusion.recordings` (clips + whole-track posteriors
-from any recording), :mod:`~diffusion.experiment` (issue 15's suite: does SVO help?),
+from any recording), :mod:`~diffusion.experiment` (the suite of "does SVO help prediction?"),
 :mod:`~diffusion.cli`.
+
+The reverse-diffusion solvers were called samplers in earlier releases (``SAMPLERS``,
+``DDPMSampler``, ``DDIMSampler``, ``DPMSolverSampler``); those names still work, with a
+DeprecationWarning (``svo_infer``'s samplers are its MCMC samplers).
 """
 
 from . import cli
+from ._deprecated import module_getattr
 from .evaluate import (
     Evaluation,
     best_of_k,
@@ -33,13 +38,13 @@ from .evaluate import (
 )
 from .features import Features, as_alpha_draws, decode_future, encode, fit_stats
 from .model import DiffusionConfig, TemporalUNet
-from .predict import SAMPLERS, Prediction, Predictor, predict, uncertainty_split
+from .predict import SOLVERS, Prediction, Predictor, predict, uncertainty_split
 from .recordings import RecordingClips, clips_from_recordings
 from .regressor import Regressor, RegressorResult, regress, train_regressor
 from .schedule import (
-    DDIMSampler,
-    DDPMSampler,
-    DPMSolverSampler,
+    DDIMSolver,
+    DDPMSolver,
+    DPMSolver,
     NoiseSchedule,
     cosine_alpha_bar,
     timestep_grid,
@@ -59,11 +64,11 @@ from .train import (
 __all__ = [
     "NoiseSchedule",
     "cosine_alpha_bar",
-    "DDPMSampler",
-    "DDIMSampler",
-    "DPMSolverSampler",
+    "DDPMSolver",
+    "DDIMSolver",
+    "DPMSolver",
     "timestep_grid",
-    "SAMPLERS",
+    "SOLVERS",
     "Features",
     "fit_stats",
     "encode",
@@ -107,3 +112,13 @@ __all__ = [
     "validation_loss",
     "cli",
 ]
+
+__getattr__ = module_getattr(
+    "diffusion",
+    {
+        "SAMPLERS": ("SOLVERS", lambda: SOLVERS),
+        "DDPMSampler": ("DDPMSolver", lambda: DDPMSolver),
+        "DDIMSampler": ("DDIMSolver", lambda: DDIMSolver),
+        "DPMSolverSampler": ("DPMSolver", lambda: DPMSolver),
+    },
+)

@@ -18,7 +18,10 @@ synthesised around the true α) or from an ``.npz`` file written by
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
+import sys
 
 import numpy as np
 
@@ -239,7 +242,7 @@ def _cmd_sample(args):
         alpha,
         k=args.k,
         m=args.m,
-        sampler=args.sampler,
+        solver=args.sampler,
         steps=args.sample_steps,
         seed=args.seed,
         progress=not args.quiet,
@@ -262,7 +265,7 @@ def _cmd_evaluate(args):
     from .evaluate import evaluate, write_report
     from .train import load_checkpoint
 
-    if args.suite:  # the issue-15 suite: every table of `predict experiment`
+    if args.suite:  # the suite of `predict experiment`: every table
         args.out, args.evaluate_only, args.train_only = args.suite, True, False
         for k, v in dict(
             data_seed=0,
@@ -293,7 +296,7 @@ def _cmd_evaluate(args):
         vanilla=vanilla,
         no_plan=no_plan,
         k=args.k,
-        sampler=args.sampler,
+        solver=args.sampler,
         steps=args.sample_steps,
         seed=args.seed,
         dataset=args.dataset,
@@ -306,6 +309,26 @@ def _cmd_evaluate(args):
         print(ev.ablation.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
         print(json.dumps(paths, indent=1))
     return 0
+
+
+@contextlib.contextmanager
+def _progress_to_stdout(logger: str, on: bool):
+    """While the block runs, ``logger``'s INFO records (the library's progress lines) go to
+    stdout as bare messages, as the command's own output does (``on`` False: nothing added)."""
+    log = logging.getLogger(logger)
+    if not on:
+        yield
+        return
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    level = log.level
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
 
 
 def _cmd_experiment(args):
@@ -367,18 +390,19 @@ def _cmd_experiment(args):
                 )
     if args.train_only:
         return 0
-    tables = evaluate_suite(
-        args.out,
-        splits,
-        k=args.k,
-        sampler=args.sampler,
-        sample_steps=args.sample_steps,
-        sampler_kw=_sampler_kw(args),
-        ddpm_clips=args.ddpm_clips,
-        seed=args.seed,
-        progress=not args.quiet,
-        eval_clips=getattr(args, "eval_clips", None),
-    )
+    with _progress_to_stdout("diffusion.experiment", not args.quiet):
+        tables = evaluate_suite(
+            args.out,
+            splits,
+            k=args.k,
+            solver=args.sampler,
+            sample_steps=args.sample_steps,
+            solver_kw=_sampler_kw(args),
+            ddpm_clips=args.ddpm_clips,
+            seed=args.seed,
+            progress=not args.quiet,
+            eval_clips=getattr(args, "eval_clips", None),
+        )
     if not args.quiet:
         for name, t in tables.items():
             print(f"\n## {name}")
@@ -391,8 +415,9 @@ def _cmd_experiment(args):
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``predict`` (with ``train``, ``sample``, ``evaluate``) to an argparse subparsers
-    object; each leaf sets ``func`` (call ``args.func(args)``). Returns the ``predict`` parser."""
+    """Add ``predict`` (with ``train``, ``sample``, ``evaluate``, ``experiment``) to an argparse
+    subparsers object; each leaf sets ``func`` (call ``args.func(args)``). Returns the
+    ``predict`` parser."""
     p = subparsers.add_parser(
         "predict",
         help="SVO-conditioned diffusion trajectory predictor",
@@ -400,7 +425,14 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="predict_command", metavar="{train,sample,evaluate,experiment}")
     sub.required = True
+    _add_train_parser(sub)
+    _add_sample_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_experiment_parser(sub)
+    return p
 
+
+def _add_train_parser(sub):
     t = sub.add_parser("train", help="train a denoiser and write a checkpoint")
     _add_data_args(t)
     t.add_argument("--out", required=True, help="checkpoint path (.pt)")
@@ -433,6 +465,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--no-history", action="store_true", help="ablation: no history input")
     t.set_defaults(func=_cmd_train)
 
+
+def _add_sample_parser(sub):
     s = sub.add_parser("sample", help="sample K x M futures per clip into an .npz")
     _add_data_args(s)
     s.add_argument("--checkpoint", required=True)
@@ -441,6 +475,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     _add_sampler_args(s)
     s.set_defaults(func=_cmd_sample)
 
+
+def _add_evaluate_parser(sub):
     e = sub.add_parser("evaluate", help="metrics, baselines, ablations; tables and figure")
     _add_data_args(e)
     e.add_argument("--checkpoint", help="the full model")
@@ -471,14 +507,18 @@ def register(subparsers) -> argparse.ArgumentParser:
     _add_sampler_args(e, default="ddpm")
     e.set_defaults(func=_cmd_evaluate)
 
+
+def _add_experiment_parser(sub):
     x = sub.add_parser(
         "experiment",
-        help="issue 15: train the model suite on two-interaction clips and write every table",
+        help="does SVO help prediction? train the model suite on two-interaction clips and "
+        "write every table",
         description="Simulate (or load from the cache) the two-interaction data set, split it "
         "7:1:2 by scene (seed 7), train the suite (post, true, nosvo, vanilla, noplan, reg) with "
         "validation loss and early stopping, and evaluate it on the test split: minADE/minFDE, "
         "RMSE@1-5 s, energy score, KDE NLL, 90 %% coverage, the claim, the epistemic share by "
-        "posterior sd, the sampler comparison (DDPM, DDIM, DPM-Solver++). --evaluate-only re-evaluates a trained folder.",
+        "posterior sd, the sampler comparison (DDPM, DDIM, DPM-Solver++). --evaluate-only "
+        "re-evaluates a trained folder.",
     )
     x.add_argument("--out", required=True, help="suite folder (checkpoints, curves, tables)")
     x.add_argument("--scenes", type=int, default=3800, help="scenes (two clips each)")
@@ -522,7 +562,6 @@ def register(subparsers) -> argparse.ArgumentParser:
     x.add_argument("--seed", type=int, default=0)
     x.add_argument("--quiet", action="store_true")
     x.set_defaults(func=_cmd_experiment)
-    return p
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,7 @@ state (deterministic: their minADE is their ADE).
 Ablations (paper Table VI): vanilla DDPM (no SVO, no plan; a separately trained model), fixed
 α ∈ {0°, 45°, 90°} (the full model with α fixed), without the EV plan (a separately trained
 model), and the full model with fewer steps (120 of 200: ``round(0.6 S)`` of the S steps
-used) — all with the same sampler.
+used) — all with the same reverse-diffusion solver.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from ._deprecated import renamed_keyword
 from .features import cv_extrapolation
 from .predict import Prediction, Predictor, predict
 
@@ -129,7 +130,7 @@ class Evaluation:
     prediction : Prediction
         The full model's prediction (for the figure).
     settings : dict
-        K, sampler, steps, rmse_on, dataset.
+        K, sampler (the solver's name), steps, rmse_on, dataset.
     """
 
     main: pd.DataFrame
@@ -146,7 +147,7 @@ def evaluate(
     vanilla: Predictor | None = None,
     no_plan: Predictor | None = None,
     k: int = 20,
-    sampler: str = "ddpm",
+    solver: str | None = None,
     steps: int | None = None,
     fixed_alpha_deg=(0, 45, 90),
     rmse_on: str = "best",
@@ -156,6 +157,7 @@ def evaluate(
     variance: str = "beta",
     eta: float = 0.0,
     spacing: str = "time",
+    sampler: str | None = None,
 ) -> Evaluation:
     """Evaluate the full model, the baselines and the ablations on a held-out split.
 
@@ -171,18 +173,21 @@ def evaluate(
         ``use_plan=False``); their rows are left out when not given.
     k : int, default 20
         Samples per clip (one per α draw).
-    sampler, steps : the sampler for every variant (default DDPM with the model's T steps).
-    variance, eta, spacing : the sampler's options (:func:`diffusion.predict.predict`).
+    solver, steps : the solver for every variant (default DDPM with the model's T steps).
+    variance, eta, spacing : the solver's options (:func:`diffusion.predict.predict`).
     fixed_alpha_deg : tuple of float
         Fixed-SVO ablations [deg].
     rmse_on : {"best", "mean"}
+    sampler : str, optional
+        Deprecated name of ``solver``.
     """
+    solver = renamed_keyword("evaluate", "sampler", "solver", sampler, solver, "ddpm")
     gt = clips.target_future
-    S = steps or (model.config.steps if sampler == "ddpm" else min(50, model.config.steps))
+    S = steps or (model.config.steps if solver == "ddpm" else min(50, model.config.steps))
     reduced = max(1, int(round(0.6 * S)))
     kw = dict(
         k=k,
-        sampler=sampler,
+        solver=solver,
         seed=seed,
         progress=progress,
         variance=variance,
@@ -218,7 +223,7 @@ def evaluate(
     add_main("SocialTraj (ours)", main_pred.trajectories)
     settings = {
         "K": k,
-        "sampler": sampler,
+        "sampler": solver,
         "steps": S,
         "rmse_on": rmse_on,
         "dataset": dataset,

@@ -13,18 +13,20 @@ With M = 1 the aleatoric part is zero by construction: use M ≥ 2 for the split
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
 
+from ._deprecated import module_getattr, renamed_keyword
 from .features import as_alpha_draws, decode_future, encode
 from .model import DiffusionConfig, TemporalUNet
-from .schedule import DDIMSampler, DDPMSampler, DPMSolverSampler, NoiseSchedule
+from .schedule import DDIMSolver, DDPMSolver, DPMSolver, NoiseSchedule
 
-__all__ = ["Predictor", "Prediction", "predict", "uncertainty_split", "SAMPLERS"]
+__all__ = ["Predictor", "Prediction", "predict", "uncertainty_split", "SOLVERS"]
 
-SAMPLERS = ("ddpm", "ddim", "dpmpp2m", "dpmpp2m-sde")
-"""Sampler names of :meth:`Predictor.sampler` (and ``--sampler``):
+SOLVERS = ("ddpm", "ddim", "dpmpp2m", "dpmpp2m-sde")
+"""Reverse-diffusion solver names of :meth:`Predictor.solver` (and ``--sampler``):
 
 * ``"ddpm"`` — ancestral DDPM, stochastic; respaced (Nichol & Dhariwal) when steps < T.
 * ``"ddim"`` — DDIM; deterministic given x_T with η = 0, stochastic with η > 0.
@@ -54,7 +56,7 @@ class Predictor:
         self.model.eval()
         self.schedule = NoiseSchedule(self.config.steps, self.config.schedule_offset)
 
-    def sampler(
+    def solver(
         self,
         kind: str = "ddim",
         steps: int | None = None,
@@ -63,22 +65,29 @@ class Predictor:
         eta: float = 0.0,
         spacing: str = "time",
     ):
-        """The sampler ``kind`` (one of :data:`SAMPLERS`) on ``steps`` kept timesteps.
+        """The solver ``kind`` (one of :data:`SOLVERS`) on ``steps`` kept timesteps.
 
         Default steps: T for ``"ddpm"``, min(50, T) otherwise. ``variance`` is DDPM's
-        (:class:`~diffusion.schedule.DDPMSampler`), ``eta`` DDIM's, ``spacing`` ("time" or
-        "logsnr", :func:`~diffusion.schedule.timestep_grid`) any sampler's.
+        (:class:`~diffusion.schedule.DDPMSolver`), ``eta`` DDIM's, ``spacing`` ("time" or
+        "logsnr", :func:`~diffusion.schedule.timestep_grid`) any solver's.
         """
         if kind == "ddpm":
-            return DDPMSampler(self.schedule, steps, variance=variance, spacing=spacing)
+            return DDPMSolver(self.schedule, steps, variance=variance, spacing=spacing)
         n = steps or min(50, self.config.steps)
         if kind == "ddim":
-            return DDIMSampler(self.schedule, n, eta=eta, spacing=spacing)
+            return DDIMSolver(self.schedule, n, eta=eta, spacing=spacing)
         if kind in ("dpmpp2m", "dpmpp2m-sde"):
-            return DPMSolverSampler(
+            return DPMSolver(
                 self.schedule, n, order=2, spacing=spacing, stochastic=kind == "dpmpp2m-sde"
             )
-        raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, found {kind!r}")
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, found {kind!r}")
+
+    def sampler(self, *args, **kwargs):
+        """Deprecated name of :meth:`solver`."""
+        warnings.warn(
+            "Predictor.sampler is deprecated; use Predictor.solver", DeprecationWarning, stacklevel=2
+        )
+        return self.solver(*args, **kwargs)
 
 
 @dataclass
@@ -136,7 +145,7 @@ def predict(
     *,
     k: int = 20,
     m: int = 1,
-    sampler: str = "ddim",
+    solver: str | None = None,
     steps: int | None = None,
     variance: str = "beta",
     eta: float = 0.0,
@@ -145,6 +154,7 @@ def predict(
     batch_size: int = 4096,
     progress: bool = False,
     device: str | None = None,
+    sampler: str | None = None,
 ) -> Prediction:
     """Sample K × M futures per clip.
 
@@ -160,15 +170,15 @@ def predict(
         α draws per clip (each with replacement from the clip's draws).
     m : int, default 1
         Trajectories per α draw (M ≥ 2 for a non-zero aleatoric part).
-    sampler : {"ddim", "ddpm", "dpmpp2m", "dpmpp2m-sde"}, default "ddim"
-        See :data:`SAMPLERS`.
+    solver : {"ddim", "ddpm", "dpmpp2m", "dpmpp2m-sde"}, default "ddim"
+        The reverse-diffusion solver; see :data:`SOLVERS`.
     steps : int, optional
         Reverse steps = model evaluations (DDPM: default T, respaced below T; the others:
         default min(50, T)).
     variance : {"beta", "posterior"}
-        DDPM only; see :class:`diffusion.schedule.DDPMSampler`.
+        DDPM only; see :class:`diffusion.schedule.DDPMSolver`.
     eta : float, default 0
-        DDIM only (:class:`diffusion.schedule.DDIMSampler`).
+        DDIM only (:class:`diffusion.schedule.DDIMSolver`).
     spacing : {"time", "logsnr"}, default "time"
         Kept timesteps (:func:`diffusion.schedule.timestep_grid`).
     seed : int, default 0
@@ -182,7 +192,10 @@ def predict(
         Torch device of the denoiser during sampling (default: CPU); the noise is drawn on
         the CPU from the seeded generator, so results do not depend on the device beyond
         floating-point rounding.
+    sampler : str, optional
+        Deprecated name of ``solver``.
     """
+    solver = renamed_keyword("predict", "sampler", "solver", sampler, solver, "ddim")
     n, cfg = len(clips), predictor.config
     if k < 1 or m < 1:
         raise ValueError(f"k and m must be >= 1, found k={k}, m={m}")
@@ -197,7 +210,7 @@ def predict(
         alpha_k = torch.full((n, k), float("nan"), dtype=torch.float64)
     feats = encode(clips, predictor.stats, with_future=False).repeat_interleave(k * m)
     alpha_flat = alpha_k.repeat_interleave(m, dim=1).reshape(-1)
-    smp = predictor.sampler(sampler, steps, variance, eta=eta, spacing=spacing)
+    smp = predictor.solver(solver, steps, variance, eta=eta, spacing=spacing)
     model = predictor.model
     dev = torch.device(device or "cpu")
     model.to(dev)
@@ -207,7 +220,7 @@ def predict(
     if progress:
         from tqdm.auto import tqdm
 
-        starts = tqdm(starts, desc=f"sampling ({sampler}, {smp.steps} steps)", unit="batch")
+        starts = tqdm(starts, desc=f"sampling ({solver}, {smp.steps} steps)", unit="batch")
     with torch.no_grad():
         for s in starts:
             sl = slice(s, min(s + batch_size, total))
@@ -231,3 +244,6 @@ def predict(
     samples = decode_future(x0, clips, predictor.stats)
     mean, alea, epi = uncertainty_split(samples)
     return Prediction(samples, alpha_k, mean, alea, epi)
+
+
+__getattr__ = module_getattr("diffusion.predict", {"SAMPLERS": ("SOLVERS", lambda: SOLVERS)})

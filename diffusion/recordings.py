@@ -79,10 +79,9 @@ def clips_from_recordings(
         No clip could be cut from the recordings.
     """
     import svo_infer
+    from svo_infer import Clips, read_tracks, resample
     from svo_infer import clips as make_clips
-    from svo_infer import read_tracks, resample
     from svo_infer import windows as make_windows
-    from svo_infer import Clips
 
     if isinstance(paths, (str, bytes)) or not hasattr(paths, "__iter__"):
         paths = [paths]

@@ -1,4 +1,4 @@
-"""Cosine noise schedule and the samplers: DDPM (ancestral, optionally respaced), DDIM (η ≥ 0)
+"""Cosine noise schedule and the reverse-diffusion solvers: DDPM (ancestral, optionally respaced), DDIM (η ≥ 0)
 and DPM-Solver++(2M) (deterministic ODE, or its SDE variant).
 
 The forward process is ``q(x_t | x_0) = N(sqrt(abar_t) x_0, (1 - abar_t) I)`` with the cosine
@@ -11,7 +11,7 @@ Continuous time
 The denoiser is conditioned on ``u = t / T`` (a fraction in (0, 1]), not on the integer step.
 A schedule with fewer steps is then a coarser discretisation of the *same* noise levels, so a
 model trained while the step curriculum (100 → 200, see :mod:`diffusion.train`) was at 100 steps
-is valid for 200 and vice versa; and the samplers can respace a T-step schedule to any number
+is valid for 200 and vice versa; and the solvers can respace a T-step schedule to any number
 of steps ≤ T (Nichol & Dhariwal's respacing: ``beta'_i = 1 - abar_{S_i} / abar_{S_{i-1}}``).
 
 References
@@ -22,16 +22,18 @@ Song, Meng, Ermon (2021), *Denoising diffusion implicit models*.
 Lu, Zhou, Bao, Chen, Li, Zhu (2022), *DPM-Solver++: fast solver for guided sampling of
 diffusion probabilistic models* (arXiv:2211.01095).
 
-Which sampler is which
-----------------------
-* :class:`DDPMSampler` — ancestral, **stochastic**; with ``steps < T`` the respaced chain of
+Which solver is which
+---------------------
+* :class:`DDPMSolver` — ancestral, **stochastic**; with ``steps < T`` the respaced chain of
   Nichol & Dhariwal (Sec. 4).
-* :class:`DDIMSampler` — η = 0: **deterministic** given x_T; η > 0: stochastic (η = 1 is the
+* :class:`DDIMSolver` — η = 0: **deterministic** given x_T; η > 0: stochastic (η = 1 is the
   respaced DDPM chain with the posterior variance).
-* :class:`DPMSolverSampler` — DPM-Solver++(2M), multistep, x0 (data) prediction:
+* :class:`DPMSolver` — DPM-Solver++(2M), multistep, x0 (data) prediction:
   **deterministic** ODE solver; ``stochastic=True``: SDE-DPM-Solver++(2M), stochastic.
 
-All of them clamp the x0 prediction to ±``clip_x0`` (standardised units) the same way.
+All of them clamp the x0 prediction to ±``clip_x0`` (standardised units) the same way. (The
+earlier names ``DDPMSampler``, ``DDIMSampler`` and ``DPMSolverSampler`` still work, with a
+DeprecationWarning: ``svo_infer``'s samplers are its MCMC samplers.)
 """
 
 from __future__ import annotations
@@ -42,12 +44,14 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from ._deprecated import module_getattr
+
 __all__ = [
     "cosine_alpha_bar",
     "NoiseSchedule",
-    "DDPMSampler",
-    "DDIMSampler",
-    "DPMSolverSampler",
+    "DDPMSolver",
+    "DDIMSolver",
+    "DPMSolver",
     "respaced_timesteps",
     "timestep_grid",
     "SPACINGS",
@@ -190,7 +194,7 @@ def _strictly_increasing(ts: torch.Tensor, steps: int) -> torch.Tensor:
 
 
 def timestep_grid(schedule: NoiseSchedule, num: int, spacing: str = "time") -> torch.Tensor:
-    """The ``num`` kept timesteps (ascending ints in 1..T, always ending at T) of a sampler.
+    """The ``num`` kept timesteps (ascending ints in 1..T, always ending at T) of a solver.
 
     ``spacing``:
 
@@ -232,7 +236,7 @@ def _initial_noise(shape, gen, dtype, x_init):
     return x_init.to(dtype).clone()
 
 
-class DDPMSampler:
+class DDPMSolver:
     """Ancestral sampling (Ho et al.; the paper's Algorithm 1), optionally respaced. Stochastic.
 
     Parameters
@@ -351,11 +355,11 @@ class DDPMSampler:
         return (x, trace) if return_trace else x
 
 
-class DDIMSampler:
+class DDIMSolver:
     """DDIM sampling (Song et al. 2021, eq. 12) on ``steps`` ≤ T kept timesteps.
 
     With x̂_0 = (x_t − sqrt(1 − abar_t) ε̂) / sqrt(abar_t) (clamped to ±clip_x0, ε̂ then
-    recomputed from the clamped value, as in :class:`DDPMSampler`) and t' the next kept
+    recomputed from the clamped value, as in :class:`DDPMSolver`) and t' the next kept
     timestep (abar_{t'} = 1 after the last)::
 
         x_{t'} = sqrt(abar_{t'}) x̂_0 + sqrt(1 − abar_{t'} − σ²) ε̂ + σ z,
@@ -363,7 +367,7 @@ class DDIMSampler:
 
     η = 0 (default) is deterministic given x_T (only the initial noise is random). η = 1 makes
     σ² the posterior variance of the respaced chain: then it is the same chain as
-    ``DDPMSampler(schedule, steps, variance="posterior")`` (and draws its random numbers in the
+    ``DDPMSolver(schedule, steps, variance="posterior")`` (and draws its random numbers in the
     same order, so with the same generator the samples agree to rounding). σ = 0 at the last
     step.
 
@@ -411,7 +415,7 @@ class DDIMSampler:
         return_trace: bool = False,
         x_init: torch.Tensor | None = None,
     ):
-        """Generate x_0 of ``shape``; see :meth:`DDPMSampler.sample`."""
+        """Generate x_0 of ``shape``; see :meth:`DDPMSolver.sample`."""
         gen = _as_generator(generator, seed)
         x = _initial_noise(shape, gen, dtype, x_init)
         sched = self.schedule
@@ -438,7 +442,7 @@ class DDIMSampler:
         return (x, trace) if return_trace else x
 
 
-class DPMSolverSampler:
+class DPMSolver:
     """DPM-Solver++ (Lu et al. 2022) in data (x0) prediction form, multistep, on kept steps.
 
     With α_t = sqrt(abar_t), σ_t = sqrt(1 − abar_t), λ_t = log(α_t / σ_t), a step from s to
@@ -464,7 +468,7 @@ class DPMSolverSampler:
         Model evaluations (kept timesteps, ≤ T).
     order : {1, 2}, default 2
     clip_x0 : float or None, default 5.0
-        Clamp of every D_s (standardised units), as in :class:`DDPMSampler`.
+        Clamp of every D_s (standardised units), as in :class:`DDPMSolver`.
     spacing : {"time", "logsnr"}, default "time"
         :func:`timestep_grid`.
     stochastic : bool, default False
@@ -502,7 +506,7 @@ class DPMSolverSampler:
         return_trace: bool = False,
         x_init: torch.Tensor | None = None,
     ):
-        """Generate x_0 of ``shape``; see :meth:`DDPMSampler.sample`."""
+        """Generate x_0 of ``shape``; see :meth:`DDPMSolver.sample`."""
         gen = _as_generator(generator, seed)
         x = _initial_noise(shape, gen, dtype, x_init)
         sched = self.schedule
@@ -540,3 +544,13 @@ class DPMSolverSampler:
             if return_trace:
                 trace.append(x.clone())
         return (x, trace) if return_trace else x
+
+
+__getattr__ = module_getattr(
+    "diffusion.schedule",
+    {
+        "DDPMSampler": ("DDPMSolver", lambda: DDPMSolver),
+        "DDIMSampler": ("DDIMSolver", lambda: DDIMSolver),
+        "DPMSolverSampler": ("DPMSolver", lambda: DPMSolver),
+    },
+)

@@ -24,7 +24,8 @@ conditioned on the true α adds the rows "SocialTraj (true alpha)"::
     python examples/train_predictor.py --data sim --n-scenes 400 --steps 50 \\
         --channels 16,32,32,64 --iterations 600 --k 10 --out predictor_sim
 
-``--data interactions`` runs issue 15's experiment (:mod:`diffusion.experiment`): the
+``--data interactions`` runs the "does SVO help prediction?" suite (:mod:`diffusion.experiment`,
+``experiments/svo_helps_prediction/``): the
 two-interaction clips of :mod:`svo_infer.sim.interactions` (the SVO posterior comes from the
 target's whole track, which holds an earlier meeting), split 7:1:2 by scene (seed 7), the
 model suite trained with validation loss and early stopping, and every table (minADE/minFDE,
@@ -177,7 +178,7 @@ def main(argv=None):
         vanilla=vanilla,
         no_plan=no_plan,
         k=args.k,
-        sampler=args.sampler,
+        solver=args.sampler,
         steps=args.sample_steps,
         seed=args.seed,
         dataset=args.data,
@@ -193,7 +194,7 @@ def main(argv=None):
             test_clips,
             true_te,
             k=args.k,
-            sampler=s["sampler"],
+            solver=s["sampler"],
             steps=s["steps"],
             seed=args.seed,
         )

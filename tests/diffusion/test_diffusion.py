@@ -14,8 +14,8 @@ import torch
 
 import diffusion
 from diffusion import (
-    DDIMSampler,
-    DDPMSampler,
+    DDIMSolver,
+    DDPMSolver,
     DiffusionConfig,
     NoiseSchedule,
     TemporalUNet,
@@ -87,7 +87,7 @@ def test_reverse_step_with_true_eps_is_posterior_mean():
     torch.testing.assert_close(var.reshape(-1), b * (1 - abp) / (1 - ab))
 
 
-def test_samplers_recover_a_point_mass_with_the_oracle():
+def test_solvers_recover_a_point_mass_with_the_oracle():
     s = NoiseSchedule(50)
     x_star = torch.tensor([0.3, -1.2], dtype=torch.float64)
 
@@ -97,10 +97,10 @@ def test_samplers_recover_a_point_mass_with_the_oracle():
         return (x - ab.sqrt() * x_star) / (1 - ab).sqrt()
 
     for smp in (
-        DDIMSampler(s, 10),
-        DDIMSampler(s, 50, clip_x0=None),
-        DDPMSampler(s),
-        DDPMSampler(s, 30),
+        DDIMSolver(s, 10),
+        DDIMSolver(s, 50, clip_x0=None),
+        DDPMSolver(s),
+        DDPMSolver(s, 30),
     ):
         x = smp.sample(oracle, (16, 2), seed=0, dtype=torch.float64)
         torch.testing.assert_close(x, x_star.expand(16, 2), rtol=0, atol=1e-6)
@@ -108,11 +108,11 @@ def test_samplers_recover_a_point_mass_with_the_oracle():
 
 def test_respacing_and_step_checks():
     s = NoiseSchedule(200)
-    assert DDIMSampler(s, 20).timesteps[-1] == 200 and len(DDIMSampler(s, 20).timesteps) == 20
-    full = DDPMSampler(s)
+    assert DDIMSolver(s, 20).timesteps[-1] == 200 and len(DDIMSolver(s, 20).timesteps) == 20
+    full = DDPMSolver(s)
     torch.testing.assert_close(full.betas, s.betas)  # no respacing at T steps
     with pytest.raises(ValueError, match="1..200"):
-        DDIMSampler(s, 201)
+        DDIMSolver(s, 201)
     with pytest.raises(ValueError, match="timesteps"):
         s.q_sample(torch.zeros(1, 2), torch.tensor([0]))
 
@@ -239,7 +239,7 @@ def test_predict_shapes_determinism_and_split(toy, tiny_predictor):
     torch.testing.assert_close(p1.aleatoric + p1.epistemic, total, rtol=0, atol=1e-10)
     assert torch.all(torch.linalg.eigvalsh(p1.aleatoric) > -1e-9)
     # DDPM works too
-    assert predict(tiny_predictor.predictor, te, d, k=2, sampler="ddpm").samples.shape == (
+    assert predict(tiny_predictor.predictor, te, d, k=2, solver="ddpm").samples.shape == (
         5,
         2,
         1,

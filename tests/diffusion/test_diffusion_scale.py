@@ -1,5 +1,6 @@
-"""Issue 15: the two-interaction data set, proper scores and coverage, validation loss and
-early stopping, the deterministic regressor, clips from recordings (``--data``).
+"""The two-interaction data set (does SVO help prediction?), proper scores and coverage,
+validation loss and early stopping, the deterministic regressor, clips from recordings
+(``--data``).
 
 CI-sized (tiny models, a few scenes); the statistical check that the whole-track posterior is
 informative where the last window is not runs with ``--runslow``.
