@@ -1,4 +1,4 @@
-"""Caution is not prosociality (issue #12, "Tests against truth"): individualistic drivers (α = 0)
+"""Caution is not prosociality (a test against truth): individualistic drivers (α = 0)
 behind a scripted leader, read by the default model and by the paper's (``paper()``, with the
 paper's own reward).
 

@@ -1,4 +1,4 @@
-"""Throughput on recorded windows (issue #12, "Speed"): windows per second of each estimator.
+"""Throughput on recorded windows: windows per second of each estimator.
 
 Windows: the bundled HighD sample (``svo_infer/sample_data/highd``; 24 vehicles, 30 s), cut at
 stride 1 into 3,288 windows of 15 frames with up to 8 neighbour slots (4.5 present on average);

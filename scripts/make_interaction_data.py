@@ -1,4 +1,5 @@
-"""Generate (or resume) the two-interaction prediction data set of issue 15.
+"""Generate (or resume) the two-interaction prediction data set of "does SVO help prediction?"
+(`experiments/svo_helps_prediction/`).
 
 Simulates ``--scenes`` scenes in chunks (:func:`svo_infer.sim.interactions.interaction_dataset`),
 estimates each target's SVO posterior from its whole track up to each clip's origin, and caches

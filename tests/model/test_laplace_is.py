@@ -1,4 +1,5 @@
-"""Laplace log Z(α) against importance sampling on recorded windows (issue #12, item 3).
+"""Laplace log Z(α) against importance sampling on recorded windows: the accuracy of the Laplace
+approximation of the action marginal.
 
 The response reward (``RewardModel.response()``), d = 28 (both axes, 14 steps), on windows of the
 bundled HighD sample with the most neighbours present (8 neighbour slots), at α over the whole

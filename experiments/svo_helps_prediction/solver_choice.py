@@ -1,15 +1,15 @@
-"""Issue 15, item 5: few-step samplers chosen on the validation split, reported on the test clips.
+"""Few-step solvers chosen on the validation split, reported on the test clips.
 
 1. Validation (``--val-clips`` clips of whole validation scenes, seed 7): DDPM at T steps and
    every candidate setting at T/5 steps (respaced ancestral DDPM σ² ∈ {β, β̃}, DDIM
    η ∈ {0, 0.5}, DPM-Solver++(2M), SDE-DPM-Solver++(2M), each with time or log-SNR spacing),
    K α draws per clip, one thread, in this process.
 2. Choice: per family the setting with the lowest validation minADE at T/5 steps; the
-   headline sampler is the family choice with the lowest validation minADE.
+   headline solver is the family choice with the lowest validation minADE.
 3. Test, once: the same clips, K and α draws as ``svo-infer predict evaluate --suite ...
    --eval-clips 400 --ddpm-clips 80`` (the first ``--test-clips`` clips of the 400-clip
    evaluation subset, seed 0): DDPM-T, DDIM-T/5 and DDIM-T/10 (the reference rows) and the
-   chosen settings at T/5 and T/10 steps (:func:`diffusion.experiment.sampler_comparison`).
+   chosen settings at T/5 and T/10 steps (:func:`diffusion.experiment.solver_comparison`).
 
 4. Robustness: the reference rows and the choices at T/5 again on the same test clips with
    ``--extra-seeds`` (other α draws and diffusion noise); the test table also carries a paired
@@ -18,7 +18,8 @@
 Writes ``--out`` (markdown: the test table, the seed table, the validation table, the choice)
 and the test and validation tables as CSV beside it.
 
-    python scripts/issue15_samplers.py --suite out/issue15_suite --out out/issue15_suite/samplers.md
+    python experiments/svo_helps_prediction/solver_choice.py --suite out/svo_helps_prediction \
+        --out out/svo_helps_prediction/solver_choice.md
 """
 
 from __future__ import annotations
@@ -34,13 +35,13 @@ import torch
 
 from diffusion import load_checkpoint
 from diffusion.experiment import (
-    FAST_SAMPLERS,
+    FAST_SOLVERS,
     _md,
     load_data,
-    sampler_comparison,
-    sampler_configs,
-    sampler_label,
     scene_subset,
+    solver_comparison,
+    solver_configs,
+    solver_label,
 )
 
 FAMILIES = {
@@ -86,12 +87,12 @@ def main(argv=None):
     p.add_argument("--k", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--divisor", type=int, default=5, help="choose at T/divisor steps (5)")
-    p.add_argument("--out", default=None, help="markdown path (default SUITE/samplers.md)")
+    p.add_argument("--out", default=None, help="markdown path (default SUITE/solver_choice.md)")
     p.add_argument("--validation-only", action="store_true")
     p.add_argument(
         "--test-only",
         action="store_true",
-        help="skip the validation: DDPM-T, DDIM-T/d and diffusion.experiment.FAST_SAMPLERS "
+        help="skip the validation: DDPM-T, DDIM-T/d and diffusion.experiment.FAST_SOLVERS "
         "(the recorded validation choice) at T/d on the test clips, one seed",
     )
     p.add_argument(
@@ -103,7 +104,7 @@ def main(argv=None):
     )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    out = a.out or os.path.join(a.suite, "samplers.md")
+    out = a.out or os.path.join(a.suite, "solver_choice.md")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     _, sp = load_data(a.scenes, 0)
     model = load_checkpoint(os.path.join(a.suite, "post.pt"))
@@ -113,14 +114,10 @@ def main(argv=None):
     if a.test_only:
         te = scene_subset(sp["test"], a.eval_clips)
         sub = te[np.arange(min(a.test_clips, len(te)))]
-        cfgs = sampler_configs(T, FAST_SAMPLERS, (a.divisor,))
-        test = sampler_comparison(model, sub, cfgs, k=a.k, seed=a.seed)
+        cfgs = solver_configs(T, FAST_SOLVERS, (a.divisor,))
+        test = solver_comparison(model, sub, cfgs, k=a.k, seed=a.seed)
         test.to_csv(os.path.splitext(out)[0] + ".csv", index=False)
-        shown = test[SHOW].copy()
-        shown["90 % CI (clips)"] = [
-            f"{lo:.3f}–{hi:.3f}"
-            for lo, hi in zip(test["ratio CI lo"], test["ratio CI hi"], strict=True)
-        ]
+        shown = _shown(test)
         with open(out, "w") as f:
             f.write(
                 f"### Recorded sampler choice, {len(sub)} test clips, K = {a.k}, seed {a.seed}"
@@ -134,7 +131,7 @@ def main(argv=None):
     cfgs = [{"kind": "ddpm", "steps": T, "variance": "beta", "spacing": "time", "full": True}]
     cfgs += [{**c, "steps": n_fast} for _, c in cands]
     t0 = time.perf_counter()
-    val = sampler_comparison(model, va, cfgs, k=a.k, seed=a.seed)
+    val = solver_comparison(model, va, cfgs, k=a.k, seed=a.seed)
     val.insert(1, "family", ["reference"] + [f for f, _ in cands])
     print(f"validation ({len(va)} clips, {time.perf_counter() - t0:.0f} s)", flush=True)
     print(val[["sampler", "steps", "minADE", "ES", "cov90@5s", "minADE vs DDPM"]].to_string())
@@ -146,38 +143,38 @@ def main(argv=None):
         best = r.minADE.idxmin()
         chosen.append({k: v for k, v in cfgs[best].items() if k != "steps"})
         why[fam] = (
-            sampler_label(cfgs[best]),
+            solver_label(cfgs[best]),
             float(val.minADE[best]),
             float(val["minADE vs DDPM"][best]),
         )
     head = min(why, key=lambda f: why[f][1])
     print("chosen:", json.dumps(chosen), "headline:", head, flush=True)
-    if [dict(c) for c in FAST_SAMPLERS] != chosen:
-        print("note: diffusion.experiment.FAST_SAMPLERS differs from this choice", flush=True)
+    if [dict(c) for c in FAST_SOLVERS] != chosen:
+        print("note: diffusion.experiment.FAST_SOLVERS differs from this choice", flush=True)
     val_path = os.path.splitext(out)[0] + "_validation.csv"
     val.to_csv(val_path, index=False)
     if a.validation_only:
         return
-    # the best deterministic setting on validation (the issue asks for a deterministic one)
+    # the best deterministic setting on validation (the claim is also checked for one)
     det_rows = [i for i, c in enumerate(cfgs) if i > 0 and not _stochastic(c)]
     best_det = min(det_rows, key=lambda i: val.minADE[i])
-    det_label = sampler_label(cfgs[best_det])
+    det_label = solver_label(cfgs[best_det])
 
     # 3. test, once
     te = scene_subset(sp["test"], a.eval_clips)
     sub = te[np.arange(min(a.test_clips, len(te)))]
     t0 = time.perf_counter()
-    test_cfgs = sampler_configs(T, chosen, (a.divisor, 2 * a.divisor))
-    test = sampler_comparison(model, sub, test_cfgs, k=a.k, seed=a.seed)
+    test_cfgs = solver_configs(T, chosen, (a.divisor, 2 * a.divisor))
+    test = solver_comparison(model, sub, test_cfgs, k=a.k, seed=a.seed)
     print(f"test ({len(sub)} clips, {time.perf_counter() - t0:.0f} s)")
     print(test[SHOW + ["ratio CI lo", "ratio CI hi"]].to_string())
     test.to_csv(os.path.splitext(out)[0] + ".csv", index=False)
 
-    # 4. the same clips with other seeds (other α draws and noise): the samplers' own noise
+    # 4. the same clips with other seeds (other α draws and noise): the solvers' own noise
     keep = [0] + [i for i, c in enumerate(test_cfgs) if i > 0 and c["steps"] == n_fast]
     seeds = {a.seed: test["minADE vs DDPM"].iloc[keep].tolist()}
     for sd in a.extra_seeds:
-        r = sampler_comparison(model, sub, [test_cfgs[i] for i in keep], k=a.k, seed=sd)
+        r = solver_comparison(model, sub, [test_cfgs[i] for i in keep], k=a.k, seed=sd)
         seeds[sd] = r["minADE vs DDPM"].tolist()
         print(f"seed {sd}:", [f"{v:.3f}" for v in seeds[sd]], flush=True)
     seed_tab = pd.DataFrame(
@@ -191,11 +188,7 @@ def main(argv=None):
         return r.iloc[0] if len(r) else None
 
     h, d = ratio(why[head][0]), ratio(det_label)
-    shown = test[SHOW].copy()
-    shown["90 % CI (clips)"] = [
-        f"{lo:.3f}–{hi:.3f}"
-        for lo, hi in zip(test["ratio CI lo"], test["ratio CI hi"], strict=True)
-    ]
+    shown = _shown(test)
     verdict = lambda v: "meets" if v <= 1.05 else "misses"  # noqa: E731
     with open(out, "w") as f:
         f.write(
@@ -226,6 +219,16 @@ def main(argv=None):
         )
     print(seed_tab.to_string())
     print("wrote", out)
+
+
+def _shown(test):
+    """The test table's shown columns plus the bootstrap interval of the minADE ratio."""
+    shown = test[SHOW].copy()
+    shown["90 % CI (clips)"] = [
+        f"{lo:.3f}–{hi:.3f}"
+        for lo, hi in zip(test["ratio CI lo"], test["ratio CI hi"], strict=True)
+    ]
+    return shown
 
 
 def _stochastic(c):

@@ -1,8 +1,10 @@
-"""Issue 15: the claim's three models (no SVO, posterior draws, true α) with the DDPM sampler
-(T = 200 steps) on the first ``--clips`` clips of the evaluation subset of the test split
-(the same subset rule as ``svo-infer predict evaluate --suite ... --eval-clips 400``).
+"""The claim's three models (no SVO, posterior draws, true α) with the DDPM solver (T = 200
+steps) on the first ``--clips`` clips of the evaluation subset of the test split (the same
+subset rule as ``svo-infer predict evaluate --suite ... --eval-clips 400``:
+:func:`diffusion.experiment.scene_subset`). Prints a markdown table (metres, NLL in nats).
 
-    python scripts/issue15_ddpm_check.py --suite out/issue15_suite --clips 160
+    python experiments/svo_helps_prediction/ddpm_check.py --suite out/svo_helps_prediction \
+        --clips 160
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 import torch
 
 from diffusion import full_metrics, load_checkpoint, predict
-from diffusion.experiment import SPLIT_SEED, load_data
+from diffusion.experiment import load_data, scene_subset
 
 
 def main(argv=None):
@@ -27,11 +29,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     _, sp = load_data(a.scenes, 0)
-    te = sp["test"]
-    scenes = np.random.default_rng(SPLIT_SEED).permutation(np.unique(te.scene))
-    counts = np.array([(te.scene == s).sum() for s in scenes])
-    keep = set(scenes[: int(np.searchsorted(np.cumsum(counts), a.eval_clips) + 1)].tolist())
-    te = te[np.flatnonzero([s in keep for s in te.scene])]
+    te = scene_subset(sp["test"], a.eval_clips)
     te = te[np.arange(min(a.clips, len(te)))]
     gt = te.clips.target_future
     print(f"DDPM-200, K = {a.k}, {len(te)} test clips")
@@ -40,7 +38,7 @@ def main(argv=None):
     )
     for name, alpha in (("nosvo", None), ("post", te.draws), ("true", te.alpha)):
         m = load_checkpoint(os.path.join(a.suite, f"{name}.pt"))
-        pr = predict(m, te.clips, alpha, k=a.k, sampler="ddpm", seed=0)
+        pr = predict(m, te.clips, alpha, k=a.k, solver="ddpm", seed=0)
         r = full_metrics(pr.trajectories, gt)
         print(
             f"| {name} | {r['minADE']:.3f} | {r['minFDE']:.3f} | {r['ES']:.3f} | "

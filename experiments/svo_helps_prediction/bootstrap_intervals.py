@@ -1,10 +1,11 @@
-"""Paired bootstrap over test scenes of the issue-15 claim (docs/prediction.md, "Main table with
-the validated sampler"): minADE₂₀ and energy-score gains of the posterior-draw model over the
-no-SVO control, the share of the gap to the oracle it closes, and its margin over fixed α = 45°,
-with 90 % intervals from 4,000 scene resamples. Needs the trained suite in ``out/issue15_suite``
-and the cached interaction data (``scripts/make_interaction_data.py``); one torch thread, ~6 min.
+"""Paired bootstrap over test scenes of the claim "SVO helps prediction" (README.md here, "Main
+table with the validated solver"): minADE₂₀ and energy-score gains of the posterior-draw model
+over the no-SVO control, the share of the gap to the oracle it closes, and its margin over
+fixed α = 45°, with 90 % intervals from 4,000 scene resamples. Needs the trained suite in
+``SUITE`` (default ``out/svo_helps_prediction``) and the cached interaction data
+(``scripts/make_interaction_data.py``); one torch thread, ~6 min.
 
-    python scripts/issue15_bootstrap.py
+    python experiments/svo_helps_prediction/bootstrap_intervals.py [SUITE]
 """
 
 import math
@@ -15,20 +16,21 @@ import numpy as np
 import torch
 
 torch.set_num_threads(1)
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
 from diffusion.experiment import load_data, scene_subset  # noqa: E402
 from diffusion.predict import predict  # noqa: E402
 from diffusion.train import load_checkpoint  # noqa: E402
 
+SUITE = sys.argv[1] if len(sys.argv) > 1 else "out/svo_helps_prediction"
 _, sp = load_data(3600, 0)
 te = scene_subset(sp["test"], 400)
 gt = te.clips.target_future.to(torch.float64)
-kw = dict(k=20, m=1, sampler="ddim", steps=40, seed=0, eta=0.5, spacing="logsnr")
+kw = dict(k=20, m=1, solver="ddim", steps=40, seed=0, eta=0.5, spacing="logsnr")
 
 
 def per_clip(model, alpha):
     p = predict(
-        load_checkpoint(f"out/issue15_suite/{model}.pt"), te.clips, alpha, **kw
+        load_checkpoint(f"{SUITE}/{model}.pt"), te.clips, alpha, **kw
     ).trajectories
     p = p.to(torch.float64)
     ade = (p - gt[:, None]).norm(dim=-1).mean(-1).min(1).values.numpy()
