@@ -315,7 +315,7 @@ def _figures(out, te, post_pred, tables):
     if curves:
         plot_training(curves, os.path.join(out, "training_curves.png"))
     if post_pred is not None:
-        from .evaluate import plot_predictions
+        from ..evaluate import plot_predictions
 
         idx = []
         for lo, hi in ((0, 0.4), (0.9, 1.4), (1.8, 2.4)):
