@@ -4,8 +4,8 @@ Prints a markdown table: trajectories per second for a batch of 64 clips × K = 
 trajectories) per solver — DDPM at T = 200 steps, DDIM (η = 0) at T/5 and T/10, and the
 few-step solvers of :data:`diffusion.experiment.FAST_SOLVERS` (respaced ancestral DDPM,
 DDIM, DPM-Solver++(2M), SDE-DPM-Solver++(2M); the settings chosen on the validation split
-of the "does SVO help prediction?" suite) at T/5 and T/10 — each with its minADE_20 on held-out toy clips, that ADE relative to
-DDPM's and its speed relative to DDPM's; and training iterations per second (batch 64). The
+of the "does SVO help prediction?" suite) at T/5 and T/10 — each with its minADE_20 on
+held-out toy clips, that ADE relative to DDPM's and its speed relative to DDPM's; and training iterations per second (batch 64). The
 model is trained briefly on toy clips (:mod:`diffusion.toy`) first so that the ADE comparison
 means something. ``--quick`` uses small channels and a short training run (CI-sized); without
 it the paper's channels 64-128-256-512 are used.
@@ -17,8 +17,9 @@ small two-interaction data set (:mod:`diffusion.experiment`; N scenes, default 6
 (:func:`diffusion.experiment.solver_configs`) and the main table (minADE/minFDE_20, energy
 score, KDE NLL, 90 % coverage) with the claim's ratios. These are smoke-sized (a few hundred
 iterations, ~40 held-out clips); the converged full-data figures come from ``svo-infer predict
-experiment`` and ``experiments/svo_helps_prediction/solver_choice.py`` (docs/prediction.md). ``--suite DIR`` prints
-the tables a finished suite wrote.
+experiment`` and ``experiments/svo_helps_prediction/solver_choice.py``
+(experiments/svo_helps_prediction/README.md). ``--suite DIR`` prints the tables a finished
+suite wrote.
 
 ``--quick`` (or ``--sim``) also measures the ADE cost of fewer steps on a model trained on
 simulator merge clips (:func:`diffusion.simdata.simulated_clips`, 160 scenes, true α; cached
@@ -167,7 +168,8 @@ def interaction_table(n_scenes=60, iterations=300, steps=50, k=20):
         rates.append((name, c["it_per_s"], c["it_per_s"] * 256))
     tables = evaluate_suite(out, splits, k=k, sample_steps=steps // 5, ddpm_clips=20, figures=False)
     print(
-        f"\nSVO-helps-prediction suite, small size (16-32-32-64), T = {steps}, {iterations} iterations, "
+        f"\nSVO-helps-prediction suite, small size (16-32-32-64), T = {steps}, "
+        f"{iterations} iterations, "
         f"batch 256, on {len(data)} two-interaction clips ({data.info['n_scenes']} scenes; "
         f"{', '.join(f'{k} {len(v)}' for k, v in splits.items())}; data "
         f"{'from cache' if data.info['cached_chunks'] == data.info['n_chunks'] else f'made in {gen_s:.0f} s'})\n"

@@ -15,9 +15,8 @@ def module_getattr(module: str, renamed: dict):
     def __getattr__(name):
         if name in renamed:
             new, get = renamed[name]
-            warnings.warn(
-                f"{module}.{name} is deprecated; use {module}.{new}", DeprecationWarning, stacklevel=2
-            )
+            msg = f"{module}.{name} is deprecated; use {module}.{new}"
+            warnings.warn(msg, DeprecationWarning, stacklevel=2)
             return get()
         raise AttributeError(f"module {module!r} has no attribute {name!r}")
 

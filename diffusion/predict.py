@@ -84,9 +84,8 @@ class Predictor:
 
     def sampler(self, *args, **kwargs):
         """Deprecated name of :meth:`solver`."""
-        warnings.warn(
-            "Predictor.sampler is deprecated; use Predictor.solver", DeprecationWarning, stacklevel=2
-        )
+        msg = "Predictor.sampler is deprecated; use Predictor.solver"
+        warnings.warn(msg, DeprecationWarning, stacklevel=2)
         return self.solver(*args, **kwargs)
 
 

@@ -1,5 +1,5 @@
-"""Cosine noise schedule and the reverse-diffusion solvers: DDPM (ancestral, optionally respaced), DDIM (η ≥ 0)
-and DPM-Solver++(2M) (deterministic ODE, or its SDE variant).
+"""Cosine noise schedule and the reverse-diffusion solvers: DDPM (ancestral, optionally
+respaced), DDIM (η ≥ 0) and DPM-Solver++(2M) (deterministic ODE, or its SDE variant).
 
 The forward process is ``q(x_t | x_0) = N(sqrt(abar_t) x_0, (1 - abar_t) I)`` with the cosine
 schedule of Nichol & Dhariwal (2021): ``abar(u) = f(u) / f(0)``, ``f(u) = cos²((u + s) /

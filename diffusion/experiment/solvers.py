@@ -69,11 +69,12 @@ def solver_comparison(
 
     ``model``: a Predictor; ``part``: InteractionData (``.clips``, ``.draws``); ``configs``:
     dicts with ``kind``, ``steps`` and the solver options (``variance``, ``eta``,
-    ``spacing``). One row per setting: ``sampler`` (the label), kind, steps, options, wall and CPU
-    seconds, trajectories/s (wall), minADE, minFDE, energy score, cov90 at 3 and 5 s, and
-    minADE and speed relative to the first row (the DDPM reference), and a paired bootstrap
-    ``ci`` interval of the minADE ratio over clips (``n_boot`` resamples of the clips, seed 0;
-    it holds the clips' sampling variability, not the solvers' own noise). Positions in metres.
+    ``spacing``). One row per setting: ``sampler`` (the solver's label), kind, steps, options,
+    wall and CPU seconds, trajectories/s (wall), minADE, minFDE, energy score, cov90 at 3 and
+    5 s, and minADE and speed relative to the first row (the DDPM reference), and a paired
+    bootstrap ``ci`` interval of the minADE ratio over clips (``n_boot`` resamples of the clips,
+    seed 0; it holds the clips' sampling variability, not the solvers' own noise). Positions in
+    metres.
     """
     gt, dt = part.clips.target_future, part.clips.dt
     rows, per_clip = [], []

@@ -73,7 +73,8 @@ def test_evaluate_suite_writes_every_table_and_figure(suite, caplog):
     assert not missing, missing
     main = tables["main"]
     # 2 baselines, no SVO, posterior draws, 7 inference-time ablations of post, the oracle
-    assert len(main) == 11 and list(main.Model[:2]) == ["Constant velocity", "Constant acceleration"]
+    assert len(main) == 11
+    assert list(main.Model[:2]) == ["Constant velocity", "Constant acceleration"]
     assert "Posterior α draws: minADE" in caplog.text  # progress goes to the log
     csv = pd.read_csv(os.path.join(out, "main_table.csv"))
     assert list(csv.Model) == list(main.Model)
