@@ -1,6 +1,6 @@
 """Sequential tracking of the bundled merge (markdown table on stdout; ``--quick``).
 
-The whole episode of the issue's case study: two vehicles, 16 s at 5 Hz, stride 1 (134
+The whole episode of the merge case study: two vehicles, 16 s at 5 Hz, stride 1 (134
 windows), ``svo_infer.track`` with each update rule and sampler, the sample's reward, the
 longitudinal actions scored. Wall time includes building the Laplace likelihood; one untimed
 warm-up call first (imports, first-call allocations).

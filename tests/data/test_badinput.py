@@ -1,4 +1,4 @@
-"""Every bad-input case of the issue raises DataError naming file, row and column."""
+"""Every bad-input case (malformed files of each format) raises DataError naming file, row and column."""
 
 import re
 

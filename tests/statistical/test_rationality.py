@@ -186,7 +186,7 @@ def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
     paper's feature set), α ~ U[−π/4, π/2], one α per track of 42 windows: the default model
     (first-action, β inferred, censoring, optimum) given the drivers' reward has 90 % bands that
     hold the truth on ≥ 85 % of tracks; the paper's window likelihood (overlap="share", β = 1)
-    does not. Spearman(mean, truth) is printed: the issue's target 0.8 is not met (docs/model.md)."""
+    does not. Spearman(mean, truth) is printed: the target 0.8 is not met (docs/model.md)."""
     import sys
     from pathlib import Path
 

@@ -81,8 +81,8 @@ NAMED_CONFIGURATIONS = ("default", "paper", "social")
 class LikelihoodSpec:
     """What a likelihood is, as one value that travels through every entry point.
 
-    The defaults are the model in which α is the social angle and nothing else (issue "SVO that
-    means SVO", docs/model.md): the response reward, Laplace at the optimum, β inferred,
+    The defaults are the model in which α is the social angle and nothing else (docs/model.md,
+    "SVO that means SVO"): the response reward, Laplace at the optimum, β inferred,
     first-action scoring with constrained actions censored, α restricted to where the MaxEnt law
     exists. :meth:`paper` is the paper's model, kept to reproduce its numbers.
 
@@ -167,7 +167,7 @@ class LikelihoodSpec:
 
     @classmethod
     def social(cls, **changes) -> LikelihoodSpec:
-        """The default model, spelled out (issue "SVO that means SVO"): the response reward
+        """The default model, spelled out (docs/model.md, "SVO that means SVO"): the response reward
         (R_g: the braking the ego's plan imposes on followers; keeping a gap is R_i), the
         optimum expansion, the rationality β inferred (:class:`RationalityPrior` Gamma(2, 2)),
         first-action scoring (drivers re-plan), actions at a safety or physical bound censored
