@@ -31,8 +31,9 @@ Definitions (all distances along ``x``, centre to centre, in metres; times in se
   of the recording's rows in that lane; the direction is not checked when they are unknown),
   must reach ``lateral_need_m = clip(lateral_slope · Δx, min_lateral_frac · w,
   max_lateral_frac · w)``, ``Δx`` the distance M travels over those frames and ``w``
-  (``lane_width``) the target lane's width at M's ``x`` (the table's; else ``|c_to −
-  c_from|``; else 3.7 m). Defaults 0.02, 0.1, 0.4: with 3.7 m lanes and 1 s dwells, 0.37 m
+  (``lane_width``) the target lane's width at M's ``x`` (the table's; without one ``|c_to −
+  c_from|``, the centres being the median of the lane's vehicles' median ``y``, where both
+  lanes hold at least 5 vehicles, clipped to 2.5–5 m; else 3.7 m). Defaults 0.02, 0.1, 0.4: with 3.7 m lanes and 1 s dwells, 0.37 m
   up to 9 m/s, 0.48 m at 12 m/s, 1.2 m at 30 m/s, at most 1.48 m. Why: a lane
   renumbering (same ``y``, new number) moves by the position noise (centimetres) and a
   centre hovering on a boundary by tenths of a metre, so a floor of a tenth of a lane width
@@ -100,6 +101,7 @@ EVENT_COLUMNS = [
 ]
 REJECT_REASONS = ("not_adjacent", "long_flicker", "lateral", "into_non_through", "short_runs")
 DEFAULT_LANE_WIDTH = 3.7  # [m] where neither a lane table nor the data give one
+MIN_LANE_VEHICLES = 5  # vehicles in each of two lanes to take a width from their centres
 
 
 _SMALL_ATTRS = ("source", "format", "frame_rate", "source_frame_rate", "frame_step", "dropped")
@@ -184,7 +186,11 @@ class _Lanes:
         if table is None:
             self.rule = "lane_end_from_data"
             self.end = _lane_ends_from_data(g, ramp_m)
-            self.centres = {int(k): float(v) for k, v in g.groupby("lane_id")["y"].median().items()}
+            # each lane's centre: the median of its vehicles' median y; its width from the
+            # centres only where both lanes hold enough vehicles
+            per = g.groupby(["lane_id", "vehicle_id"])["y"].median().groupby(level=0)
+            self.centres = {int(k): float(v) for k, v in per.median().items()}
+            self.counts = {int(k): int(v) for k, v in per.size().items()}
             return
         self.end = _ends_of_table(table)
         self.lane = table["lane_id"].to_numpy(np.int64)
@@ -223,6 +229,18 @@ class _Lanes:
             return self.centres.get(int(lane), np.nan), np.nan
         j = self._piece(lane, x, y)
         return (np.nan, np.nan) if j < 0 else (float(self.d[j]), float(self.w[j]))
+
+    def observed_width(self, a, b):
+        """Without a lane table, ``|c_a - c_b|`` [m] where both lanes hold at least
+        :data:`MIN_LANE_VEHICLES` vehicles, clipped to 2.5-5 m; else
+        :data:`DEFAULT_LANE_WIDTH`."""
+        if self.table is not None:
+            return DEFAULT_LANE_WIDTH
+        n = min(self.counts.get(int(a), 0), self.counts.get(int(b), 0))
+        w = abs(self.centres.get(int(a), np.nan) - self.centres.get(int(b), np.nan))
+        if n < MIN_LANE_VEHICLES or not np.isfinite(w):
+            return DEFAULT_LANE_WIDTH
+        return float(np.clip(w, 2.5, 5.0))
 
     def _through_by_end(self, lane, x):
         e = self.end(lane, x)
@@ -350,8 +368,7 @@ def find_merges(
                     move, need, w = abs(y[hi] - y[lo]), float(min_lateral_m), wb
                 else:
                     move = (y[hi] - y[lo]) * sign if sign else abs(y[hi] - y[lo])
-                    w = wb if np.isfinite(wb) and wb > 0 else abs(cb - ca) if sign else np.nan
-                    w = w if np.isfinite(w) else DEFAULT_LANE_WIDTH
+                    w = wb if np.isfinite(wb) and wb > 0 else lanes.observed_width(a, b)
                     need = float(
                         np.clip(
                             lateral_slope * abs(x[hi] - x[lo]),
