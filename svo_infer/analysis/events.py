@@ -24,37 +24,37 @@ Definitions (all distances along ``x``, centre to centre, in metres; times in se
   below). ``lane_id`` is the lane holding the vehicle's centre in every loader, so
   ``t_cross``, the first frame from which M stays in ``to_lane``, is when M's centre crosses
   the lane boundary. A change into a lane that is not through (onto a ramp) is no merge.
-* **lateral rule**: ``lateral_m = (y_after − y_before) · sign(c_to − c_from)``, M's lateral
-  move towards ``to_lane`` between the first frame of its last ``min_dwell_s`` in
-  ``from_lane`` and the last frame of its first ``min_dwell_s`` in ``to_lane`` (``c``: the
-  lanes' centres at M's ``x``, the table's ``d_centre``, or without a table the median ``y``
-  of the recording's rows in that lane; the direction is not checked when they are unknown),
-  must reach ``lateral_need_m = clip(lateral_slope · Δx, min_lateral_frac · w,
-  max_lateral_frac · w)``, ``Δx`` the distance M travels over those frames and ``w``
-  (``lane_width``) the target lane's width at M's ``x`` (the table's; without one ``|c_to −
-  c_from|``, the centres being the median of the lane's vehicles' median ``y``, where both
-  lanes hold at least 5 vehicles, clipped to 2.5–5 m; else 3.7 m). Defaults 0.02, 0.1, 0.4: with 3.7 m lanes and 1 s dwells, 0.37 m
-  up to 9 m/s, 0.48 m at 12 m/s, 1.2 m at 30 m/s, at most 1.48 m. Why: a lane
-  renumbering (same ``y``, new number) moves by the position noise (centimetres) and a
-  centre hovering on a boundary by tenths of a metre, so a floor of a tenth of a lane width
-  rejects both; a lane change keeps a small heading (a few degrees), so its lateral motion
-  over a fixed time scales with speed — a cut-in at 1–3 m/s moves 0.6–1 m in ±1 s, which
-  the fixed 1.5 m of earlier releases (``min_lateral_m``, still accepted) rejected, while
-  at highway speed a drift along a boundary moves as much; the slope (a heading of 1.1°)
-  asks a faster car for more. The direction check keeps noise on a renumbering, moving away
-  from the target lane, from counting.
+* **lateral rule**: M's move towards ``to_lane``, ``lateral_m = (y_after − y_before) ·
+  sign(c_to − c_from)`` [m], from the first frame of its last ``min_dwell_s`` in
+  ``from_lane`` to the last frame of its first ``min_dwell_s`` in ``to_lane``, must reach
+  ``lateral_need_m = clip(lateral_slope · Δx, min_lateral_frac · w, max_lateral_frac · w)``,
+  ``Δx`` [m] the distance M travels over those frames. Lane centres ``c`` at M's ``x`` and the
+  width ``w`` (``lane_width``, the target lane's): the lane table's ``d_centre`` and
+  ``width``; without a table, ``c`` is the median of the lane's vehicles' median ``y`` and
+  ``w = |c_to − c_from|`` (clipped to 2.5–5 m) where both lanes hold at least 5 vehicles,
+  else 3.7 m; the direction is not checked where the centres are unknown. Defaults 0.02,
+  0.1, 0.4: with 3.7 m lanes and 1 s dwells at 10 Hz (1.9 s of travel), 0.37 m up to
+  9.7 m/s, 0.46 m at 12 m/s, 1.14 m at 30 m/s, at most 1.48 m. Why: a renumbering (same
+  ``y``, new number) moves by the position noise (centimetres) and a centre hovering on a
+  boundary by tenths of a metre — the floor, a tenth of a lane width, rejects both; a lane
+  change keeps a small heading, so its lateral motion over a fixed time scales with speed:
+  a cut-in at 1–3 m/s moves 0.6–1 m in ±1 s, which the fixed 1.5 m of earlier releases
+  (``min_lateral_m``, still accepted) rejected, while at highway speed a car drifting along
+  a boundary at a heading under 1.15° (the slope) moves as much and is no lane change. The
+  direction check keeps a renumbering during a drift away from the target lane out.
 * **kind**: ``"on_ramp"`` when ``from_lane`` is not a through lane at M's position at the
   crossing, else ``"lane_change"``. ``lane_end``: where ``from_lane`` ends ahead of M.
-* **lag vehicle F** (the interaction partner): at the crossing, the vehicles in ``to_lane``
-  that are themselves in a through lane — by the lane table, the piece holding the
-  vehicle's centre (``|y − d_centre| ≤ width/2``, the one it is deepest in) must be through,
-  so a ramp car ahead that carries the target lane's number (a ramp lanelet numbered as the
-  lane it tapers into) and will merge too is no partner; without a table, ``to_lane``'s
-  vehicles — of which the nearest ahead of M (``lead``) and the nearest at or behind M
-  (``lag``), each within ``distance`` (40 m). F is the one of the two that came closest to M
-  over the ``ref_s`` (3 s) before the crossing — the vehicle beside which M had to sort out
-  the order; the other one is ``other_id``. Taking the vehicle behind M at the crossing,
-  literally, would make the outcome the same ("yield") for every event.
+* **lag vehicle F** (the interaction partner): the candidates are the vehicles labelled
+  ``to_lane`` at the crossing that are themselves in a through lane: with a lane table, the
+  piece holding the vehicle's centre (``|y − d_centre| ≤ width/2``; the one it lies deepest
+  in) must be through, so that a ramp car ahead that carries the target lane's number (a
+  ramp lanelet numbered as the lane it tapers into) and has yet to merge is no partner;
+  without a table, every vehicle labelled ``to_lane``. Of them, the nearest ahead of M
+  (``lead``) and the nearest at or behind M (``lag``), each within ``distance`` (40 m); F is
+  the one of the two that came closest to M over the ``ref_s`` (3 s) before the crossing —
+  the vehicle beside which M had to sort out the order; the other one is ``other_id``.
+  Taking the vehicle behind M at the crossing, literally, would make the outcome the same
+  ("yield") for every event.
 * **outcome**: ``"yield"`` when F is behind M at the crossing (F let M in ahead of it),
   ``"merge_behind"`` when F is ahead (M merged behind F), ``"none"`` when no through-lane
   vehicle of ``to_lane`` lies within ``distance`` (``lag_id = 0``).
