@@ -1,0 +1,205 @@
+"""Road frames of a lanelet map: :class:`RoadMap` (seed line, directions) and
+:class:`DirectionRoad` (one direction's lanelets in the frame of its left edge)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from svo_infer.data.lanes.geometry import (
+    _JOIN_TOL,
+    _join,
+    _longest_chain,
+    _seg_dist,
+    lanelet_successors,
+    resample_polyline,
+)
+from svo_infer.data.lanes.table import LANE_TABLE_COLUMNS
+from svo_infer.data.roadframe import ReferenceLine
+from svo_infer.data.schema import DataError
+
+
+class DirectionRoad:
+    """The lanelets of one direction of travel in the frame of their reference line.
+
+    Attributes
+    ----------
+    ref : :class:`~svo_infer.data.roadframe.ReferenceLine` — the road's left edge.
+    lanelet_ids : (J,) int.
+    lane_of : dict lanelet id -> lane number (1 = leftmost).
+    s_range : (J, 2) [m] — each lanelet's arc-length range along ``ref``.
+    """
+
+    def __init__(self, lanelets, ref: ReferenceLine):
+        self.ref = ref
+        self.lanelets = list(lanelets)
+        self.lanelet_ids = np.array([ll.id for ll in self.lanelets], np.int64)
+        self._s, self._dl, self._dr = [], [], []
+        rng = []
+        for ll in self.lanelets:
+            n = max(len(ll.left), len(ll.right), int(np.ceil(ll.length / 1.0)) + 1, 2)
+            Lr, Rr = resample_polyline(ll.left, n), resample_polyline(ll.right, n)
+            sc, _ = ref.to_frenet(0.5 * (Lr + Rr))
+            sl, dl = ref.to_frenet(Lr)
+            sr, dr = ref.to_frenet(Rr)
+            o = np.argsort(sc, kind="stable")
+            sc = sc[o]
+            self._s.append(sc)
+            self._dl.append(np.interp(sc, *_mono(sl, dl)))
+            self._dr.append(np.interp(sc, *_mono(sr, dr)))
+            rng.append((sc[0], sc[-1]))
+        self.s_range = np.array(rng, np.float64).reshape(-1, 2)
+        self.lane_of = self._number_lanes()
+
+    def bounds_at(self, j, s):
+        """Left and right bound offsets [m] of lanelet ``j`` (position) at ``s`` (clamped)."""
+        return np.interp(s, self._s[j], self._dl[j]), np.interp(s, self._s[j], self._dr[j])
+
+    def _number_lanes(self):
+        out = {}
+        for j, ll in enumerate(self.lanelets):
+            sm = 0.5 * (self.s_range[j, 0] + self.s_range[j, 1])
+            lj, rj = self.bounds_at(j, sm)
+            cj, wj = 0.5 * (lj + rj), lj - rj
+            left = 0
+            for k in range(len(self.lanelets)):
+                if k == j or not (self.s_range[k, 0] < sm < self.s_range[k, 1]):
+                    continue
+                lk, rk = self.bounds_at(k, sm)
+                if 0.5 * (lk + rk) > cj + 0.5 * min(wj, lk - rk):
+                    left += 1
+            out[int(ll.id)] = 1 + left
+        return out
+
+    def locate(self, s, d, tol: float = 1.0):
+        """The lanelet holding each Frenet point.
+
+        Parameters
+        ----------
+        s, d : (n,) [m].
+        tol : [m] how far outside a lanelet (laterally or beyond its ends) a point may lie.
+
+        Returns
+        -------
+        lane_id, lanelet_id : (n,) int (0 where uncovered); margin : (n,) [m] — distance
+        inside the best lanelet (negative: outside by that much; -inf: no lanelet spans s).
+        """
+        s = np.asarray(s, np.float64)
+        d = np.asarray(d, np.float64)
+        n = len(s)
+        best = np.full(n, -np.inf)
+        arg = np.full(n, -1, np.int64)
+        for j in range(len(self.lanelets)):
+            s0, s1 = self.s_range[j]
+            dl, dr = self.bounds_at(j, s)
+            m = np.minimum.reduce([dl - d, d - dr, s - s0, s1 - s])
+            m = np.where((s >= s0 - tol) & (s <= s1 + tol), m, -np.inf)
+            better = m > best
+            best = np.where(better, m, best)
+            arg = np.where(better, j, arg)
+        ok = (arg >= 0) & (best >= -tol)
+        lid = np.where(ok, self.lanelet_ids[np.maximum(arg, 0)], 0)
+        lanes = (
+            np.array([self.lane_of.get(int(i), 0) for i in lid], np.int64)
+            if n
+            else np.zeros(0, np.int64)
+        )
+        return np.where(ok, lanes, 0), lid, best
+
+    def lane_table(self, piece_m: float = 10.0) -> pd.DataFrame:
+        """Lane geometry along ``ref``: columns :data:`LANE_TABLE_COLUMNS` (``s_start``,
+        ``s_end``, ``d_centre``, ``width`` [m]); one row per piece of at most ``piece_m``
+        metres of each lanelet."""
+        rows = []
+        for j, ll in enumerate(self.lanelets):
+            s0, s1 = self.s_range[j]
+            k = max(1, int(np.ceil((s1 - s0) / piece_m)))
+            edges = np.linspace(s0, s1, k + 1)
+            for a, b in zip(edges[:-1], edges[1:], strict=False):
+                ss = np.linspace(a, b, 5)
+                dl, dr = self.bounds_at(j, ss)
+                rows.append(
+                    (
+                        self.lane_of[int(ll.id)],
+                        float(a),
+                        float(b),
+                        float(np.mean(0.5 * (dl + dr))),
+                        float(np.mean(dl - dr)),
+                        int(ll.id),
+                    )
+                )
+        return pd.DataFrame(rows, columns=LANE_TABLE_COLUMNS)
+
+
+def _mono(s, v):
+    o = np.argsort(s, kind="stable")
+    return s[o], v[o]
+
+
+class RoadMap:
+    """Road frames of a lanelet map: a seed line and up to two directions of travel.
+
+    Parameters
+    ----------
+    lanelets : list of :class:`Lanelet`.
+    source : name used in messages.
+
+    Attributes
+    ----------
+    seed : :class:`~svo_infer.data.roadframe.ReferenceLine` — centreline of the longest
+        chain of lanelets.
+    directions : dict ``+1`` / ``-1`` -> :class:`DirectionRoad` (along / against the seed;
+        absent when the map has no lanelet in that direction).
+    ignored : list of lanelet ids that run across the seed (neither direction).
+    """
+
+    def __init__(self, lanelets, source: str = "<map>"):
+        lanelets = [ll for ll in lanelets if len(ll.left) >= 2 and len(ll.right) >= 2]
+        if not lanelets:
+            raise DataError(f"{source}: no lanelets")
+        self.source = source
+        self.lanelets = lanelets
+        length = [ll.length for ll in lanelets]
+        succ = lanelet_successors(lanelets)
+        chain = _longest_chain(range(len(lanelets)), succ, length)
+        self.seed = ReferenceLine(_join([lanelets[i].centreline() for i in chain]))
+        groups: dict = {1: [], -1: []}
+        self.ignored = []
+        for i, ll in enumerate(lanelets):
+            c = ll.centreline()
+            s, _ = self.seed.to_frenet(c)
+            h = np.diff(c, axis=0)
+            hd = np.arctan2(h[:, 1], h[:, 0])
+            cos = float(np.mean(np.cos(hd - self.seed.heading(0.5 * (s[1:] + s[:-1])))))
+            if cos > 0.5:
+                groups[1].append(i)
+            elif cos < -0.5:
+                groups[-1].append(i)
+            else:
+                self.ignored.append(int(ll.id))
+        self.directions = {}
+        for sign, idx in groups.items():
+            if not idx:
+                continue
+            self.directions[sign] = DirectionRoad(
+                [lanelets[i] for i in idx], self._edge(idx, succ, length, sign)
+            )
+
+    def _edge(self, idx, succ, length, sign):
+        """Left bound of the longest chain of leftmost lanelets of one direction."""
+        ls = self.lanelets
+        leftmost = []
+        for i in idx:  # leftmost: most of its left bound is nobody's right bound
+            pts = resample_polyline(ls[i].left, 5)
+            near = np.zeros(5, bool)
+            for k in idx:
+                if k != i:
+                    near |= _seg_dist(pts, ls[k].right) < _JOIN_TOL
+            if near.sum() < 3:
+                leftmost.append(i)
+        if not leftmost:  # degenerate: the lanelet farthest to the left of the seed
+            off = [sign * float(np.mean(self.seed.to_frenet(ls[i].left)[1])) for i in idx]
+            leftmost = [idx[int(np.argmax(off))]]
+        chain = _longest_chain(leftmost, succ, length)
+        return ReferenceLine(_join([ls[i].left for i in chain]))
+
