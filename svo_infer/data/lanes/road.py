@@ -18,6 +18,9 @@ from svo_infer.data.lanes.table import LANE_TABLE_COLUMNS
 from svo_infer.data.roadframe import ReferenceLine
 from svo_infer.data.schema import DataError
 
+_END_M = 10.0  # [m] lanelets ending this near the road's end (starting near its start) are its ends
+_S_EPS = 0.01  # [m] arc-length slack between consecutive lanelets
+
 
 class DirectionRoad:
     """The lanelets of one direction of travel in the frame of their reference line.
@@ -28,6 +31,9 @@ class DirectionRoad:
     lanelet_ids : (J,) int.
     lane_of : dict lanelet id -> lane number (1 = leftmost).
     s_range : (J, 2) [m] — each lanelet's arc-length range along ``ref``.
+    successors, predecessors : lists of J lists of positions (the lanelet graph: both bounds'
+        ends meet the next lanelet's starts within 0.1 m).
+    through : dict lanelet id -> bool (:meth:`lane_table`).
     """
 
     def __init__(self, lanelets, ref: ReferenceLine):
@@ -49,7 +55,30 @@ class DirectionRoad:
             self._dr.append(np.interp(sc, *_mono(sr, dr)))
             rng.append((sc[0], sc[-1]))
         self.s_range = np.array(rng, np.float64).reshape(-1, 2)
+        self.successors = lanelet_successors(self.lanelets) if self.lanelets else []
+        self.predecessors = [[] for _ in self.lanelets]
+        for j, nxt in enumerate(self.successors):
+            for k in nxt:
+                self.predecessors[k].append(j)
         self.lane_of = self._number_lanes()
+        self.through = self._through()
+
+    def _through(self):
+        """dict lanelet id -> whether a chain of successors from it reaches the end of the
+        mapped road (a lanelet without successors ending within 10 m of the road's end)."""
+        hi = float(self.s_range[:, 1].max())
+        memo: dict = {}
+
+        def reach(j, stack=()):
+            if j in memo:
+                return memo[j]
+            if not self.successors[j]:
+                memo[j] = bool(self.s_range[j, 1] >= hi - _END_M)
+            else:
+                memo[j] = any(reach(k, stack + (j,)) for k in self.successors[j] if k not in stack)
+            return memo[j]
+
+        return {int(ll.id): reach(j) for j, ll in enumerate(self.lanelets)}
 
     def bounds_at(self, j, s):
         """Left and right bound offsets [m] of lanelet ``j`` (position) at ``s`` (clamped)."""
@@ -71,34 +100,59 @@ class DirectionRoad:
             out[int(ll.id)] = 1 + left
         return out
 
-    def locate(self, s, d, tol: float = 1.0):
+    def extent(self, s_tol: float = 0.0):
+        """``(s_lo, s_hi)`` [m]: the arc-length range of the mapped road, its first and last
+        lanelets extended by ``s_tol`` metres along their end tangents."""
+        return float(self.s_range[:, 0].min()) - s_tol, float(self.s_range[:, 1].max()) + s_tol
+
+    def _ranges(self, s_tol):
+        """(J, 2) arc-length ranges, the lanelets at the road's ends extended by ``s_tol``."""
+        lo, hi = self.extent(0.0)
+        r = self.s_range.copy()
+        first = np.array([not p for p in self.predecessors]) & (r[:, 0] <= lo + max(s_tol, _END_M))
+        last = np.array([not q for q in self.successors]) & (r[:, 1] >= hi - max(s_tol, _END_M))
+        r[first, 0] = np.minimum(r[first, 0], lo) - s_tol
+        r[last, 1] = np.maximum(r[last, 1], hi) + s_tol
+        return r
+
+    def locate(self, s, d, tol: float = 1.0, *, s_tol: float = 0.0, vehicle=None):
         """The lanelet holding each Frenet point.
 
         Parameters
         ----------
         s, d : (n,) [m].
-        tol : [m] how far outside a lanelet (laterally or beyond its ends) a point may lie.
+        tol : [m] how far beside a lanelet (laterally) a point may lie.
+        s_tol : [m] the lanelets at the road's ends (no predecessor at its start, no
+            successor at its end) extend this far along their end tangents (bounds held at
+            their end offsets); elsewhere a lanelet spans its own arc-length range.
+        vehicle : (n,) ids, rows of a vehicle consecutive and in time order, or None. With
+            it, lanes follow the lanelet graph: a vehicle stays in its lanelet (then in that
+            lanelet's successors) while it lies inside it, so where lanelets overlap (a
+            ramp converging into the main lane) it keeps its lane until its lanelet ends or
+            it leaves it; without it (and at a vehicle's first row) the lanelet it lies
+            deepest inside.
 
         Returns
         -------
-        lane_id, lanelet_id : (n,) int (0 where uncovered); margin : (n,) [m] — distance
-        inside the best lanelet (negative: outside by that much; -inf: no lanelet spans s).
+        lane_id, lanelet_id : (n,) int (0 where uncovered); margin : (n,) [m] — lateral
+        distance inside the best lanelet (negative: beside it by that much; -inf: no lanelet
+        spans s).
         """
         s = np.asarray(s, np.float64)
         d = np.asarray(d, np.float64)
-        n = len(s)
-        best = np.full(n, -np.inf)
-        arg = np.full(n, -1, np.int64)
-        for j in range(len(self.lanelets)):
-            s0, s1 = self.s_range[j]
+        n, J = len(s), len(self.lanelets)
+        rng = self._ranges(s_tol)
+        M = np.full((n, J), -np.inf)
+        for j in range(J):
             dl, dr = self.bounds_at(j, s)
-            m = np.minimum.reduce([dl - d, d - dr, s - s0, s1 - s])
-            m = np.where((s >= s0 - tol) & (s <= s1 + tol), m, -np.inf)
-            better = m > best
-            best = np.where(better, m, best)
-            arg = np.where(better, j, arg)
-        ok = (arg >= 0) & (best >= -tol)
-        lid = np.where(ok, self.lanelet_ids[np.maximum(arg, 0)], 0)
+            span = (s >= rng[j, 0] - _S_EPS) & (s <= rng[j, 1] + _S_EPS)
+            M[:, j] = np.where(span, np.minimum(dl - d, d - dr), -np.inf)
+        arg = np.argmax(M, axis=1) if J else np.zeros(n, np.int64)
+        if vehicle is not None and n:
+            arg = self._follow(M, arg, np.asarray(vehicle))
+        best = M[np.arange(n), arg] if J else np.full(n, -np.inf)
+        ok = np.isfinite(best) & (best >= -tol)
+        lid = np.where(ok, self.lanelet_ids[arg] if J else 0, 0)
         lanes = (
             np.array([self.lane_of.get(int(i), 0) for i in lid], np.int64)
             if n
@@ -106,10 +160,29 @@ class DirectionRoad:
         )
         return np.where(ok, lanes, 0), lid, best
 
+    def _follow(self, M, arg, vehicle):
+        """Lanelet per row along the graph (see :meth:`locate`): (n,) positions."""
+        out = arg.copy()
+        inside = M >= 0.0
+        # only rows inside two or more lanelets (or whose vehicle was elsewhere) can differ
+        new_vehicle = np.r_[True, vehicle[1:] != vehicle[:-1]]
+        for i in range(len(arg)):
+            if new_vehicle[i]:
+                continue
+            p = out[i - 1]
+            if inside[i, p]:
+                out[i] = p
+                continue
+            nxt = [q for q in self.successors[p] if inside[i, q]]
+            if nxt:
+                out[i] = max(nxt, key=lambda q: M[i, q])
+        return out
+
     def lane_table(self, piece_m: float = 10.0) -> pd.DataFrame:
         """Lane geometry along ``ref``: columns :data:`LANE_TABLE_COLUMNS` (``s_start``,
-        ``s_end``, ``d_centre``, ``width`` [m]); one row per piece of at most ``piece_m``
-        metres of each lanelet."""
+        ``s_end``, ``d_centre``, ``width`` [m]; ``through``: the lanelet's chain of
+        successors reaches the end of the mapped road, False for lanes that end, e.g. an
+        on-ramp); one row per piece of at most ``piece_m`` metres of each lanelet."""
         rows = []
         for j, ll in enumerate(self.lanelets):
             s0, s1 = self.s_range[j]
@@ -126,6 +199,7 @@ class DirectionRoad:
                         float(np.mean(0.5 * (dl + dr))),
                         float(np.mean(dl - dr)),
                         int(ll.id),
+                        bool(self.through[int(ll.id)]),
                     )
                 )
         return pd.DataFrame(rows, columns=LANE_TABLE_COLUMNS)

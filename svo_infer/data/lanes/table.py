@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-LANE_TABLE_COLUMNS = ["lane_id", "s_start", "s_end", "d_centre", "width", "lanelet_id"]
+LANE_TABLE_COLUMNS = [
+    "lane_id",
+    "s_start",
+    "s_end",
+    "d_centre",
+    "width",
+    "lanelet_id",
+    "through",
+]
 
 NO_LANE = -(10**9)  # lane number that matches nothing
 
@@ -41,7 +49,7 @@ def lane_adjacency(tracks: pd.DataFrame, lane, lanes: pd.DataFrame, lane_width: 
     ----------
     tracks : canonical table (``recording``, ``x``, ``y`` used).
     lane : (n,) int — the rows' lanes (``<= 0``: unknown).
-    lanes : lane table — columns :data:`LANE_TABLE_COLUMNS` (``lanelet_id`` optional) and
+    lanes : lane table — columns :data:`LANE_TABLE_COLUMNS` (``lanelet_id``, ``through`` optional) and
         optionally ``recording`` (rows then apply to that recording only).
 
     Returns
