@@ -6,12 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+import logging
+
 from svo_infer.data.lanes import LANE_TABLE_COLUMNS, RoadMap
+from svo_infer.data.loaders.coverage import travel_directions, trim_to_map
 from svo_infer.data.neighbours import assign_neighbours
 from svo_infer.data.plausible import check_plausible
 from svo_infer.data.roadframe import fit_reference, segment_starts, smooth_frenet, window_frames
 from svo_infer.data.schema import DataError, finalize_tracks
 
+_log = logging.getLogger(__name__)
 _MIN_FRAMES = 5
 REVERSE_SUFFIX = "_reverse"
 
@@ -31,6 +35,7 @@ def world_to_canonical(
     direction: str = "split",
     smooth_s: float = 1.0,
     map_tolerance: float = 1.0,
+    map_tolerance_s: float = 0.0,
     lane_width: float = 3.7,
     check: bool = True,
     dropped: dict | None = None,
@@ -38,7 +43,10 @@ def world_to_canonical(
 ) -> pd.DataFrame:
     """``raw``: one row per vehicle and frame with ``recording, vehicle_id, frame, x, y``
     (world, vehicle centre [m]), ``heading`` [rad], ``length, width`` [m] and ``where`` (how
-    the source names the row, for messages). See :func:`svo_infer.data.read_interaction`."""
+    the source names the row, for messages). See :func:`svo_infer.data.read_interaction`.
+
+    Directions and map coverage: :mod:`svo_infer.data.loaders.coverage` (``map_tolerance``
+    lateral, ``map_tolerance_s`` at the road's ends [m])."""
     if direction not in ("split", "forward", "error"):
         raise ValueError(f"direction must be 'split', 'forward' or 'error', got {direction!r}")
     dropped = dict(dropped or {})
@@ -51,6 +59,7 @@ def world_to_canonical(
     win = window_frames(smooth_s, frame_rate)
     pieces, tables, where_out = [], [], []
     rec_report: dict = {}
+    flipped_all: list = []
     n_main = n_rev = 0
     for rec, g in raw.groupby("recording", sort=True):
         rec = str(rec)
@@ -79,9 +88,26 @@ def world_to_canonical(
                 f"most of its track runs the other way ({int(cnt[i])} such row(s)); a track "
                 f"must keep one direction of travel (remove or split it)"
             )
+        # direction from motion; the heading decides only for vehicles standing still
+        sign, flipped = travel_directions(ss, veh, sign)
+        if flipped:
+            flipped_all += [[rec, int(v)] for v in flipped]
+            _log.warning(
+                "%s: %d vehicle(s) of recording %s move against their heading (read by their "
+                "motion): %s",
+                source,
+                len(flipped),
+                rec,
+                ", ".join(map(str, flipped[:10])) + (" ..." if len(flipped) > 10 else ""),
+            )
+        sign_v = pd.Series(sign).groupby(veh).first().to_numpy()
         n_pos = int((sign_v > 0).sum())
         n_neg = int((sign_v < 0).sum())
         main = 1 if n_pos >= n_neg else -1
+        if road is not None and len(road.directions) == 1:
+            only = next(iter(road.directions))
+            if (sign_v == only).any():  # a map of one direction: its traffic is the main one
+                main = only
         for sgn in (main, -main):
             rows = np.flatnonzero(sign == sgn)
             if not len(rows):
@@ -113,7 +139,9 @@ def world_to_canonical(
                 "direction": "main" if sgn == main else "reverse",
                 "vehicles": int(len(vids)),
             }
-            if road is not None:
+            if road is not None and sgn not in road.directions and sgn != main:
+                info["map"] = f"no lanelets in this direction in {map_name}"
+            if road is not None and (sgn in road.directions or sgn == main):
                 key = sgn  # +1 along the seed, -1 against
                 if key not in road.directions:
                     i = int(rows[0])
@@ -125,22 +153,27 @@ def world_to_canonical(
                 droad = road.directions[key]
                 ref = droad.ref
                 s, d = ref.to_frenet(P)
-                lane, lid, margin = droad.locate(s, d, map_tolerance)
-                out = np.flatnonzero(lane == 0)
-                if len(out):
-                    i = int(out[0])
-                    far = -margin[i]
-                    far_s = (
-                        "no lanelet spans its position along the road"
-                        if not np.isfinite(far)
-                        else f"{far:.1f} m outside the nearest lanelet"
-                    )
-                    raise DataError(
-                        f"{source}, {where[rows[i]]}: vehicle {veh[rows[i]]} at {_fmt_xy(*P[i])} "
-                        f"(frame {sub['frame'].iloc[i]}) lies outside every lanelet of {map_name} "
-                        f"({far_s}; tolerance {map_tolerance:g} m; {len(out)} such row(s)): the map's "
-                        f"lanelets do not cover the tracks (wrong map, or wrong origin?)"
-                    )
+                keep, lane, _, cut = trim_to_map(
+                    droad,
+                    s,
+                    d,
+                    veh[rows],
+                    tol=map_tolerance,
+                    s_tol=map_tolerance_s,
+                    where=where[rows],
+                    xy=P,
+                    frames=sub["frame"].to_numpy(),
+                    source=source,
+                    map_name=map_name,
+                )
+                for k, v in cut.items():
+                    dropped[k] = dropped.get(k, 0) + v
+                if not keep.all():
+                    rows, sub, P = rows[keep], sub[keep], P[keep]
+                    s, d, lane = s[keep], d[keep], lane[keep]
+                    info["vehicles"] = int(len(np.unique(veh[rows])))
+                if not len(rows):
+                    continue
                 table = droad.lane_table()
                 info["reference"] = "map: left bound of the leftmost lanelets"
                 info["lanelets"] = [int(x) for x in droad.lanelet_ids]
@@ -164,6 +197,7 @@ def world_to_canonical(
                         "d_centre": centres,
                         "width": fit["lane_width_m"],
                         "lanelet_id": 0,
+                        "through": True,
                     }
                 )[LANE_TABLE_COLUMNS]
                 info["reference"] = "fitted to the traffic (svo_infer.data.roadframe.fit_reference)"
@@ -244,6 +278,7 @@ def world_to_canonical(
         dropped=dropped,
         road=road_attrs,
         lanes={c: lanes[c].tolist() for c in lanes.columns},
+        flipped_heading=flipped_all,
         **attrs,
     )
     if check:
