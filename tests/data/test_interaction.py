@@ -288,15 +288,18 @@ def test_mixed_directions(files, tmp_path):
 
 def test_map_does_not_cover_tracks(files, tmp_path):
     def f(d):
-        d.loc[d["track_id"] == 3, "y"] += 25.0  # 25 m off the road
+        sel = (d["track_id"] == 3) & d["frame_id"].between(60, 80)
+        d.loc[sel, "y"] += 25.0  # 25 m off the road in the middle of the track
         return d
 
     bad = _rewrite(files[0], tmp_path, f)
     with pytest.raises(
         DataError,
-        match=r"line \d+: vehicle 3 at \(.*\) .* lies outside every lanelet of .*\.osm .*do not cover the tracks",
-    ):
+        match=r"line (\d+): vehicle 3 at \(.*\) \(frame 60\) lies outside every lanelet of .*\.osm .*21 such row\(s\)\) in the middle of its track",
+    ) as e:
         D.read_interaction(bad, files[1])
+    line = int(re.search(r"line (\d+)", str(e.value)).group(1))
+    assert bad.read_text().splitlines()[line - 1].startswith("3,60,")
     # a map of another place (origin far away): nothing is covered
     with pytest.raises(DataError, match="do not cover the tracks"):
         D.read_interaction(files[0], files[1], origin=(0.001, 0.001))

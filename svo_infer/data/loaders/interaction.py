@@ -177,6 +177,7 @@ def read_interaction(
     direction: str = "split",
     smooth_s: float = 1.0,
     map_tolerance: float = 1.0,
+    map_tolerance_s: float = 10.0,
     other_agents: str = "error",
     recording: str | None = None,
     sort: bool = False,
@@ -195,7 +196,11 @@ def read_interaction(
     map_backend : ``"auto"``, ``"lanelet2"`` or ``"xml"`` (:func:`~svo_infer.data.lanes.read_lanelet_osm`).
     direction : ``"split"``, ``"forward"`` or ``"error"`` — vehicles against the main direction.
     smooth_s : Savitzky-Golay window [s].
-    map_tolerance : [m] how far outside the lanelets a vehicle centre may lie.
+    map_tolerance : [m] how far beside the lanelets (laterally) a vehicle centre may lie.
+    map_tolerance_s : [m] how far the lanelets at the ends of the mapped road extend along
+        their end tangents (published tracks begin some metres before the map's first
+        lanelets). Rows off the map at a track's start or end are trimmed and counted in
+        ``attrs["dropped"]`` by reason; a row beside the road between rows on it is an error.
     other_agents : ``"error"`` (agent types other than car/truck raise, naming file and line)
         or ``"drop"`` (counted in ``attrs["dropped"]``).
     recording : recording name (one file only; default ``<folder>_<NNN>``).
@@ -261,6 +266,7 @@ def read_interaction(
         direction=direction,
         smooth_s=smooth_s,
         map_tolerance=map_tolerance,
+        map_tolerance_s=map_tolerance_s,
         check=check,
         dropped=dropped,
         skipped_files=skipped,
