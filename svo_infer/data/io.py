@@ -31,14 +31,48 @@ def _neither(path, found):
     )
 
 
+_TRACK_SUFFIXES = {".csv", ".txt", ".xml", ".mat"}
+
+
+def _location_files(folder: Path) -> Path:
+    """``folder`` checked as an INTERACTION location (see :func:`read_tracks`)."""
+    files = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    tracks = [p for p in files if p.suffix.lower() in _TRACK_SUFFIXES]
+    if not tracks:
+        raise DataError(
+            f"{folder}: an empty folder (no track files: expected INTERACTION "
+            f"vehicle_tracks_NNN.csv; found {len(files)} other file(s)"
+            f"{': ' + ', '.join(p.name for p in files[:5]) if files else ''})"
+        )
+    inter = [p for p in tracks if p.name.startswith(("vehicle_tracks_", "pedestrian_tracks_"))]
+    other = [p for p in tracks if p not in inter]
+    if other:
+        kinds = "INTERACTION vehicle_tracks_NNN.csv and " if inter else ""
+        raise DataError(
+            f"{folder}: mixed formats: {kinds}{len(other)} other track file(s) "
+            f"({', '.join(p.name for p in other[:5])}{' ...' if len(other) > 5 else ''}); a "
+            f"folder is read as one INTERACTION location (vehicle_tracks_NNN.csv only) — pass "
+            f"the files one by one, or move the others out"
+        )
+    return folder
+
+
 def read_tracks(path, map_osm=None, **kwargs) -> pd.DataFrame:
     """Read NGSIM (``.txt``/``.csv``), HighD (``NN_tracks.csv``), INTERACTION
     (``vehicle_tracks_NNN.csv``, optionally with its lanelet2 map ``map_osm``), CommonRoad
     (``.xml``) or a conv-social-pooling ``.mat``, detected from the name and the columns;
-    keyword arguments go to the reader."""
+    keyword arguments go to the reader.
+
+    A folder is read as one INTERACTION location: every ``vehicle_tracks_*.csv`` in it,
+    sorted, recordings ``<folder>_<NNN>`` (vehicles keyed by ``(recording, vehicle_id)``;
+    ``pedestrian_tracks_*.csv`` skipped, files other than tracks — ``.osm``, ``.md`` — ignored).
+    An empty folder, or one holding track files of another format (``.csv``, ``.txt``,
+    ``.xml``, ``.mat``) beside them, is an error naming them."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such file")
+    if path.is_dir():
+        return read_interaction(_location_files(path), map_osm, **kwargs)
     suffix = path.suffix.lower()
     if map_osm is not None:
         if suffix != ".csv":
