@@ -140,7 +140,8 @@ def _safety_cap_each(a_planned, v, gap, dv, safety):
 
 def _lane_table(recording, n_pairs, spacing, ramp_end, S):
     """The lanes as a lane table (``attrs["lanes"]``, as the map loaders give): lanes 1 and 2
-    along the whole road, lane 3 from 40 m behind each pair's F to its ramp's end."""
+    along the whole road (``through``), lane 3 from 40 m behind each pair's F to its ramp's
+    end (``through`` False: the lane ends)."""
     lo, hi = float(S[..., 0].min()) - 50.0, float(S[..., 0].max()) + 50.0
     rows = [(1, lo, hi), (2, lo, hi)]
     rows += [(3, p * spacing - 40.0, float(ramp_end[p])) for p in range(n_pairs)]
@@ -152,6 +153,7 @@ def _lane_table(recording, n_pairs, spacing, ramp_end, S):
         "d_centre": [float(lane_centre(r[0])) for r in rows],
         "width": [LANE_WIDTH] * len(rows),
         "lanelet_id": [0] * len(rows),
+        "through": [r[0] != 3 for r in rows],
     }
 
 

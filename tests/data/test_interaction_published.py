@@ -211,3 +211,36 @@ def test_travel_directions_closed_form():
     sign, flipped = travel_directions(s, veh, hs)
     # 1 moves along (9 m): flipped; 2 moves against: agrees; 3 stands (0.09 m): heading decides
     assert list(sign[::10]) == [1, -1, -1] and flipped == [1]
+
+
+def test_converging_ramp_lanelet_graph():
+    """A ramp lanelet converging fully into lane 2 (the two share their end points and a
+    successor): the ramp is not through, lane 2 is; a car on the ramp's centre keeps lane 3
+    until the ramp lanelet ends, then is in lane 2 — the lanelet a point lies deepest in
+    would switch half-way through the convergence."""
+    from svo_infer.sim.curved import curved_reference, road_lanelets
+
+    w = LANE_WIDTH
+    edge = curved_reference(300.0)
+    ls = road_lanelets(edge, [(1, 0.0, 300.0), (2, 0.0, 300.0), (3, 0.0, 100.0), (3, 100.0, 160.0)])
+    for ll in ls:  # the ramp's last piece shifts by a lane width: it ends on lane 2's bounds
+        if ll.attributes["lane"] == "3":
+            ss, _ = edge.to_frenet(ll.left)
+            if ss[0] > 99.0:
+                sig = w * (ss - 100.0) / 60.0
+                ll.left = np.stack(edge.to_cartesian(ss, -2 * w + sig), 1)
+                ll.right = np.stack(edge.to_cartesian(ss, -3 * w + sig), 1)
+    dr = RoadMap(ls).directions[1]
+    through = {dr.lane_of[i]: set() for i in dr.through}
+    for i, t in dr.through.items():
+        through[dr.lane_of[i]].add(t)
+    assert through == {1: {True}, 2: {True}, 3: {False}}
+    taper = [ls[-1].id]  # road_lanelets: lane 3 last, its last piece the converging one
+    assert [dr.lane_of[i] for i in taper] == [3]  # by geometry alone it would be lane 2
+    # a car on the left half of the ramp (0.3 w left of its centre), following it
+    s = np.arange(10.0, 200.0, 1.0)
+    d = np.where(s < 100, -2.2 * w, np.where(s < 160, -2.2 * w + w * (s - 100) / 60, -1.5 * w))
+    lane = dr.locate(s, d, 1.0, vehicle=np.zeros(len(s)))[0]
+    assert (lane[s < 160] == 3).all() and (lane[s > 161] == 2).all()
+    best = dr.locate(s, d, 1.0)[0]
+    assert (best[(s > 126) & (s < 160)] == 2).all()

@@ -27,9 +27,24 @@ Road frame of a map (:class:`RoadMap`).
   convention.
 * Lane numbers (1 = leftmost, NGSIM): a lanelet's lane is 1 + the number of lanelets of its
   direction that lie to its left at its middle. Lanelets of one lane share its number.
+* The lanelet graph of a direction: successors (both bounds' end points meet the next
+  lanelet's start points within 0.1 m) and predecessors. :meth:`DirectionRoad.locate` puts a
+  point in a lanelet that spans its arc length and holds it laterally (within a tolerance;
+  the lanelets at the road's ends extend along their end tangents by ``s_tol``); given the
+  rows' vehicles, a vehicle keeps its lanelet while it lies inside it, then that lanelet's
+  successor, so where lanelets overlap (a ramp converging into the main lane) its lane
+  changes when it leaves its lanelet or the lanelet ends, not where another lanelet becomes
+  the deeper one.
 * The lane table (:meth:`DirectionRoad.lane_table`): per lanelet, pieces of at most 10 m of
   arc length with the mean centre offset ``d_centre`` and ``width`` [m] — what
-  :func:`svo_infer.data.neighbours.assign_neighbours` uses for lanes that end or merge.
+  :func:`svo_infer.data.neighbours.assign_neighbours` uses for lanes that end or merge — and
+  ``through``: whether a chain of successors of the same lane number reaches the end of the
+  mapped road (False for on-ramps and acceleration lanes, which end or converge).
+
+Modules: :mod:`~svo_infer.data.lanes.geometry` (lanelets, polylines, successors, chains),
+:mod:`~svo_infer.data.lanes.osm` (lanelet2 maps, UTM), :mod:`~svo_infer.data.lanes.road`
+(:class:`RoadMap`, :class:`DirectionRoad`), :mod:`~svo_infer.data.lanes.table` (lane tables,
+own/left/right lanes).
 """
 
 from __future__ import annotations

@@ -65,20 +65,26 @@ class DirectionRoad:
 
     def _through(self):
         """dict lanelet id -> whether a chain of successors from it reaches the end of the
-        mapped road (a lanelet without successors ending within 10 m of the road's end)."""
+        mapped road (a lanelet without successors ending within 10 m of the road's end). A
+        lanelet that converges into another lane (its successor has a predecessor of the
+        successor's lane number, and it has another number) ends there."""
         hi = float(self.s_range[:, 1].max())
-        memo: dict = {}
+        lane = [self.lane_of[int(ll.id)] for ll in self.lanelets]
 
-        def reach(j, stack=()):
-            if j in memo:
-                return memo[j]
+        def continues(j, k):
+            return lane[j] == lane[k] or not any(
+                lane[p] == lane[k] for p in self.predecessors[k] if p != j
+            )
+
+        memo: dict = {}
+        for j in sorted(range(len(self.lanelets)), key=lambda i: -self.s_range[i, 1]):
+            # downstream first, so successors are known (ties and cycles: not through)
+            nxt = [k for k in self.successors[j] if continues(j, k)]
             if not self.successors[j]:
                 memo[j] = bool(self.s_range[j, 1] >= hi - _END_M)
             else:
-                memo[j] = any(reach(k, stack + (j,)) for k in self.successors[j] if k not in stack)
-            return memo[j]
-
-        return {int(ll.id): reach(j) for j, ll in enumerate(self.lanelets)}
+                memo[j] = any(memo.get(k, False) for k in nxt)
+        return {int(ll.id): memo[j] for j, ll in enumerate(self.lanelets)}
 
     def bounds_at(self, j, s):
         """Left and right bound offsets [m] of lanelet ``j`` (position) at ``s`` (clamped)."""
@@ -98,6 +104,25 @@ class DirectionRoad:
                 if 0.5 * (lk + rk) > cj + 0.5 * min(wj, lk - rk):
                     left += 1
             out[int(ll.id)] = 1 + left
+        # the graph: a lanelet numbered like another lanelet beside it (overlapping in s by
+        # more than 1 m) while its only predecessor has another number continues its
+        # predecessor's lane (a ramp converging into the main lane keeps the ramp's number)
+        ids = [int(ll.id) for ll in self.lanelets]
+        for j in sorted(range(len(ids)), key=lambda i: self.s_range[i, 0]):
+            if len(self.predecessors[j]) != 1:
+                continue
+            lp = out[ids[self.predecessors[j][0]]]
+            if lp == out[ids[j]]:
+                continue
+            a, b = self.s_range[j]
+            clash = any(
+                k != j
+                and out[ids[k]] == out[ids[j]]
+                and min(b, self.s_range[k, 1]) - max(a, self.s_range[k, 0]) > 1.0
+                for k in range(len(ids))
+            )
+            if clash:
+                out[ids[j]] = lp
         return out
 
     def extent(self, s_tol: float = 0.0):

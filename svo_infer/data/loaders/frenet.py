@@ -3,10 +3,10 @@ Frenet frame, lanes, smoothing, neighbours, plausibility. Shared by the two load
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pandas as pd
-
-import logging
 
 from svo_infer.data.lanes import LANE_TABLE_COLUMNS, RoadMap
 from svo_infer.data.loaders.coverage import travel_directions, trim_to_map

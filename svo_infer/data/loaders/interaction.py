@@ -13,24 +13,41 @@ Canonical conversion (:mod:`svo_infer.data.roadframe`, :mod:`svo_infer.data.lane
 
 * the road frame: with the map, ``x`` is the arc length along the road's left edge (left bound
   of the leftmost lanelets, in the direction of travel) and ``y`` the signed offset from it,
-  positive to the driver's left; lane ids are the lanelets' lane numbers (1 = leftmost) and
+  positive to the driver's left; lane ids are the lanelets' lane numbers (1 = leftmost);
   the lane table (``attrs["lanes"]``) gives :func:`~svo_infer.data.neighbours.assign_neighbours`
-  the lanes' offsets and widths (lanes that end or merge). A row outside every lanelet (by
-  more than ``map_tolerance``) is an error. Without the map, a reference line is fitted to the
+  the lanes' offsets and widths (lanes that end or merge) and, in column ``through``, whether a
+  lane continues to the end of the mapped road (False for on-ramps and acceleration lanes).
+  Lanes follow the lanelet graph (successors: shared end points): a vehicle keeps its
+  lanelet while it lies inside it, then its successor, so where a ramp's lanelet converges
+  into the main lane (the two overlap) a ramp car keeps the ramp's lane id until it leaves
+  the ramp lanelet or that lanelet ends. Without the map, a reference line is fitted to the
   traffic (:func:`~svo_infer.data.roadframe.fit_reference`; its RMS residual is in
   ``attrs["road"]["recordings"][rec]["rms_residual_m"]``) and placed at the left edge of the
   leftmost lane, so the frame is the same up to the fit;
-* directions: a vehicle's direction is the sign of the median of ``cos(psi - reference
-  heading)`` over its rows; the recording's main direction is the majority's; vehicles
-  driving the other way go to recording ``<rec>_reverse`` with their own frame
-  (``direction="split"``, default; as HighD's ``drivingDirection == 1``), are dropped and
-  counted (``"forward"``) or raise (``"error"``). A vehicle heading against its own
-  direction (|cos| > 0.5) in 3 or more rows is an error (mixed directions);
+* map coverage (:mod:`svo_infer.data.loaders.coverage`): the published tracks begin a few
+  metres before the map's first lanelets, so the lanelets at the ends of the mapped road
+  extend ``map_tolerance_s`` (10 m) along their end tangents; a row is on the map when a
+  lanelet spans its arc length and it lies at most ``map_tolerance`` (1 m) beside it. Rows off
+  the map at the start or end of a track are trimmed and counted in ``attrs["dropped"]``
+  (``rows_before_the_mapped_road``, ``rows_after_the_mapped_road``,
+  ``rows_beside_the_road_at_track_ends``); a row off the map between rows on it, or a vehicle
+  with no row on the map (wrong map or origin), is an error naming the file and line;
+* directions: a vehicle's direction is that of its motion along the map's seed line (the
+  sign of its net displacement, when at least 1 m; else the heading: the sign of the median
+  of ``cos(psi - reference heading)``). A vehicle whose heading disagrees with its motion
+  throughout (a heading flipped by 180 deg) is read by its motion, listed in
+  ``attrs["flipped_heading"]`` (``[recording, id]``) and logged. The recording's main
+  direction is the map's when the map models one direction, else the majority's; vehicles
+  driving the other way go to recording ``<rec>_reverse`` with their own frame (the map's
+  lanelets of that direction, or a reference fitted to them when the map has none;
+  ``direction="split"``, default; as HighD's ``drivingDirection == 1``), are dropped and
+  counted (``"forward"``) or raise (``"error"``). A vehicle whose heading turns against its
+  own direction (|cos| > 0.5) in 3 or more rows is an error (mixed directions);
 * kinematics: positions are projected to ``(s, d)`` and smoothed by the cubic
   Savitzky-Golay filter of :func:`~svo_infer.data.roadframe.savgol_segments` (window
   ``smooth_s`` = 1.0 s: drone tracks are far less noisy than NGSIM's); ``vx, vy, ax, ay`` are
   the derivatives of the smoothed ``s, d``. The file's ``vx, vy`` are not used; ``psi_rad``
-  only gives the direction. ``t = frame_id / 10``;
+  only breaks ties of the direction and flags mixed directions. ``t = frame_id / 10``;
 * then :func:`~svo_infer.data.neighbours.assign_neighbours`,
   :func:`~svo_infer.data.schema.finalize_tracks` and
   :func:`~svo_infer.data.plausible.check_plausible` (``check=False`` skips it).
@@ -188,8 +205,9 @@ def read_interaction(
     Parameters
     ----------
     tracks_csv : a ``vehicle_tracks_NNN.csv``, a list of them (same location and map), or a
-        directory (every ``vehicle_tracks_*.csv`` in it; ``pedestrian_tracks_*.csv`` are
-        skipped and counted in ``attrs["skipped_files"]``, with a warning).
+        directory (every ``vehicle_tracks_*.csv`` in it, sorted, recordings
+        ``<folder>_<NNN>``; ``pedestrian_tracks_*.csv`` are skipped and counted in
+        ``attrs["skipped_files"]``, with a warning).
     map_osm : the location's lanelet2 ``.osm`` map, or None (a reference line fitted to the
         traffic; see the module docstring).
     origin : ``(lat0, lon0)`` [deg] of the map's local frame (INTERACTION: ``(0, 0)``).
@@ -211,13 +229,15 @@ def read_interaction(
     -------
     The canonical track table at the file's rate (10 Hz); ``attrs``: ``format = "interaction"``,
     ``road`` (reference, map, per recording the direction, the reference's length and
-    vertices, lanes, ``max_abs_kappa_d``, the fit's residual), ``lanes`` (the lane table).
+    vertices, lanes, ``max_abs_kappa_d``, the fit's residual), ``lanes`` (the lane table,
+    with ``through``), ``dropped`` (rows trimmed at track ends, by reason),
+    ``flipped_heading`` (``[recording, id]`` of vehicles read against their heading).
 
     Raises
     ------
     DataError : missing columns, NaN, duplicate (track, frame), unknown agent types, frames
-        out of order, timestamps not matching frames, pedestrian files, tracks outside the
-        map, mixed directions, implausible motion — naming the file, line and column.
+        out of order, timestamps not matching frames, pedestrian files, a row beside the road
+        in the middle of a track, a vehicle entirely off the map, mixed directions, implausible motion — naming the file, line and column.
     """
     if isinstance(tracks_csv, (list, tuple)):
         paths = [Path(p) for p in tracks_csv]
