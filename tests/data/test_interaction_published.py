@@ -244,3 +244,13 @@ def test_converging_ramp_lanelet_graph():
     assert (lane[s < 160] == 3).all() and (lane[s > 161] == 2).all()
     best = dr.locate(s, d, 1.0)[0]
     assert (best[(s > 126) & (s < 160)] == 2).all()
+
+
+@pytest.mark.skipif(not lanelet2_available(), reason="lanelet2 not installed")
+def test_routing_graph_and_geometry_agree(truth):
+    a, _ = D.read_lanelet_osm(truth.attrs["map"], backend="lanelet2")
+    b, _ = D.read_lanelet_osm(truth.attrs["map"], backend="xml")
+    ra, rb = RoadMap(a).directions[1], RoadMap(b).directions[1]
+    assert ra.graph == "lanelet2 routing graph" and rb.graph == "shared end points"
+    assert ra.successors == rb.successors and sum(map(len, ra.successors)) > 0
+    assert ra.lane_of == rb.lane_of and ra.through == rb.through

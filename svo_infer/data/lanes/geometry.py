@@ -13,13 +13,16 @@ _JOIN_TOL = 0.1  # [m] end points of joined bounds
 class Lanelet:
     """One lanelet: ``left``, ``right`` (n, 2) / (m, 2) polylines [m] in the direction of
     travel; ``id``; ``subtype`` (lanelet2 ``subtype`` tag or CommonRoad lanelet type);
-    ``attributes`` (the source's tags)."""
+    ``attributes`` (the source's tags); ``successors``: ids of the lanelets following it in
+    lanelet2's routing graph (read with lanelet2), or None (then from the geometry: shared
+    end points, :func:`lanelet_successors`)."""
 
     id: int
     left: np.ndarray
     right: np.ndarray
     subtype: str = "road"
     attributes: dict = field(default_factory=dict)
+    successors: list | None = None
 
     def centreline(self, step: float = 1.0) -> np.ndarray:
         """(M, 2) centreline [m]: both bounds resampled at the same arc-length fractions

@@ -221,6 +221,7 @@ def _parse_osm_lanelet2(path: Path, origin):
 
     proj = UtmProjector(Origin(float(origin[0]), float(origin[1])))
     lmap, errors = lanelet2.io.loadRobust(str(path), proj)
+    following = _routing_successors(lmap)
     out, skipped = [], []
     for ll in lmap.laneletLayer:
         attrs = {k: str(v) for k, v in ll.attributes.items()}
@@ -231,10 +232,29 @@ def _parse_osm_lanelet2(path: Path, origin):
         R = np.array([(p.x, p.y) for p in ll.rightBound], np.float64)
         if len(L) < 2 or len(R) < 2:
             raise DataError(f"{path}: lanelet {ll.id}: a bound has fewer than 2 nodes")
+        L0 = L[0].copy()
         L, R = orient_lanelet(L, R)
-        out.append(Lanelet(int(ll.id), L, R, attrs.get("subtype", "road"), attrs))
+        # the graph's successors hold for lanelet2's orientation only
+        nxt = following.get(int(ll.id)) if np.array_equal(L[0], L0) else None
+        out.append(Lanelet(int(ll.id), L, R, attrs.get("subtype", "road"), attrs, nxt))
     out.sort(key=lambda a: a.id)
     return out, skipped, [str(e) for e in errors]
+
+
+def _routing_successors(lmap) -> dict:
+    """lanelet id -> ids of the lanelets following it in lanelet2's routing graph (German
+    vehicle traffic rules); empty when the graph cannot be built."""
+    try:
+        import lanelet2
+
+        rules = lanelet2.traffic_rules.create(
+            lanelet2.traffic_rules.Locations.Germany,
+            lanelet2.traffic_rules.Participants.Vehicle,
+        )
+        graph = lanelet2.routing.RoutingGraph(lmap, rules)
+        return {int(ll.id): [int(f.id) for f in graph.following(ll)] for ll in lmap.laneletLayer}
+    except Exception:  # no routing module, or a map the graph refuses: the geometry decides
+        return {}
 
 
 def read_lanelet_osm(path, *, origin=(0.0, 0.0), backend: str = "auto"):

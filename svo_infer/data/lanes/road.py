@@ -31,8 +31,9 @@ class DirectionRoad:
     lanelet_ids : (J,) int.
     lane_of : dict lanelet id -> lane number (1 = leftmost).
     s_range : (J, 2) [m] — each lanelet's arc-length range along ``ref``.
-    successors, predecessors : lists of J lists of positions (the lanelet graph: both bounds'
-        ends meet the next lanelet's starts within 0.1 m).
+    successors, predecessors : lists of J lists of positions (the lanelet graph: lanelet2's
+        routing graph when the lanelets were read with lanelet2, else both bounds' ends
+        meeting the next lanelet's starts within 0.1 m; ``graph`` says which).
     through : dict lanelet id -> bool (:meth:`lane_table`).
     """
 
@@ -55,7 +56,15 @@ class DirectionRoad:
             self._dr.append(np.interp(sc, *_mono(sr, dr)))
             rng.append((sc[0], sc[-1]))
         self.s_range = np.array(rng, np.float64).reshape(-1, 2)
-        self.successors = lanelet_successors(self.lanelets) if self.lanelets else []
+        pos = {int(ll.id): j for j, ll in enumerate(self.lanelets)}
+        if self.lanelets and all(ll.successors is not None for ll in self.lanelets):
+            self.graph = "lanelet2 routing graph"
+            self.successors = [
+                [pos[i] for i in ll.successors if i in pos] for ll in self.lanelets
+            ]
+        else:
+            self.graph = "shared end points"
+            self.successors = lanelet_successors(self.lanelets) if self.lanelets else []
         self.predecessors = [[] for _ in self.lanelets]
         for j, nxt in enumerate(self.successors):
             for k in nxt:
