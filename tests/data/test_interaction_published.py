@@ -254,3 +254,31 @@ def test_routing_graph_and_geometry_agree(truth):
     assert ra.graph == "lanelet2 routing graph" and rb.graph == "shared end points"
     assert ra.successors == rb.successors and sum(map(len, ra.successors)) > 0
     assert ra.lane_of == rb.lane_of and ra.through == rb.through
+
+
+def test_trimmed_at_track_ends_by_reason(truth, tmp_path):
+    """A shorter longitudinal tolerance trims the start rows before the map (counted as such);
+    a track whose last rows leave the road sideways loses them (counted as beside)."""
+    src = sorted(Path(truth.attrs["tracks_dir"]).glob("vehicle_tracks_*.csv"))[0]
+    d = pd.read_csv(src)
+    last = d.loc[d["track_id"] == 1, "frame_id"].max()
+    sel = (d["track_id"] == 1) & (d["frame_id"] > last - 5)
+    d.loc[sel, "y"] += 12.0
+    folder = tmp_path / "DR_ENDS"
+    folder.mkdir()
+    d.to_csv(folder / "vehicle_tracks_000.csv", index=False)
+    tol = 2.5
+    tr = D.read_tracks(folder, map_osm=truth.attrs["map"], map_tolerance_s=tol)
+    sim = truth.attrs["sim"][truth.attrs["recordings"][0]]
+    s = sim["x"] + truth.attrs["s0"]
+    lo, hi = -tol, truth.attrs["map_end_s"] + tol
+    assert (np.abs(s - lo) > 0.05).all() and (np.abs(s - hi) > 0.05).all()  # no row on the line
+    n_before = int((s < lo).sum())
+    n_after = int((s > hi).sum())
+    assert n_before > 0
+    dropped = tr.attrs["dropped"]
+    assert dropped["rows_before_the_mapped_road"] == n_before
+    assert dropped["rows_beside_the_road_at_track_ends"] == 5
+    # vehicle 1's last 5 rows: beside, not after (it has not reached the map's end)
+    assert dropped["rows_after_the_mapped_road"] == n_after
+    assert len(tr[tr["recording"] == "DR_ENDS_000"]) == len(d) - n_before - n_after - 5

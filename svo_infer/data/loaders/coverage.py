@@ -97,8 +97,10 @@ def trim_to_map(droad, s, d, veh, *, tol, s_tol, where, xy, frames, source, map_
     # off rows beyond the road's ends: before / after it only if they lie in the band of its
     # end lanelets extended indefinitely (else beside it, as a map of another place gives)
     band = np.zeros(len(s), bool)
-    if off.any():
-        band[off] = droad.locate(s[off], d[off], tol, s_tol=1e9)[0] != 0
+    if off.any():  # laterally on the road where it starts (ends): its lanelets there
+        lo0, hi0 = droad.extent(0.0)
+        s_clamped = np.clip(s[off], lo0 + 1e-3, hi0 - 1e-3)
+        band[off] = droad.locate(s_clamped, d[off], tol)[0] != 0
     reason = np.where(band & (s < lo), 0, np.where(band & (s > hi), 1, 2))
     dropped = {}
     starts, ends = _runs(veh)
