@@ -144,6 +144,7 @@ def describe(tracks: pd.DataFrame) -> dict:
         "dropped": dict(tracks.attrs.get("dropped", {})),
         "filled": dict(tracks.attrs.get("filled", {})),
         "road": _road_summary(tracks.attrs.get("road")),
+        "flipped_heading": [list(x) for x in tracks.attrs.get("flipped_heading", [])],
     }
 
 
@@ -158,6 +159,7 @@ def _road_summary(road):
             for k in ("direction", "reference_length_m", "max_abs_kappa_d", "rms_residual_m")
             if k in r
         }
+        | {"fitted": str(r.get("reference", "")).startswith("fitted")}
         for name, r in road.get("recordings", {}).items()
     }
     return out
@@ -184,12 +186,17 @@ def format_description(d: dict) -> str:
     for name, r in road.get("recordings", {}).items():
         how = (
             f"map ({road.get('backend')})"
-            if road.get("reference") == "map"
+            if road.get("reference") == "map" and not r.get("fitted")
             else "fitted to the traffic"
         )
         fit = f", fit RMS {r['rms_residual_m']:.2f} m" if "rms_residual_m" in r else ""
         lines.append(
             f"  road frame {name}: {how}, {r.get('direction', '')} direction, reference "
             f"{r.get('reference_length_m', 0.0):.0f} m, max |kappa d| {r.get('max_abs_kappa_d', 0.0):.3f}{fit}"
+        )
+    if d.get("flipped_heading"):
+        lines.append(
+            "  read against their heading (by their motion): "
+            + ", ".join(f"{rec} vehicle {v}" for rec, v in d["flipped_heading"])
         )
     return "\n".join(lines)
