@@ -31,14 +31,48 @@ def _neither(path, found):
     )
 
 
+_TRACK_SUFFIXES = {".csv", ".txt", ".xml", ".mat"}
+
+
+def _location_files(folder: Path) -> Path:
+    """``folder`` checked as an INTERACTION location (see :func:`read_tracks`)."""
+    files = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    tracks = [p for p in files if p.suffix.lower() in _TRACK_SUFFIXES]
+    if not tracks:
+        raise DataError(
+            f"{folder}: an empty folder (no track files: expected INTERACTION "
+            f"vehicle_tracks_NNN.csv; found {len(files)} other file(s)"
+            f"{': ' + ', '.join(p.name for p in files[:5]) if files else ''})"
+        )
+    inter = [p for p in tracks if p.name.startswith(("vehicle_tracks_", "pedestrian_tracks_"))]
+    other = [p for p in tracks if p not in inter]
+    if other:
+        kinds = "INTERACTION vehicle_tracks_NNN.csv and " if inter else ""
+        raise DataError(
+            f"{folder}: mixed formats: {kinds}{len(other)} other track file(s) "
+            f"({', '.join(p.name for p in other[:5])}{' ...' if len(other) > 5 else ''}); a "
+            f"folder is read as one INTERACTION location (vehicle_tracks_NNN.csv only) — pass "
+            f"the files one by one, or move the others out"
+        )
+    return folder
+
+
 def read_tracks(path, map_osm=None, **kwargs) -> pd.DataFrame:
     """Read NGSIM (``.txt``/``.csv``), HighD (``NN_tracks.csv``), INTERACTION
     (``vehicle_tracks_NNN.csv``, optionally with its lanelet2 map ``map_osm``), CommonRoad
     (``.xml``) or a conv-social-pooling ``.mat``, detected from the name and the columns;
-    keyword arguments go to the reader."""
+    keyword arguments go to the reader.
+
+    A folder is read as one INTERACTION location: every ``vehicle_tracks_*.csv`` in it,
+    sorted, recordings ``<folder>_<NNN>`` (vehicles keyed by ``(recording, vehicle_id)``;
+    ``pedestrian_tracks_*.csv`` skipped, files other than tracks — ``.osm``, ``.md`` — ignored).
+    An empty folder, or one holding track files of another format (``.csv``, ``.txt``,
+    ``.xml``, ``.mat``) beside them, is an error naming them."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such file")
+    if path.is_dir():
+        return read_interaction(_location_files(path), map_osm, **kwargs)
     suffix = path.suffix.lower()
     if map_osm is not None:
         if suffix != ".csv":
@@ -110,6 +144,7 @@ def describe(tracks: pd.DataFrame) -> dict:
         "dropped": dict(tracks.attrs.get("dropped", {})),
         "filled": dict(tracks.attrs.get("filled", {})),
         "road": _road_summary(tracks.attrs.get("road")),
+        "flipped_heading": [list(x) for x in tracks.attrs.get("flipped_heading", [])],
     }
 
 
@@ -124,6 +159,7 @@ def _road_summary(road):
             for k in ("direction", "reference_length_m", "max_abs_kappa_d", "rms_residual_m")
             if k in r
         }
+        | {"fitted": str(r.get("reference", "")).startswith("fitted")}
         for name, r in road.get("recordings", {}).items()
     }
     return out
@@ -150,12 +186,17 @@ def format_description(d: dict) -> str:
     for name, r in road.get("recordings", {}).items():
         how = (
             f"map ({road.get('backend')})"
-            if road.get("reference") == "map"
+            if road.get("reference") == "map" and not r.get("fitted")
             else "fitted to the traffic"
         )
         fit = f", fit RMS {r['rms_residual_m']:.2f} m" if "rms_residual_m" in r else ""
         lines.append(
             f"  road frame {name}: {how}, {r.get('direction', '')} direction, reference "
             f"{r.get('reference_length_m', 0.0):.0f} m, max |kappa d| {r.get('max_abs_kappa_d', 0.0):.3f}{fit}"
+        )
+    if d.get("flipped_heading"):
+        lines.append(
+            "  read against their heading (by their motion): "
+            + ", ".join(f"{rec} vehicle {v}" for rec, v in d["flipped_heading"])
         )
     return "\n".join(lines)
