@@ -3,7 +3,8 @@ estimator's reward family ``R_α``) among IDM background traffic; seeded scenari
 multi-lane highway and a merge shaped like the paper's case study) and writers of NGSIM and
 HighD files plus a truth table; simulated prediction clips with true α and SVO posterior
 draws (:func:`prediction_dataset`), and two-interaction scenes whose earlier meeting reveals
-the SVO that the later one depends on (:func:`interaction_dataset`). See
+the SVO that the later one depends on (:func:`interaction_dataset`); a simulated INTERACTION
+merge location with the published recordings' quirks (:func:`write_merge_location`). See
 :mod:`svo_infer.sim.core` for the conventions.
 
 May import: every layer below (:mod:`svo_infer.data` … :mod:`svo_infer.temporal`); not
@@ -27,6 +28,7 @@ from svo_infer.sim.interactions import (
     interaction_scenes,
 )
 from svo_infer.sim.io import FORMATS, write_scenario
+from svo_infer.sim.location import LOCATION, write_merge_location
 from svo_infer.sim.planner import maxent_plan, plan_windows
 from svo_infer.sim.prediction import (
     PREDICTION_ALPHAS,
@@ -47,6 +49,8 @@ from svo_infer.sim.scenarios import (
 )
 
 __all__ = [
+    "write_merge_location",
+    "LOCATION",
     "Vehicle",
     "simulate",
     "highway",
