@@ -70,7 +70,28 @@ def segment_starts(keys, frames, step: int = 1) -> np.ndarray:
     return np.flatnonzero(np.r_[True, new])
 
 
-def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3):
+def _end_fit_matrices(w: int, order: int, dt: float):
+    """Least-squares polynomial fits of degree ``order`` to ``w`` samples, evaluated (value and
+    first two derivatives) at the first and last ``w // 2`` samples: two (3, w // 2, w)
+    arrays ``(head, tail)`` to apply to the first and last ``w`` values of a segment."""
+    k = np.arange(w, dtype=np.float64) - 0.5 * (w - 1)  # centred sample index (conditioning)
+    pinv = np.linalg.pinv(np.vander(k, order + 1, increasing=True))  # (order + 1, w)
+    h = w // 2
+
+    def at(x):
+        out = np.zeros((3, len(x), w))
+        for p in range(order + 1):
+            out[0] += np.outer(x**p, pinv[p])
+            if p >= 1:
+                out[1] += np.outer(p * x ** (p - 1), pinv[p]) / dt
+            if p >= 2:
+                out[2] += np.outer(p * (p - 1) * x ** (p - 2), pinv[p]) / dt**2
+        return out
+
+    return at(k[:h]), at(k[w - h :])
+
+
+def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, end_order=None):
     """Cubic Savitzky-Golay smoothing and differentiation within each contiguous segment.
 
     Parameters
@@ -80,20 +101,33 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3):
     window : int, odd — window in frames; shortened to the segment when the segment is
         shorter (to its length, made odd). Segments need at least ``order + 2`` frames.
     dt : float — frame interval [s].
-    order : polynomial order (3).
+    order : polynomial order (3) of the centred fits.
+    end_order : polynomial order of the fits at the segment ends (default ``min(order, 2)``).
 
     Returns
     -------
     pos, vel, acc : (n,) float each — the smoothed values [m] and the first [m/s] and second
-        [m/s²] derivatives of the same local polynomial fits
-        (``scipy.signal.savgol_filter(..., mode="interp")`` with ``deriv=0, 1, 2``).
+        [m/s²] derivatives of the same local polynomial fits. Where the centred window fits in
+        the segment they are ``scipy.signal.savgol_filter(..., deriv=0, 1, 2)`` (order
+        ``order``). In the first and last ``window // 2`` frames of a segment they come from
+        one least-squares fit of order ``end_order`` to the segment's first (last) ``window``
+        frames, evaluated at each frame: ``savgol_filter(..., mode="interp")`` evaluates a
+        cubic at the edge of its window, where its second derivative carries 5.7 times the
+        noise of the centred estimate (the first 3.3 times; window 11) — on real tracks
+        accelerations above 15 m/s² in the last two frames. The second derivative of a
+        quadratic fit is the same at every frame of its window, so the acceleration in the end
+        frames equals the last centred one (the centred cubic and quadratic agree there) and
+        its noise is the interior's. Exact for tracks of constant acceleration (polynomials of
+        order ``end_order``) at every frame; interior values are unchanged.
     """
     from scipy.signal import savgol_filter  # imported here: scipy.signal costs ~0.8 s at import
 
     v = np.asarray(values, dtype=np.float64)
     n = len(v)
+    end_order = min(int(order), 2) if end_order is None else int(end_order)
     pos, vel, acc = np.empty(n), np.empty(n), np.empty(n)
     bounds = np.append(np.asarray(seg_starts, dtype=np.int64), n)
+    ends: dict = {}
     for a, b in zip(bounds[:-1], bounds[1:], strict=False):
         m = b - a
         w = min(window, m if m % 2 else m - 1)
@@ -101,6 +135,15 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3):
         pos[a:b] = savgol_filter(seg, w, order, mode="interp")
         vel[a:b] = savgol_filter(seg, w, order, deriv=1, delta=dt, mode="interp")
         acc[a:b] = savgol_filter(seg, w, order, deriv=2, delta=dt, mode="interp")
+        if end_order >= order:
+            continue
+        if w not in ends:
+            ends[w] = _end_fit_matrices(w, end_order, dt)
+        head, tail = ends[w]
+        h = w // 2
+        for out, j in ((pos, 0), (vel, 1), (acc, 2)):
+            out[a : a + h] = head[j] @ seg[:w]
+            out[b - h : b] = tail[j] @ seg[m - w :]
     return pos, vel, acc
 
 

@@ -75,9 +75,22 @@ def test_savgol_segments_is_the_ngsim_filter():
     starts = segment_starts([np.r_[np.zeros(30), np.ones(30)]], np.r_[np.arange(30), np.arange(30)])
     assert list(starts) == [0, 30]
     p, v1, v2 = savgol_segments(v, starts, 21, 0.1)
-    assert np.array_equal(p[:30], savgol_filter(v[:30], 21, 3, mode="interp"))
-    assert np.array_equal(v1[30:], savgol_filter(v[30:], 21, 3, deriv=1, delta=0.1, mode="interp"))
-    assert np.array_equal(v2[:30], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp"))
+    # where the centred window fits (rows 10..19 of each segment): the filter itself
+    assert np.array_equal(p[10:20], savgol_filter(v[:30], 21, 3, mode="interp")[10:20])
+    assert np.array_equal(
+        v1[40:50], savgol_filter(v[30:], 21, 3, deriv=1, delta=0.1, mode="interp")[10:20]
+    )
+    assert np.array_equal(
+        v2[10:20], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp")[10:20]
+    )
+    # the first and last 10 rows: one quadratic fit to the segment's first (last) 21 rows
+    t = np.arange(21) * 0.1
+    for seg, rows in ((v[:21], slice(0, 10)), (v[39:], slice(50, 60))):
+        c = np.polyfit(t, seg, 2)
+        at = t[:10] if rows.start == 0 else t[11:]
+        assert np.allclose(p[rows], np.polyval(c, at), atol=1e-9)
+        assert np.allclose(v1[rows], np.polyval(np.polyder(c), at), atol=1e-8)
+        assert np.allclose(v2[rows], 2 * c[0], atol=1e-7)
     assert (
         window_frames(2.1, 10.0) == 21
         and window_frames(1.0, 10.0) == 11
