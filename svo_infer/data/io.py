@@ -87,10 +87,17 @@ def read_tracks(path, map_osm=None, **kwargs) -> pd.DataFrame:
     )
 
 
+#: [m/s] median |stored - position speed| above which a file's stored velocities are said to
+#: disagree with its positions (central differences at 10 Hz agree to ~0.03 m/s on real data)
+STORED_VELOCITY_DISAGREES_MPS = 0.1
+
+
 def describe(tracks: pd.DataFrame) -> dict:
-    """What a canonical table holds: per recording vehicles, rows, duration, lanes; the frame
-    rate, the format and what the loader dropped (and why)."""
+    """What a canonical table holds: per recording vehicles, rows, duration, lanes (and, for
+    loaders that compare them, how the file's stored velocities agree with its positions:
+    ``stored_velocity``); the frame rate, the format and what the loader dropped (and why)."""
     fr = float(tracks.attrs.get("frame_rate", np.nan))
+    road_recs = (tracks.attrs.get("road") or {}).get("recordings", {})
     recs = {}
     for name, g in tracks.groupby("recording", sort=True):
         recs[str(name)] = {
@@ -100,6 +107,9 @@ def describe(tracks: pd.DataFrame) -> dict:
             "lanes": sorted(int(v) for v in g["lane_id"].unique()),
             "mean_speed_mps": float(g["speed"].mean()),
         }
+        sv = (road_recs.get(str(name)) or {}).get("stored_velocity")
+        if sv:
+            recs[str(name)]["stored_velocity"] = dict(sv)
     return {
         "source": tracks.attrs.get("source", ""),
         "format": tracks.attrs.get("format", ""),
@@ -113,6 +123,24 @@ def describe(tracks: pd.DataFrame) -> dict:
     }
 
 
+def _stored_velocity_line(name, sv) -> str:
+    """One sentence on a recording's stored velocities against its positions."""
+    if not sv.get("rows"):
+        return f"  stored velocity {name}: no row to compare with the positions"
+    med, p99, signed = sv["median_abs_mps"], sv["p99_abs_mps"], sv["median_mps"]
+    figures = (
+        f"|stored - position speed| median {med:.2f} m/s, p99 {p99:.2f} m/s over {sv['rows']} "
+        f"rows (position speed: central differences of the file's positions)"
+    )
+    if med > STORED_VELOCITY_DISAGREES_MPS:
+        return (
+            f"  stored velocity {name}: DISAGREES with the file's own positions — {figures}; "
+            f"stored speeds are {'higher' if signed > 0 else 'lower'} by a median "
+            f"{abs(signed):.2f} m/s. Not used: speeds here come from the positions"
+        )
+    return f"  stored velocity {name}: agrees with the positions — {figures}"
+
+
 def _road_summary(road):
     """The road frame of the INTERACTION / CommonRoad loaders, in a few numbers."""
     if not road:
@@ -121,7 +149,15 @@ def _road_summary(road):
     out["recordings"] = {
         name: {
             k: r[k]
-            for k in ("direction", "reference_length_m", "max_abs_kappa_d", "rms_residual_m")
+            for k in (
+                "direction",
+                "reference_length_m",
+                "max_abs_kappa_d",
+                "max_abs_kappa",
+                "reference_smoothing_m",
+                "reference_max_deviation_m",
+                "rms_residual_m",
+            )
             if k in r
         }
         for name, r in road.get("recordings", {}).items()
@@ -146,6 +182,9 @@ def format_description(d: dict) -> str:
         lines.append("  rows filtered: none")
     if d.get("filled"):
         lines.append("  values filled: " + "; ".join(f"{k}: {v}" for k, v in d["filled"].items()))
+    for name, r in d["recordings"].items():
+        if r.get("stored_velocity"):
+            lines.append(_stored_velocity_line(name, r["stored_velocity"]))
     road = d.get("road") or {}
     for name, r in road.get("recordings", {}).items():
         how = (
@@ -154,6 +193,13 @@ def format_description(d: dict) -> str:
             else "fitted to the traffic"
         )
         fit = f", fit RMS {r['rms_residual_m']:.2f} m" if "rms_residual_m" in r else ""
+        if "reference_smoothing_m" in r:
+            fit += (
+                f", smoothed over {r['reference_smoothing_m']:g} m (within "
+                f"{r.get('reference_max_deviation_m', 0.0):.2f} m of the lanelet bound)"
+            )
+        if "max_abs_kappa" in r:
+            fit += f", max |kappa| {r['max_abs_kappa']:.2g} 1/m"
         lines.append(
             f"  road frame {name}: {how}, {r.get('direction', '')} direction, reference "
             f"{r.get('reference_length_m', 0.0):.0f} m, max |kappa d| {r.get('max_abs_kappa_d', 0.0):.3f}{fit}"

@@ -18,8 +18,11 @@ from svo_infer.data.schema import DataError
 __all__ = ["check_plausible", "PLAUSIBLE_LIMITS"]
 
 #: default bounds: speed [m/s], |acceleration| [m/s²], |jerk| [m/s³], minimum longitudinal
-#: velocity [m/s] (negative = driving against the direction of travel)
-PLAUSIBLE_LIMITS = {"max_speed": 70.0, "max_accel": 15.0, "max_jerk": 50.0, "min_vx": -0.5}
+#: velocity [m/s] (negative = driving against the direction of travel; -1 m/s leaves room for
+#: the position jitter of real recordings at a standstill: in the NGSIM US-101 CommonRoad
+#: scenario USA_US101-15_1_T-1 a stopped vehicle's positions move back by 6 cm within 0.3 s
+#: and its smoothed vx reaches -0.5 m/s)
+PLAUSIBLE_LIMITS = {"max_speed": 70.0, "max_accel": 15.0, "max_jerk": 50.0, "min_vx": -1.0}
 
 
 def check_plausible(
@@ -45,7 +48,7 @@ def check_plausible(
     max_jerk : [m/s³] bound on the jerk ``|Δ(ax, ay)| / Δt`` between consecutive frames of a
         contiguous segment (None: not checked).
     min_vx : [m/s] lower bound on ``vx`` — every track must drive toward +x (its direction of
-        travel); -0.5 m/s leaves room for smoothing at standstill.
+        travel); -1 m/s leaves room for smoothing and position jitter at a standstill.
     source : file name for messages (default ``tracks.attrs["source"]``).
     where : (n,) strings naming each row in the source (e.g. ``"line 12"``); default
         ``"row i"`` (position in the table).

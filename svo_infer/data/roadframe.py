@@ -70,25 +70,26 @@ def segment_starts(keys, frames, step: int = 1) -> np.ndarray:
     return np.flatnonzero(np.r_[True, new])
 
 
-def _end_fit_matrices(w: int, order: int, dt: float):
-    """Least-squares polynomial fits of degree ``order`` to ``w`` samples, evaluated (value and
-    first two derivatives) at the first and last ``w // 2`` samples: two (3, w // 2, w)
-    arrays ``(head, tail)`` to apply to the first and last ``w`` values of a segment."""
-    k = np.arange(w, dtype=np.float64) - 0.5 * (w - 1)  # centred sample index (conditioning)
-    pinv = np.linalg.pinv(np.vander(k, order + 1, increasing=True))  # (order + 1, w)
+def _end_fit_rows(w: int, order: int, dt: float):
+    """Fits of degree ``order`` to the points of a centred window of ``w`` frames that lie in
+    the segment, for the first ``w // 2`` frames: a list of (3, h + 1 + i) arrays (value, first
+    and second derivative at frame ``i`` of the least-squares fit to frames ``0 .. i + h``)."""
     h = w // 2
-
-    def at(x):
-        out = np.zeros((3, len(x), w))
+    out = []
+    for i in range(h):
+        k = np.arange(i + h + 1, dtype=np.float64)
+        c = 0.5 * (i + h)  # centred abscissa (conditioning)
+        pinv = np.linalg.pinv(np.vander(k - c, order + 1, increasing=True))
+        x = float(i) - c
+        rows = np.zeros((3, len(k)))
         for p in range(order + 1):
-            out[0] += np.outer(x**p, pinv[p])
+            rows[0] += x**p * pinv[p]
             if p >= 1:
-                out[1] += np.outer(p * x ** (p - 1), pinv[p]) / dt
+                rows[1] += p * x ** (p - 1) * pinv[p] / dt
             if p >= 2:
-                out[2] += np.outer(p * (p - 1) * x ** (p - 2), pinv[p]) / dt**2
-        return out
-
-    return at(k[:h]), at(k[w - h :])
+                rows[2] += p * (p - 1) * x ** (p - 2) * pinv[p] / dt**2
+        out.append(rows)
+    return out
 
 
 def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, end_order=None):
@@ -102,23 +103,22 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, 
         shorter (to its length, made odd). Segments need at least ``order + 2`` frames.
     dt : float — frame interval [s].
     order : polynomial order (3) of the centred fits.
-    end_order : polynomial order of the fits at the segment ends (default ``min(order, 2)``).
+    end_order : polynomial order of the fits in the first and last ``window // 2`` frames
+        (default ``min(order, 2)``).
 
     Returns
     -------
     pos, vel, acc : (n,) float each — the smoothed values [m] and the first [m/s] and second
         [m/s²] derivatives of the same local polynomial fits. Where the centred window fits in
         the segment they are ``scipy.signal.savgol_filter(..., deriv=0, 1, 2)`` (order
-        ``order``). In the first and last ``window // 2`` frames of a segment they come from
-        one least-squares fit of order ``end_order`` to the segment's first (last) ``window``
-        frames, evaluated at each frame: ``savgol_filter(..., mode="interp")`` evaluates a
-        cubic at the edge of its window, where its second derivative carries 5.7 times the
-        noise of the centred estimate (the first 3.3 times; window 11) — on real tracks
-        accelerations above 15 m/s² in the last two frames. The second derivative of a
-        quadratic fit is the same at every frame of its window, so the acceleration in the end
-        frames equals the last centred one (the centred cubic and quadratic agree there) and
-        its noise is the interior's. Exact for tracks of constant acceleration (polynomials of
-        order ``end_order``) at every frame; interior values are unchanged.
+        ``order``). In the first and last ``window // 2`` frames the window is the centred
+        window cut at the segment's end (the frames that exist: ``window // 2 + 1`` at the
+        end frame) and the fit's order is ``end_order``. ``savgol_filter(..., mode="interp")``
+        instead evaluates one cubic fitted to the last full window at its edge, where the
+        second derivative carries 5.7 times the noise of the centred estimate (window 11):
+        on real tracks, accelerations above 15 m/s² in the last two frames. Exact for
+        polynomials of order ``end_order`` (constant acceleration) at every frame; interior
+        values are unchanged.
     """
     from scipy.signal import savgol_filter  # imported here: scipy.signal costs ~0.8 s at import
 
@@ -135,15 +135,17 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, 
         pos[a:b] = savgol_filter(seg, w, order, mode="interp")
         vel[a:b] = savgol_filter(seg, w, order, deriv=1, delta=dt, mode="interp")
         acc[a:b] = savgol_filter(seg, w, order, deriv=2, delta=dt, mode="interp")
-        if end_order >= order:
+        if end_order == order:
             continue
         if w not in ends:
-            ends[w] = _end_fit_matrices(w, end_order, dt)
-        head, tail = ends[w]
-        h = w // 2
-        for out, j in ((pos, 0), (vel, 1), (acc, 2)):
-            out[a : a + h] = head[j] @ seg[:w]
-            out[b - h : b] = tail[j] @ seg[m - w :]
+            ends[w] = _end_fit_rows(w, end_order, dt)
+        back = seg[::-1]
+        for i, rows in enumerate(ends[w]):
+            k = rows.shape[1]
+            p0, p1, p2 = rows @ seg[:k]
+            pos[a + i], vel[a + i], acc[a + i] = p0, p1, p2
+            q0, q1, q2 = rows @ back[:k]  # the same fit run backwards in time: odd derivative flips
+            pos[b - 1 - i], vel[b - 1 - i], acc[b - 1 - i] = q0, -q1, q2
     return pos, vel, acc
 
 

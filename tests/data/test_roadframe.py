@@ -83,14 +83,18 @@ def test_savgol_segments_is_the_ngsim_filter():
     assert np.array_equal(
         v2[10:20], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp")[10:20]
     )
-    # the first and last 10 rows: one quadratic fit to the segment's first (last) 21 rows
-    t = np.arange(21) * 0.1
-    for seg, rows in ((v[:21], slice(0, 10)), (v[39:], slice(50, 60))):
-        c = np.polyfit(t, seg, 2)
-        at = t[:10] if rows.start == 0 else t[11:]
-        assert np.allclose(p[rows], np.polyval(c, at), atol=1e-9)
-        assert np.allclose(v1[rows], np.polyval(np.polyder(c), at), atol=1e-8)
-        assert np.allclose(v2[rows], 2 * c[0], atol=1e-7)
+    # the first and last 10 rows: quadratic fits to the frames of their window that exist
+    t = np.arange(30) * 0.1
+    for i in (0, 3, 9):
+        c = np.polyfit(t[: i + 11], v[: i + 11], 2)  # row i of segment 1: frames 0 .. i + 10
+        assert p[i] == pytest.approx(np.polyval(c, t[i]), abs=1e-9)
+        assert v1[i] == pytest.approx(np.polyval(np.polyder(c), t[i]), abs=1e-8)
+        assert v2[i] == pytest.approx(2 * c[0], abs=1e-7)
+        j = 29 - i  # row j of segment 2: frames j - 10 .. 29
+        c = np.polyfit(t[j - 10 :], v[30 + j - 10 :], 2)
+        assert p[30 + j] == pytest.approx(np.polyval(c, t[j]), abs=1e-9)
+        assert v1[30 + j] == pytest.approx(np.polyval(np.polyder(c), t[j]), abs=1e-8)
+        assert v2[30 + j] == pytest.approx(2 * c[0], abs=1e-7)
     assert (
         window_frames(2.1, 10.0) == 21
         and window_frames(1.0, 10.0) == 11

@@ -10,11 +10,14 @@ shapes (``length``, ``width`` [m]); lanelets with left/right vertices oriented i
 direction of travel.
 
 Canonical conversion: as for INTERACTION (:mod:`svo_infer.data.loaders.interaction`) — the
-lanelets give the road frame (left edge of the leftmost lanelets, arc length along the
-direction of travel, offset positive to the left), lane numbers and the lane table;
+lanelets give the road frame (left edge of the leftmost lanelets, smoothed by
+:func:`svo_infer.data.smoothline.smooth_reference`; arc length along the direction of travel,
+offset positive to the left), lane numbers and the lane table;
 positions are projected and smoothed (cubic Savitzky-Golay, ``smooth_s`` = 1.0 s) and
 ``vx, vy, ax, ay`` are the derivatives of the smoothed ``s, d``; ``orientation`` only gives
-the direction (the file's velocities are not used); ``frame = time_step``, ``t = time_step
+the direction (the file's velocities are not used: in converted recordings such as the
+NGSIM US-101 scenarios they can disagree with the positions, which
+:func:`svo_infer.data.describe` reports); ``frame = time_step``, ``t = time_step
 * dt``, frame rate ``1 / dt``; ``vehicle_id = obstacle_id``; ``recording`` = the scenario's
 benchmark id. Static obstacles are not vehicles: they are counted in
 ``attrs["dropped"]["static_obstacles"]`` and left out. A file without dynamic obstacles (a
@@ -32,6 +35,7 @@ import pandas as pd
 from svo_infer.data.lanes import Lanelet
 from svo_infer.data.loaders.frenet import world_to_canonical
 from svo_infer.data.schema import DataError
+from svo_infer.data.smoothline import SMOOTH_REFERENCE_M
 
 __all__ = ["read_commonroad", "write_commonroad", "COMMONROAD_VEHICLE_TYPES"]
 
@@ -67,6 +71,7 @@ def read_commonroad(
     vehicle_types=COMMONROAD_VEHICLE_TYPES,
     recording: str | None = None,
     check: bool = True,
+    smooth_reference_m: float | None = SMOOTH_REFERENCE_M,
 ) -> pd.DataFrame:
     """Read a CommonRoad XML scenario's dynamic obstacles into the canonical table.
 
@@ -78,6 +83,9 @@ def read_commonroad(
         raise, naming the obstacle) or ``"drop"`` (counted in ``attrs["dropped"]``).
     vehicle_types : obstacle types read as vehicles (CommonRoad ``ObstacleType`` values).
     recording : recording name (default: the scenario's benchmark id, else the file stem).
+    smooth_reference_m : smoothing length [m] of the lanelet reference lines
+        (:func:`svo_infer.data.smoothline.smooth_reference`); None or 0: the spline through
+        the bound's vertices.
 
     Returns
     -------
@@ -152,16 +160,31 @@ def read_commonroad(
                 raise DataError(f"{path}, {where}: no exact position (found {type(pos).__name__})")
             ori = getattr(st, "orientation", None)
             ori = np.nan if ori is None else float(_value(ori, "orientation", where, path))
+            vel = getattr(st, "velocity", None)
+            vel = np.nan if vel is None else float(_value(vel, "velocity", where, path))
             x, y = float(pos[0]), float(pos[1])
             if shift and np.isfinite(ori):  # centre of the rectangle
                 x, y = x - shift * np.cos(ori), y - shift * np.sin(ori)
-            rows.append((oid, int(k), x, y, ori, float(shape.length), float(shape.width), where))
+            rows.append(
+                (oid, int(k), x, y, ori, vel, float(shape.length), float(shape.width), where)
+            )
     if n_other:
         dropped["obstacles_of_other_types"] = n_other
     if not rows:
         raise DataError(f"{path}: no dynamic obstacle of the types {', '.join(sorted(allowed))}")
     raw = pd.DataFrame(
-        rows, columns=["vehicle_id", "frame", "x", "y", "heading", "length", "width", "where"]
+        rows,
+        columns=[
+            "vehicle_id",
+            "frame",
+            "x",
+            "y",
+            "heading",
+            "speed_file",
+            "length",
+            "width",
+            "where",
+        ],
     )
     for c in ("x", "y"):
         bad = ~np.isfinite(raw[c].to_numpy())
@@ -214,6 +237,7 @@ def read_commonroad(
         map_tolerance=map_tolerance,
         check=check,
         dropped=dropped,
+        smooth_reference_m=smooth_reference_m,
         dt=dt,
         planning_problems=n_pp,
     )

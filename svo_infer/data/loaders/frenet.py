@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from svo_infer.data.lanes import LANE_TABLE_COLUMNS, RoadMap
+from svo_infer.data.lanes import LANE_TABLE_COLUMNS, DirectionRoad, RoadMap
 from svo_infer.data.neighbours import assign_neighbours
 from svo_infer.data.plausible import check_plausible
 from svo_infer.data.roadframe import fit_reference, segment_starts, smooth_frenet, window_frames
 from svo_infer.data.schema import DataError, finalize_tracks
+from svo_infer.data.smoothline import SMOOTH_REFERENCE_M, smooth_reference
 
 _MIN_FRAMES = 5
 REVERSE_SUFFIX = "_reverse"
@@ -18,6 +19,43 @@ REVERSE_SUFFIX = "_reverse"
 
 def _fmt_xy(x, y):
     return f"({x:.2f}, {y:.2f})"
+
+
+def stored_speed_check(xy, speed_file, vehicle, frame, dt: float) -> dict:
+    """How a file's stored speeds agree with its own positions.
+
+    Parameters
+    ----------
+    xy : (n, 2) [m] world positions; speed_file : (n,) [m/s] the file's stored speeds (NaN:
+        none); vehicle, frame : (n,) — rows sorted by vehicle and frame; dt : [s].
+
+    Returns
+    -------
+    dict — ``rows`` (rows compared: those with a stored speed and both neighbouring frames of
+    the same vehicle), ``median_abs_mps`` and ``p99_abs_mps`` (median and 99th percentile of
+    ``|stored - position speed|``), ``median_mps`` (median of ``stored - position speed``);
+    the position speed is the central difference ``|p[i+1] - p[i-1]| / (2 dt)``. NaN figures
+    when no row can be compared.
+    """
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    v = np.asarray(speed_file, np.float64)
+    n = len(v)
+    out = {"rows": 0, "median_abs_mps": np.nan, "p99_abs_mps": np.nan, "median_mps": np.nan}
+    if n < 3:
+        return out
+    seg = np.cumsum(np.isin(np.arange(n), segment_starts([vehicle], frame)))
+    mid = np.flatnonzero((seg[1:-1] == seg[:-2]) & (seg[1:-1] == seg[2:])) + 1
+    implied = np.hypot(*(xy[mid + 1] - xy[mid - 1]).T) / (2.0 * float(dt))
+    diff = v[mid] - implied
+    diff = diff[np.isfinite(diff)]
+    if len(diff):
+        out.update(
+            rows=int(len(diff)),
+            median_abs_mps=float(np.median(np.abs(diff))),
+            p99_abs_mps=float(np.quantile(np.abs(diff), 0.99)),
+            median_mps=float(np.median(diff)),
+        )
+    return out
 
 
 def world_to_canonical(
@@ -34,11 +72,18 @@ def world_to_canonical(
     lane_width: float = 3.7,
     check: bool = True,
     dropped: dict | None = None,
+    smooth_reference_m: float | None = SMOOTH_REFERENCE_M,
     **attrs,
 ) -> pd.DataFrame:
     """``raw``: one row per vehicle and frame with ``recording, vehicle_id, frame, x, y``
-    (world, vehicle centre [m]), ``heading`` [rad], ``length, width`` [m] and ``where`` (how
-    the source names the row, for messages). See :func:`svo_infer.data.read_interaction`."""
+    (world, vehicle centre [m]), ``heading`` [rad], ``length, width`` [m], ``where`` (how
+    the source names the row, for messages) and optionally ``speed_file`` [m/s] (the file's
+    stored speed: compared with the positions, :func:`stored_speed_check`, in
+    ``attrs["road"]["recordings"][name]["stored_velocity"]``; never used). See :func:`svo_infer.data.read_interaction`.
+
+    With a map, each direction's reference line (the left bound of its leftmost lanelets) is
+    smoothed (:func:`svo_infer.data.smoothline.smooth_reference`, smoothing length
+    ``smooth_reference_m`` [m]; None or 0: the spline through the bound's vertices)."""
     if direction not in ("split", "forward", "error"):
         raise ValueError(f"direction must be 'split', 'forward' or 'error', got {direction!r}")
     dropped = dict(dropped or {})
@@ -47,6 +92,11 @@ def world_to_canonical(
     )
     map_name = (map_info or {}).get("path", "<map>")
     road = RoadMap(lanelets, source=map_name) if lanelets is not None else None
+    smoothing: dict = {}
+    if road is not None and smooth_reference_m:
+        for key, dr in list(road.directions.items()):
+            ref, smoothing[key] = smooth_reference(dr.ref.vertices, smooth_reference_m)
+            road.directions[key] = DirectionRoad(dr.lanelets, ref)
     dt = 1.0 / float(frame_rate)
     win = window_frames(smooth_s, frame_rate)
     pieces, tables, where_out = [], [], []
@@ -142,7 +192,13 @@ def world_to_canonical(
                         f"lanelets do not cover the tracks (wrong map, or wrong origin?)"
                     )
                 table = droad.lane_table()
-                info["reference"] = "map: left bound of the leftmost lanelets"
+                info["reference"] = "map: left bound of the leftmost lanelets" + (
+                    f", smoothed ({smooth_reference_m:g} m)" if key in smoothing else ""
+                )
+                if key in smoothing:
+                    sm_info = smoothing[key]
+                    info["reference_smoothing_m"] = sm_info["smoothing_m"]
+                    info["reference_max_deviation_m"] = sm_info["max_deviation_m"]
                 info["lanelets"] = [int(x) for x in droad.lanelet_ids]
                 info["lanelet_lanes"] = {int(k): int(v) for k, v in droad.lane_of.items()}
             else:
@@ -170,6 +226,14 @@ def world_to_canonical(
                 info.update(
                     {k: fit[k] for k in ("rms_residual_m", "lane_centres_m", "lane_width_m")}
                 )
+            if "speed_file" in sub.columns:
+                info["stored_velocity"] = stored_speed_check(
+                    P,
+                    sub["speed_file"].to_numpy(np.float64),
+                    veh[rows],
+                    sub["frame"].to_numpy(np.int64),
+                    dt,
+                )
             info["reference_length_m"] = float(ref.length)
             info["reference_xy"] = np.round(ref.vertices, 4).tolist()
             # contiguous segments; shorter than 5 frames: dropped and counted
@@ -188,8 +252,10 @@ def world_to_canonical(
             sub = sub[keep]
             starts = segment_starts([vv], fr)
             sm = smooth_frenet(s, d, starts, win, dt)
-            kd = np.abs(ref.curvature(s) * d)
+            kappa = ref.curvature(s)
+            kd = np.abs(kappa * d)
             info["max_abs_kappa_d"] = float(kd.max()) if len(kd) else 0.0
+            info["max_abs_kappa"] = float(np.abs(kappa).max()) if len(kd) else 0.0
             info["lanes"] = sorted(int(x) for x in np.unique(lane))
             piece = pd.DataFrame(
                 {
