@@ -23,6 +23,7 @@ from svo_infer.data.roadframe import (
     segment_starts,
     window_frames,
 )
+from svo_infer.data.smoothline import smooth_reference
 from svo_infer.sim.curved import curved_reference
 
 R, C = 150.0, np.array([1000.0, 1150.0])  # circle of radius R about C, counter-clockwise
@@ -83,18 +84,21 @@ def test_savgol_segments_is_the_ngsim_filter():
     assert np.array_equal(
         v2[10:20], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp")[10:20]
     )
-    # the first and last 10 rows: quadratic fits to the frames of their window that exist
+    # the first and last 10 rows: quadratic fits to the frames of their window that exist;
+    # accelerations those of the nearest centred fit (= the quadratic's over the full window)
+    c = np.polyfit(np.arange(21) * 0.1, v[:21], 2)
+    assert v2[10] == pytest.approx(2 * c[0], abs=1e-7)
     t = np.arange(30) * 0.1
     for i in (0, 3, 9):
         c = np.polyfit(t[: i + 11], v[: i + 11], 2)  # row i of segment 1: frames 0 .. i + 10
         assert p[i] == pytest.approx(np.polyval(c, t[i]), abs=1e-9)
         assert v1[i] == pytest.approx(np.polyval(np.polyder(c), t[i]), abs=1e-8)
-        assert v2[i] == pytest.approx(2 * c[0], abs=1e-7)
+        assert v2[i] == v2[10]  # the nearest centred acceleration
         j = 29 - i  # row j of segment 2: frames j - 10 .. 29
         c = np.polyfit(t[j - 10 :], v[30 + j - 10 :], 2)
         assert p[30 + j] == pytest.approx(np.polyval(c, t[j]), abs=1e-9)
         assert v1[30 + j] == pytest.approx(np.polyval(np.polyder(c), t[j]), abs=1e-8)
-        assert v2[30 + j] == pytest.approx(2 * c[0], abs=1e-7)
+        assert v2[30 + j] == v2[30 + 19]
     assert (
         window_frames(2.1, 10.0) == 21
         and window_frames(1.0, 10.0) == 11
@@ -102,6 +106,91 @@ def test_savgol_segments_is_the_ngsim_filter():
     )
     # a gap starts a segment
     assert list(segment_starts([np.zeros(6)], [0, 1, 2, 5, 6, 7])) == [0, 3]
+
+
+def test_savgol_ends_exact_on_constant_acceleration():
+    """Closed forms: a quadratic track is reproduced with its derivatives at every frame (ends
+    included); a cubic one wherever the centred window fits, as savgol_filter does."""
+    from scipy.signal import savgol_filter
+
+    dt = 0.1
+    for m in (5, 6, 8, 11, 12, 40):  # shorter and longer than the window
+        t = 2.0 + np.arange(m) * dt
+        x = 150.0 + 18.0 * t - 1.25 * t**2
+        p, v, a = savgol_segments(x, [0], 11, dt)
+        assert np.abs(p - x).max() < 1e-9
+        assert np.abs(v - (18.0 - 2.5 * t)).max() < 1e-9
+        assert np.abs(a + 2.5).max() < 1e-9
+        xc = x + 0.4 * t**3
+        p, v, a = savgol_segments(xc, [0], 11, dt)
+        w = min(11, m if m % 2 else m - 1)
+        inner = slice(w // 2, m - w // 2)
+        assert np.abs(v[inner] - (18.0 - 2.5 * t + 1.2 * t**2)[inner]).max() < 1e-9
+        assert np.abs(a[inner] - (-2.5 + 2.4 * t)[inner]).max() < 1e-9
+        ref = savgol_filter(xc, w, 3, deriv=2, delta=dt, mode="interp")
+        assert np.array_equal(a[inner], ref[inner])
+
+
+def test_savgol_end_noise():
+    """White noise in, the noise of the estimates out (the filters are linear: the norms of
+    their responses to unit impulses). At a segment's ends the acceleration carries the
+    interior's noise; the velocity at the end frame 3.5x (a quadratic through the 6 frames
+    that exist: less bias than one fit over the full window, a little more noise than
+    savgol_filter's interp mode, which gave 5.7x and 3.3x at the end frame; window 11)."""
+    from scipy.signal import savgol_filter
+
+    n, dt = 40, 0.1
+    eye = np.eye(n)
+
+    def noise(f):
+        out = np.stack([np.stack(f(e)) for e in eye])  # (impulse, estimate, frame)
+        return np.sqrt((out**2).sum(0))  # (estimate, frame)
+
+    new = noise(lambda e: savgol_segments(e, [0], 11, dt))
+    old = noise(
+        lambda e: [savgol_filter(e, 11, 3, deriv=k, delta=dt, mode="interp") for k in range(3)]
+    )
+    assert np.allclose(new[:, 5:35], old[:, 5:35], rtol=1e-12)  # interior: the same filter
+    assert new[2].max() == pytest.approx(new[2, 20], rel=1e-12)
+    assert new[1].max() <= 3.5 * new[1, 20] and new[1, 3] <= old[1, 3]
+    assert old[2, 0] / old[2, 20] == pytest.approx(5.68, abs=0.01)
+    assert old[1, 0] / old[1, 20] == pytest.approx(3.29, abs=0.01)
+
+
+def test_smooth_reference_keeps_a_circle_and_removes_a_zigzag():
+    """A 300 m-radius arc whose vertices zigzag by +-0.1 m with a 15 m period (as the US-101
+    lanelet bounds do): the smoothed line has the circle's curvature within 2 % beyond 24 m
+    (3 smoothing lengths) of its ends and 12 % at the ends (one-sided there: the zigzag's
+    phase is not averaged out), and stays within 3 cm of the true arc; the spline through
+    the vertices is off by a factor 7. Without the zigzag: 0.1 % inside, 0.5 % at the ends."""
+    radius, c = 300.0, np.array([0.0, 300.0])
+    u = np.arange(0.0, 400.0, 2.5)  # arc length of the vertices
+    th = u / radius
+    for amp, inner, ends in ((0.1, 0.02, 0.12), (0.0, 1e-3, 5e-3)):
+        r = radius - amp * np.cos(2 * np.pi * u / 15.0)
+        xy = np.stack([c[0] + r * np.sin(th), c[1] - r * np.cos(th)], 1)
+        ref, info = smooth_reference(xy)
+        s = np.linspace(0.0, ref.length, 801)
+        err = np.abs(ref.curvature(s) * radius - 1.0)
+        away = (s > 24.0) & (s < ref.length - 24.0)
+        print(
+            f"zigzag {amp} m: curvature error {err[away].max():.4f} inside, {err.max():.4f} in all"
+        )
+        assert err[away].max() < inner and err.max() < ends
+        x, y = ref.to_cartesian(s, 0.0)
+        assert np.abs(np.hypot(x - c[0], y - c[1]) - radius).max() < 0.03
+        assert info["max_deviation_m"] == pytest.approx(amp, abs=0.03)
+        assert info["max_abs_kappa"] * radius == pytest.approx(1.0, abs=ends)
+    r = radius - 0.1 * np.cos(2 * np.pi * u / 15.0)
+    zig = np.stack([c[0] + r * np.sin(th), c[1] - r * np.cos(th)], 1)
+    raw = ReferenceLine(zig)
+    assert np.abs(raw.curvature(np.linspace(24.0, raw.length - 24.0, 400)) * radius - 1).max() > 5
+    # no smoothing: the spline through the vertices; a straight polyline stays exact
+    assert np.array_equal(smooth_reference(zig, None)[0].vertices, raw.vertices)
+    line, _ = smooth_reference([[0.0, 0.0], [5.0, 5.0], [30.0, 30.0]])
+    s2, d2 = line.to_frenet([10.0, 20.0], [11.0, 19.0])
+    assert np.allclose(s2, [10.5 * np.sqrt(2), 19.5 * np.sqrt(2)], atol=1e-9)
+    assert np.allclose(d2, [np.sqrt(0.5), -np.sqrt(0.5)], atol=1e-9)
 
 
 def test_lane_peaks():
