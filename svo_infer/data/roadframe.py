@@ -111,25 +111,18 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, 
     pos, vel, acc : (n,) float each — the smoothed values [m] and their first [m/s] and
         second [m/s²] derivatives from local polynomial fits. Where the centred window fits
         in the segment they are ``scipy.signal.savgol_filter(..., deriv=0, 1, 2)`` (order
-        ``order``). In the first and last ``window // 2`` frames (the ends):
-
-        * ``pos`` and ``vel`` come from a fit of order ``end_order`` to the frames of the
-          centred window that exist (the window cut at the segment's end: ``window // 2 + 1``
-          frames at the end frame);
-        * ``acc`` is the acceleration of the nearest frame whose centred window fits (with
-          ``end_order = 2``: the second derivative of the quadratic fitted to the segment's
-          first or last full window, constant over it — the centred cubic and quadratic fits
-          have the same second derivative at the centre); with ``end_order >= 3``, the second
-          derivative of the cut-window fit.
-
+        ``order``). In the first and last ``window // 2`` frames (the ends) they come from a
+        fit of order ``end_order`` to the frames of the centred window that exist (the window
+        cut at the segment's end: ``window // 2 + 1`` frames at the end frame).
         ``savgol_filter(..., mode="interp")`` instead evaluates one cubic fitted to the last
         full window at its edge, where its second derivative carries 5.7 times the noise of
-        the centred estimate and its first 3.3 times (window 11): on real tracks,
-        accelerations above 15 m/s² in the last two frames. Here the end accelerations carry
-        the interior's noise and the velocities follow the track to its last frame (a single
-        quadratic over the last full window misses the jerk: 0.06 m/s error on the simulator's
-        tracks). Exact for polynomials of order ``end_order`` (constant acceleration) at every
-        frame; interior values are unchanged.
+        the centred estimate (window 11; here 4.8 times, and two thirds of the old figure one
+        to three frames from the end): on real tracks, accelerations above 15 m/s² in the
+        last two frames. The cut window also follows the track to its last frame (a single quadratic
+        over the last full window misses the jerk: 0.06 m/s error on the simulator's tracks;
+        the acceleration of the nearest centred fit, 0.08 m/s² on the NGSIM round trip).
+        Exact for polynomials of order ``end_order`` (constant acceleration) at every frame;
+        interior values are unchanged.
     """
     from scipy.signal import savgol_filter  # imported here: scipy.signal costs ~0.8 s at import
 
@@ -151,19 +144,11 @@ def savgol_segments(values, seg_starts, window: int, dt: float, order: int = 3, 
         if w not in ends:
             ends[w] = _end_fit_rows(w, end_order, dt)
         back = seg[::-1]
-        h = w // 2
         for i, rows in enumerate(ends[w]):
             k = rows.shape[1]
-            pos[a + i], vel[a + i] = rows[:2] @ seg[:k]
-            q0, q1 = rows[:2] @ back[:k]  # the same fit backwards in time: the slope flips
-            pos[b - 1 - i], vel[b - 1 - i] = q0, -q1
-        if end_order <= 2:  # the nearest centred acceleration (a quadratic's is constant)
-            acc[a : a + h] = acc[a + h]
-            acc[b - h : b] = acc[b - 1 - h]
-        else:
-            for i, rows in enumerate(ends[w]):
-                k = rows.shape[1]
-                acc[a + i], acc[b - 1 - i] = rows[2] @ seg[:k], rows[2] @ back[:k]
+            pos[a + i], vel[a + i], acc[a + i] = rows @ seg[:k]
+            q0, q1, q2 = rows @ back[:k]  # the same fit backwards in time: the slope flips
+            pos[b - 1 - i], vel[b - 1 - i], acc[b - 1 - i] = q0, -q1, q2
     return pos, vel, acc
 
 

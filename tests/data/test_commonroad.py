@@ -8,10 +8,12 @@ import sys
 
 import _curved
 import numpy as np
+import pandas as pd
 import pytest
 
 import svo_infer.data as D
 from svo_infer.data import DataError
+from svo_infer.data.roadframe import ReferenceLine
 
 pytest.importorskip("commonroad")
 
@@ -120,3 +122,74 @@ def test_import_does_not_need_commonroad():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_curved_road_with_digitisation_noise(tmp_path):
+    """A 300 m-radius road whose lanelet bounds zigzag by +-0.1 m (15 m period) and jog by
+    3 cm at every lanelet join, as the NGSIM US-101 maps do, written by write_commonroad; three
+    vehicles drive the lane centres at 20 m/s. The smoothed reference has the circle's
+    curvature (within 3 %) and gives the vehicles' true offsets and rates; the spline through
+    the bounds' vertices does not."""
+    from svo_infer.data.lanes import Lanelet
+    from svo_infer.sim.curved import curved_reference
+
+    radius, w = 300.0, 3.7
+    edge = curved_reference(400.0, radius=radius, straight=0.0, transition=0.0)
+    lanelets = []
+    for k in (1, 2, 3):
+        for j, a in enumerate(range(0, 400, 100)):
+            s = np.arange(a, a + 100.0 + 1e-9, 2.0)
+            noise = 0.1 * np.cos(2 * np.pi * s / 15.0) + 0.03 * (j % 2)
+            left = np.stack(edge.to_cartesian(s, -(k - 1) * w + noise), 1)
+            right = np.stack(edge.to_cartesian(s, -k * w + noise), 1)
+            lanelets.append(Lanelet(100 * k + j, left, right))
+    t = np.arange(151) * 0.1
+    rows = []
+    for k in (1, 2, 3):
+        s, d = 40.0 + 20.0 * t, np.full_like(t, -(k - 0.5) * w)
+        x, y = edge.to_cartesian(s, d)
+        vx, vy = edge.velocity_to_cartesian(s, d, 20.0, 0.0)
+        rows.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": k,
+                    "frame": np.arange(len(t)),
+                    "x": x,
+                    "y": y,
+                    "vx": vx,
+                    "vy": vy,
+                    "psi": np.arctan2(vy, vx),
+                    "length": 4.5,
+                    "width": 1.8,
+                }
+            )
+        )
+    path = D.write_commonroad(pd.concat(rows, ignore_index=True), tmp_path / "arc.xml", lanelets)
+    tr = D.read_commonroad(path)
+    info = tr.attrs["road"]["recordings"]["ZAM_SvoInfer-1_1_T-1"]
+    # local curvature of the reported reference: circles through its points 10 m either side
+    # (the points are rounded to 0.1 mm: too coarse for second differences 1 m apart)
+    xy = np.asarray(info["reference_xy"])
+    a, b, c = xy[:-20], xy[10:-10], xy[20:]
+    la, lb, lc = (np.linalg.norm(p - q, axis=1) for p, q in ((b, c), (a, c), (a, b)))
+    cross = (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
+    kappa = 2.0 * cross / (la * lb * lc)
+    ref = ReferenceLine(xy)
+    s_mid = ref.to_frenet(b)[0]
+    on_road = (s_mid >= tr["x"].min()) & (s_mid <= tr["x"].max())
+    kappa = kappa[on_road]
+    print(
+        f"curvature x R: {kappa.min() * radius:.4f} .. {kappa.max() * radius:.4f} "
+        f"(max |kappa| x R {info['max_abs_kappa'] * radius:.4f}); "
+        f"|vx - 20| {np.abs(tr['vx'] - 20).max():.4f}; max |kappa d| {info['max_abs_kappa_d']:.4f}"
+    )
+    assert np.abs(kappa * radius - 1.0).max() < 0.03
+    assert info["max_abs_kappa"] * radius == pytest.approx(1.0, abs=0.03)
+    assert info["max_abs_kappa_d"] == pytest.approx(2.5 * w / radius, rel=0.05)
+    assert np.abs(tr["y"] + (tr["lane_id"] - 0.5) * w).max() < 0.05
+    assert np.abs(tr["vx"] - 20.0).max() < 0.05 and np.abs(tr["vy"]).max() < 0.05
+    assert sorted(tr["lane_id"].unique()) == [1, 2, 3]
+    raw = D.read_commonroad(path, smooth_reference_m=None, check=False)
+    raw_info = raw.attrs["road"]["recordings"]["ZAM_SvoInfer-1_1_T-1"]
+    assert raw_info["max_abs_kappa"] * radius > 5  # the kinked line: curvature far off
+    assert np.abs(raw["vx"] - 20.0).max() > 0.5

@@ -84,21 +84,18 @@ def test_savgol_segments_is_the_ngsim_filter():
     assert np.array_equal(
         v2[10:20], savgol_filter(v[:30], 21, 3, deriv=2, delta=0.1, mode="interp")[10:20]
     )
-    # the first and last 10 rows: quadratic fits to the frames of their window that exist;
-    # accelerations those of the nearest centred fit (= the quadratic's over the full window)
-    c = np.polyfit(np.arange(21) * 0.1, v[:21], 2)
-    assert v2[10] == pytest.approx(2 * c[0], abs=1e-7)
+    # the first and last 10 rows: quadratic fits to the frames of their window that exist
     t = np.arange(30) * 0.1
     for i in (0, 3, 9):
         c = np.polyfit(t[: i + 11], v[: i + 11], 2)  # row i of segment 1: frames 0 .. i + 10
         assert p[i] == pytest.approx(np.polyval(c, t[i]), abs=1e-9)
         assert v1[i] == pytest.approx(np.polyval(np.polyder(c), t[i]), abs=1e-8)
-        assert v2[i] == v2[10]  # the nearest centred acceleration
+        assert v2[i] == pytest.approx(2 * c[0], abs=1e-7)
         j = 29 - i  # row j of segment 2: frames j - 10 .. 29
         c = np.polyfit(t[j - 10 :], v[30 + j - 10 :], 2)
         assert p[30 + j] == pytest.approx(np.polyval(c, t[j]), abs=1e-9)
         assert v1[30 + j] == pytest.approx(np.polyval(np.polyder(c), t[j]), abs=1e-8)
-        assert v2[30 + j] == v2[30 + 19]
+        assert v2[30 + j] == pytest.approx(2 * c[0], abs=1e-7)
     assert (
         window_frames(2.1, 10.0) == 21
         and window_frames(1.0, 10.0) == 11
@@ -133,10 +130,10 @@ def test_savgol_ends_exact_on_constant_acceleration():
 
 def test_savgol_end_noise():
     """White noise in, the noise of the estimates out (the filters are linear: the norms of
-    their responses to unit impulses). At a segment's ends the acceleration carries the
-    interior's noise; the velocity at the end frame 3.5x (a quadratic through the 6 frames
-    that exist: less bias than one fit over the full window, a little more noise than
-    savgol_filter's interp mode, which gave 5.7x and 3.3x at the end frame; window 11)."""
+    their responses to unit impulses; window 11). At the end frame the acceleration carries
+    4.8x the interior's noise (savgol_filter's interp mode: 5.7x), one to three frames from
+    the end two thirds of interp's; the velocity 3.5x at the end frame (interp: 3.3x; a
+    quadratic through the 6 frames that exist trades a little noise there for less bias)."""
     from scipy.signal import savgol_filter
 
     n, dt = 40, 0.1
@@ -151,8 +148,13 @@ def test_savgol_end_noise():
         lambda e: [savgol_filter(e, 11, 3, deriv=k, delta=dt, mode="interp") for k in range(3)]
     )
     assert np.allclose(new[:, 5:35], old[:, 5:35], rtol=1e-12)  # interior: the same filter
-    assert new[2].max() == pytest.approx(new[2, 20], rel=1e-12)
-    assert new[1].max() <= 3.5 * new[1, 20] and new[1, 3] <= old[1, 3]
+    ratio = new[:, :5] / new[:, 20:21]  # end frames over the interior
+    old_ratio = old[:, :5] / old[:, 20:21]
+    print("acceleration noise / interior, frames 0-4:", ratio[2].round(2), old_ratio[2].round(2))
+    assert ratio[2, 0] == pytest.approx(4.79, abs=0.01) and (ratio[2] <= old_ratio[2]).all()
+    assert (ratio[2, 1:4] <= 0.75 * old_ratio[2, 1:4]).all()
+    assert ratio[1, 0] == pytest.approx(3.47, abs=0.01)
+    assert np.allclose(new[:, 35:], new[:, 4::-1], rtol=1e-12)  # the other end: the same
     assert old[2, 0] / old[2, 20] == pytest.approx(5.68, abs=0.01)
     assert old[1, 0] / old[1, 20] == pytest.approx(3.29, abs=0.01)
 
