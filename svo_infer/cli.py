@@ -269,14 +269,35 @@ def _cmd_batch(args):
     return 0
 
 
+def _track_files(folder):
+    """The track files of a location folder, sorted: INTERACTION ``vehicle_tracks_*.csv``, else
+    HighD ``*_tracks.csv``, else CommonRoad ``*.xml``, else every ``*.csv`` / ``*.mat``."""
+    d = Path(folder)
+    for pattern in ("vehicle_tracks_*.csv", "*_tracks.csv", "*.xml"):
+        found = sorted(d.glob(pattern))
+        if found:
+            return found
+    found = sorted([*d.glob("*.csv"), *d.glob("*.mat")])
+    if not found:
+        raise SystemExit(f"svo-infer validate: no track files in folder {folder}")
+    return found
+
+
 def _cmd_validate(args):
+    import logging
+
     from svo_infer.analysis.validity import validate_merges
     from svo_infer.data import read_tracks
 
-    tables = [read_tracks(p, map_osm=args.map) for p in args.paths]  # events at the file's rate
-    report = validate_merges(tables, likelihood=_likelihood(args), length=args.length, stride=args.stride,
-                             early_s=args.early_s, compare=not args.no_compare, k_folds=args.folds,
-                             seed=args.seed, progress=not args.quiet, distance=args.distance)
+    files = []
+    for p in args.paths:  # a folder is a location: every recording of it, events pooled
+        files += _track_files(p) if Path(p).is_dir() else [Path(p)]
+    logging.getLogger(__name__).info("validate: %d recording file(s)", len(files))
+    tables = [read_tracks(p, map_osm=args.map) for p in files]  # events at the file's rate
+    report = validate_merges(tables, likelihood=_likelihood(args), sampler=_sampler(args),
+                             seed=args.seed, progress=not args.quiet, length=args.length,
+                             min_length=args.min_length, stride=args.stride, early_s=args.early_s,
+                             compare=not args.no_compare, k_folds=args.folds, distance=args.distance)
     print(report.text())
     paths = report.save(args.out)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
@@ -433,21 +454,22 @@ def build_parser() -> argparse.ArgumentParser:
     ba.set_defaults(func=_cmd_batch)
 
     va = sub.add_parser("validate", help="merge events and how well the lag vehicles' SVO predicts who yields")
-    va.add_argument("paths", nargs="+", metavar="FILE",
-                    help="track files (INTERACTION vehicle_tracks_NNN.csv, CommonRoad .xml, NGSIM, HighD); "
-                         "their events are pooled")
+    va.add_argument("paths", nargs="+", metavar="PATH",
+                    help="track files (INTERACTION vehicle_tracks_NNN.csv, CommonRoad .xml, NGSIM, HighD) or "
+                         "location folders (every track file of the folder); all their events are pooled")
     va.add_argument("--map", default=None, help="lanelet2 .osm map of INTERACTION files")
     va.add_argument("--out", required=True, help="directory for events.csv, vehicles.csv, validity.json, validity.png")
     va.add_argument("--stride", type=int, default=1, help="stride of the lag vehicles' windows [frames at 5 Hz]")
+    va.add_argument("--min-length", type=int, default=5,
+                    help="[frames at 5 Hz] windows this short are used for lag vehicles seen for less than "
+                         "one window before the crossing (default 5; --length: none)")
     va.add_argument("--early-s", type=float, default=2.0,
                     help="[s] span of the window ends at the interaction start (default 2)")
     va.add_argument("--distance", type=float, default=40.0,
                     help="[m] longitudinal distance within which merging and lag vehicle interact (default 40)")
     va.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
     va.add_argument("--no-compare", action="store_true", help="skip the merging vs non-merging comparison")
-    va.add_argument("--seed", type=int, default=0)
-    _add_likelihood(va)
-    va.add_argument("--quiet", action="store_true", help="no progress lines")
+    _add_sampler(va)
     va.set_defaults(func=_cmd_validate)
 
     fr = sub.add_parser("fit-reward", help="learn the reward weights by marginal likelihood (train/val/test by vehicle)")

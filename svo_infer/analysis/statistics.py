@@ -16,6 +16,8 @@ __all__ = [
     "fit_logistic",
     "predict_logistic",
     "cross_validate",
+    "bootstrap_mean",
+    "wilson_interval",
 ]
 
 
@@ -168,3 +170,28 @@ def bootstrap_auc(score, label, n_boot: int, rng: np.random.Generator) -> tuple[
         i = np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
         vals[b] = auc(score[i], y[i])
     return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
+
+
+def bootstrap_mean(values, label, n_boot: int, rng: np.random.Generator) -> tuple[float, float]:
+    """Stratified bootstrap 95 % interval ``(low, high)`` of the mean of ``values`` (n,):
+    ``n_boot`` resamples, each drawing the events of each ``label`` class with replacement
+    within their class (as :func:`bootstrap_auc`)."""
+    v = np.asarray(values, np.float64)
+    y = np.asarray(label, bool)
+    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
+    vals = np.empty(n_boot)
+    for b in range(n_boot):
+        i = np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
+        vals[b] = v[i].mean()
+    return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score 95 % interval ``(low, high)`` of a proportion ``k / n`` (NaN for n = 0)."""
+    if n <= 0:
+        return math.nan, math.nan
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))

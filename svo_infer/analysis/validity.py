@@ -74,10 +74,13 @@ from svo_infer.analysis.merge_estimates import _estimate_table
 from svo_infer.analysis.statistics import (
     auc,
     bootstrap_auc,
+    bootstrap_mean,
     cross_validate,
     fit_logistic,
     roc_curve,
+    wilson_interval,
 )
+from svo_infer.infer.estimate import WEAK_DATA_KL
 
 __all__ = ["ValidityReport", "validate_merges"]
 
@@ -116,42 +119,56 @@ class ValidityReport:
     def text(self) -> str:
         """The plain-text report ``svo-infer validate`` prints."""
         c = self.counts
+        st = self.settings
         L = [
-            f"merge events: {c['events']} ({c['on_ramp']} on-ramp, {c['lane_change']} lane change); "
-            f"with a lag vehicle within {self.settings.get('distance', 40.0):g} m: {c['with_lag']} "
+            f"recordings: {c.get('recordings', 0)} ({c.get('tables', 1)} table(s)); merge events: "
+            f"{c['events']} ({c['on_ramp']} on-ramp, {c['lane_change']} lane change); "
+            f"with a lag vehicle within {st.get('distance', 40.0):g} m: {c['with_lag']} "
             f"(F yielded {c['yield']}, M merged behind F {c['merge_behind']}); no partner: {c['none']}",
         ]
-        for why, n in c.get("left_out", {}).items():
-            if n:
-                L.append(f"  left out: {n} event(s): {why}")
         L.append("SVO of the lag vehicle F -> outcome (yielded)  [AUC: 0.5 = no information]")
         names = {
             "pre": "windows ending before the crossing",
             "early": "windows at the interaction start",
         }
+        base = ", ".join(st.get("baseline", BASELINE))
         for key in ("pre", "early"):
             m = self.metrics.get(key, {})
             L.append(
-                f"  {key:<5} ({names[key]}): n = {m.get('n', 0)} ({m.get('n_yield', 0)} yield, "
-                f"{m.get('n_merge_behind', 0)} merge behind)"
+                f"  {key:<5} ({names[key]}): n = {m.get('n', 0)} of {m.get('events', 0)} events "
+                f"({m.get('n_yield', 0)} yield, {m.get('n_merge_behind', 0)} merge behind); "
+                f"{m.get('n_short', 0)} of them ({m.get('n_short_yield', 0)} yield, "
+                f"{m.get('n_short_merge_behind', 0)} merge behind) on windows of "
+                f"{st.get('min_length', 5)} frames (F seen for less than one "
+                f"{st.get('length', 15)}-frame window)"
             )
+            for why, n in m.get("left_out", {}).items():
+                L.append(f"        left out: {n} event(s): {why}")
             if m.get("reason"):
-                L.append(f"        {m['reason']}")
-                continue
-            L.append(
-                f"        AUC SVO alone          {m['auc_svo']:.3f}  (95 % bootstrap {m['auc_svo_low']:.3f}–"
-                f"{m['auc_svo_high']:.3f}; Mann–Whitney p = {m['p_mannwhitney']:.3g})"
-            )
-            L.append(
-                f"        AUC kinematic baseline {m['auc_base']:.3f}  (logistic on dx_start, dv_start; "
-                f"{m['k_folds']}-fold CV × {self.settings.get('repeats', 20)})"
-            )
-            L.append(f"        AUC baseline + SVO     {m['auc_full']:.3f}")
-            L.append(
-                f"        held-out log-loss [nats/event]: null {m['logloss_null']:.3f}, baseline "
-                f"{m['logloss_base']:.3f}, baseline + SVO {m['logloss_full']:.3f}; gain of SVO "
-                f"{m['gain']:+.3f} ± {m['gain_se']:.3f}"
-            )
+                L.append(f"        no AUC: {m['reason']}")
+            else:
+                L.append(
+                    f"        AUC SVO alone          {m['auc_svo']:.3f}  (95 % bootstrap "
+                    f"{m['auc_svo_low']:.3f}–{m['auc_svo_high']:.3f}; Mann–Whitney p = "
+                    f"{m['p_mannwhitney']:.3g})"
+                )
+                L.append(
+                    f"        AUC kinematic baseline {m['auc_base']:.3f}  (95 % {m['auc_base_low']:.3f}–"
+                    f"{m['auc_base_high']:.3f}; logistic on {base}; {m['k_folds']}-fold CV × "
+                    f"{st.get('repeats', 20)})"
+                )
+                L.append(
+                    f"        AUC baseline + SVO     {m['auc_full']:.3f}  (95 % {m['auc_full_low']:.3f}–"
+                    f"{m['auc_full_high']:.3f})"
+                )
+                L.append(
+                    f"        held-out log-loss [nats/event]: null {m['logloss_null']:.3f}, baseline "
+                    f"{m['logloss_base']:.3f}, baseline + SVO {m['logloss_full']:.3f}; gain of SVO "
+                    f"{m['gain']:+.3f} (95 % {m['gain_low']:+.3f} to {m['gain_high']:+.3f}, "
+                    f"bootstrap over events; se {m['gain_se']:.3f})"
+                )
+            if m.get("verdict"):
+                L.append(f"        => {m['verdict']}")
         cm = self.comparison
         if cm.get("n_merging", 0) and cm.get("n_non_merging", 0):
             L.append(
@@ -160,7 +177,7 @@ class ValidityReport:
                 f"{cm['median_non_merging']:.3f}; n = {cm['n_merging']} vs {cm['n_non_merging']}); "
                 f"Mann–Whitney U = {cm['u']:.0f}, p = {cm['p_mannwhitney']:.3g}"
             )
-        elif self.settings.get("compare", True):
+        elif st.get("compare", True):
             L.append("merging vs non-merging vehicles: too few vehicles in one of the groups")
         return "\n".join(L)
 
@@ -281,7 +298,11 @@ def validate_merges(
     prior=None,
     reward=None,
     likelihood=None,
+    sampler="grid",
+    seed: int = 0,
+    progress: bool = True,
     length: int = 15,
+    min_length: int = 5,
     stride: int = 1,
     early_s: float = 2.0,
     desired_speed=None,
@@ -291,38 +312,43 @@ def validate_merges(
     repeats: int = 20,
     ridge: float = 1.0,
     n_boot: int = 2000,
-    seed: int = 0,
-    progress: bool = False,
     **merge_options,
 ) -> ValidityReport:
     """The predictive-validity report of SVO for merge outcomes (module docstring).
 
     Parameters
     ----------
-    tracks : a canonical track table, or a list of them (e.g. several recordings of one
-        location, each read with its own loader call); any rate (windows are built at 5 Hz
-        after :func:`svo_infer.resample`). The events of all tables are pooled.
+    tracks : a canonical track table, or a list of them (e.g. the recordings of one location,
+        each read with its own loader call); any rate (windows are built at 5 Hz after
+        :func:`svo_infer.resample`). The events of all tables (and recordings) are pooled.
     events : the events (default ``find_merges(table, **merge_options)`` per table), a DataFrame
         or a list matching ``tracks``.
-    prior, reward, likelihood : as :func:`svo_infer.estimate` (``likelihood`` a
-        :class:`~svo_infer.LikelihoodSpec`; simulated files want their ``reward.json`` and
-        ``actions="longitudinal"``).
+    prior, reward, likelihood, sampler, seed, progress : as :func:`svo_infer.estimate`
+        (``likelihood`` a :class:`~svo_infer.LikelihoodSpec`; simulated files want their
+        ``reward.json`` and ``actions="longitudinal"``). ``sampler``: default the exact grid;
+        another sampler is used for every pooled posterior. ``seed`` also seeds the folds and
+        the bootstraps; ``progress`` shows a tqdm bar over the tables (messages go to logging).
     length, stride : window length and stride [frames at 5 Hz] of the SVO windows.
+    min_length : [frames at 5 Hz] the shortest windows (``min_length − 1`` actions each) used for
+        a lag vehicle with no ``length``-frame window in a set (module docstring); it must be
+        seen for at least ``min_length`` consecutive frames up to the crossing. ``min_length =
+        length``: no shorter windows.
     early_s : [s] span of the ``early`` window ends after the first one at the interaction start.
     desired_speed : passed to :func:`svo_infer.windows`.
     compare : also compare merging with non-merging vehicles (their windows at
         ``compare_stride``).
     k_folds, repeats, ridge : the cross-validation (:func:`cross_validate`).
-    n_boot : bootstrap resamples of the AUC interval.
-    seed : seeds the folds, the bootstrap and the posterior draws.
-    progress : print what is being done.
+    n_boot : bootstrap resamples of the intervals.
     merge_options : ``distance, ref_s, min_dwell_s, min_lateral_m, ramp_m`` of
-        :func:`~svo_infer.analysis.events.merges`.
+        :func:`~svo_infer.analysis.events.find_merges`.
 
     Returns
     -------
     ValidityReport
     """
+    from tqdm.auto import tqdm
+
+    from svo_infer.infer.samplers import as_sampler
     from svo_infer.model.likelihood import as_spec
     from svo_infer.model.priors import as_prior
 
@@ -339,10 +365,16 @@ def validate_merges(
         raise ValueError(
             f"validate_merges: {len(evs)} event table(s) for {len(tables)} track table(s)"
         )
+    if not 2 <= int(min_length) <= int(length):
+        raise ValueError(
+            f"validate_merges: min_length must be between 2 and length = {length}, got {min_length}"
+        )
     p0 = as_prior(prior, scalar=True, where="validate_merges")
     spec = as_spec(likelihood, reward, where="validate_merges")
+    smp = None if isinstance(sampler, str) and sampler == "grid" else as_sampler(sampler, "validate_merges")
     opts = dict(
         length=int(length),
+        min_length=int(min_length),
         stride=int(stride),
         early_s=float(early_s),
         desired_speed=desired_speed,
@@ -350,34 +382,43 @@ def validate_merges(
         compare_stride=int(compare_stride),
         seed=int(seed),
         progress=progress,
+        sampler=smp,
     )
     parts = [
         _estimate_table(t, e, spec, p0, opts, merge_options)
-        for t, e in zip(tables, evs, strict=True)
+        for t, e in tqdm(
+            list(zip(tables, evs, strict=True)),
+            desc="validate",
+            unit="table",
+            disable=not progress or len(tables) < 2,
+        )
     ]
     events = pd.concat([p[0] for p in parts], ignore_index=True)
     vehicles = pd.concat([p[1] for p in parts], ignore_index=True)
     counts: dict = {}
     for _, _, c in parts:
         for k, v in c.items():
-            if isinstance(v, dict):
-                d = counts.setdefault(k, {})
-                for kk, vv in v.items():
-                    d[kk] = d.get(kk, 0) + vv
-            else:
-                counts[k] = counts.get(k, 0) + v
+            counts[k] = counts.get(k, 0) + v
+    counts["recordings"] = int(events["recording"].nunique()) if len(events) else 0
+    counts["tables"] = len(tables)
+    prior_sd = float(p0.stddev)
     metrics, roc = {}, {}
     for key in ("pre", "early"):
+        why = _left_out(events, key, int(min_length))
+        events[f"left_out_{key}"] = why
         metrics[key], curves = _metrics(
-            events, f"alpha_{key}", k_folds, repeats, ridge, n_boot, seed
+            events, key, why, int(length), k_folds, repeats, ridge, n_boot, seed, prior_sd
         )
         for name, curve in curves.items():
             if name == "baseline":  # the kinematic baseline: drawn once (from the pre events)
                 roc.setdefault("kinematic baseline (CV)", curve)
             else:
                 roc[f"{name} ({key})"] = curve
+    counts["left_out"] = dict(metrics["pre"]["left_out"])
+    counts["used"] = metrics["pre"]["n"]
     settings = {
-        **{k: v for k, v in opts.items() if k not in ("progress", "desired_speed")},
+        **{k: v for k, v in opts.items() if k not in ("progress", "desired_speed", "sampler")},
+        "sampler": "grid" if smp is None else json.dumps(smp.to_dict(), default=float),
         "desired_speed": desired_speed
         if isinstance(desired_speed, (str, float, int, type(None)))
         else "given",
@@ -385,6 +426,8 @@ def validate_merges(
         "repeats": int(repeats),
         "ridge": float(ridge),
         "n_boot": int(n_boot),
+        "baseline": list(BASELINE),
+        "weak_data_kl": WEAK_DATA_KL,
         "distance": float(merge_options.get("distance", 40.0)),
         "merge_options": {k: float(v) for k, v in merge_options.items()},
         "prior": {
@@ -392,9 +435,11 @@ def validate_merges(
             "scale": float(p0.scale),
             "low": float(p0.low),
             "high": float(p0.high),
+            "sd": prior_sd,
         },
-        "likelihood": {"laplace": spec.laplace, "actions": spec.actions},
+        "likelihood": {"laplace": spec.laplace, "actions": spec.actions, "scoring": spec.scoring},
         "pooling": "exact posterior of each window set (overlap='share'); its mean",
+        "gain_interval": "stratified bootstrap over events of the per-event held-out gains",
         "files": [str(t.attrs.get("source", "")) for t in tables],
     }
     return ValidityReport(
@@ -408,18 +453,74 @@ def validate_merges(
     )
 
 
-def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
-    ev = events[
-        events["yielded"].notna()
-        & events[col].notna()
-        & events["dx_start"].notna()
-        & events["dv_start"].notna()
+#: the kinematic baseline's features (event columns): gap [m], relative speed [m/s] and the
+#: difference of the times to the conflict point [s], all at the interaction start
+BASELINE = ("dx_start", "dv_start", "dt_conflict")
+
+#: why an event is left out of a set, in the order they are tested (the first that applies)
+LEFT_OUT = {
+    "lag": "no lag vehicle within the interaction distance (outcome none)",
+    "outcome": "outcome unknown",
+    "short": "the lag vehicle is seen for fewer than {min_length} consecutive frames (5 Hz) up to "
+    "the crossing",
+    "early": "no window of the lag vehicle ends between the interaction start and the crossing",
+    "estimate": "no finite posterior for the lag vehicle",
+    "kinematics": "kinematics unknown at the interaction start (dx_start, dv_start or dt_conflict)",
+}
+
+
+def _left_out(events: pd.DataFrame, key: str, min_length: int) -> np.ndarray:
+    """Per event, why it is left out of set ``key`` (:data:`LEFT_OUT`, its first applicable
+    reason) or ``""`` when it is used."""
+    n = len(events)
+    why = np.full(n, "", dtype=object)
+    if not n:
+        return why
+    tests = [
+        ("lag", ~(events["lag_id"] > 0)),
+        ("outcome", events["yielded"].isna()),
+        ("short", events["frames_before"] < min_length),
+        ("early", events[f"n_{key}"].fillna(0) <= 0) if key == "early" else None,
+        ("estimate", ~np.isfinite(events[f"alpha_{key}"].to_numpy(np.float64))),
+        ("kinematics", events[list(BASELINE)].isna().any(axis=1)),
     ]
+    for t in tests:
+        if t is None:
+            continue
+        name, mask = t
+        mask = np.asarray(mask, bool) & (why == "")
+        why[mask] = LEFT_OUT[name].format(min_length=min_length)
+    if key != "early":  # a pre set is empty only for want of frames: say so rather than "estimate"
+        none = (events[f"n_{key}"].fillna(0) <= 0).to_numpy() & (why == LEFT_OUT["estimate"])
+        why[none] = LEFT_OUT["short"].format(min_length=min_length)
+    return why
+
+
+def _metrics(events, key, why, length, k_folds, repeats, ridge, n_boot, seed, prior_sd):
+    col = f"alpha_{key}"
+    use = why == ""
+    ev = events[use]
     y = ev["yielded"].astype(bool).to_numpy()
     a = ev[col].to_numpy(np.float64)
-    m = {"n": int(len(ev)), "n_yield": int(y.sum()), "n_merge_behind": int((~y).sum())}
+    reasons = pd.Series(why[~use]).value_counts()
+    short = ev[f"length_{key}"].to_numpy(np.float64) < length
+    m = {
+        "n": int(len(ev)),
+        "n_yield": int(y.sum()),
+        "n_merge_behind": int((~y).sum()),
+        "n_short": int(short.sum()),
+        "n_short_yield": int((short & y).sum()),
+        "n_short_merge_behind": int((short & ~y).sum()),
+        "events": int(len(events)),
+        "left_out": {str(k): int(v) for k, v in reasons.items()},
+    }
+    m.update(_information(events, key, prior_sd))
     if min(m["n_yield"], m["n_merge_behind"]) < 2:
-        m["reason"] = "needs at least 2 events of each outcome"
+        m["reason"] = (
+            f"needs at least 2 events of each outcome (have {m['n_yield']} yield, "
+            f"{m['n_merge_behind']} merge behind)"
+        )
+        m["verdict"], m["no_information"] = _verdict(m), bool(m.get("posteriors_prior", False))
         return m, {}
     rng = np.random.default_rng(seed)
     m["auc_svo"] = auc(a, y)
@@ -427,7 +528,7 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     from scipy import stats
 
     m["p_mannwhitney"] = float(stats.mannwhitneyu(a[y], a[~y], alternative="two-sided").pvalue)
-    Xb = ev[["dx_start", "dv_start"]].to_numpy(np.float64)
+    Xb = ev[list(BASELINE)].to_numpy(np.float64)
     Xf = np.c_[Xb, a]
     cv = cross_validate(
         {"null": np.zeros((len(y), 0)), "baseline": Xb, "full": Xf},
@@ -439,20 +540,96 @@ def _metrics(events, col, k_folds, repeats, ridge, n_boot, seed):
     )
     m["k_folds"] = int(cv["k"])
     m["auc_base"] = auc(cv["baseline"]["prob"], y)
+    m["auc_base_low"], m["auc_base_high"] = bootstrap_auc(
+        cv["baseline"]["prob"], y, int(n_boot), rng
+    )
     m["auc_full"] = auc(cv["full"]["prob"], y)
+    m["auc_full_low"], m["auc_full_high"] = bootstrap_auc(cv["full"]["prob"], y, int(n_boot), rng)
     for name in ("null", "baseline", "full"):
         m[f"logloss_{'base' if name == 'baseline' else name}"] = float(cv[name]["loss"].mean())
     d = cv["baseline"]["loss"] - cv["full"]["loss"]
     m["gain"] = float(d.mean())
     m["gain_se"] = float(d.std(ddof=1) / math.sqrt(len(d)))
+    m["gain_low"], m["gain_high"] = bootstrap_mean(d, y, int(n_boot), rng)
     full = fit_logistic(Xf, y, ridge)
     m["coef_alpha"] = float(full["coef"][-1] / full["sd"][-1])
+    m["no_information"] = bool(
+        (m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"] and m["gain_low"] <= 0.0 <= m["gain_high"])
+        or m.get("posteriors_prior", False)
+    )
+    m["verdict"] = _verdict(m)
     curves = {
         "SVO alone": (*roc_curve(a, y), m["auc_svo"]),
         "baseline": (*roc_curve(cv["baseline"]["prob"], y), m["auc_base"]),
         "baseline + SVO (CV)": (*roc_curve(cv["full"]["prob"], y), m["auc_full"]),
     }
     return m, curves
+
+
+def _information(events, key, prior_sd) -> dict:
+    """How far the lag drivers' pooled posteriors of set ``key`` moved from the prior: over the
+    events with an estimate, the share with ``kl_data > WEAK_DATA_KL`` (Wilson 95 % interval),
+    the median ``kl_data`` [nats] and the median posterior sd against the prior's [rad]."""
+    kl = events[f"kl_{key}"].to_numpy(np.float64)
+    sd = events[f"sd_{key}"].to_numpy(np.float64)
+    ok = np.isfinite(kl)
+    n = int(ok.sum())
+    k = int((kl[ok] > WEAK_DATA_KL).sum())
+    lo, hi = wilson_interval(k, n)
+    out = {
+        "n_estimated": n,
+        "n_informative": k,
+        "share_informative": k / n if n else math.nan,
+        "share_informative_low": lo,
+        "share_informative_high": hi,
+        "median_kl_data": float(np.median(kl[ok])) if n else math.nan,
+        "median_sd": float(np.median(sd[ok])) if n else math.nan,
+        "prior_sd": prior_sd,
+    }
+    # "posteriors = prior": fewer than half of them informative, beyond the interval's doubt
+    out["posteriors_prior"] = bool(n and hi < 0.5)
+    return out
+
+
+def _verdict(m: dict) -> str:
+    """The report's sentence on whether SVO carries information (module docstring)."""
+    L = []
+    if m.get("n_estimated"):
+        post = (
+            f"{m['n_informative']} of {m['n_estimated']} lag drivers' posteriors "
+            f"({100 * m['share_informative']:.0f} %, 95 % {100 * m['share_informative_low']:.0f}–"
+            f"{100 * m['share_informative_high']:.0f} %) differ from the prior (kl_data > "
+            f"{WEAK_DATA_KL:g} nats; median kl_data {m['median_kl_data']:.3f} nats; median sd "
+            f"{m['median_sd']:.2f} vs prior sd {m['prior_sd']:.2f} rad)"
+        )
+        if m["posteriors_prior"]:
+            L.append(f"The posteriors equal the prior: only {post}, so the SVO estimates carry no "
+                     "information about the drivers.")
+        else:
+            L.append(post[0].upper() + post[1:] + ".")
+    if "auc_svo" not in m:
+        return " ".join(L)
+    auc_in = m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"]
+    gain_in = m["gain_low"] <= 0.0 <= m["gain_high"]
+    nums = (
+        f"AUC of SVO {m['auc_svo']:.2f} (95 % {m['auc_svo_low']:.2f}–{m['auc_svo_high']:.2f}), "
+        f"held-out log-loss gain over the kinematic baseline {m['gain']:+.3f} nats/event (95 % "
+        f"{m['gain_low']:+.3f} to {m['gain_high']:+.3f})"
+    )
+    if auc_in and gain_in:
+        L.append(f"SVO carries no information about who yields: {nums}; the AUC interval covers "
+                 "0.5 and the gain interval covers 0.")
+    elif not auc_in and m["auc_svo_low"] > 0.5 and m["gain_low"] > 0:
+        L.append(f"SVO predicts who yields, beyond the kinematics: {nums}.")
+    elif not auc_in and m["auc_svo_low"] > 0.5:
+        L.append(f"SVO alone ranks who yields, but adds no measurable information to the "
+                 f"kinematic baseline: {nums}.")
+    elif m["gain_low"] > 0:
+        L.append(f"SVO adds to the kinematic baseline although its AUC alone is not above "
+                 f"0.5: {nums}.")
+    else:
+        L.append(f"SVO does not predict that the lag driver yields: {nums}.")
+    return " ".join(L)
 
 
 def _comparison(veh: pd.DataFrame) -> dict:
