@@ -554,7 +554,7 @@ def _metrics(events, key, why, length, k_folds, repeats, ridge, n_boot, seed, pr
     full = fit_logistic(Xf, y, ridge)
     m["coef_alpha"] = float(full["coef"][-1] / full["sd"][-1])
     m["no_information"] = bool(
-        (m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"] and m["gain_low"] <= 0.0 <= m["gain_high"])
+        (m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"] and m["gain_low"] <= 0.0)
         or m.get("posteriors_prior", False)
     )
     m["verdict"] = _verdict(m)
@@ -610,15 +610,16 @@ def _verdict(m: dict) -> str:
     if "auc_svo" not in m:
         return " ".join(L)
     auc_in = m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"]
-    gain_in = m["gain_low"] <= 0.0 <= m["gain_high"]
+    gain_in = m["gain_low"] <= 0.0  # covers 0, or lies below it (SVO only adds noise)
     nums = (
         f"AUC of SVO {m['auc_svo']:.2f} (95 % {m['auc_svo_low']:.2f}–{m['auc_svo_high']:.2f}), "
         f"held-out log-loss gain over the kinematic baseline {m['gain']:+.3f} nats/event (95 % "
         f"{m['gain_low']:+.3f} to {m['gain_high']:+.3f})"
     )
     if auc_in and gain_in:
+        where = "covers 0" if m["gain_high"] >= 0 else "lies below 0 (adding SVO only adds noise)"
         L.append(f"SVO carries no information about who yields: {nums}; the AUC interval covers "
-                 "0.5 and the gain interval covers 0.")
+                 f"0.5 and the gain interval {where}.")
     elif not auc_in and m["auc_svo_low"] > 0.5 and m["gain_low"] > 0:
         L.append(f"SVO predicts who yields, beyond the kinematics: {nums}.")
     elif not auc_in and m["auc_svo_low"] > 0.5:
