@@ -1,11 +1,12 @@
 r"""Does SVO predict who yields in a merge? A predictive-validity report.
 
-:func:`validate_merges` takes a canonical track table, finds its merge events
-(:func:`svo_infer.analysis.events.merges`), estimates the SVO of every lag vehicle F and merging
-vehicle M, and asks how well F's SVO predicts the outcome (F yielded: ``yielded = True``, or
-M merged behind F).
+:func:`validate_merges` takes canonical track tables (one, or the recordings of a location),
+finds their merge events (:func:`svo_infer.analysis.events.find_merges`), estimates the SVO of
+every lag vehicle F and merging vehicle M, and asks how well F's SVO predicts the outcome (F
+yielded: ``yielded = True``, or M merged behind F). The events of all tables are pooled.
 
-SVO per event (the exact posterior, :class:`~svo_infer.infer.samplers.Grid`):
+SVO per event (the exact posterior, :class:`~svo_infer.infer.samplers.Grid`, unless another
+``sampler`` is given):
 
 * ``pre``: F's windows (``length`` frames at 5 Hz, ``stride``) that end after the interaction
   start ``t_start`` and at or before the crossing ``t_cross`` (when none ends after
@@ -15,32 +16,60 @@ SVO per event (the exact posterior, :class:`~svo_infer.infer.samplers.Grid`):
   ``t_start`` (and before ``t_cross``): the start of the interaction, where the order is still
   open, so the estimate cannot contain the yielding manoeuvre itself.
 
+**Lag vehicles seen for less than one window.** In recorded data the lag vehicle often enters
+the field of view less than ``length`` frames (3 s) before the crossing, so that no window of
+it ends before the crossing. Such an F is scored on what there is: the same sets built from
+windows of ``min_length`` frames (default 5: four actions per window, a 0.8 s planning
+horizon instead of 2.8 s), provided F is seen for at least ``min_length`` consecutive 5 Hz
+frames up to the crossing (``frames_before``); the event's ``length_pre`` / ``length_early``
+say which windows were used, and the report counts the events on shorter windows by outcome
+(``n_short*``). With first-action scoring a set of ``k`` frames gives ``k − min_length + 1``
+scored actions.
+
 **Pooling.** A set's SVO is the posterior mean of the *pooled* posterior: the exact product of
 its windows' likelihoods with the prior (``track(..., update="exact")``'s last row), each
-window's likelihood raised to its share of new actions (``overlap="share"``), so that
-overlapping stride-1 windows count every action once
-(:func:`svo_infer.temporal.sequential.overlap_weights`). It is the posterior of one constant α given
-all of the set's actions; the mean of per-window posterior means (also reported,
-``alpha_pre_wmean``) weighs every window's prior-dominated estimate equally and is not a
-posterior of anything. The pooled posterior is computed as in
-:func:`~svo_infer.temporal.sequential.track_windows` (``update="exact"``), keeping only each set's last
-prefix: ``estimate(windows, likelihood=lik.scaled(w).composite(sets).subset(last),
-sampler=Grid())``.
+window's likelihood raised to its share of new actions (``overlap="share"``, window scoring;
+first-action scoring counts every action once as it is), so that overlapping stride-1 windows
+count every action once (:func:`svo_infer.temporal.sequential.overlap_weights`). It is the
+posterior of one constant α given all of the set's actions; the mean of per-window posterior
+means (also reported, ``alpha_pre_wmean``) weighs every window's prior-dominated estimate
+equally and is not a posterior of anything. ``kl_pre`` / ``kl_early`` is the pooled
+posterior's ``kl_data`` [nats] (:func:`svo_infer.infer.grid.information`: KL of the posterior
+to the Laplace normaliser's "posterior", what the scored actions add about α).
 
-Metrics (on the events with an outcome and an estimate):
+**Time to the conflict point.** The conflict point is M's position ``x_conflict`` at the
+crossing (its centre on the lane boundary). At ``t_start``, ``ttc_lag = (x_conflict − x_F) /
+max(vx_F, 0.5 m/s)`` and ``ttc_merging`` likewise for M [s] (constant speeds); ``dt_conflict
+= ttc_lag − ttc_merging`` [s] (positive: M would arrive first).
+
+Metrics, per set, on the events *used* (a lag vehicle, a known outcome, an estimate and the
+baseline's kinematics; every other event is counted under the first reason of
+:data:`LEFT_OUT` that applies, and ``n`` plus the left-out counts is the number of events):
 
 * ``auc_svo``: the AUC of F's SVO alone (the probability that a yielding F has the larger
   posterior mean than a non-yielding one; ties count ½; no model fitted), a stratified
   bootstrap 95 % interval (``n_boot``) and the two-sided Mann–Whitney p-value;
-* the kinematic baseline: logistic regression of ``yielded`` on ``dx_start`` [m] and
-  ``dv_start`` [m/s] (M minus F at ``t_start``); with SVO: the same plus α [rad]. Both are
-  fitted by Newton's method with a ridge penalty ``ridge`` (on standardised features, not on
-  the intercept) and scored out of sample by stratified ``k_folds``-fold cross-validation,
-  repeated ``repeats`` times with reshuffled folds: ``auc_base`` / ``auc_full`` are the AUCs of
-  the out-of-fold probabilities (averaged over repeats), ``logloss_null`` / ``logloss_base``
-  / ``logloss_full`` the mean held-out log-loss [nats per event] (null: the training folds'
-  yield rate), and ``gain`` = ``logloss_base − logloss_full`` with its standard error over
-  events (positive: SVO adds predictive information to the kinematics).
+* the kinematic baseline (:data:`BASELINE`): logistic regression of ``yielded`` on the gap
+  ``dx_start`` [m], the relative speed ``dv_start`` [m/s] (M minus F at ``t_start``) and
+  ``dt_conflict`` [s]; with SVO: the same plus α [rad]. Both are fitted by Newton's method with
+  a ridge penalty ``ridge`` (on standardised features, not on the intercept) and scored out of
+  sample by stratified ``k_folds``-fold cross-validation, repeated ``repeats`` times with
+  reshuffled folds: ``auc_base`` / ``auc_full`` are the AUCs of the out-of-fold probabilities
+  (averaged over repeats), with stratified bootstrap intervals of those probabilities (the
+  fits are not redone), ``logloss_null`` / ``logloss_base`` / ``logloss_full`` the mean
+  held-out log-loss [nats per event] (null: the training folds' yield rate), and ``gain`` =
+  ``logloss_base − logloss_full`` (positive: SVO adds predictive information to the
+  kinematics) with its standard error and a 95 % interval ``gain_low, gain_high`` from a
+  stratified bootstrap **over events** of the per-event held-out gains (each averaged over the
+  CV repeats);
+* how far the posteriors moved: the share of events whose F has ``kl_data`` above
+  :data:`~svo_infer.infer.estimate.WEAK_DATA_KL` (0.1 nats, the threshold of
+  :func:`svo_infer.estimate`'s weak-data warning) with its Wilson 95 % interval, the median
+  ``kl_data`` and the median posterior sd against the prior's;
+* the verdict (``verdict``, ``no_information``): SVO carries no information when the AUC
+  interval covers 0.5 and the gain interval does not lie above 0, or when the posteriors
+  equal the prior (the share's upper bound is below ½: most lag drivers' data move their
+  posterior less than the threshold); the report says so in words, with the numbers.
 
 Merging vs non-merging vehicles: the pooled SVO of every merging vehicle M over its windows
 ending at or before its (first) crossing, against that of every vehicle without a lane change
@@ -50,12 +79,9 @@ Mann–Whitney test.
 Reading it. An SVO estimate is read off the driver's behaviour, and behaviour settles the
 order: a lag driver who happens to drop back beside M lets M in and looks prosocial. So the AUC
 of SVO alone, and even its gain over the kinematic baseline, measure how much the estimated SVO
-tells about the outcome, not that a stable trait causes it. On the simulator
-(:mod:`svo_infer.sim.merges`, seed 0, 40 merges per file): yielding driven by α — AUC 0.83 /
-0.84 (pre / early), gain +0.28 / +0.31 nats per event; the outcome a coin flip — AUC 0.51 /
-0.50, gain −0.03; lag drivers blind to M until its lane change, so that the outcome depends on
-their noise but not on α — AUC 0.81 / 0.70, gain +0.08 / +0.05. The ``early`` windows leak less
-of the manoeuvre than ``pre``; neither removes it.
+tells about the outcome, not that a stable trait causes it. The ``early`` windows leak less of
+the manoeuvre than ``pre``; neither removes it. Figures on the simulator
+(:mod:`svo_infer.sim.merges`) are in tests/analysis/test_validity.py's output.
 
 No scikit-learn: AUC, ROC, the logistic regression and the folds are numpy/scipy.
 """
@@ -71,18 +97,25 @@ import numpy as np
 import pandas as pd
 
 from svo_infer.analysis.merge_estimates import _estimate_table
-from svo_infer.analysis.statistics import (
+from svo_infer.analysis.merge_metrics import (  # noqa: F401 (re-exported: tests import them)
+    BASELINE,
+    LEFT_OUT,
+    _comparison,
+    _information,
+    _left_out,
+    _metrics,
+    _verdict,
+)
+from svo_infer.analysis.statistics import (  # noqa: F401 (names of the former module)
     auc,
     bootstrap_auc,
-    bootstrap_mean,
     cross_validate,
     fit_logistic,
     roc_curve,
-    wilson_interval,
 )
 from svo_infer.infer.estimate import WEAK_DATA_KL
 
-__all__ = ["ValidityReport", "validate_merges"]
+__all__ = ["ValidityReport", "validate_merges", "BASELINE", "LEFT_OUT"]
 
 
 # ---------------------------------------------------------------------------- the report
@@ -92,19 +125,28 @@ class ValidityReport:
 
     Attributes
     ----------
-    events : the events of :func:`~svo_infer.analysis.events.merges` with, per SVO set ``s`` in
-        (``pre``, ``early``), ``alpha_s``, ``sd_s`` [rad] (pooled posterior mean and sd of F),
-        ``n_s`` (windows), plus ``alpha_pre_wmean`` (mean of per-window means) and
-        ``alpha_merging`` / ``sd_merging`` (M's pooled SVO before the crossing).
-    metrics : ``{"pre": {...}, "early": {...}}`` (module docstring): counts ``n, n_yield,
-        n_merge_behind``, ``auc_svo, auc_svo_low, auc_svo_high, p_mannwhitney``, ``auc_base,
-        auc_full, logloss_null, logloss_base, logloss_full, gain, gain_se, k_folds``,
-        ``coef_alpha`` (the full model's α coefficient fitted to all events, per rad);
-        ``reason`` where a metric could not be computed.
+    events : the events of :func:`~svo_infer.analysis.events.find_merges` with
+        ``x_conflict, ttc_lag, ttc_merging, dt_conflict`` (module docstring), ``frames_before``
+        (F's consecutive 5 Hz frames up to the crossing), per SVO set ``s`` in (``pre``,
+        ``early``) ``alpha_s``, ``sd_s`` [rad] (pooled posterior mean and sd of F), ``kl_s``
+        [nats] (its ``kl_data``), ``n_s`` (windows), ``length_s`` (their frames),
+        ``left_out_s`` (why the event is not used; ``""``: used), plus ``alpha_pre_wmean``
+        (mean of per-window means) and ``alpha_merging`` / ``sd_merging`` (M's pooled SVO
+        before the crossing).
+    metrics : ``{"pre": {...}, "early": {...}}`` (module docstring): counts ``events, n,
+        n_yield, n_merge_behind, n_short, n_short_yield, n_short_merge_behind``, ``left_out``
+        (reason -> events), ``auc_svo, auc_svo_low, auc_svo_high, p_mannwhitney``, ``auc_base``
+        and ``auc_full`` with ``_low, _high``, ``logloss_null, logloss_base, logloss_full, gain,
+        gain_se, gain_low, gain_high, k_folds``, ``coef_alpha`` (the full model's α
+        coefficient fitted to all events, per rad), ``n_estimated, n_informative,
+        share_informative`` with ``_low, _high``, ``median_kl_data, median_sd, prior_sd,
+        posteriors_prior``, ``no_information, verdict``; ``reason`` where the AUC and the
+        cross-validation could not be computed.
     vehicles : one row per vehicle compared: ``recording, vehicle_id, group`` (``merging`` /
         ``non_merging``), ``alpha, sd`` [rad], ``n_windows``.
     comparison : ``n_merging, n_non_merging, mean_*, median_*`` [rad], ``u, p_mannwhitney``.
-    counts : events found, by outcome, and why events were left out.
+    counts : events found, by outcome, ``recordings``, ``tables``, and for the ``pre`` set
+        ``used`` and ``left_out`` (reason -> events; with ``used`` they add up to ``events``).
     settings : the parameters used.
     """
 
@@ -451,202 +493,3 @@ def validate_merges(
         settings=settings,
         _roc=roc,
     )
-
-
-#: the kinematic baseline's features (event columns): gap [m], relative speed [m/s] and the
-#: difference of the times to the conflict point [s], all at the interaction start
-BASELINE = ("dx_start", "dv_start", "dt_conflict")
-
-#: why an event is left out of a set, in the order they are tested (the first that applies)
-LEFT_OUT = {
-    "lag": "no lag vehicle within the interaction distance (outcome none)",
-    "outcome": "outcome unknown",
-    "short": "the lag vehicle is seen for fewer than {min_length} consecutive frames (5 Hz) up to "
-    "the crossing",
-    "early": "no window of the lag vehicle ends between the interaction start and the crossing",
-    "estimate": "no finite posterior for the lag vehicle",
-    "kinematics": "kinematics unknown at the interaction start (dx_start, dv_start or dt_conflict)",
-}
-
-
-def _left_out(events: pd.DataFrame, key: str, min_length: int) -> np.ndarray:
-    """Per event, why it is left out of set ``key`` (:data:`LEFT_OUT`, its first applicable
-    reason) or ``""`` when it is used."""
-    n = len(events)
-    why = np.full(n, "", dtype=object)
-    if not n:
-        return why
-    tests = [
-        ("lag", ~(events["lag_id"] > 0)),
-        ("outcome", events["yielded"].isna()),
-        ("short", events["frames_before"] < min_length),
-        ("early", events[f"n_{key}"].fillna(0) <= 0) if key == "early" else None,
-        ("estimate", ~np.isfinite(events[f"alpha_{key}"].to_numpy(np.float64))),
-        ("kinematics", events[list(BASELINE)].isna().any(axis=1)),
-    ]
-    for t in tests:
-        if t is None:
-            continue
-        name, mask = t
-        mask = np.asarray(mask, bool) & (why == "")
-        why[mask] = LEFT_OUT[name].format(min_length=min_length)
-    if key != "early":  # a pre set is empty only for want of frames: say so rather than "estimate"
-        none = (events[f"n_{key}"].fillna(0) <= 0).to_numpy() & (why == LEFT_OUT["estimate"])
-        why[none] = LEFT_OUT["short"].format(min_length=min_length)
-    return why
-
-
-def _metrics(events, key, why, length, k_folds, repeats, ridge, n_boot, seed, prior_sd):
-    col = f"alpha_{key}"
-    use = why == ""
-    ev = events[use]
-    y = ev["yielded"].astype(bool).to_numpy()
-    a = ev[col].to_numpy(np.float64)
-    reasons = pd.Series(why[~use]).value_counts()
-    short = ev[f"length_{key}"].to_numpy(np.float64) < length
-    m = {
-        "n": int(len(ev)),
-        "n_yield": int(y.sum()),
-        "n_merge_behind": int((~y).sum()),
-        "n_short": int(short.sum()),
-        "n_short_yield": int((short & y).sum()),
-        "n_short_merge_behind": int((short & ~y).sum()),
-        "events": int(len(events)),
-        "left_out": {str(k): int(v) for k, v in reasons.items()},
-    }
-    m.update(_information(events, key, prior_sd))
-    if min(m["n_yield"], m["n_merge_behind"]) < 2:
-        m["reason"] = (
-            f"needs at least 2 events of each outcome (have {m['n_yield']} yield, "
-            f"{m['n_merge_behind']} merge behind)"
-        )
-        m["verdict"], m["no_information"] = _verdict(m), bool(m.get("posteriors_prior", False))
-        return m, {}
-    rng = np.random.default_rng(seed)
-    m["auc_svo"] = auc(a, y)
-    m["auc_svo_low"], m["auc_svo_high"] = bootstrap_auc(a, y, int(n_boot), rng)
-    from scipy import stats
-
-    m["p_mannwhitney"] = float(stats.mannwhitneyu(a[y], a[~y], alternative="two-sided").pvalue)
-    Xb = ev[list(BASELINE)].to_numpy(np.float64)
-    Xf = np.c_[Xb, a]
-    cv = cross_validate(
-        {"null": np.zeros((len(y), 0)), "baseline": Xb, "full": Xf},
-        y,
-        k_folds=k_folds,
-        repeats=repeats,
-        ridge=ridge,
-        seed=seed,
-    )
-    m["k_folds"] = int(cv["k"])
-    m["auc_base"] = auc(cv["baseline"]["prob"], y)
-    m["auc_base_low"], m["auc_base_high"] = bootstrap_auc(
-        cv["baseline"]["prob"], y, int(n_boot), rng
-    )
-    m["auc_full"] = auc(cv["full"]["prob"], y)
-    m["auc_full_low"], m["auc_full_high"] = bootstrap_auc(cv["full"]["prob"], y, int(n_boot), rng)
-    for name in ("null", "baseline", "full"):
-        m[f"logloss_{'base' if name == 'baseline' else name}"] = float(cv[name]["loss"].mean())
-    d = cv["baseline"]["loss"] - cv["full"]["loss"]
-    m["gain"] = float(d.mean())
-    m["gain_se"] = float(d.std(ddof=1) / math.sqrt(len(d)))
-    m["gain_low"], m["gain_high"] = bootstrap_mean(d, y, int(n_boot), rng)
-    full = fit_logistic(Xf, y, ridge)
-    m["coef_alpha"] = float(full["coef"][-1] / full["sd"][-1])
-    m["no_information"] = bool(
-        (m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"] and m["gain_low"] <= 0.0)
-        or m.get("posteriors_prior", False)
-    )
-    m["verdict"] = _verdict(m)
-    curves = {
-        "SVO alone": (*roc_curve(a, y), m["auc_svo"]),
-        "baseline": (*roc_curve(cv["baseline"]["prob"], y), m["auc_base"]),
-        "baseline + SVO (CV)": (*roc_curve(cv["full"]["prob"], y), m["auc_full"]),
-    }
-    return m, curves
-
-
-def _information(events, key, prior_sd) -> dict:
-    """How far the lag drivers' pooled posteriors of set ``key`` moved from the prior: over the
-    events with an estimate, the share with ``kl_data > WEAK_DATA_KL`` (Wilson 95 % interval),
-    the median ``kl_data`` [nats] and the median posterior sd against the prior's [rad]."""
-    kl = events[f"kl_{key}"].to_numpy(np.float64)
-    sd = events[f"sd_{key}"].to_numpy(np.float64)
-    ok = np.isfinite(kl)
-    n = int(ok.sum())
-    k = int((kl[ok] > WEAK_DATA_KL).sum())
-    lo, hi = wilson_interval(k, n)
-    out = {
-        "n_estimated": n,
-        "n_informative": k,
-        "share_informative": k / n if n else math.nan,
-        "share_informative_low": lo,
-        "share_informative_high": hi,
-        "median_kl_data": float(np.median(kl[ok])) if n else math.nan,
-        "median_sd": float(np.median(sd[ok])) if n else math.nan,
-        "prior_sd": prior_sd,
-    }
-    # "posteriors = prior": fewer than half of them informative, beyond the interval's doubt
-    out["posteriors_prior"] = bool(n and hi < 0.5)
-    return out
-
-
-def _verdict(m: dict) -> str:
-    """The report's sentence on whether SVO carries information (module docstring)."""
-    L = []
-    if m.get("n_estimated"):
-        post = (
-            f"{m['n_informative']} of {m['n_estimated']} lag drivers' posteriors "
-            f"({100 * m['share_informative']:.0f} %, 95 % {100 * m['share_informative_low']:.0f}–"
-            f"{100 * m['share_informative_high']:.0f} %) differ from the prior (kl_data > "
-            f"{WEAK_DATA_KL:g} nats; median kl_data {m['median_kl_data']:.3f} nats; median sd "
-            f"{m['median_sd']:.2f} vs prior sd {m['prior_sd']:.2f} rad)"
-        )
-        if m["posteriors_prior"]:
-            L.append(f"The posteriors equal the prior: only {post}, so the SVO estimates carry no "
-                     "information about the drivers.")
-        else:
-            L.append(post[0].upper() + post[1:] + ".")
-    if "auc_svo" not in m:
-        return " ".join(L)
-    auc_in = m["auc_svo_low"] <= 0.5 <= m["auc_svo_high"]
-    gain_in = m["gain_low"] <= 0.0  # covers 0, or lies below it (SVO only adds noise)
-    nums = (
-        f"AUC of SVO {m['auc_svo']:.2f} (95 % {m['auc_svo_low']:.2f}–{m['auc_svo_high']:.2f}), "
-        f"held-out log-loss gain over the kinematic baseline {m['gain']:+.3f} nats/event (95 % "
-        f"{m['gain_low']:+.3f} to {m['gain_high']:+.3f})"
-    )
-    if auc_in and gain_in:
-        where = "covers 0" if m["gain_high"] >= 0 else "lies below 0 (adding SVO only adds noise)"
-        L.append(f"SVO carries no information about who yields: {nums}; the AUC interval covers "
-                 f"0.5 and the gain interval {where}.")
-    elif not auc_in and m["auc_svo_low"] > 0.5 and m["gain_low"] > 0:
-        L.append(f"SVO predicts who yields, beyond the kinematics: {nums}.")
-    elif not auc_in and m["auc_svo_low"] > 0.5:
-        L.append(f"SVO alone ranks who yields, but adds no measurable information to the "
-                 f"kinematic baseline: {nums}.")
-    elif m["gain_low"] > 0:
-        L.append(f"SVO adds to the kinematic baseline although its AUC alone is not above "
-                 f"0.5: {nums}.")
-    else:
-        L.append(f"SVO does not predict that the lag driver yields: {nums}.")
-    return " ".join(L)
-
-
-def _comparison(veh: pd.DataFrame) -> dict:
-    a = veh.loc[veh["group"] == "merging", "alpha"].dropna().to_numpy(np.float64)
-    b = veh.loc[veh["group"] == "non_merging", "alpha"].dropna().to_numpy(np.float64)
-    out = {"n_merging": int(len(a)), "n_non_merging": int(len(b))}
-    if len(a) and len(b):
-        from scipy import stats
-
-        res = stats.mannwhitneyu(a, b, alternative="two-sided")
-        out.update(
-            mean_merging=float(a.mean()),
-            mean_non_merging=float(b.mean()),
-            median_merging=float(np.median(a)),
-            median_non_merging=float(np.median(b)),
-            u=float(res.statistic),
-            p_mannwhitney=float(res.pvalue),
-        )
-    return out
