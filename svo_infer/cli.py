@@ -294,7 +294,8 @@ def _cmd_validate(args):
         files += _track_files(p) if Path(p).is_dir() else [Path(p)]
     logging.getLogger(__name__).info("validate: %d recording file(s)", len(files))
     tables = [read_tracks(p, map_osm=args.map) for p in files]  # events at the file's rate
-    report = validate_merges(tables, likelihood=_likelihood(args), sampler=_sampler(args),
+    sampler = "grid" if args.sampler in (None, "grid") else _sampler(args)
+    report = validate_merges(tables, likelihood=_likelihood(args), sampler=sampler,
                              seed=args.seed, progress=not args.quiet, length=args.length,
                              min_length=args.min_length, stride=args.stride, early_s=args.early_s,
                              compare=not args.no_compare, k_folds=args.folds, distance=args.distance)

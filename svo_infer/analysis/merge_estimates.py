@@ -134,9 +134,11 @@ def _conflict_times(tracks: pd.DataFrame, events: pd.DataFrame) -> pd.DataFrame:
     idx = tab.set_index(["recording", "vehicle_id", "frame"])
 
     def look(ids, frames):
+        def ints(v):  # a missing id or frame (no partner) looks up nothing
+            return pd.to_numeric(pd.Series(v), errors="coerce").fillna(-1).to_numpy(np.int64)
+
         keys = pd.MultiIndex.from_arrays(
-            [out["recording"].astype(str).to_numpy(), np.asarray(ids, np.int64),
-             np.asarray(frames, np.int64)]
+            [out["recording"].astype(str).to_numpy(), ints(ids), ints(frames)]
         )
         return idx.reindex(keys)[["x", "vx"]].to_numpy(np.float64)
 

@@ -378,3 +378,20 @@ def test_validate_location_folder_cli(tmp_path, capsys, runslow):
     events = pd.read_csv(out / "events.csv")
     assert events["recording"].nunique() == 3
     _roles(events, pairs)
+
+
+def test_validate_merges_keywords_as_estimate_and_track():
+    """prior, reward, likelihood, sampler, seed, progress: in the order and with the defaults of
+    estimate and track (sampler: the grid; progress on)."""
+    import inspect
+
+    names = ["prior", "reward", "likelihood", "sampler", "seed", "progress"]
+
+    def order(f):
+        p = [n for n in inspect.signature(f).parameters if n in names]
+        return p, {n: inspect.signature(f).parameters[n].default for n in p}
+
+    mine, defaults = order(svo.validate_merges)
+    assert mine == names == order(svo.estimate)[0] == order(svo.track)[0]
+    assert defaults["sampler"] == order(svo.estimate)[1]["sampler"] == "grid"
+    assert defaults["progress"] is True and defaults["seed"] == 0
