@@ -1,7 +1,9 @@
 """The SVO estimates behind the validity report (:mod:`svo_infer.analysis.validity`, whose module
-docstring defines the window sets): per merge event, the pooled posterior of the lag vehicle F
-over its ``pre`` and ``early`` windows and of the merging vehicle M before its crossing, and the
-pooled SVO of the vehicles the merging ones are compared with."""
+docstring defines the window sets): per merge event, the times to the conflict point, the lag
+vehicle F's consecutive frames up to the crossing, the pooled posterior of F over its ``pre``
+and ``early`` windows (``length`` frames, or ``min_length`` frames where F has no full window in
+a set) and of the merging vehicle M before its crossing, and the pooled SVO of the vehicles the
+merging ones are compared with."""
 
 from __future__ import annotations
 
