@@ -82,6 +82,9 @@ def _metrics(events, key, why, length, k_folds, repeats, ridge, n_boot, seed, pr
         "n_short": int(short.sum()),
         "n_short_yield": int((short & y).sum()),
         "n_short_merge_behind": int((short & ~y).sum()),
+        "n_start_censored": int(ev["start_censored"].fillna(False).astype(bool).sum())
+        if "start_censored" in ev.columns
+        else 0,
         "events": int(len(events)),
         "left_out": {str(k): int(v) for k, v in reasons.items()},
     }

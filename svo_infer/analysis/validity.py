@@ -134,7 +134,8 @@ class ValidityReport:
         (mean of per-window means) and ``alpha_merging`` / ``sd_merging`` (M's pooled SVO
         before the crossing).
     metrics : ``{"pre": {...}, "early": {...}}`` (module docstring): counts ``events, n,
-        n_yield, n_merge_behind, n_short, n_short_yield, n_short_merge_behind``, ``left_out``
+        n_yield, n_merge_behind, n_short, n_short_yield, n_short_merge_behind,
+        n_start_censored``, ``left_out``
         (reason -> events), ``auc_svo, auc_svo_low, auc_svo_high, p_mannwhitney``, ``auc_base``
         and ``auc_full`` with ``_low, _high``, ``logloss_null, logloss_base, logloss_full, gain,
         gain_se, gain_low, gain_high, k_folds``, ``coef_alpha`` (the full model's α
@@ -184,6 +185,12 @@ class ValidityReport:
                 f"{st.get('min_length', 5)} frames (F seen for less than one "
                 f"{st.get('length', 15)}-frame window)"
             )
+            if m.get("n_start_censored"):
+                L.append(
+                    f"        {m['n_start_censored']} of them with the interaction start unobserved "
+                    "(start_censored): their baseline kinematics are taken when both are first seen, "
+                    "possibly just before the crossing"
+                )
             for why, n in m.get("left_out", {}).items():
                 L.append(f"        left out: {n} event(s): {why}")
             if m.get("reason"):

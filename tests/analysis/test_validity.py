@@ -336,6 +336,7 @@ def test_lag_vehicles_seen_for_less_than_one_window():
         assert ev.loc[v, "length_pre"] == 15 and ev.loc[v, "left_out_pre"] == ""
     m = rep.metrics["pre"]
     assert m["n"] == 3 and m["n_short"] == 1 and m["events"] == 4
+    assert m["n_start_censored"] == int(rep.events.loc[rep.events["left_out_pre"] == "", "start_censored"].sum())
     assert m["n_short_yield"] + m["n_short_merge_behind"] == 1
     assert m["left_out"] == {LEFT_OUT["short"].format(min_length=5): 1}
     assert rep.counts["left_out"] == m["left_out"] and rep.counts["used"] == 3
