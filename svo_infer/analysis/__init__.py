@@ -26,10 +26,12 @@ from svo_infer.analysis.plots import (
 from svo_infer.analysis.statistics import (
     auc,
     bootstrap_auc,
+    bootstrap_mean,
     cross_validate,
     fit_logistic,
     predict_logistic,
     roc_curve,
+    wilson_interval,
 )
 from svo_infer.analysis.validity import ValidityReport, validate_merges
 
@@ -51,6 +53,8 @@ __all__ = [
     "validate_merges",
     "auc",
     "bootstrap_auc",
+    "bootstrap_mean",
+    "wilson_interval",
     "roc_curve",
     "fit_logistic",
     "predict_logistic",
