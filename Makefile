@@ -29,9 +29,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
-# the developer's inner loop: every unit, no statistical check (under 3 minutes on 2 cores)
+# the developer's inner loop: every unit, no statistical check, no end-to-end run
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not statistical" tests
+	$(BIN)/python -m pytest -q -m "not statistical and not integration" tests
 
 # SBC, recovery, calibration (tests/statistical/ and the tests marked slow), reduced sizes
 test-statistical: $(STAMP)

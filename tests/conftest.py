@@ -2,8 +2,10 @@
 
 Tiers
 -----
-The statistical tier (``-m statistical``): every test in ``tests/statistical/`` and every test
-marked ``slow``; ``make test-fast`` runs the rest (``-m "not statistical"``), ``make test`` both.
+The statistical tier (``-m statistical``): every test in ``tests/statistical/``, every test
+marked ``slow`` or ``statistical`` (a check of a statistical property: recovery, agreement of
+samplers, calibration); the integration tier (``-m integration``): the end-to-end runs listed in
+:data:`INTEGRATION`. ``make test-fast`` runs the units (neither), ``make test`` everything.
 
 Options
 -------
@@ -55,12 +57,32 @@ def pytest_addoption(parser):
     )
 
 
+#: End-to-end runs (the CLI, the examples and the notebook, training the predictor, a Dask
+#: cluster): the ``integration`` tier. Whole files by name, single tests by ``file::name``.
+INTEGRATION = (
+    "test_cli.py",
+    "test_examples.py",
+    "diffusion/test_diffusion_sim.py",
+    "diffusion/test_diffusion_scale.py",
+    "diffusion/test_experiment.py",
+    "workflows/test_batch.py::test_local_cluster_gives_the_same_table",
+)
+
+
+def _in(item, names) -> bool:
+    rel = item.path.as_posix().split("/tests/", 1)[-1]
+    return any(rel == n or f"{rel}::{item.originalname}" == n for n in names)
+
+
 def pytest_collection_modifyitems(config, items):
-    """The statistical tier: tests in ``tests/statistical/`` and tests marked ``slow`` get the
-    ``statistical`` marker (``make test-fast`` runs ``-m "not statistical"``)."""
+    """The tiers: tests in ``tests/statistical/`` and tests marked ``slow`` get the
+    ``statistical`` marker; the end-to-end runs of :data:`INTEGRATION` the ``integration``
+    marker. ``make test-fast`` runs ``-m "not statistical and not integration"``."""
     for item in items:
         if "statistical" in item.path.parts or item.get_closest_marker("slow") is not None:
             item.add_marker(pytest.mark.statistical)
+        if _in(item, INTEGRATION):
+            item.add_marker(pytest.mark.integration)
 
 
 @pytest.fixture(scope="session")

@@ -264,6 +264,7 @@ def test_checkpoint_round_trip(tmp_path, toy, tiny_predictor):
 
 
 # ---------------------------------------------------------------------- learning (CI-sized)
+@pytest.mark.statistical
 def test_svo_conditioning_beats_cv_and_vanilla(toy):
     """A tiny model, ~300 iterations, T = 50 with DDIM-20 sampling, on futures that depend on α."""
     clips, alpha, draws = toy

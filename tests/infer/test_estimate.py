@@ -199,6 +199,7 @@ def _nuts_vs_grid_body(n):
     assert (post.summary()["r_hat"] <= 1.05).all()
 
 
+@pytest.mark.statistical
 def test_nuts_matches_grid_few_windows():
     _nuts_vs_grid(1)
 

@@ -43,7 +43,7 @@ def _exact_posterior():
     HMC(mode_jumps=False),
     HMC(mass="welford", space="unconstrained", mode_jumps=False),
     PaperHMC(),
-    NUTS(num_warmup=150, num_samples=200, num_chains=2),
+    pytest.param(NUTS(num_warmup=150, num_samples=200, num_chains=2), marks=pytest.mark.statistical),
 ], ids=lambda s: f"{s.name}-{getattr(s, 'mass', '')}-{getattr(s, 'mode_jumps', '')}-{getattr(s, 'space', '')}")
 def test_sampler_matches_known_posterior(sampler):
     wins = synthetic_windows(len(M), seed=0)  # ids and meta only: the likelihood is given

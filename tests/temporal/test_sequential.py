@@ -371,6 +371,7 @@ def test_merge_forget_follows_switch_exact_lags_count_overconfident(capsys):
         print("\n" + "\n".join(report))
 
 
+@pytest.mark.statistical
 def test_track_nuts_agrees_with_grid_on_the_merge():
     """sampler="nuts" in track starts Pyro's chains at the quadrature mean: the target's first
     windows (whose log posterior also has a −15-nat local maximum at the lower bound, where a

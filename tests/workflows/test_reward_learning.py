@@ -188,6 +188,7 @@ def test_attention_inputs_validated_and_saved():
     assert torch.equal(TemporalAttention().features(lone), torch.zeros(3, 15, 4, dtype=torch.float64))
 
 
+@pytest.mark.statistical
 def test_fit_reward_learns_discount():
     """learn_gamma=True recovers the discount the windows were drawn with (γ* = 0.8, start 0.95)."""
     n = 240
@@ -212,6 +213,7 @@ def test_reward_json_round_trip_and_estimate(recovery, tmp_path):
     assert np.isfinite(post.mean).all()
 
 
+@pytest.mark.statistical
 def test_population_recovers_mu_sigma(informative_reward):
     mu, sigma = 0.5, 0.35
     reward = informative_reward  # the 10× reward: informative windows
