@@ -1,0 +1,177 @@
+r"""What the data say about the model and what they cannot say: posterior predictive PITs of the
+recorded actions and windows whose α has no identified sign.
+
+Posterior predictive PIT
+------------------------
+The Laplace likelihood of a window (:class:`~svo_infer.model.likelihood.LikelihoodParts`) is
+``log P(u | α, β) = β Q(α) + (d/2) log β + ½ L(α) − (d/2) log 2π`` with ``Q(α) ≤ 0`` the data
+term (at the optimum ``Q = R(u) − R(u*(α)) ≈ −½ (u − u*)ᵀ(−H)(u − u*)``) and d the number of
+scored action entries: a Gaussian in u with precision ``β(−H)``. Under the model, given (α, β),
+``T = −2 β Q(α)`` is therefore χ²(d)-distributed, and the posterior predictive PIT of the
+recorded actions is
+
+.. math:: p = E_{α, β \mid u}\, F_{χ^2(d)}(−2 β Q(α)).
+
+With a rationality prior Gamma(a, b), ``β | α, u ~ Gamma(a + d/2, b − Q(α))`` and the β
+expectation is closed form, ``E_β F_{χ²(d)}(2βq) = I_x(d/2, a + d/2)`` with ``q = −Q(α)``,
+``x = q / (b + 2q)`` (I the regularised incomplete beta; :func:`pit_values` uses it, no β
+noise). Because β is the scale of the very statistic T (T/β is its sufficient statistic), a
+per-window β absorbs a scale misfit: as ``q → ∞``, ``p → I_{1/2}(d/2, a + d/2) < 1`` (0.875 for
+d = 2, a = 2), so a window can never be flagged high under the posterior β. The *mixed*
+predictive PIT (Gelman, Meng & Stern 1996) redraws the replicate's β from its prior instead,
+``p_mixed = E_{α | u} I_{q/(b+q)}(d/2, a)``: under the model (α, β from the prior) and with α
+known it is exactly uniform, and it tends to 1 when the actions are noisier than the prior on
+β allows. Without a rationality prior (β = 1) both are ``E_{α|u} F_{χ²(d)}(−2Q(α))``.
+
+A window is flagged (``misfit``) when its PIT lies outside [:data:`PIT_LOW`, :data:`PIT_HIGH`]
+(two-sided 2 %: too far from the optimum, or too close to it). A track scored first-action by
+first-action (one window per new action, independent given α) has the statistic
+``Σ_k −2βQ_k ~ χ²(Σ_k d_k)``: the same formulas on the track's composite parts. With
+overlapping whole-window scoring the windows share actions, the sum is not χ², and only the
+per-window PITs apply.
+
+Sign not identified
+-------------------
+``R_α = R_0 + cos α R_i + sin α R_g``: where R_g carries no information on a window (no
+follower whose braking the ego's plan could change), the likelihood depends on cos α only and
+is symmetric under α → −α; the data then say |α|, not its sign. :func:`sign_unidentified` flags
+windows with ``max_{α ∈ [0, π/2] ∩ support} |log L(α) − log L(−α)| <`` :data:`SIGN_TOL` nats
+(on the likelihood's interpolant, :data:`SIGN_POINTS` points).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+__all__ = [
+    "PIT_LOW",
+    "PIT_HIGH",
+    "SIGN_TOL",
+    "SIGN_POINTS",
+    "chi2_cdf",
+    "pit_values",
+    "misfit",
+    "sign_unidentified",
+    "folded_summary",
+    "window_checks",
+    "ppc_line",
+]
+
+PIT_LOW, PIT_HIGH = 0.01, 0.99  # a window whose PIT lies outside [PIT_LOW, PIT_HIGH] is flagged
+SIGN_TOL = 0.01  # [nats] max |log L(α) − log L(−α)| below which the sign of α is not identified
+SIGN_POINTS = 65  # evaluation points on [0, min(π/2, high, −low)]
+_F64 = torch.float64
+
+
+def chi2_cdf(t, dof) -> torch.Tensor:
+    """F_χ²(dof)(t) (broadcasting, float64); NaN where dof ≤ 0 (nothing scored)."""
+    t = torch.as_tensor(t, dtype=_F64)
+    dof = torch.as_tensor(dof, dtype=_F64)
+    t, dof = torch.broadcast_tensors(t, dof)
+    out = torch.special.gammainc((0.5 * dof).clamp(min=1e-300), 0.5 * t.clamp(min=0.0))
+    return torch.where(dof > 0, out, torch.full_like(out, math.nan))
+
+
+def _betainc(a, b, x) -> torch.Tensor:
+    from scipy.special import betainc
+
+    return torch.as_tensor(betainc(np.asarray(a, np.float64), np.asarray(b, np.float64),
+                                   np.asarray(x, np.float64)), dtype=_F64)
+
+
+def pit_values(parts, alpha, beta=None, rationality=None, mixed: bool = False) -> np.ndarray:
+    """Posterior predictive PIT per window, ``E_post F_χ²(d)(−2 β Q(α))``.
+
+    Parameters
+    ----------
+    parts : :class:`~svo_infer.model.likelihood.LikelihoodParts` of N windows (or composite rows).
+    alpha : (S, N) posterior draws of α [rad] (or (..., N), flattened).
+    beta : optional (S, N) posterior draws of β paired with ``alpha`` (used when no
+        ``rationality`` is given); None and no ``rationality``: β = 1.
+    rationality : :class:`~svo_infer.model.likelihood.RationalityPrior` or None: the β
+        expectation in closed form, given α (module docstring).
+    mixed : with ``rationality``, the mixed predictive PIT (β of the replicate from its prior).
+
+    Returns
+    -------
+    (N,) ndarray in [0, 1]; NaN for windows with nothing scored (d = 0, e.g. censored).
+    """
+    N = len(parts)
+    a = torch.as_tensor(np.asarray(alpha, np.float64)).reshape(-1, N)
+    dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
+    with torch.no_grad():
+        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)  # (S, N) ≥ 0
+    if rationality is not None:
+        sh, rt = float(rationality.shape), float(rationality.rate)
+        d2 = (0.5 * dof).expand_as(q)
+        if mixed:
+            f = _betainc(d2, torch.full_like(q, sh), q / (rt + q))
+        else:
+            f = _betainc(d2, d2 + sh, q / (rt + 2.0 * q))
+    else:
+        b = 1.0 if beta is None else torch.as_tensor(np.asarray(beta, np.float64)).reshape(-1, N)
+        f = chi2_cdf(2.0 * b * q, dof)
+    p = f.mean(0)
+    return torch.where(dof > 0, p, torch.full_like(p, math.nan)).numpy()
+
+
+def misfit(pit) -> np.ndarray:
+    """(N,) bool: PIT outside [PIT_LOW, PIT_HIGH] (NaN PITs are not flagged)."""
+    p = np.asarray(pit, np.float64)
+    with np.errstate(invalid="ignore"):
+        return (p < PIT_LOW) | (p > PIT_HIGH)
+
+
+def sign_unidentified(lik, tol: float = SIGN_TOL, points: int = SIGN_POINTS) -> np.ndarray:
+    """(N,) bool: the likelihood is symmetric under α → −α to ``tol`` nats on
+    [0, min(π/2, high, −low)] ∩ support (its interpolant; both sides outside the support count
+    as equal, one side only as asymmetric). False where the support holds no such pair."""
+    interp = lik.interpolant()
+    N = len(interp)
+    top = min(math.pi / 2, float(lik.high), -float(lik.low))
+    if top <= 0 or N == 0:
+        return np.zeros(N, dtype=bool)
+    a = torch.linspace(0.0, top, int(points), dtype=_F64)[:, None].expand(-1, N)
+    with torch.no_grad():
+        lp, lm = interp(a, with_grad=False), interp(-a, with_grad=False)
+    both_out = torch.isinf(lp) & torch.isinf(lm)
+    diff = torch.where(both_out, torch.zeros_like(lp), (lp - lm).abs())
+    diff = torch.nan_to_num(diff, nan=math.inf)
+    return (diff.max(0).values < tol).numpy()
+
+
+def folded_summary(draws, hdi_prob: float = 0.9) -> dict:
+    """|α| summaries from draws (..., N) [rad]: ``abs_mean``, ``abs_hdi_low``, ``abs_hdi_high`` (N,)."""
+    from svo_infer.infer.posterior import _hdi
+
+    d = np.abs(np.asarray(draws, np.float64))
+    flat = d.reshape(-1, d.shape[-1])
+    h = _hdi(flat, hdi_prob)
+    return {"abs_mean": flat.mean(0), "abs_hdi_low": h[:, 0], "abs_hdi_high": h[:, 1]}
+
+
+def window_checks(lik, alpha, beta=None) -> dict:
+    """The per-window check columns for ``estimate``'s extra: ``pit``, ``misfit`` and, with a
+    rationality prior, ``pit_mixed``, ``misfit_mixed``; ``sign_unidentified`` (N,) arrays."""
+    rat = getattr(lik, "rationality", None)
+    parts = lik.parts()
+    pit = pit_values(parts, alpha, beta, rat)
+    out = {"pit": pit, "misfit": misfit(pit)}
+    if rat is not None:
+        pm = pit_values(parts, alpha, rationality=rat, mixed=True)
+        out.update(pit_mixed=pm, misfit_mixed=misfit(pm))
+    out["sign_unidentified"] = sign_unidentified(lik)
+    return out
+
+
+def ppc_line(pit, label: str = "pit") -> str:
+    """``posterior predictive: k of n windows flagged (PIT outside [0.01, 0.99])``."""
+    p = np.asarray(pit, np.float64)
+    ok = np.isfinite(p)
+    k = int(misfit(p[ok]).sum())
+    name = "" if label == "pit" else f" ({label})"
+    return (f"posterior predictive{name}: {k} of {int(ok.sum())} windows flagged "
+            f"(PIT outside [{PIT_LOW:g}, {PIT_HIGH:g}])")
