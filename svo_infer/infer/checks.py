@@ -56,6 +56,7 @@ __all__ = [
     "misfit",
     "sign_unidentified",
     "folded_summary",
+    "combined_pit",
     "window_checks",
     "ppc_line",
 ]
@@ -175,3 +176,27 @@ def ppc_line(pit, label: str = "pit") -> str:
     name = "" if label == "pit" else f" ({label})"
     return (f"posterior predictive{name}: {k} of {int(ok.sum())} windows flagged "
             f"(PIT outside [{PIT_LOW:g}, {PIT_HIGH:g}])")
+
+
+def combined_pit(parts, alpha, groups, beta=None) -> np.ndarray:
+    """PIT of a group's summed statistic ``Σ_k −2 β_k Q_k(α_k) ~ χ²(Σ_k d_k)`` (windows that are
+    independent given their parameters: one window per new action along a track, first-action
+    scoring, or separate windows), ``E_post F_χ²(Σd)(Σ_k −2β_k Q_k)`` over the paired draws.
+
+    parts : LikelihoodParts of N windows; alpha, beta : (S, N) draws (beta None: β = 1);
+    groups : list of index arrays. Returns (len(groups),) ndarray.
+    """
+    N = len(parts)
+    a = torch.as_tensor(np.asarray(alpha, np.float64)).reshape(-1, N)
+    dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
+    with torch.no_grad():
+        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)
+    b = 1.0 if beta is None else torch.as_tensor(np.asarray(beta, np.float64)).reshape(-1, N)
+    t = 2.0 * b * q  # (S, N)
+    out = np.full(len(groups), math.nan)
+    for i, g in enumerate(groups):
+        g = torch.as_tensor(np.asarray(g, np.int64))
+        d = float(dof[g].sum())
+        if d > 0:
+            out[i] = float(chi2_cdf(t[:, g].sum(1), d).mean())
+    return out

@@ -10,6 +10,7 @@ import numpy as np
 import pyro
 import torch
 
+from svo_infer.infer.checks import window_checks
 from svo_infer.infer.grid import information
 from svo_infer.infer.posterior import Posterior
 from svo_infer.infer.samplers import Sampler, as_sampler
@@ -167,6 +168,8 @@ def estimate(windows, *, prior=None, reward: RewardModel | None = None,
                           f"kl_normaliser, kl_prior of the summary): {names}", IdentifiabilityWarning, stacklevel=2)
     extra = {"regularised": lik.regularised.numpy(), "interp_error": lik.interpolant().error.numpy(),
              **info, **out.extra}
+    # posterior predictive PIT of the recorded actions and the sign check (svo_infer.infer.checks)
+    extra.update(window_checks(lik, out.draws.reshape(-1, N), out.variables.get("beta")))
     if hasattr(lik, "support_report"):  # where the MaxEnt law exists (indefinite="restrict")
         extra.update(lik.support_report())
     if getattr(lik, "censor_reasons", None):  # constrained first actions left out of the likelihood

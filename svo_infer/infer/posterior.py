@@ -282,9 +282,16 @@ class Posterior:
         df["hdi_low_deg"], df["hdi_high_deg"] = np.degrees(h[:, 0]), np.degrees(h[:, 1])
         df = pd.concat([df, self._diagnostics.reset_index(drop=True)], axis=1)
         for k in ("kl_prior", "kl_normaliser", "kl_data", "censored", "support_excluded", "support_low",
-                  "support_high"):  # information report [nats]; censoring; where the MaxEnt law exists
+                  "support_high", "pit", "misfit", "pit_mixed", "misfit_mixed", "sign_unidentified"):
+            # information report [nats]; censoring; where the MaxEnt law exists; posterior predictive
+            # PITs and the sign check (svo_infer.infer.checks)
             if k in self.extra:
                 df[k] = self.extra[k]
+        if "sign_unidentified" in self.extra:  # |α|, what the data say where the sign is not identified
+            from svo_infer.infer.checks import folded_summary
+
+            for k, v in folded_summary(self.draws, hdi_prob).items():
+                df[k] = v
         for k, v in self.variables.items():  # e.g. beta_mean, beta_sd, beta_hdi_low, beta_hdi_high
             flat = v.reshape(-1, len(self))
             df[f"{k}_mean"] = flat.mean(0)

@@ -1,0 +1,149 @@
+"""Posterior predictive PITs and the sign check (svo_infer.infer.checks) against truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+from _windows import laplace_windows, synthetic_windows
+
+from svo_infer.infer.checks import (
+    PIT_HIGH,
+    chi2_cdf,
+    combined_pit,
+    folded_summary,
+    misfit,
+    pit_values,
+    sign_unidentified,
+)
+from svo_infer.infer.estimate import estimate
+from svo_infer.infer.posterior import _hdi
+from svo_infer.infer.samplers import Grid
+from svo_infer.model.likelihood import (
+    ChebyshevLogLik,
+    InterpolatedLikelihood,
+    LikelihoodSpec,
+    RationalityPrior,
+)
+from svo_infer.model.priors import default_prior
+
+
+def _model_draws(R, spec, seed=3, beta=1.0):
+    base = synthetic_windows(R, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    alpha = default_prior().icdf(torch.rand(R, generator=g, dtype=torch.float64))
+    return laplace_windows(base, alpha, reward=spec.reward, seed=seed + 1, beta=beta), alpha
+
+
+def test_chi2_cdf_closed_form():
+    t = torch.tensor([0.0, 0.3, 2.0, 7.5, 40.0], dtype=torch.float64)
+    for d in (1.0, 2.0, 5.0, 28.0):
+        np.testing.assert_allclose(chi2_cdf(t, d).numpy(), scipy.stats.chi2.cdf(t.numpy(), d), rtol=1e-12, atol=1e-14)
+    assert torch.isnan(chi2_cdf(torch.tensor(1.0), 0.0))
+
+
+def test_pit_quadratic_case():
+    """Q(α) = −½ c (α − m)² + q0 represented exactly: the PIT is F_χ²(d)(−2βQ) at the draws, and
+    the closed-form β expectation equals the average over many Gamma(a + d/2, b − Q) draws."""
+    low, high = -math.pi / 2, math.pi
+    nodes = ChebyshevLogLik.nodes(low, high, 8)
+    c, m, q0 = torch.tensor([3.0, 0.5]), torch.tensor([0.2, -0.4]), torch.tensor([-1.3, -6.0])
+    vals = (-0.5 * c * (nodes[:, None] - m) ** 2 + q0).T.contiguous().double()
+    data = ChebyshevLogLik.fit(vals, low, high)
+    parts = InterpolatedLikelihood(data).parts()
+    parts.dof = torch.tensor([2.0, 5.0], dtype=torch.float64)
+    alpha = np.array([[0.1, 0.0], [0.3, -0.4]])
+    q = 0.5 * c.numpy() * (alpha - m.numpy()) ** 2 - q0.numpy()
+    want = scipy.stats.chi2.cdf(2 * q, parts.dof.numpy()).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha), want, rtol=1e-10)
+    beta = np.array([[0.5, 2.0], [1.5, 0.7]])
+    np.testing.assert_allclose(pit_values(parts, alpha, beta),
+                               scipy.stats.chi2.cdf(2 * beta * q, parts.dof.numpy()).mean(0), rtol=1e-10)
+    rat = RationalityPrior(2.0, 2.0)
+    rng = np.random.default_rng(0)
+    d = parts.dof.numpy()
+    bs = rng.gamma(rat.shape + d / 2, 1.0 / (rat.rate + q), size=(200_000, 2, 2))
+    mc = scipy.stats.chi2.cdf(2 * bs * q, d).mean(0).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha, rationality=rat), mc, atol=3e-3)
+    bp = rng.gamma(rat.shape, 1.0 / rat.rate, size=(200_000, 2, 2))
+    mc = scipy.stats.chi2.cdf(2 * bp * q, d).mean(0).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha, rationality=rat, mixed=True), mc, atol=3e-3)
+    # one group holding both windows: χ²(7) of the summed statistic
+    np.testing.assert_allclose(combined_pit(parts, alpha, [np.array([0, 1])]),
+                               [scipy.stats.chi2.cdf((2 * q).sum(1), 7.0).mean()], rtol=1e-10)
+
+
+def test_pit_uniform_on_model_draws_beta_fixed():
+    """Windows whose 14 actions are drawn from the model's Laplace Gaussian at β = 1, scored as
+    the model that drew them (whole window, β = 1): the PITs are uniform and flags rare."""
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    w, _ = _model_draws(300, spec)
+    post = estimate(w, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False, warn=False)
+    pit = post.extra["pit"]
+    p = scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue
+    rate = float(post.extra["misfit"].mean())
+    print(f"model draws, β = 1, window scoring: KS p = {p:.3f}, flagged {rate:.3f}")
+    assert p > 0.01 and rate <= 0.10
+    s = post.summary()
+    np.testing.assert_array_equal(s["pit"].to_numpy(), pit)
+    assert s["misfit"].dtype == bool
+
+
+def test_pit_default_model_beta_from_prior():
+    """The default model (first action, β ~ Gamma(2, 2) per window): on windows drawn with β
+    from its prior the mixed PIT is uniform; the posterior-β PIT is bounded by
+    I_{1/2}(d/2, a + d/2) (β absorbs the scale: 0.875 for d = 2, a = 2)."""
+    spec = LikelihoodSpec()
+    rat = spec.rationality
+    g = torch.Generator().manual_seed(11)
+    beta = torch.distributions.Gamma(torch.tensor(rat.shape), torch.tensor(rat.rate)).sample((300,)).double()
+    w, _ = _model_draws(300, spec, beta=beta)
+    post = estimate(w, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False, warn=False)
+    ok = np.isfinite(post.extra["pit"])
+    pm = post.extra["pit_mixed"][ok]
+    p = scipy.stats.kstest(pm, scipy.stats.uniform.cdf).pvalue
+    print(f"model draws, default model: mixed-PIT KS p = {p:.3f} on {ok.sum()} windows, "
+          f"flagged {post.extra['misfit_mixed'][ok].mean():.3f}; posterior-β PIT max "
+          f"{post.extra['pit'][ok].max():.3f}")
+    assert p > 0.01 and post.extra["misfit_mixed"][ok].mean() <= 0.10
+    cap = scipy.special.betainc(1.0, 1.0 + rat.shape, 0.5)
+    assert cap == pytest.approx(0.875)
+    assert post.extra["pit"][ok].max() < cap < PIT_HIGH
+    del g
+
+
+def test_misfit_levels():
+    np.testing.assert_array_equal(misfit([0.005, 0.5, 0.995, np.nan]), [True, False, True, False])
+
+
+def test_sign_unidentified_without_follower():
+    """No car behind (only a leader): R_g ≡ 0, the likelihood is a function of cos α, symmetric
+    under α → −α, and the window is flagged; with a follower it is not."""
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    lone = synthetic_windows(3, K=1, seed=2)
+    full = synthetic_windows(3, K=3, seed=2)
+    prior = default_prior()
+    lo, hi = float(prior.low), float(prior.high)
+    lik = spec.build(lone, lo, hi)
+    a = torch.linspace(0.05, 1.5, 30, dtype=torch.float64)[:, None].expand(-1, 3)
+    np.testing.assert_allclose(lik.log_prob(a).numpy(), lik.log_prob(-a).numpy(), rtol=0, atol=1e-12)  # direct
+    assert sign_unidentified(lik).all()
+    assert not sign_unidentified(spec.build(full, lo, hi)).any()
+    post = estimate(lone, likelihood=spec, progress=False, warn=False)
+    s = post.summary()
+    assert s["sign_unidentified"].all()
+    flat = np.abs(post.draws.reshape(-1, 3))
+    np.testing.assert_allclose(s["abs_mean"], flat.mean(0))
+    h = _hdi(flat, 0.9)
+    np.testing.assert_allclose(s["abs_hdi_low"], h[:, 0])
+    np.testing.assert_allclose(s["abs_hdi_high"], h[:, 1])
+    # the folded summary against a direct computation from the draws
+    f = folded_summary(post.draws, 0.5)
+    srt = np.sort(flat, 0)
+    k = int(np.floor(0.5 * len(srt)))
+    j = np.argmin(srt[k:] - srt[: len(srt) - k], 0)
+    np.testing.assert_allclose(f["abs_hdi_low"], srt[j, np.arange(3)])
+    np.testing.assert_allclose(f["abs_hdi_high"], srt[j + k, np.arange(3)])
