@@ -98,8 +98,7 @@ def test_pit_default_model_beta_from_prior():
     I_{1/2}(d/2, a + d/2) (β absorbs the scale: 0.875 for d = 2, a = 2)."""
     spec = LikelihoodSpec()
     rat = spec.rationality
-    g = torch.Generator().manual_seed(11)
-    beta = torch.distributions.Gamma(torch.tensor(rat.shape), torch.tensor(rat.rate)).sample((300,)).double()
+    beta = torch.as_tensor(np.random.default_rng(11).gamma(rat.shape, 1.0 / rat.rate, 300))
     w, _ = _model_draws(300, spec, beta=beta)
     post = estimate(w, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False, warn=False)
     ok = np.isfinite(post.extra["pit"])
@@ -112,7 +111,6 @@ def test_pit_default_model_beta_from_prior():
     cap = scipy.special.betainc(1.0, 1.0 + rat.shape, 0.5)
     assert cap == pytest.approx(0.875)
     assert post.extra["pit"][ok].max() < cap < PIT_HIGH
-    del g
 
 
 def test_misfit_levels():
