@@ -128,8 +128,24 @@ def _cmd_estimate(args):
     if not args.quiet:
         cols = ["vehicle_id", "end_frame", "t_end", "mean", "sd", "hdi_low", "hdi_high", "mean_deg", "r_hat"]
         print(summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        _print_checks(summary)
         print(f"wrote {out / 'summary.csv'}, {out / 'posterior.nc'}, {out / 'posterior.png'}")
     return 0
+
+
+def _print_checks(table):
+    """The posterior predictive and sign-identification counts of a summary or track table."""
+    from svo_infer.infer.checks import ppc_line
+
+    if "pit" in table:
+        print(ppc_line(table["pit"]))
+    for col, what in (("pit_mixed", "β of the replicate from its prior"), ("pit_track", "track so far"),
+                      ("pit_track_mixed", "track so far, β of the replicate from its prior")):
+        if col in table:
+            print(ppc_line(table[col], what))
+    if "sign_unidentified" in table:
+        print(f"sign of α not identified (likelihood symmetric in α → −α; see abs_mean, abs_hdi_*): "
+              f"{int(table['sign_unidentified'].sum())} of {len(table)} windows")
 
 
 def _update_rule(args):
@@ -205,6 +221,7 @@ def _cmd_track(args):
             print(f"hmm: ρ = {a['rho']:.4g}/step{' (learned)' if a.get('rho_learned') else ''}, τ = "
                   f"{a['tau']:.3g} rad/step{' (learned)' if a.get('tau_learned') else ''}, "
                   f"log marginal likelihood {a['loglik_total']:.2f} nats")
+        _print_checks(table)
         print(f"wrote {out / 'svo_track.csv'} and the figures {', '.join(str(f) for f in figures)}")
     return 0
 

@@ -154,6 +154,7 @@ def plot_svo_trace(
                 color=c, alpha=0.25, linewidth=0, label=f"vehicle {v} band",
             )
         ax.plot(t, rows["mean"].to_numpy(float), color=c, lw=1.8, label=f"vehicle {v}")
+        _sign_band(ax, rows, t, c)
         if truth is not None:
             tr = truth[truth["vehicle_id"] == v].sort_values("t")
             if len(tr):
@@ -167,6 +168,8 @@ def plot_svo_trace(
                     va="bottom", ha="left")
     lo_data = np.nanmin(table[lo_col].to_numpy(float)) if len(table) else 0.0
     hi_data = np.nanmax(table[hi_col].to_numpy(float)) if len(table) else math.pi / 2
+    if {"sign_unidentified", "abs_hdi_high"} <= set(table.columns) and table["sign_unidentified"].any():
+        lo_data = min(lo_data, -np.nanmax(table.loc[table["sign_unidentified"].astype(bool), "abs_hdi_high"]))
     if truth is not None and len(truth):
         lo_data = min(lo_data, np.nanmin(truth["alpha"].to_numpy(float)))
         hi_data = max(hi_data, np.nanmax(truth["alpha"].to_numpy(float)))
@@ -178,12 +181,27 @@ def plot_svo_trace(
     _degree_axis(ax)
     handles, labels = ax.get_legend_handles_labels()
     keep = [i for i, lab in enumerate(labels) if not lab.endswith(" band")]
+    keep = [i for j, i in enumerate(keep) if labels[i] not in [labels[k] for k in keep[:j]]]  # one "sign" entry
     # legend above the axes (right), so it never hides a band or a reference label
     ax.legend([handles[i] for i in keep], [labels[i] for i in keep], fontsize=7,
               loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=min(len(keep), 4),
               frameon=False, borderaxespad=0.2)
     ax.grid(alpha=0.2)
     return _save(fig, path)
+
+
+def _sign_band(ax: Axes, rows: pd.DataFrame, t: np.ndarray, colour) -> None:
+    """Where the data do not identify the sign of α (column ``sign_unidentified``): the folded
+    band ``abs_hdi_low … abs_hdi_high`` of |α| and its mirror, hatched in the vehicle's colour."""
+    if "sign_unidentified" not in rows.columns or not {"abs_hdi_low", "abs_hdi_high"} <= set(rows.columns):
+        return
+    flag = rows["sign_unidentified"].to_numpy(bool)
+    if not flag.any():
+        return
+    lo, hi = rows["abs_hdi_low"].to_numpy(float), rows["abs_hdi_high"].to_numpy(float)
+    for a, b, label in ((lo, hi, "sign not identified"), (-hi, -lo, None)):
+        ax.fill_between(t, a, b, where=flag, interpolate=False, step=None, facecolor="none",
+                        edgecolor=colour, hatch="///", linewidth=0.0, alpha=0.8, label=label)
 
 
 # ---------------------------------------------------------------------- speed

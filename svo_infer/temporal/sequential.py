@@ -80,6 +80,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
+from svo_infer.infer.checks import misfit, pit_values
 from svo_infer.infer.estimate import build_likelihood, estimate
 from svo_infer.infer.grid import grid_posterior
 from svo_infer.infer.posterior import ESS_MIN, RHAT_MAX, DiagnosticsWarning, Posterior
@@ -315,6 +316,13 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
         table["prior_clamped"] = False
         table["step"] = step_of[order]
         table["_row"] = order
+        # the composite's PITs are of the prefix's summed statistic (χ² for first-action scoring only)
+        ren = {k: k.replace("pit", "pit_track").replace("misfit", "misfit_track")
+               for k in ("pit", "misfit", "pit_mixed", "misfit_mixed") if k in table}
+        table = table.rename(columns=ren)
+        if not first_action:
+            table = table.drop(columns=list(ren.values()))
+        _own_pit(table, lik, order, post)
         posts = [post]
     else:
         loc = np.full(len(seqs), float(p0.loc))
@@ -337,6 +345,8 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
             tab["prior_clamped"] = clamped[act]
             tab["step"] = k
             tab["_row"] = rows
+            tab = tab.drop(columns=[c for c in ("pit_mixed", "misfit_mixed") if c in tab])
+            _own_pit(tab, lik, rows, post)
             parts.append(tab)
             posts.append(post)
             # carry: moment-matched truncated normal of this posterior
@@ -385,6 +395,15 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     if sampler.mcmc:
         _warn_diagnostics(table)
     return TrackResult(table=table, posterior=posterior)
+
+
+def _own_pit(table, lik, rows, post):
+    """Columns ``pit``, ``misfit`` of each row's own window (its unweighted likelihood parts) under
+    the row's posterior draws of α (and β: a track's prefix shares one), in place."""
+    parts = lik.parts().subset(torch.as_tensor(np.asarray(rows, np.int64)))
+    n = len(post)
+    pit = pit_values(parts, post.draws.reshape(-1, n), post.variables.get("beta"))
+    table["pit"], table["misfit"] = pit, misfit(pit)
 
 
 def _warn_likelihood(lik, wins):

@@ -188,6 +188,7 @@ def beta_forward_backward(
     gaps=None,
     n_beta: int = 48,
     smooth: bool = True,
+    pit: bool = False,
 ) -> dict:
     """HMM over α_t with one β per track integrated out by quadrature in log β.
 
@@ -200,6 +201,9 @@ def beta_forward_backward(
     rationality : :class:`~svo_infer.model.likelihood.RationalityPrior` (Gamma(shape, rate) on β).
     mask, gaps : as in :func:`forward_backward`.
     n_beta : β nodes per stage (two stages).
+    pit : also return ``pit`` (B, T), the posterior predictive PIT of each step's action under the
+        smoothed joint law of (α_t, β): ``Σ_k w_k Σ_g p_k(α_t = g) F_χ²(d)(−2 β_k Q(g))``
+        (:mod:`svo_infer.infer.checks`); needs ``smooth``.
 
     Returns
     -------
@@ -255,6 +259,13 @@ def beta_forward_backward(
     if smooth:
         smoothed = (w[..., None, None] * post.smoothed.reshape(B, K, T, G)).sum(1)
     beta = torch.exp(u)
+    pit_bt = None
+    if pit and smooth:
+        from svo_infer.infer.checks import chi2_cdf
+
+        f = chi2_cdf(-2.0 * beta[:, :, None, None] * Q.clamp(max=0.0)[:, None], dof[:, None, :, None])
+        sm = post.smoothed.reshape(B, K, T, G)
+        pit_bt = (w[..., None] * (sm * torch.nan_to_num(f, nan=0.0)).sum(-1)).sum(1)
     bm = (w * beta).sum(-1)
     bsd = ((w * (beta - bm[:, None]) ** 2).sum(-1)).clamp(min=0).sqrt()
     return {
@@ -265,4 +276,5 @@ def beta_forward_backward(
         "beta_sd": bsd,
         "beta_nodes": beta,
         "beta_weights": w,
+        **({} if pit_bt is None else {"pit": pit_bt}),
     }

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import torch
 
+from svo_infer.infer.checks import chi2_cdf, folded_summary, misfit, sign_unidentified
 from svo_infer.model.distributions import TruncatedNormal
 from svo_infer.temporal.hmm.filtering import beta_forward_backward, forward_backward
 from svo_infer.temporal.hmm.fitting import fit_rho, fit_rho_tau
@@ -113,13 +114,17 @@ def track_hmm(
     Q, L, D = q[idx], ld[idx], dof[idx]
     rat = getattr(lik, "rationality", None)
 
-    def run(r, smooth, t=None):
+    def run(r, smooth, t=None, pit=False):
         k = HMMKernel(grid, r, tau_v if t is None else t)
         if rat is None:
             le = Q + 0.5 * L - 0.5 * D[..., None] * _LOG2PI
             p = forward_backward(le, k, mask, gaps, smooth=smooth)
-            return {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik}
-        return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth)
+            out = {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik}
+            if pit and smooth:  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
+                f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
+                out["pit"] = (p.smoothed * f).sum(-1)
+            return out
+        return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth, pit=pit)
 
     fit = None
     tau_v = None if tau is None else float(tau)
@@ -138,7 +143,7 @@ def track_hmm(
         if not 0.0 <= rho_v <= 1.0:
             raise ValueError(f"track: rho must lie in [0, 1], found {rho!r}")
     with torch.no_grad():
-        res = run(rho_v, True)
+        res = run(rho_v, True, pit=True)
     rows = idx[mask]  # window index of each (track, step)
     filt = res["filtered"][mask].numpy()
     smooth = res["smoothed"][mask].numpy()
@@ -169,6 +174,10 @@ def track_hmm(
         tab[f"filt_{k}"] = fs[k]
     ll = res["loglik"].numpy()
     tab["track_loglik"] = ll[track_of]
+    # posterior predictive PIT of each step's action under its smoothed (α_t, β) law
+    pit = res["pit"][mask].numpy()[order]
+    pit = np.where(dof.numpy() > 0, pit, np.nan)  # nothing scored (censored): no check
+    tab["pit"], tab["misfit"] = pit, misfit(pit)
     if rat is not None:
         tab["beta_mean"] = res["beta_mean"].numpy()[track_of]
         tab["beta_sd"] = res["beta_sd"].numpy()[track_of]
@@ -214,6 +223,10 @@ def track_hmm(
     pts = grid.points[None].expand(N, G)
     draws = grid_draws(pts, torch.as_tensor(smooth / w), 2 * int(n_draws), gen).numpy()
     draws = draws.T.reshape(2, int(n_draws), N)
+    # what the data cannot tell: the sign of α where a window's likelihood is symmetric in α → −α
+    tab["sign_unidentified"] = sign_unidentified(lik)
+    for k, v in folded_summary(draws, hdi_prob).items():
+        tab[k] = v
     post = Posterior(
         draws,
         _meta(wins),
@@ -231,4 +244,5 @@ def track_hmm(
         {"update": "hmm"},
         grid=(pts.numpy(), smooth / w),
     )
+    post.extra.update({k: np.asarray(tab[k]) for k in ("pit", "misfit", "sign_unidentified")})
     return pd.DataFrame(tab), marg, attrs, post
