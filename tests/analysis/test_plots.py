@@ -102,6 +102,30 @@ def test_svo_trace_subset_custom_hdi_and_existing_ax(table):
     assert len([c for c in ax.collections if isinstance(c, PolyCollection)]) == 1
 
 
+def test_svo_trace_sign_not_identified(table, tmp_path):
+    """Rows flagged sign_unidentified get the folded |α| band and its mirror, hatched, with one
+    legend entry; unflagged tables draw exactly as before."""
+    t2 = table.copy()
+    t2["sign_unidentified"] = (t2["t_end"] > 5.0) & (t2["t_end"] < 8.0)
+    t2["abs_hdi_low"], t2["abs_hdi_high"] = 0.1, 1.2
+    p = tmp_path / "sign.png"
+    fig = plots.plot_svo_trace(t2, path=p)
+    _png_ok(p)
+    ax = fig.axes[0]
+    hatched = [c for c in ax.collections if isinstance(c, PolyCollection) and c.get_hatch()]
+    assert len(hatched) == 4  # |α| band and its mirror, per vehicle
+    paths = hatched[0].get_paths()
+    xs = np.concatenate([pp.vertices[:, 0] for pp in paths])
+    assert xs.min() >= 5.0 - 1e-9 and xs.max() <= 8.0 + 1e-9  # only the flagged stretch
+    ys = np.concatenate([pp.vertices[:, 1] for pp in hatched[1].get_paths()])
+    assert ys.min() == pytest.approx(-1.2) and ys.max() == pytest.approx(-0.1)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels.count("sign not identified") == 1
+    t2["sign_unidentified"] = False
+    ax0 = plots.plot_svo_trace(t2).axes[0]
+    assert not [c for c in ax0.collections if isinstance(c, PolyCollection) and c.get_hatch()]
+
+
 def test_speed_profiles(tracks, tmp_path):
     p = tmp_path / "speed.png"
     fig = plots.plot_speed_profiles(tracks, [45, 46], path=p, t_range=(2.0, 8.0))

@@ -145,3 +145,49 @@ def test_sign_unidentified_without_follower():
     j = np.argmin(srt[k:] - srt[: len(srt) - k], 0)
     np.testing.assert_allclose(f["abs_hdi_low"], srt[j, np.arange(3)])
     np.testing.assert_allclose(f["abs_hdi_high"], srt[j + k, np.arange(3)])
+
+
+def test_track_tables_pit_against_direct():
+    """Track tables: the HMM's PIT is Σ_grid p(α_t = g) F_χ²(d)(−2Q(g)) of the smoothed marginal
+    (β = 1); the exact rule's row PIT is of the row's own window under the row's draws and its
+    pit_track is of the prefix's summed statistic, χ²(Σ d)."""
+    from _tracks import make_tracks
+
+    from svo_infer.data import resample
+    from svo_infer.data import windows as build_windows
+    from svo_infer.temporal.sequential import track
+
+    tracks = resample(make_tracks(duration=6.0), hz=5)  # what track() does
+    spec = LikelihoodSpec(rationality=None)
+    prior = default_prior()
+    wins = build_windows(tracks, [1, 2])
+    lik = spec.build(wins, float(prior.low), float(prior.high))
+    key = {(int(v), int(e)): i for i, (v, e) in enumerate(zip(wins.vehicle_id, wins.end_frame, strict=True))}
+    dof = lik.parts().dof.numpy()
+    res = track(tracks, [1, 2], likelihood=spec, progress=False)
+    tab = res.table
+    rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
+    g = torch.as_tensor(res.marginals["grid"])
+    q = lik.parts().data(g[:, None].expand(-1, len(wins)), with_grad=False).T.numpy()[rows]  # (rows, G)
+    mass = res.marginals["smoothed"] * res.marginals["weights"]
+    want = (mass * scipy.stats.chi2.cdf(-2 * np.minimum(q, 0), dof[rows][:, None])).sum(1)
+    np.testing.assert_allclose(tab["pit"], want, rtol=1e-8, atol=1e-10)
+    assert tab["misfit"].dtype == bool and "sign_unidentified" in tab and "abs_mean" in tab
+
+    res = track(tracks, [1, 2], update="exact", likelihood=spec, progress=False)
+    tab, post = res.table, res.posterior
+    rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
+    a = torch.as_tensor(post.draws.reshape(-1, len(post)))
+    qa = lik.parts().subset(torch.as_tensor(rows)).data(a, with_grad=False).clamp(max=0).numpy()
+    np.testing.assert_allclose(tab["pit"], scipy.stats.chi2.cdf(-2 * qa, dof[rows]).mean(0), rtol=1e-8)
+    i = int(np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[3])  # step 3 of vehicle 1: windows 0..3
+    prefix = rows[np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[:4]]
+    qp = lik.parts().subset(torch.as_tensor(prefix)).data(a[:, i : i + 1].expand(-1, 4), with_grad=False)
+    want = scipy.stats.chi2.cdf(-2 * qp.clamp(max=0).sum(1).numpy(), dof[prefix].sum()).mean()
+    assert tab["pit_track"].iloc[i] == pytest.approx(want, rel=1e-8)
+    # with the rationality prior (one β per track, by quadrature): a PIT in [0, 1] where scored
+    tab = track(tracks, [1, 2], progress=False).table
+    p = tab["pit"].to_numpy()
+    ok = np.isfinite(p)
+    censored = tab["censored"].to_numpy(bool) if "censored" in tab else np.zeros(len(p), bool)
+    assert ok.sum() >= (~censored).sum() > 0 and ((p[ok] >= 0) & (p[ok] <= 1)).all()
