@@ -30,8 +30,16 @@ def test_estimate_writes_outputs(ngsim_file, tmp_path, capsys):
     assert rc == 0
     table = pd.read_csv(out / "summary.csv")
     assert {"mean", "sd", "hdi_low", "hdi_high", "r_hat", "ess_bulk"} <= set(table.columns)
+    assert {"pit", "misfit", "sign_unidentified", "abs_mean", "abs_hdi_low", "abs_hdi_high"} <= set(table.columns)
     assert (out / "posterior.nc").stat().st_size > 0
     assert (out / "posterior.png").stat().st_size > 0
+    capsys.readouterr()
+    assert main(["estimate", str(ngsim_file), "--vehicle", "1", "--method", "grid", "--stride", "10",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    k, n = int(table["misfit"].sum()), int(table["pit"].notna().sum())
+    assert f"posterior predictive: {k} of {n} windows flagged (PIT outside [0.01, 0.99])" in printed
+    assert "posterior predictive (β of the replicate from its prior):" in printed
 
 
 def test_estimate_unknown_vehicle_is_a_clear_error(ngsim_file, tmp_path, capsys):
@@ -93,6 +101,10 @@ def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "ρ = " in printed and "(learned)" in printed and "svo_heatmap.png" in printed
     tab = pd.read_csv(out / "svo_track.csv")
+    k = int(tab["misfit"].sum())
+    assert f"posterior predictive: {k} of {int(tab['pit'].notna().sum())} windows flagged (PIT outside [0.01, 0.99])" \
+        in printed
+    assert "sign of α not identified" in printed
     assert (tab["update"] == "hmm").all() and (tab["overlap"] == "first-action").all()
     assert {"filt_mean", "hdi_set", "modes", "t_action"} <= set(tab.columns)
     assert (out / "svo_heatmap.png").stat().st_size > 10_000 and (out / "svo_track.png").exists()
