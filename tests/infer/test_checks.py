@@ -191,3 +191,22 @@ def test_track_tables_pit_against_direct():
     ok = np.isfinite(p)
     censored = tab["censored"].to_numpy(bool) if "censored" in tab else np.zeros(len(p), bool)
     assert ok.sum() >= (~censored).sum() > 0 and ((p[ok] >= 0) & (p[ok] <= 1)).all()
+
+
+def test_wrong_desired_speed_shifts_the_pits():
+    """Model-drawn windows (true desired speed 15 m/s) scored with 25 m/s: the PITs are no
+    longer uniform; the share of single windows flagged is printed (α absorbs most of it)."""
+    from dataclasses import replace
+
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    w, _ = _model_draws(300, spec)
+    out = {}
+    for speed in (15.0, 25.0):
+        wx = replace(w, desired_speed=torch.full((len(w),), speed, dtype=torch.float64))
+        post = estimate(wx, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False,
+                        warn=False)
+        pit = post.extra["pit"]
+        out[speed] = (scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue, float(post.extra["misfit"].mean()))
+        print(f"desired speed {speed:g} m/s (true 15): KS p = {out[speed][0]:.2g}, flagged {out[speed][1]:.3f}, "
+              f"mean PIT {pit.mean():.3f}")
+    assert out[15.0][0] > 0.01 and out[25.0][0] < 0.01
