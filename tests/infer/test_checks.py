@@ -210,3 +210,22 @@ def test_wrong_desired_speed_shifts_the_pits():
         print(f"desired speed {speed:g} m/s (true 15): KS p = {out[speed][0]:.2g}, flagged {out[speed][1]:.3f}, "
               f"mean PIT {pit.mean():.3f}")
     assert out[15.0][0] > 0.01 and out[25.0][0] < 0.01
+
+
+def test_hmm_pit_beta_quadrature_reduces_to_beta_one():
+    """A rationality prior concentrated at β = 1 (Gamma(10⁶, 10⁶)) gives the HMM's β-quadrature
+    PIT of the β = 1 rule (same ρ)."""
+    from _tracks import make_tracks
+
+    from svo_infer.data import resample
+    from svo_infer.temporal.sequential import track
+    from svo_infer.temporal.updates import HMM
+
+    tracks = resample(make_tracks(duration=6.0), hz=5)
+    one = track(tracks, [1, 2], update=HMM(rho=0.05), likelihood=LikelihoodSpec(rationality=None),
+                progress=False).table
+    tight = track(tracks, [1, 2], update=HMM(rho=0.05), progress=False,
+                  likelihood=LikelihoodSpec(rationality=RationalityPrior(1e6, 1e6))).table
+    ok = np.isfinite(one["pit"].to_numpy())
+    assert ok.sum() > 10
+    np.testing.assert_allclose(tight["pit"].to_numpy()[ok], one["pit"].to_numpy()[ok], atol=5e-3)
