@@ -1,0 +1,231 @@
+"""Posterior predictive PITs and the sign check (svo_infer.infer.checks) against truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+from _windows import laplace_windows, synthetic_windows
+
+from svo_infer.infer.checks import (
+    PIT_HIGH,
+    chi2_cdf,
+    combined_pit,
+    folded_summary,
+    misfit,
+    pit_values,
+    sign_unidentified,
+)
+from svo_infer.infer.estimate import estimate
+from svo_infer.infer.posterior import _hdi
+from svo_infer.infer.samplers import Grid
+from svo_infer.model.likelihood import (
+    ChebyshevLogLik,
+    InterpolatedLikelihood,
+    LikelihoodSpec,
+    RationalityPrior,
+)
+from svo_infer.model.priors import default_prior
+
+
+def _model_draws(R, spec, seed=3, beta=1.0):
+    base = synthetic_windows(R, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    alpha = default_prior().icdf(torch.rand(R, generator=g, dtype=torch.float64))
+    return laplace_windows(base, alpha, reward=spec.reward, seed=seed + 1, beta=beta), alpha
+
+
+def test_chi2_cdf_closed_form():
+    t = torch.tensor([0.0, 0.3, 2.0, 7.5, 40.0], dtype=torch.float64)
+    for d in (1.0, 2.0, 5.0, 28.0):
+        np.testing.assert_allclose(chi2_cdf(t, d).numpy(), scipy.stats.chi2.cdf(t.numpy(), d), rtol=1e-12, atol=1e-14)
+    assert torch.isnan(chi2_cdf(torch.tensor(1.0), 0.0))
+
+
+def test_pit_quadratic_case():
+    """Q(α) = −½ c (α − m)² + q0 represented exactly: the PIT is F_χ²(d)(−2βQ) at the draws, and
+    the closed-form β expectation equals the average over many Gamma(a + d/2, b − Q) draws."""
+    low, high = -math.pi / 2, math.pi
+    nodes = ChebyshevLogLik.nodes(low, high, 8)
+    c, m, q0 = torch.tensor([3.0, 0.5]), torch.tensor([0.2, -0.4]), torch.tensor([-1.3, -6.0])
+    vals = (-0.5 * c * (nodes[:, None] - m) ** 2 + q0).T.contiguous().double()
+    data = ChebyshevLogLik.fit(vals, low, high)
+    parts = InterpolatedLikelihood(data).parts()
+    parts.dof = torch.tensor([2.0, 5.0], dtype=torch.float64)
+    alpha = np.array([[0.1, 0.0], [0.3, -0.4]])
+    q = 0.5 * c.numpy() * (alpha - m.numpy()) ** 2 - q0.numpy()
+    want = scipy.stats.chi2.cdf(2 * q, parts.dof.numpy()).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha), want, rtol=1e-10)
+    beta = np.array([[0.5, 2.0], [1.5, 0.7]])
+    np.testing.assert_allclose(pit_values(parts, alpha, beta),
+                               scipy.stats.chi2.cdf(2 * beta * q, parts.dof.numpy()).mean(0), rtol=1e-10)
+    rat = RationalityPrior(2.0, 2.0)
+    rng = np.random.default_rng(0)
+    d = parts.dof.numpy()
+    bs = rng.gamma(rat.shape + d / 2, 1.0 / (rat.rate + q), size=(200_000, 2, 2))
+    mc = scipy.stats.chi2.cdf(2 * bs * q, d).mean(0).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha, rationality=rat), mc, atol=3e-3)
+    bp = rng.gamma(rat.shape, 1.0 / rat.rate, size=(200_000, 2, 2))
+    mc = scipy.stats.chi2.cdf(2 * bp * q, d).mean(0).mean(0)
+    np.testing.assert_allclose(pit_values(parts, alpha, rationality=rat, mixed=True), mc, atol=3e-3)
+    # one group holding both windows: χ²(7) of the summed statistic
+    np.testing.assert_allclose(combined_pit(parts, alpha, [np.array([0, 1])]),
+                               [scipy.stats.chi2.cdf((2 * q).sum(1), 7.0).mean()], rtol=1e-10)
+
+
+def test_pit_uniform_on_model_draws_beta_fixed():
+    """Windows whose 14 actions are drawn from the model's Laplace Gaussian at β = 1, scored as
+    the model that drew them (whole window, β = 1): the PITs are uniform and flags rare."""
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    w, _ = _model_draws(300, spec)
+    post = estimate(w, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False, warn=False)
+    pit = post.extra["pit"]
+    p = scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue
+    rate = float(post.extra["misfit"].mean())
+    print(f"model draws, β = 1, window scoring: KS p = {p:.3f}, flagged {rate:.3f}")
+    assert p > 0.01 and rate <= 0.10
+    s = post.summary()
+    np.testing.assert_array_equal(s["pit"].to_numpy(), pit)
+    assert s["misfit"].dtype == bool
+
+
+def test_pit_default_model_beta_from_prior():
+    """The default model (first action, β ~ Gamma(2, 2) per window): on windows drawn with β
+    from its prior the mixed PIT is uniform; the posterior-β PIT is bounded by
+    I_{1/2}(d/2, a + d/2) (β absorbs the scale: 0.875 for d = 2, a = 2)."""
+    spec = LikelihoodSpec()
+    rat = spec.rationality
+    beta = torch.as_tensor(np.random.default_rng(11).gamma(rat.shape, 1.0 / rat.rate, 300))
+    w, _ = _model_draws(300, spec, beta=beta)
+    post = estimate(w, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False, warn=False)
+    ok = np.isfinite(post.extra["pit"])
+    pm = post.extra["pit_mixed"][ok]
+    p = scipy.stats.kstest(pm, scipy.stats.uniform.cdf).pvalue
+    print(f"model draws, default model: mixed-PIT KS p = {p:.3f} on {ok.sum()} windows, "
+          f"flagged {post.extra['misfit_mixed'][ok].mean():.3f}; posterior-β PIT max "
+          f"{post.extra['pit'][ok].max():.3f}")
+    assert p > 0.01 and post.extra["misfit_mixed"][ok].mean() <= 0.10
+    cap = scipy.special.betainc(1.0, 1.0 + rat.shape, 0.5)
+    assert cap == pytest.approx(0.875)
+    assert post.extra["pit"][ok].max() < cap < PIT_HIGH
+
+
+def test_misfit_levels():
+    np.testing.assert_array_equal(misfit([0.005, 0.5, 0.995, np.nan]), [True, False, True, False])
+
+
+def test_sign_unidentified_without_follower():
+    """No car behind (only a leader): R_g ≡ 0, the likelihood is a function of cos α, symmetric
+    under α → −α, and the window is flagged; with a follower it is not."""
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    lone = synthetic_windows(3, K=1, seed=2)
+    full = synthetic_windows(3, K=3, seed=2)
+    prior = default_prior()
+    lo, hi = float(prior.low), float(prior.high)
+    lik = spec.build(lone, lo, hi)
+    a = torch.linspace(0.05, 1.5, 30, dtype=torch.float64)[:, None].expand(-1, 3)
+    np.testing.assert_allclose(lik.log_prob(a).numpy(), lik.log_prob(-a).numpy(), rtol=0, atol=1e-12)  # direct
+    assert sign_unidentified(lik).all()
+    assert not sign_unidentified(spec.build(full, lo, hi)).any()
+    post = estimate(lone, likelihood=spec, progress=False, warn=False)
+    s = post.summary()
+    assert s["sign_unidentified"].all()
+    flat = np.abs(post.draws.reshape(-1, 3))
+    np.testing.assert_allclose(s["abs_mean"], flat.mean(0))
+    h = _hdi(flat, 0.9)
+    np.testing.assert_allclose(s["abs_hdi_low"], h[:, 0])
+    np.testing.assert_allclose(s["abs_hdi_high"], h[:, 1])
+    # the folded summary against a direct computation from the draws
+    f = folded_summary(post.draws, 0.5)
+    srt = np.sort(flat, 0)
+    k = int(np.floor(0.5 * len(srt)))
+    j = np.argmin(srt[k:] - srt[: len(srt) - k], 0)
+    np.testing.assert_allclose(f["abs_hdi_low"], srt[j, np.arange(3)])
+    np.testing.assert_allclose(f["abs_hdi_high"], srt[j + k, np.arange(3)])
+
+
+def test_track_tables_pit_against_direct():
+    """Track tables: the HMM's PIT is Σ_grid p(α_t = g) F_χ²(d)(−2Q(g)) of the smoothed marginal
+    (β = 1); the exact rule's row PIT is of the row's own window under the row's draws and its
+    pit_track is of the prefix's summed statistic, χ²(Σ d)."""
+    from _tracks import make_tracks
+
+    from svo_infer.data import resample
+    from svo_infer.data import windows as build_windows
+    from svo_infer.temporal.sequential import track
+
+    tracks = resample(make_tracks(duration=6.0), hz=5)  # what track() does
+    spec = LikelihoodSpec(rationality=None)
+    prior = default_prior()
+    wins = build_windows(tracks, [1, 2])
+    lik = spec.build(wins, float(prior.low), float(prior.high))
+    key = {(int(v), int(e)): i for i, (v, e) in enumerate(zip(wins.vehicle_id, wins.end_frame, strict=True))}
+    dof = lik.parts().dof.numpy()
+    res = track(tracks, [1, 2], likelihood=spec, progress=False)
+    tab = res.table
+    rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
+    g = torch.as_tensor(res.marginals["grid"])
+    q = lik.parts().data(g[:, None].expand(-1, len(wins)), with_grad=False).T.numpy()[rows]  # (rows, G)
+    mass = res.marginals["smoothed"] * res.marginals["weights"]
+    want = (mass * scipy.stats.chi2.cdf(-2 * np.minimum(q, 0), dof[rows][:, None])).sum(1)
+    np.testing.assert_allclose(tab["pit"], want, rtol=1e-8, atol=1e-10)
+    assert tab["misfit"].dtype == bool and "sign_unidentified" in tab and "abs_mean" in tab
+
+    res = track(tracks, [1, 2], update="exact", likelihood=spec, progress=False)
+    tab, post = res.table, res.posterior
+    rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
+    a = torch.as_tensor(post.draws.reshape(-1, len(post)))
+    qa = lik.parts().subset(torch.as_tensor(rows)).data(a, with_grad=False).clamp(max=0).numpy()
+    np.testing.assert_allclose(tab["pit"], scipy.stats.chi2.cdf(-2 * qa, dof[rows]).mean(0), rtol=1e-8)
+    i = int(np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[3])  # step 3 of vehicle 1: windows 0..3
+    prefix = rows[np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[:4]]
+    qp = lik.parts().subset(torch.as_tensor(prefix)).data(a[:, i : i + 1].expand(-1, 4), with_grad=False)
+    want = scipy.stats.chi2.cdf(-2 * qp.clamp(max=0).sum(1).numpy(), dof[prefix].sum()).mean()
+    assert tab["pit_track"].iloc[i] == pytest.approx(want, rel=1e-8)
+    # with the rationality prior (one β per track, by quadrature): a PIT in [0, 1] where scored
+    tab = track(tracks, [1, 2], progress=False).table
+    p = tab["pit"].to_numpy()
+    ok = np.isfinite(p)
+    censored = tab["censored"].to_numpy(bool) if "censored" in tab else np.zeros(len(p), bool)
+    assert ok.sum() >= (~censored).sum() > 0 and ((p[ok] >= 0) & (p[ok] <= 1)).all()
+
+
+def test_wrong_desired_speed_shifts_the_pits():
+    """Model-drawn windows (true desired speed 15 m/s) scored with 25 m/s: the PITs are no
+    longer uniform; the share of single windows flagged is printed (α absorbs most of it)."""
+    from dataclasses import replace
+
+    spec = LikelihoodSpec(rationality=None, scoring="window")
+    w, _ = _model_draws(300, spec)
+    out = {}
+    for speed in (15.0, 25.0):
+        wx = replace(w, desired_speed=torch.full((len(w),), speed, dtype=torch.float64))
+        post = estimate(wx, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False,
+                        warn=False)
+        pit = post.extra["pit"]
+        out[speed] = (scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue, float(post.extra["misfit"].mean()))
+        print(f"desired speed {speed:g} m/s (true 15): KS p = {out[speed][0]:.2g}, flagged {out[speed][1]:.3f}, "
+              f"mean PIT {pit.mean():.3f}")
+    assert out[15.0][0] > 0.01 and out[25.0][0] < 0.01
+
+
+def test_hmm_pit_beta_quadrature_reduces_to_beta_one():
+    """A rationality prior concentrated at β = 1 (Gamma(10⁶, 10⁶)) gives the HMM's β-quadrature
+    PIT of the β = 1 rule (same ρ)."""
+    from _tracks import make_tracks
+
+    from svo_infer.data import resample
+    from svo_infer.temporal.sequential import track
+    from svo_infer.temporal.updates import HMM
+
+    tracks = resample(make_tracks(duration=6.0), hz=5)
+    one = track(tracks, [1, 2], update=HMM(rho=0.05), likelihood=LikelihoodSpec(rationality=None),
+                progress=False).table
+    tight = track(tracks, [1, 2], update=HMM(rho=0.05), progress=False,
+                  likelihood=LikelihoodSpec(rationality=RationalityPrior(1e6, 1e6))).table
+    ok = np.isfinite(one["pit"].to_numpy())
+    assert ok.sum() > 10
+    np.testing.assert_allclose(tight["pit"].to_numpy()[ok], one["pit"].to_numpy()[ok], atol=5e-3)
