@@ -2,11 +2,21 @@
 quadrature (``grid``), the batched HMC kernel (``hmc``), the Pyro model that NUTS runs
 (``pyro_model``), the sampler configurations handed to :func:`estimate` (``samplers``: ``Grid``,
 ``HMC``, ``PaperHMC``, ``NUTS``), the :class:`Posterior` with its ArviZ diagnostics
-(``posterior``) and the entry point :func:`estimate` (``estimate``).
+(``posterior``), posterior predictive checks and the sign check (``checks``) and the entry
+point :func:`estimate` (``estimate``).
 
 May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`.
 """
 
+from svo_infer.infer.checks import (
+    PIT_HIGH,
+    PIT_LOW,
+    chi2_cdf,
+    folded_summary,
+    misfit,
+    pit_values,
+    sign_unidentified,
+)
 from svo_infer.infer.estimate import (
     IdentifiabilityWarning,
     build_likelihood,
@@ -55,6 +65,13 @@ from svo_infer.infer.samplers import (
 )
 
 __all__ = [
+    "pit_values",
+    "misfit",
+    "chi2_cdf",
+    "sign_unidentified",
+    "folded_summary",
+    "PIT_LOW",
+    "PIT_HIGH",
     "grid_posterior",
     "grid_draws",
     "information",
