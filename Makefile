@@ -26,19 +26,23 @@ demo: $(STAMP)
 		--actions longitudinal --reward svo_infer/sample_data/merge/reward.json --out demo_out/merge
 	@echo "demo: the merge case-study figure is demo_out/merge/svo_track.png, the (time, α) heat map demo_out/merge/svo_heatmap.png"
 
+# the tests run on JOBS worker processes (pytest-xdist), one thread each
+JOBS ?= 2
+PYTEST := OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(JOBS)
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(PYTEST) tests
 
 # the developer's inner loop: every unit, no statistical check, no end-to-end run
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not statistical and not integration" tests
+	$(PYTEST) -m "not statistical and not integration" tests
 
 # SBC, recovery, calibration (tests/statistical/ and the tests marked slow), reduced sizes
 test-statistical: $(STAMP)
-	$(BIN)/python -m pytest -q -m statistical tests
+	$(PYTEST) -m statistical tests
 
 test-full: $(STAMP)
-	$(BIN)/python -m pytest -q --runslow tests
+	$(PYTEST) --runslow tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --out benchmarks/results.md
