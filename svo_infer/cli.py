@@ -150,18 +150,15 @@ def _print_checks(table):
 
 def _update_rule(args):
     """The update rule of --update with the options that apply to it (others refused)."""
-    from svo_infer.temporal.updates import HMM, UPDATE_RULES, Forget
+    from svo_infer.temporal.updates import HMM, UPDATE_RULES, Forget, rules_taking
 
     given = {k: getattr(args, k) for k in ("rho", "forget", "overlap") if getattr(args, k) is not None}
     if args.tau != "0":
         given["tau"] = args.tau
-    applies = {"hmm": {"rho", "tau"}, "forget": {"forget", "overlap"}, "exact": {"overlap"},
-               "moment": {"overlap"}, "paper": set()}[args.update]
-    wrong = sorted(set(given) - applies)
+    wrong = sorted(k for k in given if args.update not in rules_taking(k))
     if wrong:
-        where = {"rho": "hmm", "tau": "hmm", "forget": "forget", "overlap": "forget/exact/moment"}
-        raise SystemExit("svo-infer track: " + "; ".join(f"--{w} applies to --update {where[w]}" for w in wrong)
-                         + f", not to --update {args.update}")
+        raise SystemExit("svo-infer track: " + "; ".join(f"--{w} applies to --update {'/'.join(rules_taking(w))}"
+                                                         for w in wrong) + f", not to --update {args.update}")
     if args.update == "hmm":
         if args.sampler not in (None, "grid"):
             raise SystemExit(f"svo-infer track: --update hmm is exact on its own α grid; --sampler "
@@ -289,10 +286,14 @@ def _cmd_batch(args):
 
 
 def _track_files(folder):
-    """The track files of a location folder, sorted: INTERACTION ``vehicle_tracks_*.csv``, else
-    HighD ``*_tracks.csv``, else CommonRoad ``*.xml``, else every ``*.csv`` / ``*.mat``."""
+    """What to read of a location folder: the folder itself when it holds INTERACTION
+    ``vehicle_tracks_*.csv`` (:func:`~svo_infer.data.read_tracks` reads a location in one go,
+    building the map's road frame once), else its files, sorted: HighD ``*_tracks.csv``, else
+    CommonRoad ``*.xml``, else every ``*.csv`` / ``*.mat``."""
     d = Path(folder)
-    for pattern in ("vehicle_tracks_*.csv", "*_tracks.csv", "*.xml"):
+    if any(d.glob("vehicle_tracks_*.csv")):
+        return [d]
+    for pattern in ("*_tracks.csv", "*.xml"):
         found = sorted(d.glob(pattern))
         if found:
             return found
@@ -311,7 +312,7 @@ def _cmd_validate(args):
     files = []
     for p in args.paths:  # a folder is a location: every recording of it, events pooled
         files += _track_files(p) if Path(p).is_dir() else [Path(p)]
-    logging.getLogger(__name__).info("validate: %d recording file(s)", len(files))
+    logging.getLogger(__name__).info("validate: %d track table(s) to read", len(files))
     tables = [read_tracks(p, map_osm=args.map) for p in files]  # events at the file's rate
     sampler = "grid" if args.sampler in (None, "grid") else _sampler(args)
     report = validate_merges(tables, likelihood=_likelihood(args), sampler=sampler,

@@ -100,11 +100,23 @@ def pit_values(parts, alpha, beta=None, rationality=None, mixed: bool = False) -
     -------
     (N,) ndarray in [0, 1]; NaN for windows with nothing scored (d = 0, e.g. censored).
     """
+    q, dof = _data_statistic(parts, alpha)
+    return _pit(q, dof, beta, rationality, mixed)
+
+
+def _data_statistic(parts, alpha):
+    """``q = −Q(α) ≥ 0`` (S, N) at the draws ``alpha`` (reshaped to (S, N)) and ``dof`` (N,)."""
     N = len(parts)
     a = torch.as_tensor(np.asarray(alpha, np.float64)).reshape(-1, N)
     dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
     with torch.no_grad():
-        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)  # (S, N) ≥ 0
+        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)
+    return q, dof
+
+
+def _pit(q, dof, beta=None, rationality=None, mixed=False) -> np.ndarray:
+    """:func:`pit_values` given ``q`` (S, N) and ``dof`` (N,)."""
+    N = q.shape[-1]
     if rationality is not None:
         sh, rt = float(rationality.shape), float(rationality.rate)
         d2 = (0.5 * dof).expand_as(q)
@@ -158,11 +170,11 @@ def window_checks(lik, alpha, beta=None) -> dict:
     """The per-window check columns for ``estimate``'s extra: ``pit``, ``misfit`` and, with a
     rationality prior, ``pit_mixed``, ``misfit_mixed``; ``sign_unidentified`` (N,) arrays."""
     rat = getattr(lik, "rationality", None)
-    parts = lik.parts()
-    pit = pit_values(parts, alpha, beta, rat)
+    q, dof = _data_statistic(lik.parts(), alpha)  # evaluated once for both PITs
+    pit = _pit(q, dof, beta, rat)
     out = {"pit": pit, "misfit": misfit(pit)}
     if rat is not None:
-        pm = pit_values(parts, alpha, rationality=rat, mixed=True)
+        pm = _pit(q, dof, rationality=rat, mixed=True)
         out.update(pit_mixed=pm, misfit_mixed=misfit(pm))
     out["sign_unidentified"] = sign_unidentified(lik)
     return out
@@ -186,12 +198,8 @@ def combined_pit(parts, alpha, groups, beta=None) -> np.ndarray:
     parts : LikelihoodParts of N windows; alpha, beta : (S, N) draws (beta None: β = 1);
     groups : list of index arrays. Returns (len(groups),) ndarray.
     """
-    N = len(parts)
-    a = torch.as_tensor(np.asarray(alpha, np.float64)).reshape(-1, N)
-    dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
-    with torch.no_grad():
-        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)
-    b = 1.0 if beta is None else torch.as_tensor(np.asarray(beta, np.float64)).reshape(-1, N)
+    q, dof = _data_statistic(parts, alpha)
+    b = 1.0 if beta is None else torch.as_tensor(np.asarray(beta, np.float64)).reshape(-1, q.shape[-1])
     t = 2.0 * b * q  # (S, N)
     out = np.full(len(groups), math.nan)
     for i, g in enumerate(groups):

@@ -36,6 +36,7 @@ __all__ = [
     "OVERLAPS",
     "FORGET_MODES",
     "as_update",
+    "rules_taking",
 ]
 
 OVERLAPS = ("share", "count")
@@ -166,6 +167,12 @@ _LEGACY = {
     "grid_size": ("grid_size", (HMM,)),
     "mode_share": ("mode_share", (HMM,)),
 }
+
+
+def rules_taking(option: str) -> tuple[str, ...]:
+    """The names of the rules that a flat option of earlier releases (``forget``,
+    ``forget_mode``, ``overlap``, ``rho``, ``tau``, ``grid_size``, ``mode_share``) applies to."""
+    return tuple(rule.name for rule in _LEGACY[option][1])
 
 
 def as_update(update, legacy: dict | None = None, where: str = "track") -> UpdateRule:

@@ -372,9 +372,11 @@ def test_validate_location_folder_cli(tmp_path, capsys, runslow):
     text = capsys.readouterr().out
     with capsys.disabled():
         print("\n" + text)
-    assert rc == 0 and "recordings: 3 (3 table(s))" in text
+    # the folder is read as one location (one table holding its 3 recordings, the map's road
+    # frame built once)
+    assert rc == 0 and "recordings: 3 (1 table(s))" in text
     rep = json.loads((out / "validity.json").read_text())
-    assert len(rep["settings"]["files"]) == 3
+    assert len(rep["settings"]["files"]) == 1
     _adds_up(rep)
     events = pd.read_csv(out / "events.csv")
     assert events["recording"].nunique() == 3
