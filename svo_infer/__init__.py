@@ -46,7 +46,7 @@ from svo_infer.infer.posterior import (
 from svo_infer.infer.samplers import HMC, NUTS, Grid, PaperHMC, Sampler
 from svo_infer.model.constraints import ConstraintRule
 from svo_infer.model.distributions import TruncatedNormal
-from svo_infer.model.likelihood import LikelihoodSpec, RationalityPrior
+from svo_infer.model.likelihood import LikelihoodSpec, NuisancePrior, RationalityPrior
 from svo_infer.model.priors import default_prior
 from svo_infer.model.reward import RewardModel
 from svo_infer.temporal.hmm import HMMPosterior
@@ -91,6 +91,7 @@ __all__ = [
     "RewardModel",
     "LikelihoodSpec",
     "RationalityPrior",
+    "NuisancePrior",
     "ConstraintRule",
     "TruncatedNormal",
     "default_prior",

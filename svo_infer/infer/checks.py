@@ -110,7 +110,7 @@ def _data_statistic(parts, alpha):
     a = torch.as_tensor(np.asarray(alpha, np.float64)).reshape(-1, N)
     dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
     with torch.no_grad():
-        q = -parts.data.with_support(None)(a, with_grad=False).clamp(max=0.0)
+        q = -parts.terms(a, masked=False)[0].clamp(max=0.0)  # Q' with integrated nuisance
     return q, dof
 
 

@@ -106,7 +106,7 @@ def information(loglik, prior: TruncatedNormal, grid_size: int = 128) -> dict:
     a = (low + (high - low) * t).T  # (G, N)
     lp = prior.log_density_inside(a)
     ll = loglik(a, with_grad=False)
-    half_logdet = 0.5 * loglik.parts().logdet(a, with_grad=False)
+    half_logdet = 0.5 * loglik.parts().terms(a)[1]
 
     def normalised(logw):
         w = torch.exp(logw - logw.max(0).values)

@@ -99,8 +99,7 @@ def svo_rational_model(parts, prior: TruncatedNormal, rationality, n: int):
     with pyro.plate("window", n):
         alpha = pyro.sample("alpha", prior)
         beta = pyro.sample("beta", dist.Gamma(shape, rate))
-        q = parts.data(alpha, with_grad=False)
-        ld = parts.logdet(alpha, with_grad=False)
+        q, ld = parts.terms(alpha)
         pyro.factor("irl_loglik", beta * q + 0.5 * parts.dof * torch.log(beta) + 0.5 * ld
                     - 0.5 * parts.dof * math.log(2 * math.pi))
     return alpha, beta

@@ -73,15 +73,28 @@ class SamplerOutput:
 
 def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
     """Add exact draws of the rationality β | α (Gamma, closed form) to α draws of the
-    β-marginal, when the likelihood infers β: together they are draws of the joint posterior."""
-    if getattr(loglik, "rationality", None) is None or "beta" in out.variables:
-        return out
+    β-marginal, when the likelihood infers β, and of the integrated nuisance parameters
+    ν | α, β (Gaussian, closed form; ``desired_speed`` [m/s], ``progress``): together they are
+    draws of the joint posterior."""
     C, S, N = out.draws.shape
-    shape, rate = loglik.beta_conditional(torch.as_tensor(out.draws).reshape(C * S, N))
+    alpha = torch.as_tensor(out.draws).reshape(C * S, N)
     rng = np.random.default_rng([int(seed), 20_261_216])
-    shape = np.broadcast_to(np.asarray(shape, dtype=np.float64), (C * S, N))
-    beta = rng.gamma(shape, 1.0 / rate.numpy())
-    out.variables["beta"] = beta.reshape(C, S, N)
+    if getattr(loglik, "rationality", None) is not None and "beta" not in out.variables:
+        shape, rate = loglik.beta_conditional(alpha)
+        shape = np.broadcast_to(np.asarray(shape, dtype=np.float64), (C * S, N))
+        beta = rng.gamma(shape, 1.0 / rate.numpy())
+        out.variables["beta"] = beta.reshape(C, S, N)
+    parts = loglik.parts() if hasattr(loglik, "parts") else None
+    nu = None if parts is None else parts.nuisance
+    if nu is not None and not all(n in out.variables for n in nu.names):
+        mean, V = nu.posterior(alpha)  # (CS, N, m), (CS, N, m, m) per unit β
+        beta = out.variables.get("beta")
+        b = 1.0 if beta is None else torch.as_tensor(beta.reshape(C * S, N))[..., None, None]
+        L = torch.linalg.cholesky(V / b)
+        z = torch.as_tensor(np.random.default_rng([int(seed), 20_261_222]).standard_normal(mean.shape))
+        draw = (mean + (L @ z[..., None])[..., 0]).numpy()
+        for j, name in enumerate(nu.names):
+            out.variables[name] = draw[..., j].reshape(C, S, N)
     return out
 
 
@@ -405,7 +418,8 @@ class NUTS(Sampler):
                     diverging[c, int(j), sel] = True
                 bar.update(1)
         bar.close()
-        return SamplerOutput(draws, {"diverging": diverging}, {}, variables={"beta": beta} if rational else {})
+        out = SamplerOutput(draws, {"diverging": diverging}, {}, variables={"beta": beta} if rational else {})
+        return _with_beta(out, loglik, seed)
 
 
 SAMPLERS: dict[str, type[Sampler]] = {"grid": Grid, "hmc": HMC, "paper-hmc": PaperHMC, "nuts": NUTS}

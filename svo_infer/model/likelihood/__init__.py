@@ -126,6 +126,11 @@ from svo_infer.model.likelihood.newton import (  # noqa: F401
     _OPT_BLOCK,
     _OptimumSolver,
 )
+from svo_infer.model.likelihood.nuisance import (  # noqa: F401
+    NUISANCE_NAMES,
+    NuisanceParts,
+    NuisancePrior,
+)
 from svo_infer.model.likelihood.spec import (  # noqa: F401
     NAMED_CONFIGURATIONS,
     LikelihoodSpec,
@@ -150,6 +155,9 @@ __all__ = [
     "LikelihoodSpec",
     "NAMED_CONFIGURATIONS",
     "RationalityPrior",
+    "NuisancePrior",
+    "NuisanceParts",
+    "NUISANCE_NAMES",
     "LikelihoodParts",
     "WindowLikelihood",
     "LaplaceLikelihood",

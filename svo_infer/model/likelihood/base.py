@@ -9,6 +9,7 @@ import torch
 
 from svo_infer.model.likelihood.constants import _LOG2PI, INTERP_TOL, MAX_DEGREE
 from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, _pad
+from svo_infer.model.likelihood.nuisance import NuisanceParts
 from svo_infer.model.likelihood.spec import RationalityPrior
 from svo_infer.model.likelihood.support import (
     _composite_support,
@@ -26,6 +27,9 @@ class LikelihoodParts:
     data : Q(α) ≤ 0, the data term (demo: ``−½ gᵀ(−H)⁻¹g``; optimum: ``R(u) − R(u*(α))``) [nats]
     logdet : L(α) = ``log|−H(α)|`` (the normaliser's α-dependence)
     dof : (N,) number of scored action entries (times any likelihood power)
+    nuisance : :class:`~svo_infer.model.likelihood.nuisance.NuisanceParts` or None — the
+        statistics of the driver's integrated tastes (desired speed, progress); then the data
+        term and log-determinant that enter the likelihood are Q', L' (:meth:`terms`)
 
     Every operation on likelihoods (subsets, powers, sums along a track) is linear in the parts.
     """
@@ -33,16 +37,35 @@ class LikelihoodParts:
     data: ChebyshevLogLik
     logdet: ChebyshevLogLik
     dof: torch.Tensor
+    nuisance: NuisanceParts | None = None
 
     def __len__(self):
         return len(self.data)
 
     def subset(self, idx) -> LikelihoodParts:
-        return LikelihoodParts(self.data[idx], self.logdet[idx], self.dof[idx])
+        nu = None if self.nuisance is None else self.nuisance.subset(idx)
+        return LikelihoodParts(self.data[idx], self.logdet[idx], self.dof[idx], nu)
 
     def scaled(self, w) -> LikelihoodParts:
         w = torch.as_tensor(w, dtype=torch.float64)
-        return LikelihoodParts(self.data.scaled(w), self.logdet.scaled(w), self.dof * w)
+        nu = None if self.nuisance is None else self.nuisance.scaled(w)
+        return LikelihoodParts(self.data.scaled(w), self.logdet.scaled(w), self.dof * w, nu)
+
+    def terms(self, alpha: torch.Tensor, masked: bool = True):
+        """The data term and log-determinant (..., N) that enter the likelihood at alpha (..., N)
+        [rad]: Q, L, or with integrated nuisance Q', L' (module :mod:`~svo_infer.model.likelihood.nuisance`);
+        ``masked=False`` ignores the support."""
+        data, logdet = self.data, self.logdet
+        if not masked:
+            data, logdet = data.with_support(None), logdet.with_support(None)
+        q = data(alpha, with_grad=False)
+        ld = logdet(alpha, with_grad=False)
+        if self.nuisance is None:
+            return q, ld
+        q2, ld2 = self.nuisance.apply(q, ld, alpha)
+        if masked and data.support is not None:  # keep −inf outside the support
+            q2, ld2 = data._mask(alpha, q2), logdet._mask(alpha, ld2)
+        return q2, ld2
 
     def composite(self, sequences, lam: float) -> LikelihoodParts:
         def comp(c: ChebyshevLogLik) -> ChebyshevLogLik:
@@ -50,7 +73,11 @@ class LikelihoodParts:
                                    _composite_table(c.dcoeffs, sequences, lam), c.low, c.high,
                                    _composite_table(c.error, sequences, lam), _composite_support(c, sequences))
 
-        return LikelihoodParts(comp(self.data), comp(self.logdet), _composite_table(self.dof, sequences, lam))
+        nu = None
+        if self.nuisance is not None:
+            rows = torch.as_tensor(np.concatenate([np.asarray(q, dtype=np.int64) for q in sequences]))
+            nu = self.nuisance.composite(comp, rows)
+        return LikelihoodParts(comp(self.data), comp(self.logdet), _composite_table(self.dof, sequences, lam), nu)
 
     @property
     def support(self) -> torch.Tensor | None:
@@ -61,11 +88,7 @@ class LikelihoodParts:
               masked: bool = True) -> torch.Tensor:
         """log-likelihood at alpha (..., N): β = 1, or the β-marginal under ``rationality``;
         ``masked=False`` ignores the support (the smooth extension the interpolants fit)."""
-        data, logdet = self.data, self.logdet
-        if not masked:
-            data, logdet = data.with_support(None), logdet.with_support(None)
-        q = data(alpha, with_grad=False)
-        ld = logdet(alpha, with_grad=False)
+        q, ld = self.terms(alpha, masked)
         if rationality is None:
             return q + 0.5 * ld - 0.5 * self.dof * _LOG2PI
         return rationality.marginal(q, ld, self.dof)
@@ -151,7 +174,7 @@ class WindowLikelihood:
         if self.rationality is None:
             raise ValueError("beta_conditional: this likelihood fixes β = 1 (no rationality prior)")
         p = self.parts()
-        return self.rationality.conditional(p.data(alpha, with_grad=False), p.dof)
+        return self.rationality.conditional(p.terms(alpha)[0], p.dof)
 
     def support_intervals(self) -> list:
         """Per window, the intervals [(lo, hi), ...] [rad] of [low, high] where the law exists

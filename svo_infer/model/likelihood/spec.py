@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Literal
 import torch
 
 from svo_infer.model.constraints import ConstraintRule
+from svo_infer.model.likelihood.nuisance import NuisancePrior
 from svo_infer.model.likelihood.constants import (
     _LOG2PI,
     ACTION_SETS,
@@ -133,6 +134,14 @@ class LikelihoodSpec:
         everywhere, from the smooth eigenvalue floor (:func:`eigenvalue_floor`) on every α of a
         window whose −H is not positive definite with margin somewhere (listed as
         ``regularised``).
+    nuisance : NuisancePrior, None or "auto"
+        The driver's own tastes in the speed-tracking term — desired speed and taste for
+        progress — integrated out in closed form (:mod:`svo_infer.model.likelihood.nuisance`;
+        default :class:`NuisancePrior`: σ_v = 3 m/s around the windows' ``desired_speed``,
+        σ_κ = 0.5 around a weight multiplier of 1); one value per driver along a track.
+        Posteriors carry their draws (``desired_speed``, ``progress``). None assumes them (the
+        paper). Needs ``indefinite="restrict"`` and a reward with the ``speed`` feature;
+        ``"auto"`` (default): :class:`NuisancePrior` where both hold, else None.
 
     Examples
     --------
@@ -151,6 +160,7 @@ class LikelihoodSpec:
     scoring: Scoring = "first-action"
     censor: ConstraintRule | Literal["auto"] | None = "auto"
     indefinite: IndefiniteRule = "restrict"
+    nuisance: NuisancePrior | Literal["auto"] | None = "auto"
 
     @classmethod
     def paper(cls, **changes) -> LikelihoodSpec:
@@ -161,7 +171,7 @@ class LikelihoodSpec:
         ``changes`` override fields, e.g. ``reward=RewardModel.load(...)`` (its feature set is
         then the file's)."""
         kw = dict(reward=RewardModel.paper(), laplace="demo", rationality=None, scoring="window", censor=None,
-                  indefinite="floor")
+                  indefinite="floor", nuisance=None)
         kw.update(changes)
         return cls(**kw)
 
@@ -208,15 +218,37 @@ class LikelihoodSpec:
             raise ValueError(f"degree must be ≥ 4, found {self.degree}")
         if int(self.newton_steps) < 1:
             raise ValueError(f"newton_steps must be ≥ 1, found {self.newton_steps}")
+        if isinstance(self.nuisance, str):
+            if self.nuisance != "auto":
+                raise ValueError(f"nuisance must be a NuisancePrior, None or 'auto', found {self.nuisance!r}")
+            auto = self.indefinite == "restrict" and "speed" in self.reward.feature_names
+            object.__setattr__(self, "nuisance", NuisancePrior() if auto else None)
+        if self.nuisance is not None:
+            if not isinstance(self.nuisance, NuisancePrior):
+                raise TypeError(f"LikelihoodSpec: nuisance must be a NuisancePrior or None, found "
+                                f"{type(self.nuisance).__name__}")
+            if self.indefinite != "restrict":
+                raise ValueError("LikelihoodSpec: nuisance= needs indefinite='restrict' (give nuisance=None with "
+                                 "indefinite='floor')")
+            if "speed" not in self.reward.feature_names:
+                raise ValueError(f"LikelihoodSpec: nuisance= integrates the speed-tracking feature's desired speed "
+                                 f"and weight, but the reward has no 'speed' feature (features "
+                                 f"{list(self.reward.feature_names)}); give nuisance=None")
         if self.rationality is not None and not isinstance(self.rationality, RationalityPrior):
             raise TypeError(f"LikelihoodSpec: rationality must be a RationalityPrior or None, found "
                             f"{type(self.rationality).__name__}")
 
     def replace(self, **changes) -> LikelihoodSpec:
         """A copy with some fields changed (``dataclasses.replace``); changing ``scoring``
-        without giving ``censor`` re-applies the ``"auto"`` censoring rule."""
+        without giving ``censor`` re-applies the ``"auto"`` censoring rule; a change to
+        ``indefinite="floor"`` or to a reward without the ``speed`` feature, without giving
+        ``nuisance``, drops the nuisance (which needs both)."""
         if "scoring" in changes and "censor" not in changes:
             changes["censor"] = "auto"
+        if "nuisance" not in changes and self.nuisance is not None:
+            rew = changes.get("reward") or self.reward
+            if changes.get("indefinite", self.indefinite) != "restrict" or "speed" not in rew.feature_names:
+                changes["nuisance"] = None
         return replace(self, **changes)
 
     def step_weights(self, windows):
@@ -237,7 +269,7 @@ class LikelihoodSpec:
                                  degree=self.degree, step_weights=sw, derivatives=derivatives,
                                  newton_steps=self.newton_steps, actions=self.actions,
                                  rationality=self.rationality, scoring=self.scoring, censor=self.censor,
-                                 indefinite=self.indefinite)
+                                 indefinite=self.indefinite, nuisance=self.nuisance)
 
     def to_dict(self) -> dict:
         """JSON-serialisable description (batch manifests, NetCDF attrs)."""
@@ -247,7 +279,8 @@ class LikelihoodSpec:
                 "rationality": None if self.rationality is None else self.rationality.to_dict(),
                 "scoring": self.scoring,
                 "censor": None if self.censor is None else self.censor.to_dict(),
-                "indefinite": self.indefinite}
+                "indefinite": self.indefinite,
+                "nuisance": None if self.nuisance is None else self.nuisance.to_dict()}
 
 
 def as_spec(likelihood=None, reward: RewardModel | None = None, where: str = "") -> LikelihoodSpec:

@@ -39,6 +39,7 @@ from svo_infer.model.likelihood.linalg import (
     eigenvalue_floor,
 )
 from svo_infer.model.likelihood.newton import _OPT_BLOCK, _OptimumSolver
+from svo_infer.model.likelihood.nuisance import NuisanceParts, NuisancePrior, fit_stats, nuisance_terms
 from svo_infer.model.likelihood.spec import (
     ActionSet,
     IndefiniteRule,
@@ -77,6 +78,8 @@ class LaplaceLikelihood(WindowLikelihood):
     scoring : "first-action" | "window" (see :class:`LikelihoodSpec`)
     censor : ConstraintRule, None or "auto" (see :class:`LikelihoodSpec`); ``censored`` (N,) bool
         and ``censor_reasons`` hold what it found
+    nuisance : NuisancePrior, None or "auto" (see :class:`LikelihoodSpec`): the driver's desired
+        speed and taste for progress integrated out (:mod:`svo_infer.model.likelihood.nuisance`)
     indefinite : "restrict" | "floor" (see :class:`LikelihoodSpec`). With ``"restrict"``,
         ``regularised`` lists the windows with α where −H(α) is not positive definite: their
         interpolants are fitted to the eigenvalue-floored values (a smooth extension across the
@@ -90,10 +93,12 @@ class LaplaceLikelihood(WindowLikelihood):
                  step_weights=None, derivatives: RewardDerivatives | None = None,
                  newton_steps: int = 20, actions: ActionSet = "both",
                  rationality: RationalityPrior | None = RationalityPrior(), scoring: Scoring = "first-action",
-                 censor: ConstraintRule | Literal["auto"] | None = "auto", indefinite: IndefiniteRule = "restrict"):
+                 censor: ConstraintRule | Literal["auto"] | None = "auto", indefinite: IndefiniteRule = "restrict",
+                 nuisance: NuisancePrior | Literal["auto"] | None = "auto"):
         spec = LikelihoodSpec(reward=reward, laplace=laplace, actions=actions, degree=degree,
                               newton_steps=newton_steps, rationality=rationality,
-                              scoring=scoring, censor=censor, indefinite=indefinite)  # validates the options
+                              scoring=scoring, censor=censor, indefinite=indefinite,
+                              nuisance=nuisance)  # validates the options
         if not high > low:
             raise ValueError(f"support must have low < high, found [{low}, {high}]")
         self.spec = spec
@@ -104,6 +109,7 @@ class LaplaceLikelihood(WindowLikelihood):
         self.scoring = scoring
         self.indefinite = indefinite
         self.censor = spec.censor  # "auto" resolved by the spec
+        self.nuisance = spec.nuisance
         self.low, self.high, self.degree = float(low), float(high), int(degree)
         self.step_weights = step_weights
         self.newton_steps = int(newton_steps)
@@ -137,35 +143,124 @@ class LaplaceLikelihood(WindowLikelihood):
             return self.d
         return 2 if self.actions == "both" else 1
 
+    # ----------------------------------------------------------------- nuisance
+    @property
+    def n_stats(self) -> int:
+        """Packed nuisance statistics per element (0 without nuisance)."""
+        if self.nuisance is None:
+            return 0
+        m = len(self.nuisance.names)
+        return m * (m + 1) // 2 + m
+
+    def _speed_terms(self):
+        """Per window: ∂∇φ_s/∂v_des (N, d) (constant: φ_s is quadratic in vx, linear in u) and the
+        speed feature's gradient (N, d) and Hessian (N, d, d) at the demonstration, unweighted."""
+        if getattr(self, "_speed", None) is None:
+            names = self.reward.feature_names
+            j = names.index("speed")
+            feat = self.reward.features[j]
+            _, M = self.reward.local_map(self.windows)
+            T = M.shape[0]
+            disc = self.reward.step_discount(T, torch.float64, self.step_weights)
+            disc = disc.expand(len(self.windows), T) if disc.dim() == 1 else disc
+            c = 1.0 / feat.SIGMA_V**2
+            dv = 2 * c * torch.einsum("nt,td->nd", disc, M[:, 2])  # VX is local component 2
+            self._speed = (dv, self.derivs.grad[:, j], self.derivs.hess[:, j], float(self.theta[j]))
+        return self._speed
+
+    def _nuisance_G(self, alpha: torch.Tensor, n: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """∂g/∂ν (B, k, m) on the scored entries for elements (window n (B,), angle alpha (B,),
+        expansion point u (B, d))."""
+        dv, grad, hess, th = self._speed_terms()
+        cols = []
+        for name in self.nuisance.names:
+            if name == "desired_speed":
+                cols.append(dv[n])
+            else:  # progress: ∇φ_s at u (quadratic feature: exact from the demonstration's terms)
+                du = u - self.derivs.u[n]
+                cols.append(grad[n] + (hess[n] @ du[..., None])[..., 0])
+        G = torch.stack(cols, -1)[:, self._entries]  # (B, k, m)
+        return (th * torch.cos(alpha))[:, None, None] * G
+
+    def _first(self):
+        return self.dof if self.scoring == "first-action" else None
+
+    def _demo_stats(self, alpha: torch.Tensor) -> torch.Tensor:
+        """Nuisance statistics (P, N, E) at the demonstration expansion, at alpha (P, N)."""
+        P, N = alpha.shape
+        _, grad, hess = self.groups
+        out = torch.empty(P, N, self.n_stats, dtype=torch.float64)
+        for j in range(0, N, _NODE_CHUNK):
+            sl = slice(j, j + _NODE_CHUNK)
+            a = alpha[:, sl]
+            g = trig_combine(grad[sl], a)  # (P, n, k)
+            A = -trig_combine(hess[sl], a)
+            B = a.numel()
+            A, g = A.reshape(B, *A.shape[-2:]), g.reshape(B, -1)
+            L, info = torch.linalg.cholesky_ex(A)
+            L = torch.where((info != 0)[:, None, None], torch.eye(A.shape[-1], dtype=A.dtype), L)
+            resid = -torch.cholesky_solve(g[..., None], L)[..., 0]
+            n = torch.arange(N)[sl].repeat(P)
+            G = self._nuisance_G(a.reshape(-1), n, self.derivs.u[n])
+            out[:, sl] = nuisance_terms(A, G, resid, self._first()).reshape(P, -1, self.n_stats)
+        return out
+
+    def _offset(self) -> torch.Tensor:
+        """(N, m) each nuisance parameter's value at ν = 0 (the assumed desired speed [m/s]; κ = 1)."""
+        cols = [self.windows.desired_speed.to(torch.float64) if nm == "desired_speed"
+                else torch.ones(len(self.windows), dtype=torch.float64) for nm in self.nuisance.names]
+        return torch.stack(cols, -1)
+
+    def _apply_stats(self, q, ld, alpha, stats):
+        """Q', L' from node values q, ld (P, n) and statistics (P, n, E)."""
+        nu = NuisanceParts([], self.nuisance.variances, self.nuisance.names, q.new_zeros(q.shape[1], 1))
+        return nu.apply_values(q, ld, stats)
+
+    def _baked(self, q, ld, st, cols):
+        """Restricted windows integrate their nuisance per window: Q', L' of columns ``cols`` of the
+        node values (q, ld (P, n): those columns; st (P, N', E): all), and st with those columns
+        zeroed (they then add nothing along a track). Without nuisance, unchanged."""
+        if st is None:
+            return q, ld, st
+        q, ld = self._apply_stats(q, ld, None, st[:, cols])
+        st = st.clone()
+        st[:, cols] = 0.0
+        return q, ld, st
+
     # ----------------------------------------------------------------- direct
     def direct_parts(self, alpha: torch.Tensor):
         """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad] (the
-        values the interpolants fit: floored on ``regularised`` windows; unmasked)."""
-        q, ld, _ = self._eval(alpha, self.regularised)
+        values the interpolants fit: floored on ``regularised`` windows; unmasked); with
+        nuisance, Q'(α), L'(α)."""
+        q, ld, _, stats = self._eval(alpha, self.regularised)
+        if stats is not None:
+            q, ld = self._apply_stats(q, ld, alpha, stats)
         return q, ld
 
     def _eval(self, alpha: torch.Tensor, floor: torch.Tensor | None = None):
-        """Q, L and pd (P, N) at alpha (P, N): pd is True where −H(α) at the expansion point is
-        positive definite (and, at the optimum, Newton converged). ``floor`` (N,) bool: windows
+        """Q, L and pd (P, N) at alpha (P, N) and the nuisance statistics (P, N, E) or None: pd is
+        True where −H(α) at the expansion point is positive definite (and, at the optimum, Newton
+        converged). ``floor`` (N,) bool: windows
         evaluated with the eigenvalue floor at every α. With ``indefinite="floor"`` the previous
         rule applies (the floor also on elements that are not positive definite with margin)."""
         old = self.indefinite == "floor"
         if self.laplace == "optimum":
             return self._optimum_parts(alpha, floor)
+        stats = self._demo_stats(alpha) if self.nuisance is not None else None
         _, grad, hess = self.groups
         g = trig_combine(grad, alpha)
         A = -trig_combine(hess, alpha)
         if self.scoring == "window":
             if old:
                 quad, logdet, ok = _quad_logdet(A, g, None if floor is None else floor.expand(alpha.shape))
-                return -0.5 * quad, logdet, ok
+                return -0.5 * quad, logdet, ok, stats
             quad, logdet, pd = _restricted_quad_logdet(A, g, floor)
-            return -0.5 * quad, logdet, pd
+            return -0.5 * quad, logdet, pd, stats
         # the plan's Gaussian at the demonstration: mean u + A⁻¹g, covariance A⁻¹
         if old:
             q, ld = self._first_action_parts(A, -torch.linalg.solve(A, g[..., None])[..., 0])
-            return q, ld, torch.ones_like(q, dtype=torch.bool)
-        return self._first_action_restricted(A, g, None, floor)
+            return q, ld, torch.ones_like(q, dtype=torch.bool), stats
+        return (*self._first_action_restricted(A, g, None, floor), stats)
 
     def _first_action_parts(self, A: torch.Tensor, resid: torch.Tensor):
         """Q, L of the first action's marginal: resid (…, d) = observed − plan mean, A (…, d, d)
@@ -235,7 +330,8 @@ class LaplaceLikelihood(WindowLikelihood):
 
     def _optimum_parts(self, alpha, floor=None):
         """Optimum expansion at alpha (P, N): Q = R(u) − R(u*(α)) and L = log|−H(u*)| (window
-        scoring) or the first action's marginal parts, and pd (P, N), False where Newton did not
+        scoring) or the first action's marginal parts, the nuisance statistics (P, N, E) or None,
+        and pd (P, N), False where Newton did not
         reach a point with −H(u*) positive definite (the law's Laplace approximation does not
         exist there). Newton runs over the scored entries (the conditional optimum given the
         others, for one axis); see :class:`_OptimumSolver`. ``floor`` (N,): windows evaluated
@@ -249,6 +345,8 @@ class LaplaceLikelihood(WindowLikelihood):
         order = torch.argsort(solver.slots, stable=True)
         q_all, ld_all = torch.empty(N, P, dtype=torch.float64), torch.empty(N, P, dtype=torch.float64)
         ok_all = torch.empty(N, P, dtype=torch.bool)
+        E = self.n_stats
+        st_all = torch.empty(N, P, E, dtype=torch.float64) if E else None
         at = alpha.T
         per = max(1, _OPT_BLOCK // P)
         old = self.indefinite == "floor"
@@ -279,7 +377,10 @@ class LaplaceLikelihood(WindowLikelihood):
                     lam = torch.linalg.eigvalsh(A[~use])
                     ld[~use] = torch.log(eigenvalue_floor(lam)).sum(-1)
             q_all[win], ld_all[win], ok_all[win] = q.reshape(-1, P), ld.reshape(-1, P), pd.reshape(-1, P)
-        return q_all.T, ld_all.T, ok_all.T
+            if E:
+                G = self._nuisance_G(at[win].reshape(-1), n, res["u"])
+                st_all[win] = nuisance_terms(A, G, resid, self._first()).reshape(-1, P, E)
+        return q_all.T, ld_all.T, ok_all.T, (None if st_all is None else st_all.transpose(0, 1))
 
     def _pd_at(self, alpha: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
         """(M, G) bool: −H positive definite at the expansion point for window ``win[i]`` (M,)
@@ -338,7 +439,8 @@ class LaplaceLikelihood(WindowLikelihood):
         """Q, L (P, N) at shared nodes (P,) and, with ``indefinite="floor"``, the regularised
         windows (N,) (evaluated with the eigenvalue floor at every node: those where −H is not
         positive definite with margin at some node); with ``"restrict"``, pd (P, N) instead:
-        where −H is positive definite (the values elsewhere are not used)."""
+        where −H is positive definite (the values elsewhere are not used); last, the nuisance
+        statistics (P, N, E) or None."""
         alpha = nodes[:, None].expand(-1, len(self.windows))
         old = self.indefinite == "floor"
         with torch.no_grad():
@@ -360,7 +462,8 @@ class LaplaceLikelihood(WindowLikelihood):
                     qs.append(q_j)
                     lds.append(ld_j)
                     bads.append(bad_j)
-                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads, -1 if not old else 0)
+                stats = self._demo_stats(alpha) if self.nuisance is not None else None
+                return torch.cat(qs, 1), torch.cat(lds, 1), torch.cat(bads, -1 if not old else 0), stats
             if old:
                 ok = torch.ones(len(self.windows), dtype=torch.bool)
                 for j in range(0, len(self.windows), _NODE_CHUNK):  # margin at the demonstration
@@ -370,8 +473,8 @@ class LaplaceLikelihood(WindowLikelihood):
                                                                                           dtype=A0.dtype))
                     ok[sl] = (info == 0).all(0)
                 self.regularised = ~ok
-                q, ld, _ = self._eval(alpha, self.regularised)
-                return q, ld, self.regularised
+                q, ld, _, stats = self._eval(alpha, self.regularised)
+                return q, ld, self.regularised, stats
             return self._eval(alpha, None)
 
     def _sub(self, idx, degree: int) -> LaplaceLikelihood:
@@ -381,7 +484,7 @@ class LaplaceLikelihood(WindowLikelihood):
                                  degree=degree, step_weights=sw, derivatives=self.derivs[idx],
                                  newton_steps=self.newton_steps, actions=self.actions,
                                  rationality=self.rationality, scoring=self.scoring, indefinite=self.indefinite,
-                                 censor=None)  # (only its node values are used; censoring applies to the parts)
+                                 censor=None, nuisance=self.nuisance)  # (only its node values are used; censoring applies to the parts)
 
     def _fill(self, q, ld, nodes, support):
         """Node values of restricted windows (columns of q, ld (P, n); their support table
@@ -418,8 +521,8 @@ class LaplaceLikelihood(WindowLikelihood):
         if self._parts is None:
             restrict = self.indefinite == "restrict"
             nodes = ChebyshevLogLik.nodes(self.low, self.high, self.degree)
-            q, ld, flag = self._node_values(nodes)
-            q_raw, ld_raw = q, ld  # (restricted windows' columns are replaced by filled copies below)
+            q, ld, flag, st = self._node_values(nodes)
+            q_raw, ld_raw, st_raw = q, ld, st  # (restricted windows' columns are replaced by filled copies below)
             support = None
             per = None
             if restrict:
@@ -443,25 +546,32 @@ class LaplaceLikelihood(WindowLikelihood):
                     support = _support_table(per, self.low, self.high)
                     if support is not None:
                         q, ld = q.clone(), ld.clone()
-                        q[:, idx], ld[:, idx] = self._fill(q[:, idx], ld[:, idx], nodes, support[idx])
+                        qi, ldi, st = self._baked(q[:, idx], ld[:, idx], st, idx)
+                        q[:, idx], ld[:, idx] = self._fill(qi, ldi, nodes, support[idx])
             else:
                 self.regularised = flag
             fq = ChebyshevLogLik.fit(q.T.contiguous(), self.low, self.high)
             fl = ChebyshevLogLik.fit(ld.T.contiguous(), self.low, self.high)
+            fs = None if st is None else fit_stats(st, self.low, self.high)
             self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
             deg = self.degree
             todo = torch.nonzero(fq.error + 0.5 * fl.error > INTERP_TOL)[:, 0]
             qn, ldn = q_raw[:, todo], ld_raw[:, todo]  # raw node values of the windows still being refined
+            sn = None if st_raw is None else st_raw[:, todo]
             while len(todo) and 2 * deg <= MAX_DEGREE:
                 sub = self._sub(todo.numpy(), 2 * deg)
                 if restrict:
                     # Chebyshev–Lobatto nodes nest: those of degree 2M are the M + 1 of degree M
                     # (even indices) and M new ones (odd indices); only the new ones are evaluated.
                     new_nodes = ChebyshevLogLik.nodes(self.low, self.high, 2 * deg)[1::2]
-                    q_new, ld_new, pd_new = sub._node_values(new_nodes)
+                    q_new, ld_new, pd_new, st_new = sub._node_values(new_nodes)
                     q2 = qn.new_empty(2 * deg + 1, len(todo))
                     ld2 = q2.clone()
                     q2[0::2], q2[1::2], ld2[0::2], ld2[1::2] = qn, q_new, ldn, ld_new
+                    st2 = None
+                    if sn is not None:
+                        st2 = sn.new_empty(2 * deg + 1, len(todo), sn.shape[-1])
+                        st2[0::2], st2[1::2] = sn, st_new
                     newly = ~pd_new.all(0)  # the law fails at a new node: find these windows' support
                     if support is not None:
                         newly &= ~_restricted_rows(support[todo], self.low, self.high)
@@ -471,23 +581,36 @@ class LaplaceLikelihood(WindowLikelihood):
                             per[i] = iv
                         support = _support_table(per, self.low, self.high)
                 else:
-                    q2, ld2, flag2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, 2 * deg))
+                    q2, ld2, flag2, st2 = sub._node_values(ChebyshevLogLik.nodes(self.low, self.high, 2 * deg))
                     self.regularised[todo] = flag2
                 deg = 2 * deg
-                qn, ldn = q2, ld2
+                qn, ldn, sn = q2, ld2, st2
                 if support is not None:
+                    rr = torch.nonzero(_restricted_rows(support[todo], self.low, self.high))[:, 0]
+                    if st2 is not None and len(rr):
+                        q2, ld2 = q2.clone(), ld2.clone()
+                        q2[:, rr], ld2[:, rr], st2 = self._baked(q2[:, rr], ld2[:, rr], st2, rr)
                     q2, ld2 = self._fill(q2, ld2, ChebyshevLogLik.nodes(self.low, self.high, deg), support[todo])
                 gq = ChebyshevLogLik.fit(q2.T.contiguous(), self.low, self.high)
                 gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
                 fq, fl = (_pad(f, deg) for f in (fq, fl))
-                for f, g in ((fq, gq), (fl, gl)):
+                pairs = [(fq, gq), (fl, gl)]
+                if fs is not None:
+                    fs = [_pad(f, deg) for f in fs]
+                    pairs += list(zip(fs, fit_stats(st2, self.low, self.high), strict=True))
+                for f, g in pairs:
                     f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
                 self.degree_used[todo] = deg
                 keep = (gq.error + 0.5 * gl.error) > INTERP_TOL
                 todo, qn, ldn = todo[keep], qn[:, keep], ldn[:, keep]
+                sn = None if sn is None else sn[:, keep]
             if support is not None:
                 fq, fl = fq.with_support(support), fl.with_support(support)
-            parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64))
+            nu = None
+            if fs is not None:
+                nu = NuisanceParts(fs, self.nuisance.variances, self.nuisance.names, self._offset())
+            parts = LikelihoodParts(fq, fl, torch.full((len(self.windows),), float(self.dof), dtype=torch.float64),
+                                    nu)
             if self.censored.any():  # constrained actions carry no evidence about the preference
                 parts = parts.scaled((~self.censored).double())
             self._parts = parts

@@ -92,8 +92,7 @@ def track_hmm(
     parts = lik.parts()
     a = grid.points[:, None].expand(G, N)
     with torch.no_grad():
-        q = parts.data(a, with_grad=False).T  # (N, G)
-        ld = parts.logdet(a, with_grad=False).T
+        q, ld = (t.T for t in parts.terms(a))  # (N, G)
     dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
     B, T = len(seqs), max(len(s) for s in seqs)
     idx = torch.zeros(B, T, dtype=torch.long)

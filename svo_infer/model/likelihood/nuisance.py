@@ -1,0 +1,189 @@
+r"""Per-driver nuisance parameters of the speed-tracking term, integrated out of the likelihood.
+
+The speed-tracking feature ``−θ_s ((vx − v_des) / SIGMA_V)²`` (:class:`~svo_infer.model.reward.Speed`,
+in R_i) carries two tastes of the driver that the estimator cannot know: the desired speed
+``v_des`` [m/s] and how much the driver cares about reaching it against comfort (the
+*progress* multiplier κ of θ_s). Assumed wrongly, both are absorbed by α: a driver slower or
+less eager than assumed reads as prosocial or martyr-like, confidently. They are nuisance
+parameters ``ν = (δv, δκ)`` (offsets from the assumed ``v_des`` and from κ = 1), integrated out.
+
+Both shift the reward's gradient linearly, ``g(ν) = g + G ν`` with
+``G = cos α · θ_s · [∂∇φ_s/∂v_des, ∇φ_s(u)]`` (exact for δv, whose Hessian does not move; for
+δκ the change of the curvature θ_s δκ ∇²φ_s is left out: first order). Under the Laplace law the
+plan's mode moves by ``J ν``, ``J = (−H)⁻¹ G``, so the scored residual is ``r − J₁ ν`` and the
+data term becomes
+
+.. math:: Q(α, ν) = Q(α) + bᵀν − ½ νᵀ a ν, \qquad a = J₁ᵀ P J₁, \quad b = J₁ᵀ P r,
+
+with ``P`` the precision of the scored entries (first-action scoring: the inverse of the first
+action's marginal covariance; window scoring: ``−H``). With the conjugate prior
+``ν ~ N(0, Σ/β)`` (Σ = diag(σ_v², σ_κ²); the normal-gamma pairing with the rationality β, so a
+noisier driver's tastes are less certain too) the ν integral is closed form,
+
+.. math:: β Q'(α) + ½ L'(α), \qquad Q' = Q + ½ bᵀ(a + Σ^{-1})^{-1} b, \qquad
+          L' = L − \log|I + Σ a|,
+
+and the β integral of :class:`~svo_infer.model.likelihood.RationalityPrior` applies to Q' as
+before. ``ν | α, β, u ~ N((a + Σ⁻¹)⁻¹ b, (a + Σ⁻¹)⁻¹ / β)``. Along a track the driver keeps one
+ν: the a and b of its windows add (:meth:`NuisanceParts.composite`), Q and L add as before, and
+Q', L' are formed from the sums. ``T = −2βQ'`` is χ²(dof) under the ν-marginal (Woodbury), so
+the posterior predictive checks apply unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from svo_infer.model.likelihood.interpolant import ChebyshevLogLik
+
+__all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms"]
+
+#: The nuisance parameters, in the order of the ν axis.
+NUISANCE_NAMES = ("desired_speed", "progress")
+
+
+@dataclass(frozen=True)
+class NuisancePrior:
+    """Prior sds of the per-driver nuisance parameters of the speed-tracking term.
+
+    desired_speed : float or None
+        σ_v [m/s] of the driver's desired speed around the windows' assumed ``desired_speed``
+        (default 3: traffic spreads desired speeds by 2–4 m/s around the flow). None: assumed.
+    progress : float or None
+        σ_κ of the multiplier κ of the speed-tracking weight around 1 (the driver's taste for
+        progress against comfort; default 0.5: a factor of two either way within 2σ). None: κ = 1.
+
+    Both scale with ``1/β`` (conjugate to the rationality prior, see the module docstring).
+    """
+
+    desired_speed: float | None = 3.0
+    progress: float | None = 0.5
+
+    def __post_init__(self):
+        for name in NUISANCE_NAMES:
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(float(v)) and float(v) > 0):
+                raise ValueError(f"NuisancePrior: {name} must be a positive sd or None, found {v!r}")
+        if self.desired_speed is None and self.progress is None:
+            raise ValueError("NuisancePrior: give at least one of desired_speed, progress (or use "
+                             "LikelihoodSpec(nuisance=None) to assume both)")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The integrated parameters, in ν order."""
+        return tuple(n for n in NUISANCE_NAMES if getattr(self, n) is not None)
+
+    @property
+    def variances(self) -> torch.Tensor:
+        """(m,) prior variances diag(Σ) (per unit β)."""
+        return torch.tensor([float(getattr(self, n)) ** 2 for n in self.names], dtype=torch.float64)
+
+    def to_dict(self) -> dict:
+        return {n: None if getattr(self, n) is None else float(getattr(self, n)) for n in NUISANCE_NAMES}
+
+
+def nuisance_terms(A: torch.Tensor, G: torch.Tensor, resid: torch.Tensor, first: int | None) -> torch.Tensor:
+    """The per-element nuisance statistics ``[a (upper triangle, row-major), b]`` (B, E).
+
+    A : (B, k, k) −H on the scored entries (positive definite where used; a floored solve elsewhere)
+    G : (B, k, m) ∂g/∂ν on the scored entries
+    resid : (B, k) observed − mode on the scored entries
+    first : the number of first-action entries scored, or None (window scoring: P = A)
+    """
+    m = G.shape[-1]
+    L, info = torch.linalg.cholesky_ex(A)
+    bad = info != 0
+    if bad.any():  # not a law there: any finite value (masked or clipped by the caller)
+        eye = torch.eye(A.shape[-1], dtype=A.dtype)
+        L = L.clone()
+        L[bad] = eye
+    J = torch.cholesky_solve(G, L)  # (B, k, m)
+    if first is None:
+        a = G.transpose(-1, -2) @ J
+        b = (G * resid[..., None]).sum(-2)
+    else:
+        eye = torch.eye(A.shape[-1], dtype=A.dtype)[:, :first].expand(A.shape[0], -1, -1)
+        S = torch.cholesky_solve(eye, L)[:, :first]  # (B, first, first) [A⁻¹]_{first}
+        Ls, info_s = torch.linalg.cholesky_ex(S)
+        if (info_s != 0).any():
+            Ls = torch.where((info_s != 0)[:, None, None], torch.eye(first, dtype=A.dtype), Ls)
+        ZJ = torch.linalg.solve_triangular(Ls, J[:, :first], upper=False)
+        zr = torch.linalg.solve_triangular(Ls, resid[:, :first, None], upper=False)
+        a = ZJ.transpose(-1, -2) @ ZJ
+        b = (ZJ.transpose(-1, -2) @ zr)[..., 0]
+    iu = torch.triu_indices(m, m)
+    return torch.cat([a[:, iu[0], iu[1]], b], -1)
+
+
+def _unpack(values: torch.Tensor, m: int):
+    """a (..., m, m), b (..., m) from packed statistics (..., E)."""
+    iu = torch.triu_indices(m, m)
+    n_a = iu.shape[1]
+    a = values.new_zeros(*values.shape[:-1], m, m)
+    a[..., iu[0], iu[1]] = values[..., :n_a]
+    a[..., iu[1], iu[0]] = values[..., :n_a]
+    return a, values[..., n_a:]
+
+
+@dataclass
+class NuisanceParts:
+    """Interpolants in α of the nuisance statistics of N windows (see the module docstring).
+
+    stats : list of E :class:`ChebyshevLogLik` (N,), the packed ``[a upper triangle, b]``
+    variances : (m,) diag(Σ) per unit β
+    names : the ν axis (a subset of :data:`NUISANCE_NAMES`)
+    offset : (N, m) the value at ν = 0 of each parameter (assumed v_des [m/s]; κ = 1)
+    """
+
+    stats: list
+    variances: torch.Tensor
+    names: tuple
+    offset: torch.Tensor
+
+    @property
+    def m(self) -> int:
+        return len(self.names)
+
+    def subset(self, idx) -> NuisanceParts:
+        return NuisanceParts([s[idx] for s in self.stats], self.variances, self.names, self.offset[idx])
+
+    def scaled(self, w) -> NuisanceParts:
+        return NuisanceParts([s.scaled(w) for s in self.stats], self.variances, self.names, self.offset)
+
+    def composite(self, comp, offset_rows) -> NuisanceParts:
+        """``comp`` maps an interpolant to its prefix sums; ``offset_rows`` (R,) the window of each row."""
+        return NuisanceParts([comp(s) for s in self.stats], self.variances, self.names, self.offset[offset_rows])
+
+    def _stats(self, alpha: torch.Tensor) -> torch.Tensor:
+        vals = [s.with_support(None)(alpha, with_grad=False) for s in self.stats]
+        return torch.stack(vals, -1)
+
+    def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor):
+        """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad]."""
+        return self.apply_values(q, ld, self._stats(alpha))
+
+    def apply_values(self, q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor):
+        """Q', L' (..., N) from Q, L (..., N) and the packed statistics (..., N, E)."""
+        a, b = _unpack(stats, self.m)
+        sig = self.variances.to(q.dtype)
+        eye = torch.eye(self.m, dtype=q.dtype)
+        Mx = a + torch.diag_embed(1.0 / sig).expand_as(a)  # a + Σ⁻¹
+        sol = torch.linalg.solve(Mx, b[..., None])[..., 0]
+        gain = 0.5 * (b * sol).sum(-1)
+        logdet = torch.logdet(eye + sig[:, None] * a)
+        return q + gain, ld - logdet
+
+    def posterior(self, alpha: torch.Tensor):
+        """Mean (..., N, m) (absolute: offset + E[ν | α]) and per-unit-β covariance
+        (..., N, m, m) of ν | α, β, u (divide the covariance by β)."""
+        a, b = _unpack(self._stats(alpha), self.m)
+        V = torch.linalg.inv(a + torch.diag_embed(1.0 / self.variances.to(a.dtype)).expand_as(a))
+        return self.offset + (V @ b[..., None])[..., 0], V
+
+
+def fit_stats(values: torch.Tensor, low: float, high: float) -> list:
+    """One :class:`ChebyshevLogLik` per statistic from values (P, N, E) at the Lobatto nodes."""
+    return [ChebyshevLogLik.fit(values[..., e].T.contiguous(), low, high) for e in range(values.shape[-1])]
