@@ -228,11 +228,12 @@ def _weight_intervals(eta, names, n, batch_loss, D, feats, batch_size) -> pd.Dat
 
 def learning_spec(spec: LikelihoodSpec) -> LikelihoodSpec:
     """The likelihood reward learning uses for ``spec``: the same reward, scored actions and
-    attention, with the demonstration expansion, window scoring and β = 1 — the one whose
-    gradient in θ is cheap (the optimum would need gradients through u*(α); first-action
-    scoring and censoring leave most actions out; β is the overall scale of θ, which the
-    weights themselves then carry)."""
-    return spec.replace(laplace="demo", rationality=None, scoring="window", censor=None)
+    attention, with the demonstration expansion, window scoring, β = 1 and the tastes assumed —
+    the one whose gradient in θ is cheap (the optimum would need gradients through u*(α);
+    first-action scoring and censoring leave most actions out; β is the overall scale of θ, and
+    the population's speed weight and desired speed are what is learned, which the weights
+    themselves then carry)."""
+    return spec.replace(laplace="demo", rationality=None, scoring="window", censor=None, nuisance=None)
 
 
 def _demo_spec(likelihood, reward, where, spec: LikelihoodSpec | None = None) -> LikelihoodSpec:
@@ -243,7 +244,7 @@ def _demo_spec(likelihood, reward, where, spec: LikelihoodSpec | None = None) ->
     learn = learning_spec(spec)
     if likelihood is not None and learn != spec:
         warnings.warn(f"{where}: the reward is learned and scored with learning_spec(likelihood) — laplace='demo', "
-                      f"scoring='window', β = 1, no censoring — not with laplace={spec.laplace!r}, "
+                      f"scoring='window', β = 1, no censoring, tastes assumed — not with laplace={spec.laplace!r}, "
                       f"scoring={spec.scoring!r}, rationality={'on' if spec.rationality else 'off'}", stacklevel=3)
     return learn
 

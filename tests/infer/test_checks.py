@@ -168,7 +168,7 @@ def test_track_tables_pit_against_direct():
     tab = res.table
     rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
     g = torch.as_tensor(res.marginals["grid"])
-    q = lik.parts().data(g[:, None].expand(-1, len(wins)), with_grad=False).T.numpy()[rows]  # (rows, G)
+    q = lik.parts().terms(g[:, None].expand(-1, len(wins)))[0].T.numpy()[rows]  # (rows, G); Q' (nuisance)
     mass = res.marginals["smoothed"] * res.marginals["weights"]
     want = (mass * scipy.stats.chi2.cdf(-2 * np.minimum(q, 0), dof[rows][:, None])).sum(1)
     np.testing.assert_allclose(tab["pit"], want, rtol=1e-8, atol=1e-10)
@@ -178,12 +178,15 @@ def test_track_tables_pit_against_direct():
     tab, post = res.table, res.posterior
     rows = np.array([key[(int(v), int(e))] for v, e in zip(tab.vehicle_id, tab.end_frame, strict=True)])
     a = torch.as_tensor(post.draws.reshape(-1, len(post)))
-    qa = lik.parts().subset(torch.as_tensor(rows)).data(a, with_grad=False).clamp(max=0).numpy()
+    qa = lik.parts().subset(torch.as_tensor(rows)).terms(a)[0].clamp(max=0).numpy()
     np.testing.assert_allclose(tab["pit"], scipy.stats.chi2.cdf(-2 * qa, dof[rows]).mean(0), rtol=1e-8)
     i = int(np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[3])  # step 3 of vehicle 1: windows 0..3
     prefix = rows[np.flatnonzero(tab.vehicle_id.to_numpy() == 1)[:4]]
-    qp = lik.parts().subset(torch.as_tensor(prefix)).data(a[:, i : i + 1].expand(-1, 4), with_grad=False)
-    want = scipy.stats.chi2.cdf(-2 * qp.clamp(max=0).sum(1).numpy(), dof[prefix].sum()).mean()
+    # the prefix shares one driver's nuisance (desired speed, progress): its statistic is the
+    # composite's Q', not the sum of the windows' own
+    comp = lik.parts().subset(torch.as_tensor(prefix)).composite([list(range(4))], 1.0)
+    qp = comp.terms(a[:, i : i + 1].expand(-1, 4))[0][:, -1]
+    want = scipy.stats.chi2.cdf(-2 * qp.clamp(max=0).numpy(), dof[prefix].sum()).mean()
     assert tab["pit_track"].iloc[i] == pytest.approx(want, rel=1e-8)
     # with the rationality prior (one β per track, by quadrature): a PIT in [0, 1] where scored
     tab = track(tracks, [1, 2], progress=False).table
@@ -194,22 +197,26 @@ def test_track_tables_pit_against_direct():
 
 
 def test_wrong_desired_speed_shifts_the_pits():
-    """Model-drawn windows (true desired speed 15 m/s) scored with 25 m/s: the PITs are no
-    longer uniform; the share of single windows flagged is printed (α absorbs most of it)."""
+    """Model-drawn windows (true desired speed 15 m/s) scored with 25 m/s: with the desired speed
+    assumed (``nuisance=None``) the PITs are no longer uniform; with it integrated out (the
+    default) the predictive accounts for it. The share of single windows flagged is printed."""
     from dataclasses import replace
 
-    spec = LikelihoodSpec(rationality=None, scoring="window")
-    w, _ = _model_draws(300, spec)
     out = {}
-    for speed in (15.0, 25.0):
-        wx = replace(w, desired_speed=torch.full((len(w),), speed, dtype=torch.float64))
-        post = estimate(wx, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False,
-                        warn=False)
-        pit = post.extra["pit"]
-        out[speed] = (scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue, float(post.extra["misfit"].mean()))
-        print(f"desired speed {speed:g} m/s (true 15): KS p = {out[speed][0]:.2g}, flagged {out[speed][1]:.3f}, "
-              f"mean PIT {pit.mean():.3f}")
-    assert out[15.0][0] > 0.01 and out[25.0][0] < 0.01
+    for nuisance in (None, "auto"):
+        spec = LikelihoodSpec(rationality=None, scoring="window", nuisance=nuisance)
+        w, _ = _model_draws(300, spec.replace(nuisance=None))
+        for speed in (15.0, 25.0):
+            wx = replace(w, desired_speed=torch.full((len(w),), speed, dtype=torch.float64))
+            post = estimate(wx, likelihood=spec, sampler=Grid(num_chains=1, num_samples=1000), progress=False,
+                            warn=False)
+            pit = post.extra["pit"]
+            ks = scipy.stats.kstest(pit, scipy.stats.uniform.cdf).pvalue
+            out[nuisance, speed] = ks
+            print(f"nuisance {nuisance}: desired speed {speed:g} m/s (true 15): KS p = {ks:.2g}, flagged "
+                  f"{float(post.extra['misfit'].mean()):.3f}, mean PIT {pit.mean():.3f}")
+    assert out[None, 15.0] > 0.01 and out[None, 25.0] < 0.01
+    assert out["auto", 15.0] > 0.01 and out["auto", 25.0] > 0.01
 
 
 def test_hmm_pit_beta_quadrature_reduces_to_beta_one():

@@ -144,7 +144,8 @@ def test_hmc_without_mode_jumps_matches_grid_on_unimodal_windows():
     """HMC without the independence jumps (quadrature mass, capped trajectory): exact on unimodal
     posteriors."""
     w, _ = informative_windows(40, seed=1)
-    spec = LikelihoodSpec(reward=INFORMATIVE, scoring="window", rationality=None)  # the windows' own model
+    # the windows' own model (drawn with the desired speed and progress weight assumed)
+    spec = LikelihoodSpec(reward=INFORMATIVE, scoring="window", rationality=None, nuisance=None)
     grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
     post = estimate(w, likelihood=spec, sampler=HMC(mode_jumps=False), progress=False, seed=3, warn=False)
     assert "mode_jumps" not in post.extra
@@ -158,11 +159,13 @@ def test_mode_jumps_recover_a_bimodal_posterior():
 
     tracks = svo.resample(svo.read_tracks(sample_data_path("highd/01_tracks.csv")), hz=5)
     w = svo.windows(tracks, vehicle_id=22, stride=2)
-    grid = estimate(w, sampler="grid", progress=False)
+    # the sampler's test: the tastes assumed (integrated out, this vehicle's posteriors are unimodal)
+    spec = LikelihoodSpec(nuisance=None)
+    grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
     multi = _secondary_mode(grid)
     assert multi.any(), "the fixture should contain a bimodal window"
     j = np.flatnonzero(multi)
-    post = estimate(w[j], sampler="hmc", progress=False, seed=0, warn=False)
+    post = estimate(w[j], likelihood=spec, sampler="hmc", progress=False, seed=0, warn=False)
     s = post.summary()
     z = (post.mean - grid.mean[j]) / s["mcse_mean"].to_numpy()
     assert np.abs(z).max() <= 4.0
@@ -236,8 +239,9 @@ def test_arviz_netcdf_and_slicing(tmp_path):
     w = synthetic_windows(6, seed=4)
     post = estimate(w, sampler=HMC(num_warmup=100, num_samples=100), progress=False, warn=False)
     s = az.summary(post.idata)
-    assert len(s) == 2 * len(w)  # α and, beside it, the rationality β of the default model
-    assert set(post.idata.posterior.data_vars) == {"alpha", "beta"}
+    # α and, beside it, the rationality β and the driver's tastes of the default model
+    assert len(s) == 4 * len(w)
+    assert set(post.idata.posterior.data_vars) == {"alpha", "beta", "desired_speed", "progress"}
     for col in ("r_hat", "ess_bulk", "ess_tail", "mcse_mean"):
         assert col in s.columns
     axes = az.plot_trace(post.idata, coords={"window": [0, 1]})

@@ -15,9 +15,11 @@ from svo_infer.model.likelihood import LaplaceLikelihood, laplace_log_likelihood
 from svo_infer.model.reward import RewardModel, trig_combine
 
 LOW, HIGH = -math.pi / 2, math.pi
-# whole-window scoring with β = 1 (the settings of these closed-form and quadrature checks;
-# LaplaceLikelihood defaults to LikelihoodSpec()'s first-action scoring with β inferred)
-WINDOW = dict(scoring="window", rationality=None)
+# whole-window scoring with β = 1 and the driver's tastes assumed (the settings of these closed-form
+# and quadrature checks of the Laplace law; LaplaceLikelihood defaults to LikelihoodSpec()'s
+# first-action scoring with β and the tastes inferred — the tastes' integral is checked against
+# quadrature in test_nuisance.py)
+WINDOW = dict(scoring="window", rationality=None, nuisance=None)
 
 
 def _spd(d, g, lo, hi):

@@ -31,7 +31,7 @@ def test_gamma_marginal_equals_quadrature_over_beta(laplace):
     lik = LikelihoodSpec(reward=RewardModel(), laplace=laplace, rationality=RAT, scoring="window",
                          degree=32).build(w)
     alpha = torch.linspace(-1.4, 3.0, 7, dtype=torch.float64)[:, None].expand(-1, len(w))
-    q, ld = lik.direct_parts(alpha)
+    q, ld = lik.direct_parts(alpha, nuisance=True)  # Q', L': the tastes integrated (the default)
     d = lik.d
     beta = torch.linspace(1e-6, 12.0, 200001, dtype=torch.float64)
     prior = torch.distributions.Gamma(torch.tensor(2.0, dtype=torch.float64), torch.tensor(2.0, dtype=torch.float64))

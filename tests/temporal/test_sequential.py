@@ -27,7 +27,7 @@ K = 60  # windows per vehicle; α switches after K/2
 # release's default): the update rules are tested on data of their own likelihood. The default
 # model (first-action, β inferred, censoring) is tested on its own drivers in tests/temporal/test_hmm.py,
 # tests/statistical/test_rationality.py and tests/statistical/test_caution.py.
-WINDOW_MODEL = LikelihoodSpec(reward=RewardModel(), laplace="demo", rationality=None, scoring="window")
+WINDOW_MODEL = LikelihoodSpec(reward=RewardModel(), laplace="demo", rationality=None, scoring="window", nuisance=None)
 
 
 def _draw(base, alpha, seed, source="planner"):

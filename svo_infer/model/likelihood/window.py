@@ -216,6 +216,16 @@ class LaplaceLikelihood(WindowLikelihood):
         nu = NuisanceParts([], self.nuisance.variances, self.nuisance.names, q.new_zeros(q.shape[1], 1))
         return nu.apply_values(q, ld, stats)
 
+    def _fit_error(self, fq, fl, q, ld, st) -> torch.Tensor:
+        """(n,) estimated interpolation error [nats] of the fits fq, fl of node values q, ld (P, n);
+        with nuisance statistics st (P, n, E), also that of the likelihood's Q' + ½L' they give."""
+        err = fq.error + 0.5 * fl.error
+        if st is None:
+            return err
+        q2, ld2 = self._apply_stats(q, ld, None, st)
+        eff = ChebyshevLogLik.fit((q2 + 0.5 * ld2).T.contiguous(), self.low, self.high)
+        return torch.maximum(err, eff.error)
+
     def _baked(self, q, ld, st, cols):
         """Restricted windows integrate their nuisance per window: Q', L' of columns ``cols`` of the
         node values (q, ld (P, n): those columns; st (P, N', E): all), and st with those columns
@@ -228,12 +238,13 @@ class LaplaceLikelihood(WindowLikelihood):
         return q, ld, st
 
     # ----------------------------------------------------------------- direct
-    def direct_parts(self, alpha: torch.Tensor):
+    def direct_parts(self, alpha: torch.Tensor, nuisance: bool = False):
         """Q(α), L(α) (P, N) evaluated directly (no interpolation) at alpha (P, N) [rad] (the
-        values the interpolants fit: floored on ``regularised`` windows; unmasked); with
-        nuisance, Q'(α), L'(α)."""
+        values the interpolants of ``parts().data``, ``parts().logdet`` fit: floored on
+        ``regularised`` windows; unmasked); ``nuisance=True``: Q'(α), L'(α), the nuisance
+        integrated (as :meth:`log_prob` uses them)."""
         q, ld, _, stats = self._eval(alpha, self.regularised)
-        if stats is not None:
+        if nuisance and stats is not None:
             q, ld = self._apply_stats(q, ld, alpha, stats)
         return q, ld
 
@@ -304,7 +315,7 @@ class LaplaceLikelihood(WindowLikelihood):
         squeeze = alpha.dim() == 1
         alpha = alpha[None] if squeeze else alpha
         parts = self.parts()  # the regularised windows and the support are known once the parts are
-        q, ld = self.direct_parts(alpha)
+        q, ld = self.direct_parts(alpha, nuisance=True)
         dof = torch.full((alpha.shape[-1],), float(self.dof), dtype=torch.float64)
         if self.rationality is None:
             ll = q + 0.5 * ld - 0.5 * dof * _LOG2PI
@@ -555,7 +566,7 @@ class LaplaceLikelihood(WindowLikelihood):
             fs = None if st is None else fit_stats(st, self.low, self.high)
             self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
             deg = self.degree
-            todo = torch.nonzero(fq.error + 0.5 * fl.error > INTERP_TOL)[:, 0]
+            todo = torch.nonzero(self._fit_error(fq, fl, q, ld, st) > INTERP_TOL)[:, 0]
             qn, ldn = q_raw[:, todo], ld_raw[:, todo]  # raw node values of the windows still being refined
             sn = None if st_raw is None else st_raw[:, todo]
             while len(todo) and 2 * deg <= MAX_DEGREE:
@@ -601,7 +612,7 @@ class LaplaceLikelihood(WindowLikelihood):
                 for f, g in pairs:
                     f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
                 self.degree_used[todo] = deg
-                keep = (gq.error + 0.5 * gl.error) > INTERP_TOL
+                keep = self._fit_error(gq, gl, q2, ld2, st2) > INTERP_TOL
                 todo, qn, ldn = todo[keep], qn[:, keep], ldn[:, keep]
                 sn = None if sn is None else sn[:, keep]
             if support is not None:
