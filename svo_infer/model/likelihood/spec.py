@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING, Literal
 import torch
 
 from svo_infer.model.constraints import ConstraintRule
-from svo_infer.model.likelihood.nuisance import NuisancePrior
 from svo_infer.model.likelihood.constants import (
     _LOG2PI,
     ACTION_SETS,
@@ -18,6 +17,7 @@ from svo_infer.model.likelihood.constants import (
     LAPLACE_MODES,
     SCORINGS,
 )
+from svo_infer.model.likelihood.nuisance import NuisancePrior
 from svo_infer.model.reward import RewardDerivatives, RewardModel
 
 if TYPE_CHECKING:

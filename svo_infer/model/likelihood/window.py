@@ -39,7 +39,12 @@ from svo_infer.model.likelihood.linalg import (
     eigenvalue_floor,
 )
 from svo_infer.model.likelihood.newton import _OPT_BLOCK, _OptimumSolver
-from svo_infer.model.likelihood.nuisance import NuisanceParts, NuisancePrior, fit_stats, nuisance_terms
+from svo_infer.model.likelihood.nuisance import (
+    NuisanceParts,
+    NuisancePrior,
+    fit_stats,
+    nuisance_terms,
+)
 from svo_infer.model.likelihood.spec import (
     ActionSet,
     IndefiniteRule,
