@@ -144,10 +144,11 @@ class WindowLikelihood:
 
             for d in torch.unique(own).tolist():
                 put(torch.nonzero(own == d)[:, 0], d)
-            # the β-marginal is a smooth but nonlinear map of the parts: a window whose own error exceeds
+            # the β-marginal and the nuisance integral are smooth but nonlinear maps of the parts: a window whose own error exceeds
             # INTERP_TOL / 10 is refitted at twice its degree, per window; the parts' interpolants are
             # cheap to evaluate anywhere
-            todo = torch.nonzero(interp.error > 0.1 * INTERP_TOL)[:, 0] if self.rationality is not None else []
+            nonlinear = self.rationality is not None or p.nuisance is not None  # the value is not linear in the parts
+            todo = torch.nonzero(interp.error > 0.1 * INTERP_TOL)[:, 0] if nonlinear else []
             while len(todo):
                 deg = torch.minimum(2 * own[todo], torch.tensor(MAX_DEGREE))
                 keep = deg > own[todo]

@@ -223,13 +223,19 @@ class LaplaceLikelihood(WindowLikelihood):
 
     def _fit_error(self, fq, fl, q, ld, st) -> torch.Tensor:
         """(n,) estimated interpolation error [nats] of the fits fq, fl of node values q, ld (P, n);
-        with nuisance statistics st (P, n, E), also that of the likelihood's Q' + ½L' they give."""
+        with nuisance statistics st (P, n, E), plus their fits' errors carried into Q' + ½L' (each
+        statistic moved by its own estimated error, all up and all down, at every node)."""
         err = fq.error + 0.5 * fl.error
         if st is None:
             return err
-        q2, ld2 = self._apply_stats(q, ld, None, st)
-        eff = ChebyshevLogLik.fit((q2 + 0.5 * ld2).T.contiguous(), self.low, self.high)
-        return torch.maximum(err, eff.error)
+        es = torch.stack([f.error for f in fit_stats(st, self.low, self.high)], -1)  # (n, E)
+        q0, l0 = self._apply_stats(q, ld, None, st)
+        base = q0 + 0.5 * l0
+        moved = []
+        for sign in (1.0, -1.0):
+            q1, l1 = self._apply_stats(q, ld, None, st + sign * es)
+            moved.append(((q1 + 0.5 * l1) - base).abs().amax(0))
+        return err + torch.maximum(*moved)
 
     def _baked(self, q, ld, st, cols):
         """Restricted windows integrate their nuisance per window: Q', L' of columns ``cols`` of the
