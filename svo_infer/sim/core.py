@@ -63,6 +63,7 @@ __all__ = [
     "planning_windows",
     "tracks_output",
     "truth_table",
+    "driver_weight_scale",
 ]
 
 LANE_WIDTH = 3.7  # [m]
@@ -102,6 +103,10 @@ class Vehicle:
         (a leader that brakes and accelerates: stop-and-go).
     lane_changes : list of ``(t_start [s], duration [s], to_lane)``.
     length, width : [m].
+    weight_scale : a MaxEnt driver's own tastes: per-feature multipliers (≥ 0) of its reward
+        weights by feature name, e.g. ``{"speed": 1.6}`` (a driver who cares 1.6× as much as the
+        reward's default for progress towards its desired speed); names are checked against the
+        reward's features by :func:`simulate`. None: the reward's weights as they are.
     """
 
     vehicle_id: int
@@ -115,6 +120,7 @@ class Vehicle:
     length: float = 4.5
     width: float = 1.8
     speed_profile: list | None = None
+    weight_scale: dict | None = None
 
     def __post_init__(self):
         if self.controller not in ("maxent", "idm", "scripted"):
@@ -124,6 +130,14 @@ class Vehicle:
             raise ValueError(f"Vehicle {self.vehicle_id}: a speed_profile is given exactly for a 'scripted' "
                              f"controller (found controller={self.controller!r}, speed_profile="
                              f"{self.speed_profile!r})")
+        if self.weight_scale is not None:
+            if self.controller != "maxent":
+                raise ValueError(f"Vehicle {self.vehicle_id}: weight_scale is for a 'maxent' driver "
+                                 f"(found controller={self.controller!r})")
+            bad = {k: v for k, v in self.weight_scale.items() if not (math.isfinite(float(v)) and float(v) >= 0)}
+            if bad:
+                raise ValueError(f"Vehicle {self.vehicle_id}: weight_scale values must be finite and ≥ 0, "
+                                 f"found {bad}")
 
 
 def alpha_at(alpha, t):
@@ -198,12 +212,18 @@ def simulate(
         ``seed``, ``noise``, ``sim_dt``, ``horizon``, ``safety_interventions`` (vehicle-steps
         where the safety layer lowered a planned acceleration), ``hessians_floored``,
         ``controlled`` (ids of the MaxEnt drivers) and ``reward`` (the reward model as a dict).
-    truth : ``DataFrame(vehicle_id, t, frame, alpha, alpha_deg, alpha_plan, desired_speed)``,
+    truth : ``DataFrame(vehicle_id, t, frame, alpha, alpha_deg, alpha_plan, desired_speed,
+        progress_scale)``,
         one row per MaxEnt driver per output frame; ``alpha`` is the driver's SVO at ``t`` (its
         preference), ``alpha_plan`` the angle the action in force at ``t`` was planned with
         (they differ for ``commit > 1``: a plan drawn before a switch runs to its end, so the
-        behaviour changes at the first replanning after the switch). Join it to estimates on
+        behaviour changes at the first replanning after the switch); ``progress_scale`` the
+        driver's ``weight_scale["speed"]`` (1.0 without one). Join it to estimates on
         ``(vehicle_id, t)``.
+
+    A driver's ``weight_scale`` multiplies its weights of ``R_α``
+    (:meth:`~svo_infer.model.reward.RewardModel.angle_weights`) feature by feature; an unknown
+    feature name raises ValueError naming the vehicle.
     """
     reward = reward or RewardModel()
     rng_t = torch.Generator().manual_seed(int(seed))
@@ -222,6 +242,7 @@ def simulate(
     ctrl = np.flatnonzero([v.controller == "maxent" for v in vehicles])
     idm_ix = np.flatnonzero([v.controller == "idm" for v in vehicles])
     script_ix = np.flatnonzero([v.controller == "scripted" for v in vehicles])
+    w_scale = driver_weight_scale(vehicles, ctrl, reward, name)
     S = np.zeros((K_steps + 1, M, 4))  # knots: x, y, vx, vy
     A = np.zeros((K_steps, M, 2))
     S[0, :, 0] = [v.x for v in vehicles]
@@ -265,7 +286,8 @@ def simulate(
                 np.array([alpha_at(vehicles[i].alpha, t) for i in ctrl]), dtype=torch.float64
             )
             u_s, u_opt, info = maxent_plan(
-                reward, win, alpha, u0, newton_steps=newton_steps, noise=noise, generator=rng_t
+                reward, win, alpha, u0, newton_steps=newton_steps, noise=noise, generator=rng_t,
+                weight_scale=w_scale,
             )
             floored += info["floored"]
             u_plan = u_opt
@@ -298,6 +320,25 @@ def simulate(
     )
     truth = truth_table(vehicles, ctrl, tracks, dt, commit)
     return tracks, truth
+
+
+def driver_weight_scale(vehicles, ctrl, reward: RewardModel, name: str = "simulate"):
+    """The (n, F) multipliers of the controlled drivers ``ctrl``' reward weights (features in
+    ``reward.feature_names`` order) from their ``weight_scale``; None when no driver has one.
+    An unknown feature name raises ValueError naming the vehicle."""
+    if not any(vehicles[i].weight_scale for i in ctrl):
+        return None
+    names = list(reward.feature_names)
+    out = torch.ones(len(ctrl), len(names), dtype=torch.float64)
+    for r, i in enumerate(ctrl):
+        ws = vehicles[i].weight_scale or {}
+        unknown = sorted(set(ws) - set(names))
+        if unknown:
+            raise ValueError(f"{name}: vehicle {vehicles[i].vehicle_id}: weight_scale has unknown "
+                             f"features {unknown}; the reward's features are {names}")
+        for k, val in ws.items():
+            out[r, names.index(k)] = float(val)
+    return out
 
 
 def safety_cap(a_planned, v, gap, dv, safety):
@@ -426,12 +467,14 @@ def truth_table(vehicles, ctrl, tracks, dt, commit: int = 1):
                     "alpha_deg": np.degrees(a),
                     "alpha_plan": a_plan,
                     "desired_speed": v.desired_speed,
+                    "progress_scale": float((v.weight_scale or {}).get("speed", 1.0)),
                 }
             )
         )
     if not out:
         return pd.DataFrame(
-            columns=["vehicle_id", "t", "frame", "alpha", "alpha_deg", "alpha_plan", "desired_speed"]
+            columns=["vehicle_id", "t", "frame", "alpha", "alpha_deg", "alpha_plan", "desired_speed",
+                     "progress_scale"]
         )
     return pd.concat(out, ignore_index=True)
 

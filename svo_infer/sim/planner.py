@@ -106,6 +106,7 @@ def maxent_plan(
     noise: float = 1.0,
     generator: torch.Generator | None = None,
     free_lateral: bool = False,
+    weight_scale: torch.Tensor | None = None,
 ):
     """Optimise ``R_α`` over the plan and draw it from the Laplace (MaxEnt) Gaussian.
 
@@ -120,6 +121,9 @@ def maxent_plan(
     noise : scale of the MaxEnt draw; 1 = the model's own ``N(u*, (−H)⁻¹)``, 0 = the optimum.
     generator : torch random generator (determinism).
     free_lateral : optimise/sample all of ``u`` instead of ``ax`` only.
+    weight_scale : (N, F) optional per-driver multipliers of the feature weights of ``R_α``
+        (:meth:`RewardModel.angle_weights`; features in ``reward.feature_names`` order): each
+        driver's own tastes. None: the reward's weights.
 
     Returns
     -------
@@ -131,7 +135,7 @@ def maxent_plan(
     N, d = u.shape
     idx = torch.arange(d) if free_lateral else torch.arange(0, d, 2)
     alpha = torch.as_tensor(alpha, dtype=u.dtype).reshape(N)
-    ctx = _Context(reward, windows, alpha)
+    ctx = _Context(reward, windows, alpha, weight_scale)
     floored = 0
     r_start = ctx.value(u)
     r_cur = r_start
@@ -164,11 +168,18 @@ def maxent_plan(
 
 class _Context:
     """``R_α`` of fixed windows and angles: value, gradient and Hessian w.r.t. u
-    (:meth:`RewardModel.combined` with :meth:`RewardModel.angle_weights`)."""
+    (:meth:`RewardModel.combined` with :meth:`RewardModel.angle_weights`, times the optional
+    (N, F) ``weight_scale``)."""
 
-    def __init__(self, reward, windows, alpha):
+    def __init__(self, reward, windows, alpha, weight_scale=None):
         self.reward, self.windows = reward, windows
         self.w = reward.angle_weights(alpha.to(torch.float64))  # (N, F)
+        if weight_scale is not None:
+            ws = torch.as_tensor(weight_scale, dtype=self.w.dtype)
+            if ws.shape != self.w.shape:
+                raise ValueError(f"maxent_plan: weight_scale must have shape {tuple(self.w.shape)} "
+                                 f"(drivers, features), found {tuple(ws.shape)}")
+            self.w = self.w * ws
 
     def value(self, u):
         return self.reward.combined(self.windows, u, self.w)[0]

@@ -44,6 +44,8 @@ def highway(
     lane_speeds=None,
     truck_share: float = 0.15,
     recording: str = "highway",
+    desired_speed_sd: float = 1.5,
+    progress_scale: tuple | None = None,
     **sim_kwargs,
 ):
     """A straight ``n_lanes``-lane road; MaxEnt drivers with constant α among IDM traffic.
@@ -51,13 +53,28 @@ def highway(
     Vehicles are spread over the lanes (round robin, in random order), placed front to back with
     bumper gaps drawn uniformly from [30, 55] m; lane ``k``'s flow speed is ``lane_speeds[k-1]``
     (default from 32 m/s in the left lane down by 3 m/s per lane); initial speeds are the flow
-    speed + N(0, 0.5²); desired speeds the flow speed + N(0, 1.5²), sorted
-    fastest first from the front of each lane (so platoons spread rather than compress). ``truck_share`` of the
+    speed + N(0, 0.5²); desired speeds the flow speed + N(0, ``desired_speed_sd``²) (1.5 m/s),
+    sorted fastest first from the front of each lane (so platoons spread rather than compress).
+    ``truck_share`` of the
     right-lane vehicles are trucks (12 m × 2.5 m, IDM). ``n_controlled`` (default a third of
     the vehicles, at least one per α) MaxEnt drivers are chosen at random among the cars and
     take α from ``alphas`` in turn (constant over the run). No lane changes.
     Output at ``hz`` (25 Hz, HighD's rate).
+
+    Tastes. ``progress_scale = (lo, hi)``: each MaxEnt driver (in vehicle-id order) draws a
+    factor U(lo, hi) that multiplies its weight of the ``"speed"`` feature (its taste for
+    progress towards its desired speed against comfort; ``Vehicle.weight_scale``), recorded in
+    the truth's ``progress_scale`` column (1.0 without). The factors are drawn after every other
+    draw, so a seed gives the same scene with or without them.
     """
+    if not (math.isfinite(float(desired_speed_sd)) and float(desired_speed_sd) >= 0):
+        raise ValueError(f"highway: desired_speed_sd must be finite and ≥ 0, found {desired_speed_sd!r}")
+    if progress_scale is not None:
+        if len(progress_scale) != 2:
+            raise ValueError(f"highway: progress_scale must be (lo, hi), found {progress_scale!r}")
+        lo, hi = (float(v) for v in progress_scale)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            raise ValueError(f"highway: progress_scale must be (lo, hi) with 0 < lo ≤ hi, found {progress_scale!r}")
     rng = np.random.default_rng(seed)
     if lane_speeds is None:
         lane_speeds = [32.0 - 3.0 * k for k in range(n_lanes)]
@@ -75,7 +92,7 @@ def highway(
         x = 0.0
         # desired speeds sorted fastest first (front to back): platoons spread out slowly
         # instead of every faster driver pressing on the slowest one
-        v_des = np.sort(lane_speeds[lane - 1] + 1.5 * rng.standard_normal(n))[::-1]
+        v_des = np.sort(lane_speeds[lane - 1] + float(desired_speed_sd) * rng.standard_normal(n))[::-1]
         for m in range(n):
             truck = lane == n_lanes and rng.random() < truck_share
             Lv, Wv = (12.0, 2.5) if truck else (float(rng.uniform(4.2, 5.0)), 1.8)
@@ -104,6 +121,10 @@ def highway(
             j = int(np.flatnonzero(chosen == i)[0])
             s.update(controller="maxent", alpha=alphas[j % len(alphas)])
         vehicles.append(Vehicle(**s))
+    if progress_scale is not None:  # after every other draw: the scene of a seed is unchanged
+        for v in vehicles:
+            if v.controller == "maxent":
+                v.weight_scale = {"speed": float(rng.uniform(lo, hi))}
     return simulate(
         vehicles,
         length_s,

@@ -225,3 +225,76 @@ def test_sample_data_reads_back():
     for sub, tracks in (("merge", t), ("highd", h)):
         truth = pd.read_csv(root / sub / "truth.csv")
         assert set(truth["vehicle_id"]) <= set(tracks["vehicle_id"])
+
+
+# ---------------------------------------------------------------------------- drivers' own tastes
+def _lone_drivers(scales, vx=20.0, desired=25.0):
+    """MaxEnt drivers alone on the road (1 km apart), one per entry of ``scales`` (a
+    weight_scale dict or None), individualistic, 5 m/s below their desired speed."""
+    return [
+        Vehicle(10 + i, x=1000.0 * i, vx=vx, lane=1, desired_speed=desired, controller="maxent",
+                alpha=0.0, weight_scale=ws)
+        for i, ws in enumerate(scales)
+    ]
+
+
+def test_weight_scale_unknown_feature_raises():
+    vehicles = _lone_drivers([None, {"sped": 2.0}])
+    with pytest.raises(ValueError, match=r"vehicle 11.*'sped'"):
+        simulate(vehicles, 1.0, hz=5.0)
+    with pytest.raises(ValueError, match="Vehicle 3: weight_scale is for a 'maxent' driver"):
+        Vehicle(3, x=0.0, vx=20.0, lane=1, desired_speed=25.0, weight_scale={"speed": 2.0})
+    with pytest.raises(ValueError, match="finite and ≥ 0"):
+        _lone_drivers([{"speed": -1.0}])
+
+
+def test_weight_scale_of_one_is_no_scale_bit_for_bit():
+    a, ta = simulate(_lone_drivers([None, None]), 3.0, hz=5.0, seed=4, noise=1.0)
+    b, tb = simulate(_lone_drivers([{"speed": 1.0}, None]), 3.0, hz=5.0, seed=4, noise=1.0)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    pd.testing.assert_frame_equal(ta, tb, check_exact=True)
+    assert (tb["progress_scale"] == 1.0).all()
+
+
+def test_speed_weight_scale_closes_the_speed_gap_faster():
+    """Same start, no noise: the driver with the speed weight ×2 is nearer its desired speed at
+    every time after the start than the default one, and that one than the driver with ×0.5."""
+    scales = [{"speed": 2.0}, None, {"speed": 0.5}]
+    tracks, truth = simulate(_lone_drivers(scales), 4.0, hz=5.0, seed=0, noise=0.0)
+    gap = (25.0 - tracks.pivot(index="t", columns="vehicle_id", values="vx")).iloc[1:]
+    assert (gap[10] < gap[11]).all() and (gap[11] < gap[12]).all()
+    assert (gap > 0).all().all()  # still below the desired speed: the comparison is of progress
+    ps = truth.groupby("vehicle_id")["progress_scale"].first()
+    assert ps.to_dict() == {10: 2.0, 11: 1.0, 12: 0.5}
+
+
+def test_highway_progress_scale_truth_and_unchanged_scene():
+    kw = dict(n_lanes=3, length_s=6.0, n_vehicles=12, seed=2, hz=5)
+    base, tb = highway(**kw)
+    # the scene of seed 2 as the simulator gave it before drivers had tastes (pinned numbers)
+    last = base[base["frame"] == base["frame"].max()]
+    assert last["x"].sum() == pytest.approx(1181.108881858776, rel=1e-12)
+    assert last["vx"].sum() == pytest.approx(345.4208097339206, rel=1e-12)
+    assert sorted(base.attrs["controlled"]) == [2, 3, 6, 10, 11]
+    tracks, truth = highway(**kw, progress_scale=(0.5, 2.0))
+    assert (tb["progress_scale"] == 1.0).all()
+    per = truth.groupby("vehicle_id")["progress_scale"].agg(["min", "max"])
+    assert (per["min"] == per["max"]).all()  # one factor per driver, constant over the run
+    assert per["min"].between(0.5, 2.0).all() and per["min"].nunique() == len(per)
+    assert list(truth.columns).index("progress_scale") == list(truth.columns).index("desired_speed") + 1
+    # the same scene: drivers, α, desired speeds and initial states; only the drivers differ
+    assert tracks.attrs["controlled"] == base.attrs["controlled"]
+    cols = ["vehicle_id", "t", "alpha", "desired_speed"]
+    pd.testing.assert_frame_equal(truth[cols], tb[cols], check_exact=True)
+    f0 = ["vehicle_id", "x", "vx", "y", "length"]
+    pd.testing.assert_frame_equal(tracks[tracks["frame"] == 0][f0], base[base["frame"] == 0][f0])
+    moved = tracks.set_index(["vehicle_id", "frame"])["vx"] - base.set_index(["vehicle_id", "frame"])["vx"]
+    assert moved.abs().groupby(level=0).max()[base.attrs["controlled"]].min() > 0
+
+
+def test_highway_desired_speed_sd():
+    _, truth = highway(n_lanes=2, length_s=0.4, n_vehicles=8, seed=1, hz=5, truck_share=0.0,
+                       desired_speed_sd=0.0)
+    assert set(truth["desired_speed"].round(12)) <= {32.0, 29.0}
+    with pytest.raises(ValueError, match="progress_scale"):
+        highway(n_vehicles=4, length_s=0.4, progress_scale=(2.0, 1.0))
