@@ -66,6 +66,7 @@ INTEGRATION = (
     "diffusion/test_diffusion_scale.py",
     "diffusion/test_experiment.py",
     "workflows/test_batch.py::test_local_cluster_gives_the_same_table",
+    "workflows/test_tastes_not_svo.py",
 )
 
 
