@@ -10,9 +10,9 @@ pooled posterior of all its windows) and the 90 % bands are checked against the 
     python experiments/tastes_not_svo/coverage.py --model default --quick --out /tmp/x
 
 Writes ``OUT/<name>.md`` (the table) and ``OUT/<name>.csv`` (one row per driver), where
-``<name>`` is the model's name (``-recording-speed`` appended with ``--desired-speed
-recording``, ``-quick`` with ``--quick``); prints the table. A new likelihood model is one
-entry of :data:`MODELS`.
+``<name>`` is the model's name, with ``-<option>-speed`` appended for a ``--desired-speed``
+other than ``free-flow``, ``-no-tastes`` for the homogeneous control and ``-quick`` for
+``--quick``; prints the table. A new likelihood model is one entry of :data:`MODELS`.
 """
 
 from __future__ import annotations
@@ -52,20 +52,23 @@ SPAN = 24.0  # [s] of window starts per driver
 WINDOW = 15  # frames per window (H)
 HDI = 0.9
 SD_CONFIDENT = 0.3  # [rad] a posterior narrower than this is "confident"
-DESIRED_SPEEDS = {"recording": None, "free-flow": "free-flow"}  # option -> svo.windows' argument
+#: --desired-speed -> svo.windows' argument ("truth": the simulated drivers' own, a diagnostic)
+DESIRED_SPEEDS = {"recording": None, "free-flow": "free-flow", "truth": "truth"}
 
 
-def scene(noise: float, per_alpha: int, seed: int, span: float):
+def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = True):
     """One heterogeneous 3-lane highway at MaxEnt noise ``noise``: ``per_alpha`` drivers per α
     of :data:`ALPHAS` among IDM traffic (a third of the vehicles are MaxEnt drivers), planning
     with the response reward. Returns ``(tracks, truth)`` of the whole run
-    (``WARMUP + span + (WINDOW − 1)/HZ`` s)."""
+    (``WARMUP + span + (WINDOW − 1)/HZ`` s). ``tastes=False``: the control, the simulator's
+    homogeneous drivers (desired speeds ± 1.5 m/s, no progress taste of their own)."""
     n_ctrl = per_alpha * len(ALPHAS)
     duration = WARMUP + span + (WINDOW - 1) / HZ
     return highway(
         n_lanes=N_LANES, length_s=duration, n_vehicles=3 * n_ctrl, n_controlled=n_ctrl,
         alphas=ALPHAS, seed=seed, hz=HZ, noise=noise, reward=svo.RewardModel.response(),
-        desired_speed_sd=DESIRED_SPEED_SD, progress_scale=PROGRESS_SCALE,
+        desired_speed_sd=DESIRED_SPEED_SD if tastes else 1.5,
+        progress_scale=PROGRESS_SCALE if tastes else None,
         recording=f"noise{noise:g}",
     )
 
@@ -79,12 +82,14 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar)
     first = truth.drop_duplicates("vehicle_id").set_index("vehicle_id")
     rec = str(seen["recording"].iloc[0])
     p85 = float(seen["speed"].quantile(0.85))  # the windows' default desired speed (one recording)
+    own = first["desired_speed"] if desired_speed == "truth" else None
     rows = []
     for vid in tracks.attrs["controlled"]:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             res = svo.track(seen, int(vid), update="exact", likelihood=spec,
-                            desired_speed=DESIRED_SPEEDS[desired_speed], progress=False)
+                            desired_speed=own if own is not None else DESIRED_SPEEDS[desired_speed],
+                            progress=False)
         last = res.table.iloc[-1]
         a = float(first.loc[vid, "alpha"])
         covered = float(last["hdi_low"]) <= a <= float(last["hdi_high"])
@@ -93,8 +98,8 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar)
             desired_speed=float(first.loc[vid, "desired_speed"]),
             free_flow_speed=float(ff.loc[(rec, int(vid)), "desired_speed"]),
             free_flow_source=str(ff.loc[(rec, int(vid)), "source"]),
-            desired_speed_used=(p85 if desired_speed == "recording"
-                                else float(ff.loc[(rec, int(vid)), "desired_speed"])),
+            desired_speed_used={"recording": p85, "truth": float(first.loc[vid, "desired_speed"])}.get(
+                desired_speed, float(ff.loc[(rec, int(vid)), "desired_speed"])),
             progress_scale=float(first.loc[vid, "progress_scale"]),
             n_windows=len(res.table), mean=float(last["mean"]), sd=float(last["sd"]),
             hdi_low=float(last["hdi_low"]), hdi_high=float(last["hdi_high"]), covered=covered,
@@ -122,7 +127,7 @@ def tables(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     wrong share, mean of posterior means, RMSE, and the mean error of the desired speed the
     estimator was given; the overall rows add Spearman(mean, truth) and the share of drivers
     with a free-flow speed of their own (the others take the recording's)."""
-    cells = pd.DataFrame([{"α [°]": round(a), "noise": nz, **_summary(g)}
+    cells = pd.DataFrame([{"α [°]": round(a), "noise": f"{nz:g}", **_summary(g)}
                           for (a, nz), g in df.groupby(["alpha_deg", "noise"])])
     over = []
     for label, g in [*((f"noise {nz:g}", g) for nz, g in df.groupby("noise")), ("all", df)]:
@@ -137,7 +142,7 @@ def tables(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 def _markdown(df: pd.DataFrame) -> str:
     def fmt(v):
-        return f"{v:.2f}" if isinstance(v, float) and not float(v).is_integer() else str(v)
+        return f"{v:.2f}" if isinstance(v, float) else str(v)
 
     lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
@@ -149,7 +154,10 @@ def main(argv=None) -> int:
     p.add_argument("--model", default="default", choices=sorted(MODELS))
     p.add_argument("--desired-speed", default="free-flow", choices=sorted(DESIRED_SPEEDS),
                    help="the estimator's desired speed: the recording's 85th-percentile speed, "
-                        "or each driver's own free-flow speed (default)")
+                        "or each driver's own free-flow speed (default); 'truth' (a diagnostic): the "
+                        "simulated driver's desired speed")
+    p.add_argument("--no-tastes", action="store_true",
+                   help="the control: homogeneous drivers (desired speeds ±1.5 m/s, no progress taste)")
     p.add_argument("--drivers-per-alpha", type=int, default=4, help="per α and noise level (4)")
     p.add_argument("--seed", type=int, default=0, help="scene k (noise level k) uses seed + k")
     p.add_argument("--quick", action="store_true", help="1 driver per α, noise 1, 12 s (a smoke run)")
@@ -159,14 +167,15 @@ def main(argv=None) -> int:
     per_alpha, noises, span = (1, (1.0,), 12.0) if a.quick else (a.drivers_per_alpha, NOISES, SPAN)
     if per_alpha < 1:
         p.error("--drivers-per-alpha must be ≥ 1")
-    name = a.model + ("-recording-speed" if a.desired_speed == "recording" else "") + ("-quick" if a.quick else "")
+    name = (a.model + ("" if a.desired_speed == "free-flow" else f"-{a.desired_speed}-speed")
+            + ("-no-tastes" if a.no_tastes else "") + ("-quick" if a.quick else ""))
     spec = MODELS[a.model]()
     t0 = time.perf_counter()
     rows = []
     bar = tqdm(total=len(noises) * per_alpha * len(ALPHAS), desc="drivers", disable=a.quiet)
     for k, noise in enumerate(noises):
         bar.set_postfix_str(f"simulating noise {noise:g}")
-        tracks, truth = scene(noise, per_alpha, a.seed + k, span)
+        tracks, truth = scene(noise, per_alpha, a.seed + k, span, tastes=not a.no_tastes)
         bar.set_postfix_str(f"estimating noise {noise:g}")
         part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar)
         for r in part:
@@ -179,8 +188,11 @@ def main(argv=None) -> int:
     head = (f"# α coverage on heterogeneous drivers: model `{a.model}`\n\n"
             f"Desired speed given to the estimator: `{a.desired_speed}`; {per_alpha} driver(s) per α "
             f"per noise level, noise {', '.join(f'{n:g}' for n in noises)}; {span:g} s of window starts "
-            f"per driver after a {WARMUP:g} s warm-up; seed {a.seed}; desired speeds lane flow + "
-            f"N(0, {DESIRED_SPEED_SD:g}²) m/s, progress scale U{PROGRESS_SCALE}. 90 % HDI; "
+            f"per driver after a {WARMUP:g} s warm-up; seed {a.seed}; "
+            + ("homogeneous drivers (the control): desired speeds lane flow + N(0, 1.5²) m/s, no progress "
+               "scale. " if a.no_tastes else f"desired speeds lane flow + N(0, {DESIRED_SPEED_SD:g}²) m/s, "
+               f"progress scale U{PROGRESS_SCALE}. ")
+            + "90 % HDI; "
             f"confidently wrong = the band excludes the truth and sd < {SD_CONFIDENT} rad. "
             f"Run time {seconds:.0f} s.\n")
     text = f"{head}\n## Per cell (α × noise)\n\n{_markdown(cells)}\n\n## Overall\n\n{_markdown(over)}\n"
