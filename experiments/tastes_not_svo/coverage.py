@@ -38,6 +38,8 @@ from svo_infer.sim import highway  # noqa: E402
 #: The likelihood models compared, by name: a function returning the ``LikelihoodSpec``.
 MODELS = {
     "default": lambda: svo.LikelihoodSpec(actions="longitudinal"),
+    # the default model before the tastes were integrated out: desired speed and progress weight assumed
+    "assumed-tastes": lambda: svo.LikelihoodSpec(actions="longitudinal", nuisance=None),
     "beta1": lambda: svo.LikelihoodSpec(actions="longitudinal", rationality=None),
 }
 
@@ -56,12 +58,13 @@ SD_CONFIDENT = 0.3  # [rad] a posterior narrower than this is "confident"
 DESIRED_SPEEDS = {"recording": None, "free-flow": "free-flow", "truth": "truth"}
 
 
-def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = True):
+def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = True, safety: bool = True):
     """One heterogeneous 3-lane highway at MaxEnt noise ``noise``: ``per_alpha`` drivers per α
     of :data:`ALPHAS` among IDM traffic (a third of the vehicles are MaxEnt drivers), planning
     with the response reward. Returns ``(tracks, truth)`` of the whole run
     (``WARMUP + span + (WINDOW − 1)/HZ`` s). ``tastes=False``: the control, the simulator's
-    homogeneous drivers (desired speeds ± 1.5 m/s, no progress taste of their own)."""
+    homogeneous drivers (desired speeds ± 1.5 m/s, no progress taste of their own);
+    ``safety=False``: the MaxEnt drivers execute their plans without the safety layer."""
     n_ctrl = per_alpha * len(ALPHAS)
     duration = WARMUP + span + (WINDOW - 1) / HZ
     return highway(
@@ -69,11 +72,12 @@ def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = T
         alphas=ALPHAS, seed=seed, hz=HZ, noise=noise, reward=svo.RewardModel.response(),
         desired_speed_sd=DESIRED_SPEED_SD if tastes else 1.5,
         progress_scale=PROGRESS_SCALE if tastes else None,
-        recording=f"noise{noise:g}",
+        recording=f"noise{noise:g}", **({} if safety else {"safety_params": False}),
     )
 
 
-def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar) -> list[dict]:
+def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
+                     neighbour_motion: str = "observed") -> list[dict]:
     """The pooled (last-window) posterior of every MaxEnt driver of a scene, from its windows
     after :data:`WARMUP`; one dict per driver."""
     seen = tracks[tracks["t"] >= WARMUP - 1e-9].reset_index(drop=True)
@@ -89,7 +93,7 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar)
             warnings.simplefilter("always")
             res = svo.track(seen, int(vid), update="exact", likelihood=spec,
                             desired_speed=own if own is not None else DESIRED_SPEEDS[desired_speed],
-                            progress=False)
+                            neighbour_motion=neighbour_motion, progress=False)
         last = res.table.iloc[-1]
         a = float(first.loc[vid, "alpha"])
         covered = float(last["hdi_low"]) <= a <= float(last["hdi_high"])
@@ -158,6 +162,11 @@ def main(argv=None) -> int:
                         "simulated driver's desired speed")
     p.add_argument("--no-tastes", action="store_true",
                    help="the control: homogeneous drivers (desired speeds ±1.5 m/s, no progress taste)")
+    p.add_argument("--no-safety", action="store_true",
+                   help="a diagnostic: the MaxEnt drivers execute their plans without the safety layer")
+    p.add_argument("--neighbour-motion", default="observed", choices=("observed", "constant-velocity"),
+                   help="how the windows' neighbours move (svo.windows): as recorded, or as predicted at "
+                        "the window's start (what the simulated drivers plan with)")
     p.add_argument("--drivers-per-alpha", type=int, default=4, help="per α and noise level (4)")
     p.add_argument("--seed", type=int, default=0, help="scene k (noise level k) uses seed + k")
     p.add_argument("--quick", action="store_true", help="1 driver per α, noise 1, 12 s (a smoke run)")
@@ -168,16 +177,18 @@ def main(argv=None) -> int:
     if per_alpha < 1:
         p.error("--drivers-per-alpha must be ≥ 1")
     name = (a.model + ("" if a.desired_speed == "free-flow" else f"-{a.desired_speed}-speed")
-            + ("-no-tastes" if a.no_tastes else "") + ("-quick" if a.quick else ""))
+            + ("-no-tastes" if a.no_tastes else "") + ("-no-safety" if a.no_safety else "")
+            + ("-cv" if a.neighbour_motion == "constant-velocity" else "")
+            + ("-quick" if a.quick else ""))
     spec = MODELS[a.model]()
     t0 = time.perf_counter()
     rows = []
     bar = tqdm(total=len(noises) * per_alpha * len(ALPHAS), desc="drivers", disable=a.quiet)
     for k, noise in enumerate(noises):
         bar.set_postfix_str(f"simulating noise {noise:g}")
-        tracks, truth = scene(noise, per_alpha, a.seed + k, span, tastes=not a.no_tastes)
+        tracks, truth = scene(noise, per_alpha, a.seed + k, span, tastes=not a.no_tastes, safety=not a.no_safety)
         bar.set_postfix_str(f"estimating noise {noise:g}")
-        part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar)
+        part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar, a.neighbour_motion)
         for r in part:
             r["safety_interventions"] = int(tracks.attrs["safety_interventions"])
         rows += part

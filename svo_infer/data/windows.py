@@ -201,6 +201,24 @@ def _requested(vehicle_id):
     return [key(v) for v in vehicle_id]
 
 
+def _constant_velocity(nb: np.ndarray, mask: np.ndarray, dt: float):
+    """Neighbour blocks (N, K, T+1, 4), masks (N, K, T+1) as predicted at frame 0 with constant
+    velocity; returns them and the number of (window, slot) pairs present later but not at frame 0."""
+    nb = np.array(nb, dtype=np.float64, copy=True)
+    mask = np.asarray(mask, dtype=bool)
+    first = mask[:, :, 0]
+    unseen = int((mask.any(-1) & ~first).sum())
+    t = dt * np.arange(nb.shape[2])
+    s0 = nb[:, :, 0]  # (N, K, 4)
+    nb[..., 0] = s0[..., 0:1] + s0[..., 2:3] * t
+    nb[..., 1] = s0[..., 1:2] + s0[..., 3:4] * t
+    nb[..., 2] = s0[..., 2:3]
+    nb[..., 3] = s0[..., 3:4]
+    keep = np.repeat(first[:, :, None], nb.shape[2], axis=2)
+    nb = np.where(keep[..., None], nb, 0.0)
+    return nb, keep, unseen
+
+
 def _desired(tracks, ix, desired_speed, rec_codes, vehs, report=None):
     if isinstance(desired_speed, str):
         if desired_speed != "free-flow":
@@ -241,6 +259,7 @@ def windows(
     stride: int = 1,
     max_neighbours: int = 8,
     desired_speed=None,
+    neighbour_motion: str = "observed",
 ) -> Windows:
     """SVO-estimation windows of ``length`` consecutive 5 Hz frames (dt = 0.2 s).
 
@@ -265,6 +284,12 @@ def windows(
         over its free frames (no leader, or time headway above 4 s), falling back to the
         recording's (:func:`svo_infer.data.freeflow.free_flow_speed`; windows of drivers
         with a fallback are counted in ``report["desired_speed_fallback_windows"]``).
+    neighbour_motion : ``"observed"`` (default) — the neighbours move as recorded over the
+        window (the driver foresees them); ``"constant-velocity"`` — as the driver could predict
+        them at the window's first frame: each neighbour present then keeps its first-frame
+        velocity (x, y advance by vx·t, vy·t), and neighbours that appear later in the window
+        are not in it (counted in ``report["neighbours_unseen_at_start"]``). A receding-horizon
+        driver plans with predictions, not with the future.
 
     ``states`` are ``x, y, vx, vy``; ``actions, residual =
     svo_infer.data.dynamics.recover_actions(states)``; ``initial_accel`` is ``ax, ay`` at the
@@ -306,6 +331,12 @@ def windows(
     nb, mask, nsize = _neighbour_block(
         ix, rc[:, None, None], idx, None, max_neighbours, _STATE, report, "neighbours"
     )
+    if neighbour_motion == "constant-velocity":
+        nb, mask, unseen = _constant_velocity(nb, mask, 0.2)
+        report["neighbours_unseen_at_start"] = unseen
+    elif neighbour_motion != "observed":
+        raise ValueError(f"windows: neighbour_motion must be 'observed' or 'constant-velocity', got "
+                         f"{neighbour_motion!r}")
     vehs = ix.veh[idx[:, 0]]
     ego_size = df[["length", "width"]].to_numpy(np.float64)[idx].mean(1)
     ds = _desired(df, ix, desired_speed, rc, vehs, report)

@@ -169,7 +169,8 @@ def _sequences(wins):
 
 
 def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 1,
-          desired_speed=None, update: UpdateRule | str | None = None, hdi_prob: float = 0.9,
+          desired_speed=None, neighbour_motion: str = "observed", update: UpdateRule | str | None = None,
+          hdi_prob: float = 0.9,
           prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
           likelihood: LikelihoodSpec | None = None, sampler: Sampler | str | None = None,
           seed: int = 0, progress: bool = True, **legacy) -> TrackResult:
@@ -182,7 +183,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
     vehicle_ids : id or list of ids, or ``(recording, id)`` pairs (an unknown id raises
         :class:`~svo_infer.data.DataError`).
     length, stride : frames per window (H = 15) and the step between window starts [frames].
-    desired_speed : passed to :func:`~svo_infer.data.windows`.
+    desired_speed, neighbour_motion : passed to :func:`~svo_infer.data.windows`.
     update : an update rule (:mod:`svo_infer.temporal.updates`) carrying its options:
         :class:`~svo_infer.temporal.updates.HMM` (default; α(t) as a hidden Markov chain,
         ``HMM(rho=None, tau=0.0, grid_size=192, mode_share=0.1)``), ``Forget(lam, mode, overlap)``,
@@ -229,7 +230,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
     if fr is None or abs(float(fr) - 5.0) > 1e-9:
         tracks = resample(tracks, hz=5)
     wins = make_windows(tracks, vehicle_id=ids, length=int(length), stride=int(stride),
-                        desired_speed=desired_speed)
+                        desired_speed=desired_speed, neighbour_motion=neighbour_motion)
     return track_windows(wins, update=as_update(update, legacy, "track"), hdi_prob=hdi_prob,
                          prior=prior, reward=reward, likelihood=likelihood, sampler=sampler, seed=seed,
                          progress=progress)
