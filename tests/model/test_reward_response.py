@@ -99,25 +99,27 @@ def _idm_truth(gap, v_follower, v_ego, fb=FollowerBraking):
 # ---------------------------------------------------------------------------- registries
 def test_registries_and_constructors():
     assert FEATURE_SPECS is PAPER_FEATURES  # the default stays the paper's reward
-    assert FEATURE_SETS == {"paper": PAPER_FEATURES, "response": RESPONSE_FEATURES}
+    assert FEATURE_SETS == {"paper": PAPER_FEATURES, "response": RESPONSE_FEATURES,
+                            "response-v1": RESPONSE_FEATURES[:-1]}  # fmt: skip
     assert [f.name for f in RESPONSE_FEATURES] == [
         "effort", "speed", "accel", "jerk", "lateral", "clearance", "gap_ahead",
-        "follower_braking",
+        "follower_braking", "merger_gap",
     ]  # fmt: skip
     rm = RewardModel.response()
     assert rm.feature_groups == {"effort": R0, "speed": RI, "accel": RI, "jerk": RI,
                                  "lateral": RI, "clearance": R0, "gap_ahead": RI,
-                                 "follower_braking": RG}  # fmt: skip
+                                 "follower_braking": RG, "merger_gap": RG}  # fmt: skip
     assert rm.weights == default_weights(RESPONSE_FEATURES)
     assert rm.weights["follower_braking"] == 0.25 and rm.weights["gap_ahead"] == 2.0
     assert rm.feature_set == "response" and RewardModel.paper().feature_set == "paper"
     assert RewardModel.paper() == RewardModel() and RewardModel().features == PAPER_FEATURES
     assert RewardModel(features=RESPONSE_FEATURES) == rm
     assert RewardModel.response(gamma=0.9, weights={"gap_ahead": 1.0}).weights["gap_ahead"] == 1.0
-    assert feature_set_name(RESPONSE_FEATURES[:-1]) is None
-    assert RewardModel(features=RESPONSE_FEATURES[:-1]).feature_set == "custom"
+    assert feature_set_name(RESPONSE_FEATURES[:-1]) == "response-v1"
+    assert feature_set_name(RESPONSE_FEATURES[:-2]) is None
+    assert RewardModel(features=RESPONSE_FEATURES[:-2]).feature_set == "custom"
     # only R_g's feature is the neighbours' response; the ego's own margins are not in R_g
-    assert [f.name for f in RESPONSE_FEATURES if f.group == RG] == ["follower_braking"]
+    assert [f.name for f in RESPONSE_FEATURES if f.group == RG] == ["follower_braking", "merger_gap"]
     assert FollowerBraking.components == GapAhead.components == (X, Y, VX)
     assert Clearance.components == (X, Y)
 

@@ -94,6 +94,7 @@ from svo_infer.model.reward.features import (  # noqa: F401
     X,
     Y,
 )
+from svo_infer.model.reward.merge_features import MergerGap  # noqa: F401
 from svo_infer.model.reward.neighbour_features import (  # noqa: F401
     Clearance,
     FollowerBraking,
@@ -109,6 +110,7 @@ from svo_infer.model.reward.registry import (
     GROUPS,
     PAPER_FEATURES,
     RESPONSE_FEATURES,
+    RESPONSE_V1_FEATURES,
     check_features,
     default_weights,
     feature_groups,
@@ -129,12 +131,14 @@ __all__ = [
     "GROUPS",
     "PAPER_FEATURES",
     "RESPONSE_FEATURES",
+    "RESPONSE_V1_FEATURES",
     "Clearance",
     "Feature",
     "FeatureContext",
     "FollowerBraking",
     "GapAhead",
     "LocalVariable",
+    "MergerGap",
     "RewardDerivatives",
     "RewardModel",
     "check_features",

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from svo_infer.model.reward.ego_features import Accel, Effort, Jerk, Lateral, Speed
 from svo_infer.model.reward.features import LOCAL_DIM, R0, RG, RI, Feature
+from svo_infer.model.reward.merge_features import MergerGap
 from svo_infer.model.reward.neighbour_features import (
     Clearance,
     FollowerBraking,
@@ -21,6 +22,7 @@ from svo_infer.model.reward.neighbour_features import (
 __all__ = [
     "PAPER_FEATURES",
     "RESPONSE_FEATURES",
+    "RESPONSE_V1_FEATURES",
     "FEATURE_SPECS",
     "FEATURE_SETS",
     "feature_set_name",
@@ -45,9 +47,9 @@ PAPER_FEATURES: tuple[Feature, ...] = (
     LaneChange(),
 )
 
-#: The response reward (:meth:`RewardModel.response`): R_g is the followers' IDM braking under
-#: the ego's plan, the ego's own headway is in R_i and collision clearance in R_0.
-RESPONSE_FEATURES: tuple[Feature, ...] = (
+#: The first response reward (saved files name it ``"response-v1"``, or ``"response"`` with its
+#: feature names): R_g is the followers' IDM braking under the ego's plan only.
+RESPONSE_V1_FEATURES: tuple[Feature, ...] = (
     Effort(),
     Speed(),
     Accel(),
@@ -58,6 +60,11 @@ RESPONSE_FEATURES: tuple[Feature, ...] = (
     FollowerBraking(),
 )
 
+#: The response reward (:meth:`RewardModel.response`): R_g is the followers' IDM braking under
+#: the ego's plan and the braking a merger's cut-in would cost the ego (the merger's gap), the
+#: ego's own headway is in R_i and collision clearance in R_0.
+RESPONSE_FEATURES: tuple[Feature, ...] = (*RESPONSE_V1_FEATURES, MergerGap())
+
 #: The registry: every reward feature, in the order of :data:`FEATURES` and of the F axis.
 FEATURE_SPECS: tuple[Feature, ...] = PAPER_FEATURES
 
@@ -65,6 +72,7 @@ FEATURE_SPECS: tuple[Feature, ...] = PAPER_FEATURES
 FEATURE_SETS: dict[str, tuple[Feature, ...]] = {
     "paper": PAPER_FEATURES,
     "response": RESPONSE_FEATURES,
+    "response-v1": RESPONSE_V1_FEATURES,
 }
 
 
@@ -110,6 +118,6 @@ def default_weights(features: Sequence[Feature] = FEATURE_SPECS) -> dict[str, fl
 
     Each feature's ``default_weight``: effort 5 (R_0); speed 4, accel 1, jerk 0.25, lateral 1
     (R_i); proximity 6, headway 2, lane_change 1 (R_g). In :data:`RESPONSE_FEATURES`:
-    clearance 6 (R_0), gap_ahead 2 (R_i), follower_braking 0.25 (R_g).
+    clearance 6 (R_0), gap_ahead 2 (R_i), follower_braking 0.25 and merger_gap 0.25 (R_g).
     """
     return {f.name: float(f.default_weight) for f in features}

@@ -212,7 +212,9 @@ class RewardModel:
         d : dict
             ``weights``, ``gamma``, ``format`` and, since the response reward, ``features``
             (a name in :data:`FEATURE_SETS` or ``"custom"``) and ``feature_names``; a dict
-            without ``features`` (older files) is the paper set.
+            without ``features`` (older files) is the paper set. A ``"response"`` file written
+            before the merger gap (its feature names, or without them its weights, those of
+            ``"response-v1"``) is the ``"response-v1"`` set.
         features : sequence of Feature, optional
             The registry to rebuild with; needed only for a ``"custom"`` set. Where ``d``
             records feature names, they must be those of this registry.
@@ -227,7 +229,7 @@ class RewardModel:
                     f"unknown feature set {key!r} (named sets: {sorted(FEATURE_SETS)}); "
                     f"pass the registry as features= (feature names {recorded})"
                 )
-            features = FEATURE_SETS[key]
+            features = FEATURE_SETS[_legacy_set(key, recorded, d.get("weights", {}))]
         features = tuple(features)
         if recorded is not None and list(recorded) != list(feature_names(features)):
             raise ValueError(
@@ -518,3 +520,21 @@ def trig_combine(groups: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
     ca = torch.cos(alpha).reshape(*alpha.shape, *([1] * extra))
     sa = torch.sin(alpha).reshape(*alpha.shape, *([1] * extra))
     return groups[:, 0] + ca * groups[:, 1] + sa * groups[:, 2]
+
+
+#: Named sets a saved name may stand for, newest first: a file written before a set gained a
+#: feature records the old feature names under the same name.
+_LEGACY_SETS = {"response": ("response", "response-v1")}
+
+
+def _legacy_set(key: str, recorded, weights) -> str:
+    """The name in :data:`FEATURE_SETS` of a file's set ``key``: the first of its versions whose
+    feature names equal the recorded ones (without recorded names: the weights' keys), else
+    ``key`` (the names are then checked and reported against it)."""
+    names = list(recorded) if recorded is not None else sorted(weights)
+    for cand in _LEGACY_SETS.get(key, (key,)):
+        have = list(feature_names(FEATURE_SETS[cand]))
+        if names == (have if recorded is not None else sorted(have)):
+            return cand
+    return key
+

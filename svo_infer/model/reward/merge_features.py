@@ -1,0 +1,135 @@
+r"""The merger's side of a merge in the response reward's R_g: :class:`MergerGap`.
+
+A lag driver's social act in a merge is opening a gap for the vehicle that is changing into
+its lane ahead of or beside it. :class:`~svo_infer.model.reward.FollowerBraking` scores only
+the braking the ego's plan imposes on its followers, so a lag driver who yields (brakes)
+reads as antisocial to them and never as social to the merger; :class:`MergerGap` scores the
+merger's lane-change feasibility under the ego's plan (MOBIL's safety criterion for the
+merger, Kesting, Treiber & Helbing 2007), so that yielding raises R_g.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from svo_infer.model.reward.features import RG, VX, Feature, X, Y
+from svo_infer.model.reward.neighbour_features import (
+    _behind_gate,
+    _lane_sum,
+    _lane_weight,
+    _softplus,
+)
+
+__all__ = ["MergerGap"]
+
+
+class MergerGap(Feature):
+    r"""``-Σ_k Λ_k(Δy) (1 - β(Δx)) (a_k / A_RESP)²``: the braking a cut-in would cost the ego.
+
+    For each neighbour k ahead of or beside the ego (``1 - β``, the complement of the C²
+    behind gate :func:`~svo_infer.model.reward.neighbour_features._behind_gate`: exactly 1
+    once k's rear is ahead of the ego's front, 0.5 with the centres level, exactly 0 once k
+    is wholly behind) in an adjacent lane and moving laterally toward the ego,
+
+    .. math::
+
+        Λ_k(Δy) = g^+_k \, ω(Δy - W) + g^-_k \, ω(Δy + W), \qquad
+        ω(u) = e^{-u^2 / 2σ^2}, \qquad
+        g^\pm_k = \operatorname{sigmoid}\big((\pm v_{y,k} - V0) / VS\big)
+
+    (``Δy`` the ego's planned y minus k's observed y [m], ``W = LANE_OFFSET``, ``σ =
+    LANE_SIGMA``; ``g⁺`` gates a neighbour on the ego's right-hand side, ``Δy > 0``, whose
+    observed lateral velocity ``v_y,k`` [m/s] at that frame points toward the ego, ``g⁻`` one
+    on the other side: the gate is on the observed lateral velocity, not on the offset's
+    change over the window, and depends on the data only). The penalty is the IDM braking
+    the ego would need as k's new follower if k cut in at the ego's planned state (MOBIL's
+    safety criterion for k):
+
+    .. math::
+
+        a_{int,k} = -A_{MAX} (s^*_k / s_k)^2, \qquad
+        s^*_k = S0 + \operatorname{softplus}\big(v_x T + v_x (v_x - v_k) / (2\sqrt{A_{MAX} B})\big),
+        \qquad s_k = \operatorname{softplus}(-Δx - (L_e + L_k)/2)
+
+    (``v_x`` the ego's planned speed, ``v_k = softplus(vx_k)`` k's observed speed [m/s],
+    ``s_k`` [m] the smoothed bumper gap from the ego's front to k's rear, floored at
+    ``S_FLOOR``), saturated as :class:`FollowerBraking`: ``a_k = B_MAX tanh(a_int,k /
+    B_MAX)``. The ego slowing down (opening the gap, closing slower) raises the feature.
+
+    Depends on the ego's x, y, vx; twice differentiable. Each term is in
+    ``[-(B_MAX / A_RESP)², 0] = [-16, 0]``. Default weight 0.25, as :class:`FollowerBraking`'s
+    (``θ (B_MAX / A_RESP)² = 4``) with the same lateral width: the saturated feature's
+    curvature in x, y, vx is bounded by the same constants, so ``-H(α)`` keeps the margin the
+    response reward had over the prior support (tests/model/test_reward_response.py).
+
+    The lateral weight follows the ego's *planned* y: an ego that leaves the merger's
+    target lane relieves it (MOBIL's sense), but one that moves into the merger's own lane
+    also lowers ``ω``; with ``actions="longitudinal"`` (the ego's lateral motion fixed) this
+    does not arise.
+    """
+
+    name, group, default_weight = "merger_gap", RG, 0.25
+    components = (X, Y, VX)
+    LANE_OFFSET = 3.6  # [m] lateral offset of the adjacent lane's centre (lanes 3.5-3.7 m wide)
+    LANE_SIGMA = 1.5  # [m] lateral width of the adjacent-lane weight
+    V0 = 0.3  # [m/s] lateral speed toward the ego at which the approach gate is 1/2
+    VS = 0.05  # [m/s] scale of the approach gate (sigmoid(-6) = 0.0025 at v_y = 0)
+    A_MAX = 1.0  # [m/s^2] IDM maximum acceleration of the ego as a follower
+    B = 1.5  # [m/s^2] IDM comfortable deceleration
+    T = 1.5  # [s] IDM desired time headway
+    S0 = 2.0  # [m] IDM standstill gap
+    B_MAX = 8.0  # [m/s^2] braking capability (saturation of the response)
+    A_RESP = 2.0  # [m/s^2] standardisation scale of the braking
+    S_FLOOR = 1e-3  # [m] floor of the gap s
+
+    def lateral(self, dy: torch.Tensor, vy_k: torch.Tensor):
+        """``(Λ, Λ', Λ'')`` (N, T, K): the adjacent-lane approach weight and its derivatives in Δy."""
+        gp = torch.sigmoid((vy_k - self.V0) / self.VS)
+        gm = torch.sigmoid((-vy_k - self.V0) / self.VS)
+        wp = _lane_weight(dy - self.LANE_OFFSET, self.LANE_SIGMA)
+        wm = _lane_weight(dy + self.LANE_OFFSET, self.LANE_SIGMA)
+        return tuple(gp * a + gm * b for a, b in zip(wp, wm, strict=True))
+
+    def evaluate(self, v, ctx, derivatives=True):
+        m = ctx.mask
+        dx, dy = ctx.offsets(v)
+        lane = self.lateral(dy, ctx.neighbours[..., 3])
+        g, g1, g2 = _behind_gate(dx, ctx.half_length)
+        a, a1, a2 = 1 - g, -g1, -g2  # the ahead gate and its derivatives in x
+        z = -dx - ctx.half_length
+        s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
+        vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
+        c2 = 2 * math.sqrt(self.A_MAX * self.B)  # [m/s^2]
+        vx = v.vx[..., None]
+        p = vx * self.T + vx * (vx - vk) / c2
+        ss = self.S0 + _softplus(p)  # s* [m]
+        q = (ss / s) ** 2
+        kappa = self.A_MAX / self.B_MAX
+        C = (self.B_MAX / self.A_RESP) ** 2
+        t = torch.tanh(kappa * q)
+        H = C * t**2
+        value = -(m * lane[0] * a * H).sum(-1)
+        if not derivatives:
+            return value, None, None
+        sech2 = 1 - t**2
+        h1 = 2 * C * kappa * t * sech2  # dH/dq
+        h2 = 2 * C * kappa**2 * sech2 * (1 - 3 * t**2)  # d²H/dq²
+        sz = torch.sigmoid(z)
+        free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
+        s1, s2 = -free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
+        sp = torch.sigmoid(p)
+        pv = self.T + (2 * vx - vk) / c2  # dp/dvx [s]
+        ss1 = sp * pv
+        ss2 = sp * (1 - sp) * pv**2 + sp * (2 / c2)
+        qx = -2 * ss**2 * s1 / s**3
+        qxx = 6 * ss**2 * s1**2 / s**4 - 2 * ss**2 * s2 / s**3
+        qv = 2 * ss * ss1 / s**2
+        qvv = 2 * (ss1**2 + ss * ss2) / s**2
+        qxv = -4 * ss * ss1 * s1 / s**3
+        Hx, Hv = h1 * qx, h1 * qv
+        Hxx, Hxv, Hvv = h2 * qx**2 + h1 * qxx, h2 * qx * qv + h1 * qxv, h2 * qv**2 + h1 * qvv
+        P = (a * H, a1 * H + a * Hx, a * Hv, a2 * H + 2 * a1 * Hx + a * Hxx, a1 * Hv + a * Hxv,
+             a * Hvv)  # fmt: skip
+        return (value, *_lane_sum(m, lane, P))
