@@ -32,11 +32,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import svo_infer as svo
 from svo_infer.analysis.statistics import auc
 from svo_infer.analysis.validity import validate_merges
-from svo_infer.model.reward import FEATURE_SETS, RewardModel
+from svo_infer.model.reward import FEATURE_SETS, MergerGap, RewardModel
+from svo_infer.model.reward.neighbour_features import _lane_weight
 from svo_infer.sim.merges import merge_pairs
 
 
@@ -52,9 +54,28 @@ def bootstrap_auc_interval(score, label, n_boot, rng, level=0.90):
     return float(np.quantile(vals, q)), float(np.quantile(vals, 1 - q))
 
 
+class PotentialMergerGap(MergerGap):
+    """Sensitivity variant, not the default: the approach gate floored at ``G_MIN``, so that an
+    adjacent car ahead/beside counts as a potential merger before it moves laterally."""
+
+    G_MIN = 0.25
+
+    def lateral(self, dy, vy_k):
+        gate = (lambda g: self.G_MIN + (1 - self.G_MIN) * g)
+        gp = gate(torch.sigmoid((vy_k - self.V0) / self.VS))
+        gm = gate(torch.sigmoid((-vy_k - self.V0) / self.VS))
+        wp = _lane_weight(dy - self.LANE_OFFSET, self.LANE_SIGMA)
+        wm = _lane_weight(dy + self.LANE_OFFSET, self.LANE_SIGMA)
+        return tuple(gp * a + gm * b for a, b in zip(wp, wm, strict=True))
+
+
 def rewards():
-    return {"before": RewardModel(features=FEATURE_SETS["response-v1"]),
-            "after": RewardModel.response()}
+    """``before``: the response reward without the merger gap; ``after``: today's default;
+    ``floor``: the sensitivity variant :class:`PotentialMergerGap` (custom registry)."""
+    v1 = FEATURE_SETS["response-v1"]
+    return {"before": RewardModel(features=v1),
+            "after": RewardModel.response(),
+            "floor": RewardModel(features=(*v1, PotentialMergerGap()))}
 
 
 def main(argv=None):
@@ -64,11 +85,11 @@ def main(argv=None):
     ap.add_argument("--actions", nargs="+", default=["longitudinal"])
     ap.add_argument("--which", nargs="+", default=["before", "after"])
     ap.add_argument("--n-boot", type=int, default=2000)
-    ap.add_argument("--cache", default="/tmp/merge_auc_sim.pkl")
+    ap.add_argument("--cache", default="/tmp/merge_auc_sim_{pairs}_{seed}.pkl")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    cache = Path(a.cache)
+    cache = Path(a.cache.format(pairs=a.pairs, seed=a.seed))
     key = (a.pairs, a.seed)
     if cache.exists() and pickle.loads(cache.read_bytes())["key"] == key:
         tracks, pairs = (pickle.loads(cache.read_bytes())[k] for k in ("tracks", "pairs"))
@@ -89,7 +110,7 @@ def main(argv=None):
             ev = rep.events[rep.events["left_out_pre"] == ""]
             alpha, y = ev["alpha_pre"].to_numpy(), ev["yielded"].astype(bool).to_numpy()
             lo, hi = bootstrap_auc_interval(alpha, y, a.n_boot, np.random.default_rng(a.seed))
-            r = dict(which=which, actions=actions, features=list(rm.feature_names),
+            r = dict(which=which, actions=actions, pairs=a.pairs, seed=a.seed, features=list(rm.feature_names),
                      n=int(len(ev)), n_yield=int(y.sum()), n_not=int((~y).sum()),
                      auc=float(auc(alpha, y)), auc_low90=lo, auc_high90=hi,
                      mean_alpha_yield=float(alpha[y].mean()),

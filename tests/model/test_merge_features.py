@@ -101,9 +101,11 @@ def test_derivatives_match_autograd_on_random_contexts(seed):
 
 
 def test_derivatives_match_autograd_with_gates_at_their_edges():
-    """The ahead gate at both ends of its overlap (Δx = ±ℓ, ±ℓ ± 1e-3) and in it, the
-    approach gate at V0 and the floor of the gap; the lateral weight at its peak and between."""
-    dxs = [-L - 1e-3, -L, -L + 1e-3, -0.5 * L, 0.0, 0.5 * L, L - 1e-3, L, L + 1e-3, -L - 8.0]
+    """The ahead-or-beside gate at both ends of its ramp (Δx = 0, 2ℓ, ± 1e-3) and on it, the
+    floor of the gap (Δx = -ℓ), the approach gate at V0 ± VS; the lateral weight at its peak
+    and between."""
+    dxs = [-L - 8.0, -L - 1e-3, -L, -L + 1e-3, -0.5 * L, -1e-3, 0.0, 1e-3, 0.5 * L, L,
+           2 * L - 1e-3, 2 * L, 2 * L + 1e-3, 3 * L]  # fmt: skip
     vys = [MG.V0 - MG.VS, MG.V0, MG.V0 + MG.VS, 1.5]
     dys = [MG.LANE_OFFSET, 0.5 * MG.LANE_OFFSET, MG.LANE_OFFSET + MG.LANE_SIGMA]
     grid = torch.tensor(
@@ -119,12 +121,14 @@ def test_derivatives_match_autograd_with_gates_at_their_edges():
     # mirrored sides give the same value, and y-gradients of opposite sign
     torch.testing.assert_close(value[:n], value[n:], rtol=1e-12, atol=0)
     torch.testing.assert_close(grad[:n, :, Y], -grad[n:, :, Y], rtol=1e-12, atol=1e-15)
-    # wholly behind (Δx ≥ ℓ): exactly zero; at the floor of the gap: saturated
-    behind = (grid[:, 0] >= L).repeat(2)
+    # behind (Δx ≥ 2ℓ): exactly zero; beside or at the floor of the gap: saturated
+    behind = (grid[:, 0] >= 2 * L).repeat(2)
     assert value[behind].abs().max() == 0 and grad[behind].abs().max() == 0
-    sat = (grid[:, 0] == -L) & (grid[:, 1] == MG.LANE_OFFSET) & (grid[:, 2] == 1.5)
-    assert torch.allclose(value[:n][sat], torch.tensor(-(MG.B_MAX / MG.A_RESP) ** 2,
-                          dtype=torch.float64), rtol=1e-3)  # fmt: skip
+    sat = (grid[:, 0] >= -L) & (grid[:, 0] <= 0) & (grid[:, 1] == MG.LANE_OFFSET) & (grid[:, 2] == 1.5)
+    assert sat.sum() == 5
+    torch.testing.assert_close(value[:n][sat], torch.full((5, 1), -(MG.B_MAX / MG.A_RESP) ** 2,
+                               dtype=torch.float64), rtol=1e-3, atol=0)  # fmt: skip
+    assert grad[:n][sat].abs().max() < 1e-3  # flat beside the ego: no pull either way
 
 
 def test_value_is_the_saturated_idm_braking_of_the_ego_behind_the_merger():
@@ -156,6 +160,8 @@ def test_gates_direction_lane_and_order():
     assert abs(phi(-12.0, 0.0, 1.0)) < 0.06 * abs(base)  # the ego's own lane
     assert abs(phi(-12.0, 7.2, 1.0)) < 0.06 * abs(base)  # two lanes away
     assert phi(+12.0, 3.6, 1.0) == 0.0  # behind the ego: FollowerBraking's business
+    assert phi(0.0, 3.6, 1.0) == pytest.approx(-16.0, rel=1e-3)  # beside: the full penalty
+    assert phi(2 * L, 3.6, 1.0) == 0.0 and -16 < phi(L, 3.6, 1.0) < -7.9  # the gate's ramp
     assert phi(-12.0, -3.6, -1.0) == pytest.approx(base, rel=1e-12)  # the other side
     # yielding (slower, or further back) raises the feature
     assert phi(-12.0, 3.6, 1.0, vx=18.0) > base and phi(-20.0, 3.6, 1.0) > base

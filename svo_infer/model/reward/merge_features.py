@@ -28,10 +28,11 @@ __all__ = ["MergerGap"]
 class MergerGap(Feature):
     r"""``-Σ_k Λ_k(Δy) (1 - β(Δx)) (a_k / A_RESP)²``: the braking a cut-in would cost the ego.
 
-    For each neighbour k ahead of or beside the ego (``1 - β``, the complement of the C²
-    behind gate :func:`~svo_infer.model.reward.neighbour_features._behind_gate`: exactly 1
-    once k's rear is ahead of the ego's front, 0.5 with the centres level, exactly 0 once k
-    is wholly behind) in an adjacent lane and moving laterally toward the ego,
+    For each neighbour k ahead of or beside the ego (``1 - β(Δx - ℓ)``, the complement of the
+    C² behind gate :func:`~svo_infer.model.reward.neighbour_features._behind_gate` shifted by
+    ``ℓ = (L_e + L_k)/2``: exactly 1 while k's centre is level with or ahead of the ego's,
+    1/2 with k's front level with the ego's rear, exactly 0 once k's front is ``ℓ`` behind
+    it) in an adjacent lane and moving laterally toward the ego,
 
     .. math::
 
@@ -45,7 +46,9 @@ class MergerGap(Feature):
     on the other side: the gate is on the observed lateral velocity, not on the offset's
     change over the window, and depends on the data only). The penalty is the IDM braking
     the ego would need as k's new follower if k cut in at the ego's planned state (MOBIL's
-    safety criterion for k):
+    safety criterion for k; the gate is shifted so that it is flat where the gap is at its
+    floor, beside the ego: unshifted, its slope there would make the ego dropping back beside
+    a merger read as raising the penalty):
 
     .. math::
 
@@ -96,8 +99,8 @@ class MergerGap(Feature):
         m = ctx.mask
         dx, dy = ctx.offsets(v)
         lane = self.lateral(dy, ctx.neighbours[..., 3])
-        g, g1, g2 = _behind_gate(dx, ctx.half_length)
-        a, a1, a2 = 1 - g, -g1, -g2  # the ahead gate and its derivatives in x
+        g, g1, g2 = _behind_gate(dx - ctx.half_length, ctx.half_length)
+        a, a1, a2 = 1 - g, -g1, -g2  # the ahead-or-beside gate and its derivatives in x
         z = -dx - ctx.half_length
         s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
         vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
