@@ -53,6 +53,9 @@ gap_ahead         R_i    ``-Σ_k ω(Δy) (1 - β(Δx)) exp(-gap_k / (TAU_E vx⁺
 follower_braking  R_g    ``-Σ_k ω(Δy) β(Δx) (a_k / A_RESP)²``, ``a_k`` the follower's
                          saturated IDM interaction term against the ego's planned x, vx
                          (:class:`FollowerBraking`)
+merger_gap        R_g    ``-Σ_k Λ_k(Δy) (1 - β(Δx - ℓ)) (a_k / A_RESP)²``, ``a_k`` the
+                         saturated IDM braking of the ego as the new follower of an
+                         adjacent-lane neighbour moving toward it (:class:`MergerGap`)
 ================  =====  ===================================================================
 
 ``β`` is a C² smoothstep gate that a neighbour is behind the ego (exactly 1 behind the ego's
@@ -71,7 +74,9 @@ weights θ then cost only a weighted sum (see :mod:`svo_infer.model.likelihood`)
 The package: the local variable, :class:`FeatureContext` and the :class:`Feature` base
 (``features``); the features of the ego's own motion (``ego_features``) and of its relation to
 the neighbours (``neighbour_features``); the registries and what is derived from them
-(``registry``); :class:`RewardModel` with its derivatives (``reward_model``).
+(``registry``); the merger's gap (``merge_features``); :class:`RewardModel` with its derivatives
+(``reward_model``). The response reward before the merger's gap is the named set
+``"response-v1"`` (:data:`RESPONSE_V1_FEATURES`).
 """
 
 # Besides __all__, the concrete feature classes and the local-variable indices and group codes

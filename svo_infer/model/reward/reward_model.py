@@ -181,10 +181,11 @@ class RewardModel:
 
     @classmethod
     def response(cls, **kw) -> RewardModel:
-        """The response reward (:data:`RESPONSE_FEATURES`): R_g is the followers' IDM braking.
+        """The response reward (:data:`RESPONSE_FEATURES`): R_g is the followers' IDM braking
+        and the braking a merger's cut-in would cost the ego (the merger's gap).
 
         ``kw`` (``weights``, ``gamma``) as for the class; see :class:`FollowerBraking`,
-        :class:`GapAhead` and :class:`Clearance`.
+        :class:`MergerGap`, :class:`GapAhead` and :class:`Clearance`.
         """
         return cls(features=RESPONSE_FEATURES, **kw)
 
