@@ -156,7 +156,7 @@ def test_gates_direction_lane_and_order():
     assert base < -1.0
     # moving away (what is left is the far-side bump, 2 lane widths off: exp(-(2W)²/2σ²))
     assert abs(phi(-12.0, 3.6, -1.0)) < 2e-5 * abs(base)
-    assert abs(phi(-12.0, 3.6, 0.0)) < 0.003 * abs(base)  # lane keeping
+    assert abs(phi(-12.0, 3.6, 0.0)) < 1e-4 * abs(base)  # lane keeping
     assert abs(phi(-12.0, 0.0, 1.0)) < 0.06 * abs(base)  # the ego's own lane
     assert abs(phi(-12.0, 7.2, 1.0)) < 0.06 * abs(base)  # two lanes away
     assert phi(+12.0, 3.6, 1.0) == 0.0  # behind the ego: FollowerBraking's business

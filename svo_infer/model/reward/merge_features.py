@@ -44,7 +44,11 @@ class MergerGap(Feature):
     LANE_SIGMA``; ``g⁺`` gates a neighbour on the ego's right-hand side, ``Δy > 0``, whose
     observed lateral velocity ``v_y,k`` [m/s] at that frame points toward the ego, ``g⁻`` one
     on the other side: the gate is on the observed lateral velocity, not on the offset's
-    change over the window, and depends on the data only). The penalty is the IDM braking
+    change over the window, and depends on the data only, so its steepness adds nothing to
+    the curvature in the ego's variables; it is steep so that a car beside the ego in the next
+    lane that keeps its lane, whose cut-in term is saturated at 16, leaks less than 1e-3 per
+    step: with ``V0 = 0.3``, ``VS = 0.05`` the leak was 0.18 per window (median) on the
+    bundled HighD windows, which have no lateral motion). The penalty is the IDM braking
     the ego would need as k's new follower if k cut in at the ego's planned state (MOBIL's
     safety criterion for k; the gate is shifted so that it is flat where the gap is at its
     floor, beside the ego: unshifted, its slope there would make the ego dropping back beside
@@ -77,8 +81,8 @@ class MergerGap(Feature):
     components = (X, Y, VX)
     LANE_OFFSET = 3.6  # [m] lateral offset of the adjacent lane's centre (lanes 3.5-3.7 m wide)
     LANE_SIGMA = 1.5  # [m] lateral width of the adjacent-lane weight
-    V0 = 0.3  # [m/s] lateral speed toward the ego at which the approach gate is 1/2
-    VS = 0.05  # [m/s] scale of the approach gate (sigmoid(-6) = 0.0025 at v_y = 0)
+    V0 = 0.4  # [m/s] lateral speed toward the ego at which the approach gate is 1/2
+    VS = 0.04  # [m/s] scale of the approach gate: 4.5e-5 at v_y = 0, 0.92 at 0.5 m/s
     A_MAX = 1.0  # [m/s^2] IDM maximum acceleration of the ego as a follower
     B = 1.5  # [m/s^2] IDM comfortable deceleration
     T = 1.5  # [s] IDM desired time headway
