@@ -26,7 +26,7 @@ __all__ = ["MergerGap"]
 
 
 class MergerGap(Feature):
-    r"""``-Σ_k Λ_k(Δy) (1 - β(Δx)) (a_k / A_RESP)²``: the braking a cut-in would cost the ego.
+    r"""``-Σ_k Λ_k(Δy) (1 - β(Δx - ℓ)) (a_k / A_RESP)²``: the braking a cut-in would cost the ego.
 
     For each neighbour k ahead of or beside the ego (``1 - β(Δx - ℓ)``, the complement of the
     C² behind gate :func:`~svo_infer.model.reward.neighbour_features._behind_gate` shifted by
@@ -41,7 +41,7 @@ class MergerGap(Feature):
         g^\pm_k = \operatorname{sigmoid}\big((\pm v_{y,k} - V0) / VS\big)
 
     (``Δy`` the ego's planned y minus k's observed y [m], ``W = LANE_OFFSET``, ``σ =
-    LANE_SIGMA``; ``g⁺`` gates a neighbour on the ego's right-hand side, ``Δy > 0``, whose
+    LANE_SIGMA``; ``g⁺`` gates a neighbour on the ego's −y side, ``Δy > 0``, whose
     observed lateral velocity ``v_y,k`` [m/s] at that frame points toward the ego, ``g⁻`` one
     on the other side: the gate is on the observed lateral velocity, not on the offset's
     change over the window, and depends on the data only, so its steepness adds nothing to
@@ -67,9 +67,13 @@ class MergerGap(Feature):
 
     Depends on the ego's x, y, vx; twice differentiable. Each term is in
     ``[-(B_MAX / A_RESP)², 0] = [-16, 0]``. Default weight 0.25, as :class:`FollowerBraking`'s
-    (``θ (B_MAX / A_RESP)² = 4``) with the same lateral width: the saturated feature's
-    curvature in x, y, vx is bounded by the same constants, so ``-H(α)`` keeps the margin the
-    response reward had over the prior support (tests/model/test_reward_response.py).
+    (``θ (B_MAX / A_RESP)² = 4``), with the same saturation, gate width (2ℓ) and lateral width:
+    its curvature in x and y is bounded by the same constants, and in vx (where ``s*`` is
+    quadratic in the ego's speed, ``d²p/dvx² = 2 / 2√(A_MAX B)``) the saturation bounds it too.
+    Measured: the minimum eigenvalue of ``-H(α)`` over [-π/2, π] is 2.2 on synthetic windows
+    with a merger cutting in on every window (tests/model/test_merge_features.py); 1.8314 → 1.8312
+    on the synthetic windows and 3.454 (unchanged) on the bundled HighD windows of
+    tests/model/test_reward_response.py (without → with the feature).
 
     The lateral weight follows the ego's *planned* y: an ego that leaves the merger's
     target lane relieves it (MOBIL's sense), but one that moves into the merger's own lane
