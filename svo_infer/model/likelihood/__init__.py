@@ -60,6 +60,13 @@ all α by a softplus floor on the eigenvalues of ``−H(α)``: ``λ ↦ ε + ε�
 ``diagnostics["regularised"]``; the likelihood is finite everywhere (but the law it stands for
 does not exist where −H is indefinite).
 
+The driver's own tastes (``LikelihoodSpec(nuisance=...)``, :mod:`~svo_infer.model.likelihood.nuisance`)
+------------------------------------------------------------------------------------------------------
+The desired speed and the weight of the speed-tracking term are per-driver nuisance parameters,
+integrated out in closed form (a Gaussian prior conjugate to the rationality β; one value per
+driver along a track): the data term and log-determinant that enter the likelihood are Q', L'
+(:meth:`LikelihoodParts.terms`), and posteriors carry draws of ``desired_speed`` and ``progress``.
+
 Cost of the optimum expansion
 -----------------------------
 ``_OptimumSolver`` solves all (node, window) elements of a block at once: the quadratic features
