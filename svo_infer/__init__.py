@@ -49,7 +49,7 @@ from svo_infer.model.distributions import TruncatedNormal
 from svo_infer.model.likelihood import LikelihoodSpec, RationalityPrior
 from svo_infer.model.priors import default_prior
 from svo_infer.model.reward import RewardModel
-from svo_infer.temporal.hmm import HMMPosterior
+from svo_infer.temporal.hmm import HMMPosterior, SwitchPrior
 from svo_infer.temporal.sequential import TrackResult, track, track_windows
 from svo_infer.temporal.updates import HMM, Exact, Forget, Moment, Paper, UpdateRule
 from svo_infer.workflows.batch import estimate_dataset, local_client
@@ -115,6 +115,7 @@ __all__ = [
     "HMMPosterior",
     "UpdateRule",
     "HMM",
+    "SwitchPrior",
     "Exact",
     "Moment",
     "Forget",

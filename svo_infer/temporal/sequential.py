@@ -185,7 +185,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
     desired_speed : passed to :func:`~svo_infer.data.windows`.
     update : an update rule (:mod:`svo_infer.temporal.updates`) carrying its options:
         :class:`~svo_infer.temporal.updates.HMM` (default; α(t) as a hidden Markov chain,
-        ``HMM(rho=None, tau=0.0, grid_size=192, mode_share=0.1)``), ``Forget(lam, mode, overlap)``,
+        ``HMM(rho=None, tau=0.0, grid_size=192, mode_share=0.1, rho_prior=SwitchPrior())``), ``Forget(lam, mode, overlap)``,
         ``Exact(overlap)``, ``Moment(overlap)`` or ``Paper()`` (the paper's Algorithm 1), or one of
         their names (``"hmm"``, ``"forget"``, ``"exact"``, ``"moment"``, ``"paper"``) for the
         defaults; see the module docstring. ``overlap``: ``"share"`` (default; each window's
@@ -247,13 +247,16 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     ``update=HMM(...)`` (:mod:`svo_infer.temporal.hmm`): α_t is a hidden Markov chain on a
     ``grid_size``-point grid of the prior's support, kernel ``(1 − ρ) K_τ + ρ p_0`` (stay/switch
     to a fresh prior draw, optional reflected random walk of scale ``tau`` [rad/step]); exact
-    filtering and smoothing; ``rho=None`` learns ρ and ``tau=None`` learns τ by the tracks' summed
-    marginal likelihood (:func:`svo_infer.temporal.hmm.fit_rho`,
-    :func:`svo_infer.temporal.hmm.fit_rho_tau`). Needs first-action scoring (``likelihood=None``
+    filtering and smoothing; ``rho=None`` learns ρ: integrated out under ``HMM(rho_prior=...)``
+    (default :class:`~svo_infer.temporal.hmm.prior.SwitchPrior`, a driver changes SVO about once per
+    10–60 s), or with ``rho_prior=None`` by the tracks' summed marginal likelihood
+    (:func:`svo_infer.temporal.hmm.fit_rho`); ``tau=None`` learns τ with it
+    (:func:`svo_infer.temporal.hmm.fit_rho_tau`). Needs first-action scoring (``likelihood=None``
     uses the default spec with ``scoring="first-action"``; another scoring raises ValueError).
     The table's ``mean, sd, hdi_*`` are of the smoothed marginal, ``filt_*`` of the filtered one,
     plus ``map, hdi_set, hdi_n, n_modes, modes`` (modes holding ≥ ``mode_share``),
-    ``track_loglik``, ``rho, tau``; ``table.attrs`` holds ``rho, tau, loglik`` (per track) and
+    ``track_loglik``, ``rho, tau`` (with a ρ prior also ``rho_low, rho_high``, its posterior
+    interval); ``table.attrs`` holds ``rho, tau, loglik`` (per track), ``rho_posterior`` and
     the rest of the fit; ``result.marginals`` the grid densities."""
     t0 = time.perf_counter()
     rule = as_update(update, legacy, "track")
@@ -437,7 +440,8 @@ def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0):
     _warn_likelihood(lik, wins)
     seqs = _sequences(wins)
     table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rule.rho, tau=rule.tau, hdi_prob=hdi_prob,
-                                         grid_size=rule.grid_size, mode_share=rule.mode_share, seed=seed)
+                                         grid_size=rule.grid_size, mode_share=rule.mode_share, seed=seed,
+                                         rho_prior=rule.rho_prior)
     table["update"] = "hmm"
     table["forget"] = 1.0
     table["forget_mode"] = ""

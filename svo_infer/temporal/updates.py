@@ -25,6 +25,8 @@ import warnings
 from dataclasses import asdict, dataclass, fields
 from typing import ClassVar, Literal
 
+from svo_infer.temporal.hmm.prior import SwitchPrior
+
 __all__ = [
     "UpdateRule",
     "HMM",
@@ -66,17 +68,23 @@ class HMM(UpdateRule):
     """α(t) as a hidden Markov chain (:mod:`svo_infer.temporal.hmm`): exact filtering and smoothing
     on a ``grid_size``-point grid of the prior's support.
 
-    rho : switch probability per step in [0, 1], or None to learn it by marginal likelihood.
+    rho : switch probability per step in [0, 1], or None to learn it from the data.
     tau : random-walk scale [rad/step] ≥ 0 (0: stay/switch only), or None to learn it with ρ
         (needs ``rho=None``).
     grid_size : α grid points G.
     mode_share : the mass a reported mode must hold, in (0, 1).
+    rho_prior : how a learned ρ is found: a :class:`~svo_infer.temporal.hmm.prior.SwitchPrior`
+        (default ``SwitchPrior(every=(10, 60), mass=0.9)``: a driver changes SVO about once per
+        10–60 s, a Beta law on ρ once the step dt is known) under which ρ is integrated out
+        (the table's ``rho`` is its posterior median, ``rho_low/rho_high`` its interval), or None
+        for the maximum marginal likelihood ρ of earlier releases. Unused when ``rho`` is given.
     """
 
     rho: float | None = None
     tau: float | None = 0.0
     grid_size: int = 192
     mode_share: float = 0.1
+    rho_prior: SwitchPrior | None = SwitchPrior()
 
     name: ClassVar[str] = "hmm"
     uses_sampler: ClassVar[bool] = False
@@ -92,6 +100,9 @@ class HMM(UpdateRule):
             raise ValueError(f"HMM: grid_size must be an integer ≥ 8, found {self.grid_size!r}")
         if not 0.0 < float(self.mode_share) < 1.0:
             raise ValueError(f"HMM: mode_share must lie in (0, 1), found {self.mode_share!r}")
+        if self.rho_prior is not None and not isinstance(self.rho_prior, SwitchPrior):
+            raise ValueError("HMM: rho_prior must be a SwitchPrior (e.g. SwitchPrior(every=(10, 60), mass=0.9), "
+                             f"times in seconds) or None (maximum likelihood), found {self.rho_prior!r}")
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,11 @@ normalised, the log normalisers summed — exact, no underflow), batched over tr
 different lengths padded at the end with zero log-emission (a neutral step). The track's log
 marginal likelihood is the sum of the log normalisers; :func:`discrete_hmm_log_likelihood`
 computes it with Pyro's :class:`pyro.distributions.DiscreteHMM` (tests check both agree to
-1e-8). ρ is learned by maximising the summed log marginal likelihood over tracks
-(:func:`fit_rho`: a bounded 1-D search, :func:`scipy.optimize.minimize_scalar` on logit ρ).
+1e-8). A learned ρ is by default integrated out under a Beta prior stated in seconds
+(:class:`SwitchPrior`, "a driver changes SVO about once per 10–60 s"; :mod:`svo_infer.temporal.hmm.prior`);
+without a prior it is the maximum of the summed log marginal likelihood over tracks
+(:func:`fit_rho`: a bounded 1-D search, :func:`scipy.optimize.minimize_scalar` on logit ρ) — which
+on one track without a visible switch goes to its lower bound (1e-6).
 
 Rationality β. With a :class:`~svo_infer.model.likelihood.RationalityPrior` β is one per track,
 shared by its steps. It is integrated by an outer quadrature: a two-stage trapezoid rule in
@@ -45,6 +48,7 @@ from svo_infer.temporal.hmm.filtering import (
 )
 from svo_infer.temporal.hmm.fitting import TAU_CANDIDATES, fit_rho, fit_rho_tau
 from svo_infer.temporal.hmm.kernel import AlphaGrid, HMMKernel, alpha_grid, sample_paths
+from svo_infer.temporal.hmm.prior import SwitchPrior, integrate_rho
 from svo_infer.temporal.hmm.summaries import parse_hdi_set, summarise_marginals
 
 __all__ = [
@@ -61,4 +65,6 @@ __all__ = [
     "summarise_marginals",
     "parse_hdi_set",
     "sample_paths",
+    "SwitchPrior",
+    "integrate_rho",
 ]

@@ -207,9 +207,9 @@ def beta_forward_backward(
 
     Returns
     -------
-    dict ``filtered, smoothed`` (B, T, G) masses, ``loglik`` (B,) [nats], ``beta_mean, beta_sd``
-    (B,) posterior moments of β given the whole track, ``beta_nodes`` (B, K), ``beta_weights``
-    (B, K) posterior weights.
+    dict ``filtered, smoothed`` (B, T, G) masses, ``loglik`` (B,) [nats], ``cum_loglik`` (B, T)
+    ``log p(a_{0..t})`` [nats], ``beta_mean, beta_sd`` (B,) posterior moments of β given the whole
+    track, ``beta_nodes`` (B, K), ``beta_weights`` (B, K) posterior weights.
     """
     from scipy.stats import gamma as gamma_law
 
@@ -254,6 +254,7 @@ def beta_forward_backward(
     # filtered: β weights given the actions up to t
     cum = post.log_norm.reshape(B, K, T).cumsum(-1)
     wt = torch.softmax(base[..., None] + cum, 1)  # (B, K, T)
+    cum_loglik = torch.logsumexp(base[..., None] + cum, 1)  # (B, T)
     filtered = (wt[..., None] * post.filtered.reshape(B, K, T, G)).sum(1)
     smoothed = None
     if smooth:
@@ -272,6 +273,7 @@ def beta_forward_backward(
         "filtered": filtered,
         "smoothed": smoothed,
         "loglik": loglik,
+        "cum_loglik": cum_loglik,
         "beta_mean": bm,
         "beta_sd": bsd,
         "beta_nodes": beta,

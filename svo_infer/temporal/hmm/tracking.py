@@ -13,6 +13,7 @@ from svo_infer.model.distributions import TruncatedNormal
 from svo_infer.temporal.hmm.filtering import beta_forward_backward, forward_backward
 from svo_infer.temporal.hmm.fitting import fit_rho, fit_rho_tau
 from svo_infer.temporal.hmm.kernel import HMMKernel, alpha_grid
+from svo_infer.temporal.hmm.prior import SwitchPrior, integrate_rho
 from svo_infer.temporal.hmm.summaries import summarise_marginals
 
 __all__ = ["track_hmm"]
@@ -51,6 +52,7 @@ def track_hmm(
     rho_bounds=(1e-6, 0.5),
     n_draws: int = 1000,
     seed: int = 0,
+    rho_prior: SwitchPrior | None = None,
 ):
     """The ``update="hmm"`` rule of :func:`~svo_infer.temporal.sequential.track_windows`.
 
@@ -61,9 +63,14 @@ def track_hmm(
     lik : first-action :class:`~svo_infer.model.likelihood.WindowLikelihood` of ``wins``.
     seqs : list of (T_b,) window indices per track in time order.
     prior : scalar TruncatedNormal, the law of α_0 and of every switch.
-    rho : switch probability per step, or None to learn it (:func:`fit_rho`).
+    rho : switch probability per step, or None to learn it: integrated out under ``rho_prior``
+        (:func:`~svo_infer.temporal.hmm.prior.integrate_rho`), or, with ``rho_prior=None``, by
+        maximum marginal likelihood (:func:`fit_rho`).
     tau : random-walk scale [rad/step] (0: stay/switch only; None: learned with ρ by
-        :func:`fit_rho_tau`, which needs ``rho=None``).
+        :func:`fit_rho_tau`, which needs ``rho=None``; with a ``rho_prior`` that search maximises
+        the log likelihood plus ρ's log prior, then ρ is integrated out at the chosen τ).
+    rho_prior : :class:`~svo_infer.temporal.hmm.prior.SwitchPrior` (converted to a Beta law on ρ
+        with the windows' step ``wins.dt``) or None (maximum likelihood).
     hdi_prob, mode_share : see :func:`summarise_marginals`.
     grid_size : G.
     n_beta : β nodes per stage (with a rationality prior).
@@ -119,31 +126,49 @@ def track_hmm(
         if rat is None:
             le = Q + 0.5 * L - 0.5 * D[..., None] * _LOG2PI
             p = forward_backward(le, k, mask, gaps, smooth=smooth)
-            out = {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik}
+            out = {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik,
+                   "cum_loglik": p.log_norm.cumsum(-1)}
             if pit and smooth:  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
                 f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
                 out["pit"] = (p.smoothed * f).sum(-1)
             return out
         return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth, pit=pit)
 
+    if rho_prior is not None and not isinstance(rho_prior, SwitchPrior):
+        raise ValueError(f"track: rho_prior must be a SwitchPrior or None (maximum likelihood), found {rho_prior!r}")
+    if rho is not None:
+        rho_prior = None  # ρ given: nothing to learn
+    log_prior = None
+    if rho_prior is not None:
+        dt = float(wins.dt)
+        log_prior = lambda r: rho_prior.log_density(r, dt)  # noqa: E731
     fit = None
+    integ = None
     tau_v = None if tau is None else float(tau)
     if tau is None:
         if rho is not None:
             raise ValueError("track: learning tau (tau=None) needs rho=None too (they are fitted jointly)")
+        pen = (lambda r: 0.0) if log_prior is None else (lambda r: float(log_prior(np.array([r]))[0]))
         with torch.no_grad():
-            fit = fit_rho_tau(lambda r, t: float(run(r, False, t)["loglik"].sum()), rho_bounds=rho_bounds)
+            fit = fit_rho_tau(lambda r, t: float(run(r, False, t)["loglik"].sum()) + pen(r), rho_bounds=rho_bounds)
         rho_v, tau_v = fit["rho"], fit["tau"]
-    elif rho is None:
+    elif rho is None and log_prior is None:
         with torch.no_grad():
             fit = fit_rho(lambda r: float(run(r, False)["loglik"].sum()), bounds=rho_bounds)
         rho_v = fit["rho"]
-    else:
+    elif rho is not None:
         rho_v = float(rho)
         if not 0.0 <= rho_v <= 1.0:
             raise ValueError(f"track: rho must lie in [0, 1], found {rho!r}")
-    with torch.no_grad():
-        res = run(rho_v, True, pit=True)
+    if log_prior is not None:
+        with torch.no_grad():
+            integ = integrate_rho(lambda r, sm, pt: run(r, sm, pit=pt), log_prior, rho_bounds, prob=hdi_prob)
+        res = integ
+        rho_v = integ["rho"]
+        fit = {"at_bound": integ["at_bound"], **({} if fit is None else {"profile": fit["profile"]})}
+    else:
+        with torch.no_grad():
+            res = run(rho_v, True, pit=True)
     rows = idx[mask]  # window index of each (track, step)
     filt = res["filtered"][mask].numpy()
     smooth = res["smoothed"][mask].numpy()
@@ -182,6 +207,8 @@ def track_hmm(
         tab["beta_mean"] = res["beta_mean"].numpy()[track_of]
         tab["beta_sd"] = res["beta_sd"].numpy()[track_of]
     tab["rho"] = rho_v
+    if integ is not None:
+        tab["rho_low"], tab["rho_high"] = integ["rho_low"], integ["rho_high"]
     tab["tau"] = tau_v
     tab["prior_loc"], tab["prior_scale"] = float(prior.loc), float(prior.scale)
     tab["prior_clamped"] = False
@@ -210,7 +237,7 @@ def track_hmm(
             f"{tab['recording'][s[0]]}/{tab['vehicle_id'][s[0]]}": float(ll[b])
             for b, s in enumerate(seqs)
         },
-        "loglik_total": float(ll.sum()),
+        "loglik_total": float(ll.sum()) if integ is None else integ["loglik_total"],
         "grid_size": G,
         "mode_share": float(mode_share),
         "rationality": None if rat is None else rat.to_dict(),
@@ -219,6 +246,18 @@ def track_hmm(
         if rho is None
         else "given",
     }
+    if integ is not None:
+        attrs.update(
+            rho_low=integ["rho_low"], rho_high=integ["rho_high"], rho_mean=integ["rho_mean"],
+            rho_interval_prob=float(hdi_prob),
+            rho_posterior={"rho": integ["rho_nodes"].tolist(), "mass": integ["rho_weights"].tolist()},
+            rho_prior=rho_prior.to_dict(float(wins.dt)),
+            rho_method=("integrated: posterior on a two-stage logit-rho grid (svo_infer.temporal.hmm.prior."
+                        "integrate_rho); rho = posterior median" + ("; tau by fit_rho_tau on log likelihood + "
+                                                                   "log prior of rho" if tau is None else "")),
+        )
+    else:
+        attrs["rho_prior"] = None
     gen = torch.Generator().manual_seed(int(seed))
     pts = grid.points[None].expand(N, G)
     draws = grid_draws(pts, torch.as_tensor(smooth / w), 2 * int(n_draws), gen).numpy()
