@@ -14,7 +14,14 @@ from scipy.stats import beta as beta_law
 
 import svo_infer as svo
 from svo_infer.model.distributions import TruncatedNormal
-from svo_infer.temporal.hmm import HMMKernel, SwitchPrior, alpha_grid, forward_backward, integrate_rho, sample_paths
+from svo_infer.temporal.hmm import (
+    HMMKernel,
+    SwitchPrior,
+    alpha_grid,
+    forward_backward,
+    integrate_rho,
+    sample_paths,
+)
 from svo_infer.temporal.updates import HMM
 
 F64 = torch.float64
@@ -84,7 +91,7 @@ def test_integrate_rho_equals_a_dense_quadrature():
     lw = prior.log_density(rho, dt) + np.log(rho * (1 - rho)) + np.log(np.gradient(u))
     logp = lw + ll.sum(-1)
     w = np.exp(logp - logsumexp(logp))
-    cdf = np.cumsum(w)
+    cdf = np.cumsum(w) - 0.5 * w  # mid-point CDF at each node
     med = float(np.interp(0.5, cdf, rho))
     assert res["rho"] == pytest.approx(med, rel=0.01)
     assert res["rho_mean"] == pytest.approx(float(w @ rho), rel=0.01)
