@@ -1,0 +1,121 @@
+"""The HMM's switch probability ρ with and without its prior, on switching merges.
+
+The simulator's merge (:func:`svo_infer.sim.merge`, its own defaults for the drivers unless
+``--drivers receding``) with the target's α switching once, 3π/4 → π/8 at ``ts`` s; seeds
+11, 12, 13 × ts ∈ {4, 6, 8} s; tracked at 5 Hz (the target only, first-action likelihood of
+:func:`~svo_infer.sim.merge_reward`, longitudinal actions, the default rationality prior) by
+
+* ``ml``: ``HMM(rho_prior=None)``, ρ by maximum marginal likelihood (the release before the prior);
+* ``prior``: ``HMM()``, ρ integrated out under the default ``SwitchPrior()`` (10–60 s between
+  switches, 90 %).
+
+Per run: the 90 % HDI's coverage of the true α(t) (the preference, ``alpha_at(schedule,
+t_action)``) over the track's steps, its coverage of the α of the plan in force
+(``alpha_plan`` of the truth table), ρ against the true switch rate (one switch over the
+track's T − 1 transitions, 1/(T − 1) per step) and, for ``prior``, ρ's 90 % interval.
+
+    python experiments/tastes_not_svo/switching.py [--quick] [--drivers merge|receding] [--out FILE]
+
+``--quick``: seed 11 only. Writes a markdown table to ``--out`` (default: print only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+import svo_infer as svo  # noqa: E402
+from svo_infer.data import resample  # noqa: E402
+from svo_infer.sim import MERGE_TARGET, alpha_at, merge, merge_reward  # noqa: E402
+
+SEEDS = (11, 12, 13)
+SWITCH_TIMES = (4.0, 6.0, 8.0)
+RULES = {"ml": svo.HMM(rho_prior=None), "prior": svo.HMM()}
+
+
+def one(seed: int, ts: float, drivers: str) -> list[dict]:
+    sched = ((0.0, 3 * math.pi / 4), (ts, math.pi / 8))
+    kw = {} if drivers == "merge" else {"commit": 1, "safety_params": None}
+    tr, truth = merge(seed=seed, target_alpha=sched, **kw)
+    tracks = resample(tr, hz=5)
+    spec = svo.LikelihoodSpec(reward=merge_reward(), actions="longitudinal", scoring="first-action")
+    g = truth[truth["vehicle_id"] == MERGE_TARGET].sort_values("t")
+    out = []
+    for name, rule in RULES.items():
+        t0 = time.perf_counter()
+        res = svo.track(tracks, [MERGE_TARGET], likelihood=spec, update=rule, progress=False)
+        sec = time.perf_counter() - t0
+        t = res.table
+        ta = t["t_action"].to_numpy()
+        a_true = alpha_at(sched, ta)
+        a_plan = np.interp(ta, g["t"].to_numpy(), g["alpha_plan"].to_numpy())
+        k = np.searchsorted(g["t"].to_numpy(), ta - 1e-9)  # the plan in force (piecewise constant)
+        a_plan = g["alpha_plan"].to_numpy()[np.clip(k, 0, len(g) - 1)]
+        lo, hi = t["hdi_low"].to_numpy(), t["hdi_high"].to_numpy()
+        n = len(t)
+        a = t.attrs
+        out.append(dict(seed=seed, ts=ts, rule=name, steps=n, cov=float(((lo <= a_true) & (a_true <= hi)).mean()),
+                        cov_plan=float(((lo <= a_plan) & (a_plan <= hi)).mean()), rho=float(a["rho"]),
+                        rho_low=a.get("rho_low", math.nan), rho_high=a.get("rho_high", math.nan),
+                        rho_true=1.0 / (n - 1), at_bound=a["rho_at_bound"], seconds=sec))
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| seed | ts [s] | steps | ρ true | ML: cov α | ML: cov plan | ML: ρ (×true) | prior: cov α | "
+             "prior: cov plan | prior: ρ [90 %] (×true) |", "|" + "---|" * 10]
+    by = {}
+    for r in rows:
+        by.setdefault((r["seed"], r["ts"]), {})[r["rule"]] = r
+    for (seed, ts), d in by.items():
+        m, p = d["ml"], d["prior"]
+        lines.append(
+            f"| {seed} | {ts:g} | {m['steps']} | {m['rho_true']:.4f} | {m['cov']:.2f} | {m['cov_plan']:.2f} | "
+            f"{m['rho']:.3g}{' (at bound)' if m['at_bound'] else ''} (×{m['rho'] / m['rho_true']:.2f}) | "
+            f"{p['cov']:.2f} | {p['cov_plan']:.2f} | {p['rho']:.3g} [{p['rho_low']:.3g}, {p['rho_high']:.3g}] "
+            f"(×{p['rho'] / p['rho_true']:.2f}) |")
+    for name in ("ml", "prior"):
+        rs = [r for r in rows if r["rule"] == name]
+        ratio = np.array([r["rho"] / r["rho_true"] for r in rs])
+        lines.append(f"\n**{name}**: mean coverage of α {np.mean([r['cov'] for r in rs]):.3f}, of the plan's α "
+                     f"{np.mean([r['cov_plan'] for r in rs]):.3f}; ρ/ρ_true from {ratio.min():.2f} to "
+                     f"{ratio.max():.2f} ({int(((ratio >= 1 / 3) & (ratio <= 3)).sum())}/{len(rs)} within ×3); "
+                     f"{np.mean([r['seconds'] for r in rs]):.1f} s per track call.")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="seed 11 only")
+    ap.add_argument("--drivers", choices=("merge", "receding"), default="merge",
+                    help="merge: sim.merge's own defaults; receding: commit=1 and the safety layer")
+    ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    seeds = SEEDS[:1] if args.quick else SEEDS
+    rows = []
+    for seed in seeds:
+        for ts in SWITCH_TIMES:
+            rows += one(seed, ts, args.drivers)
+            print(*(f"{r['seed']} ts={r['ts']:g} {r['rule']}: cov {r['cov']:.2f} (plan {r['cov_plan']:.2f}) "
+                    f"rho {r['rho']:.3g} true {r['rho_true']:.3g} ({r['seconds']:.1f} s)" for r in rows[-2:]),
+                  sep="\n", flush=True)
+    sig = inspect.signature(merge).parameters
+    drv = (f"sim.merge defaults: commit={sig['commit'].default}, safety_params={sig['safety_params'].default}"
+           if args.drivers == "merge" else "commit=1, safety_params=None (receding horizon, safety layer)")
+    text = f"Drivers: {drv}. Total {time.perf_counter() - t0:.0f} s.\n\n" + table(rows)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
