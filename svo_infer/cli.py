@@ -215,7 +215,11 @@ def _cmd_track(args):
                   f"{g['mean'].iloc[-1]:.2f} rad (range {g['mean'].min():.2f}–{g['mean'].max():.2f})")
         if args.update == "hmm":
             a = table.attrs
-            print(f"hmm: ρ = {a['rho']:.4g}/step{' (learned)' if a.get('rho_learned') else ''}, τ = "
+            learned = " (learned)" if a.get("rho_learned") else ""
+            if "rho_low" in a:
+                learned += (f" (the posterior median under its prior; {100 * a['rho_interval_prob']:g} % interval "
+                            f"[{a['rho_low']:.3g}, {a['rho_high']:.3g}])")
+            print(f"hmm: ρ = {a['rho']:.4g}/step{learned}, τ = "
                   f"{a['tau']:.3g} rad/step{' (learned)' if a.get('tau_learned') else ''}, "
                   f"log marginal likelihood {a['loglik_total']:.2f} nats")
         _print_checks(table)

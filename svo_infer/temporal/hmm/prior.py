@@ -13,7 +13,7 @@ Integration. ρ is shared by the tracks of a dataset. Its posterior
 ``p(ρ | D) ∝ p(ρ) Π_b p(D_b | ρ)`` is tabulated on a grid uniform in ``u = logit ρ``
 (:func:`rho_nodes`: stage 1 over the search bounds, stage 2 re-gridded on the region within 20
 nats of stage 1's maximum; trapezoid weights with the Jacobian ``ρ(1 − ρ)``; nodes holding
-< 1e-10 of every weight skipped, the PIT check mixed over those holding ≥ 1e-6), and the α
+< 1e-10 of every weight skipped), and the α
 marginals are mixtures over the nodes: smoothed ``Σ_k p(ρ_k | D) p(α_t | D_b, ρ_k)``;
 filtered with the weights ``p(ρ_k | D_{−b}, D_{b, ≤t})`` (the other tracks in full, this
 track up to t). Exact up to the ρ quadrature.
@@ -196,17 +196,15 @@ def integrate_rho(run, log_prior, bounds=(1e-6, 0.5), n_rho: tuple[int, int] = (
     wf /= wf.sum(0, keepdims=True)
     acc: dict = {}
     used = 0
-    wp = np.where(w >= 1e-6, w, 0.0)  # the PIT (a check, costly per node) from the nodes holding ≥ 1e-6
-    wp /= wp.sum()
     for k in range(len(rho)):
         if w[k] < 1e-10 and wf[k].max() < 1e-10:
             continue
         used += 1
-        o = run(float(rho[k]), True, bool(wp[k] > 0))
+        o = run(float(rho[k]), True, bool(w[k] >= 1e-10))
         wk = torch.as_tensor(wf[k], dtype=o["filtered"].dtype)[..., None]
         parts = {"filtered": wk * o["filtered"], "smoothed": w[k] * o["smoothed"]}
-        if wp[k] > 0:
-            parts["pit"] = wp[k] * o["pit"]
+        if "pit" in o and w[k] >= 1e-10:
+            parts["pit"] = w[k] * o["pit"]
         if "beta_mean" in o:
             parts["beta_mean"] = w[k] * o["beta_mean"]
             parts["beta_m2"] = w[k] * (o["beta_sd"] ** 2 + o["beta_mean"] ** 2)

@@ -121,6 +121,10 @@ def track_hmm(
     Q, L, D = q[idx], ld[idx], dof[idx]
     rat = getattr(lik, "rationality", None)
 
+    def pit_beta_one(smoothed):  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
+        f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
+        return (smoothed * f).sum(-1)
+
     def run(r, smooth, t=None, pit=False):
         k = HMMKernel(grid, r, tau_v if t is None else t)
         if rat is None:
@@ -128,9 +132,8 @@ def track_hmm(
             p = forward_backward(le, k, mask, gaps, smooth=smooth)
             out = {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik,
                    "cum_loglik": p.log_norm.cumsum(-1)}
-            if pit and smooth:  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
-                f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
-                out["pit"] = (p.smoothed * f).sum(-1)
+            if pit and smooth:
+                out["pit"] = pit_beta_one(p.smoothed)
             return out
         return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth, pit=pit)
 
@@ -162,7 +165,11 @@ def track_hmm(
             raise ValueError(f"track: rho must lie in [0, 1], found {rho!r}")
     if log_prior is not None:
         with torch.no_grad():
-            integ = integrate_rho(lambda r, sm, pt: run(r, sm, pit=pt), log_prior, rho_bounds, prob=hdi_prob)
+            # β = 1: the PIT is linear in the smoothed marginal, taken once from the mixture
+            integ = integrate_rho(lambda r, sm, pt: run(r, sm, pit=pt and rat is not None), log_prior,
+                                  rho_bounds, prob=hdi_prob)
+            if rat is None:
+                integ["pit"] = pit_beta_one(integ["smoothed"])
         res = integ
         rho_v = integ["rho"]
         fit = {"at_bound": integ["at_bound"], **({} if fit is None else {"profile": fit["profile"]})}
