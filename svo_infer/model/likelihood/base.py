@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from svo_infer.model.likelihood.constants import _LOG2PI, INTERP_TOL, MAX_DEGREE
 from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, _pad
-from svo_infer.model.likelihood.nuisance import NuisanceParts
+from svo_infer.model.likelihood.nuisance import _MEMO_SIZE, NuisanceParts, memo_key
 from svo_infer.model.likelihood.spec import RationalityPrior
 from svo_infer.model.likelihood.support import (
     _composite_support,
@@ -38,6 +38,7 @@ class LikelihoodParts:
     logdet: ChebyshevLogLik
     dof: torch.Tensor
     nuisance: NuisanceParts | None = None
+    _memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self):
         return len(self.data)
@@ -54,18 +55,28 @@ class LikelihoodParts:
     def terms(self, alpha: torch.Tensor, masked: bool = True):
         """The data term and log-determinant (..., N) that enter the likelihood at alpha (..., N)
         [rad]: Q, L, or with integrated nuisance Q', L' (module :mod:`~svo_infer.model.likelihood.nuisance`);
-        ``masked=False`` ignores the support."""
-        data, logdet = self.data, self.logdet
-        if not masked:
-            data, logdet = data.with_support(None), logdet.with_support(None)
-        q = data(alpha, with_grad=False)
-        ld = logdet(alpha, with_grad=False)
+        ``masked=False`` ignores the support. The last angles' values are kept (the draws of
+        one posterior are evaluated several times: β | α, ν | α, the predictive checks)."""
+        key = memo_key(alpha)
+        if key is not None and key in self._memo:
+            out = self._memo[key]
+        else:
+            out = self._terms(alpha)
+            if key is not None:
+                while len(self._memo) >= _MEMO_SIZE:
+                    self._memo.pop(next(iter(self._memo)))
+                self._memo[key] = out
+        if masked and self.data.support is not None:  # −inf outside the support
+            out = (self.data._mask(alpha, out[0]), self.logdet._mask(alpha, out[1]))
+        return out
+
+    def _terms(self, alpha: torch.Tensor):
+        """Q, L (or Q', L') at alpha, ignoring the support."""
+        q = self.data.with_support(None)(alpha, with_grad=False)
+        ld = self.logdet.with_support(None)(alpha, with_grad=False)
         if self.nuisance is None:
             return q, ld
-        q2, ld2 = self.nuisance.apply(q, ld, alpha)
-        if masked and data.support is not None:  # keep −inf outside the support
-            q2, ld2 = data._mask(alpha, q2), logdet._mask(alpha, ld2)
-        return q2, ld2
+        return self.nuisance.apply(q, ld, alpha)
 
     def composite(self, sequences, lam: float) -> LikelihoodParts:
         def comp(c: ChebyshevLogLik) -> ChebyshevLogLik:

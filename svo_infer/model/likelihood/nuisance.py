@@ -33,7 +33,7 @@ the posterior predictive checks apply unchanged.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -118,6 +118,17 @@ def nuisance_terms(A: torch.Tensor, G: torch.Tensor, resid: torch.Tensor, first:
     return torch.cat([a[:, iu[0], iu[1]], b], -1)
 
 
+_MEMO_SIZE = 3  # angle sets whose values are kept (a posterior's draws, its information grid, one more)
+
+
+def memo_key(alpha: torch.Tensor, *extra):
+    """A key for reusing values computed at the same angles (the draws of one posterior are
+    evaluated for β | α, ν | α and the predictive checks): None when alpha carries a gradient."""
+    if alpha.requires_grad:
+        return None
+    return (alpha.data_ptr(), tuple(alpha.shape), tuple(alpha.stride()), float(alpha.sum()), *extra)
+
+
 def _unpack(values: torch.Tensor, m: int):
     """a (..., m, m), b (..., m) from packed statistics (..., E)."""
     iu = torch.triu_indices(m, m)
@@ -142,6 +153,7 @@ class NuisanceParts:
     variances: torch.Tensor
     names: tuple
     offset: torch.Tensor
+    _memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def m(self) -> int:
@@ -158,8 +170,15 @@ class NuisanceParts:
         return NuisanceParts([comp(s) for s in self.stats], self.variances, self.names, self.offset[offset_rows])
 
     def _stats(self, alpha: torch.Tensor) -> torch.Tensor:
-        vals = [s.with_support(None)(alpha, with_grad=False) for s in self.stats]
-        return torch.stack(vals, -1)
+        key = memo_key(alpha)
+        if key is not None and key in self._memo:
+            return self._memo[key]
+        out = torch.stack([s.with_support(None)(alpha, with_grad=False) for s in self.stats], -1)
+        if key is not None:
+            while len(self._memo) >= _MEMO_SIZE:
+                self._memo.pop(next(iter(self._memo)))
+            self._memo[key] = out
+        return out
 
     def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor):
         """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad]."""
