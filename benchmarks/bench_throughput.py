@@ -72,6 +72,8 @@ def main(argv=None):
         ("1-D grid, `paper()` (degree from 16)", LikelihoodSpec.paper(), Grid()),
         ("1-D grid, `paper()` at the optimum", LikelihoodSpec.paper(laplace="optimum"), Grid()),
         ("(α, β) grid, **default** (response reward, optimum, first-action, censored)", LikelihoodSpec(), Grid()),
+        ("(α, β) grid, default with the tastes assumed (`nuisance=None`: the desired speed and progress "
+         "weight not integrated out)", LikelihoodSpec(nuisance=None), Grid()),
         ("(α, β) grid, default with window scoring", LikelihoodSpec(scoring="window"), Grid()),
         ("(α, β) grid, default at the demonstration", LikelihoodSpec(laplace="demo"), Grid()),
         (f"{hmc_name}, `paper()`", LikelihoodSpec.paper(indefinite="restrict"), hmc),

@@ -77,6 +77,8 @@ def _likelihood(args):
         opts["scoring"] = scoring
     if getattr(args, "no_censor", False):
         opts["censor"] = None
+    if getattr(args, "tastes", None) == "assumed":
+        opts["nuisance"] = None
     spec = LikelihoodSpec.named(model, **opts)
     if getattr(args, "update", None) == "hmm" and spec.scoring != "first-action":
         raise SystemExit(f"svo-infer track: --update hmm scores first actions; --model {model} with --scoring "
@@ -392,6 +394,9 @@ def _add_likelihood(p):
                         "Laplace at the optimum, β inferred, first-action scoring, constrained actions censored, "
                         "α restricted to where the MaxEnt law exists; paper = the paper's model (for reproduction; "
                         "also what --update paper uses); the flags below override it")
+    p.add_argument("--tastes", choices=["integrated", "assumed"], default=None,
+                   help="the driver's desired speed and taste for progress: integrated out (the default "
+                        "model's) or assumed (the windows' desired speed, the reward's speed weight; the paper)")
     p.add_argument("--actions", choices=["both", "longitudinal"], default=None,
                    help="score all actions (default), or longitudinal ones given the lateral (use for data whose "
                         "lateral motion is scripted, e.g. the bundled simulator samples)")

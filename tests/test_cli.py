@@ -86,8 +86,9 @@ def test_track_uses_reward_file(merge_sample, tmp_path):
                                                   scoring="window")).table
     np.testing.assert_allclose(outs["sample"]["mean"], api["mean"], atol=1e-10)
     np.testing.assert_allclose(outs["sample"]["sd"], api["sd"], atol=1e-10)
-    # 5× weights: the first windows (the target yielding, α = 3π/4) are far sharper
-    assert (outs["sample"]["sd"].iloc[:10] < 0.5 * outs["default"]["sd"].iloc[:10]).all()
+    # and it is not the default's (with the tastes integrated out and β inferred, the file's 5× weights no
+    # longer make the first windows far sharper, as they did with the tastes assumed)
+    assert np.abs(outs["sample"]["mean"] - outs["default"]["mean"]).max() > 0.05
 
 
 def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
@@ -123,7 +124,13 @@ def test_estimate_uses_reward_file_and_rejects_bad_ones(merge_sample, tmp_path, 
         assert main(["estimate", path, "--vehicle", "1", "--method", "grid", "--stride", "20",
                      "--actions", "longitudinal", "--out", str(out), "--quiet"] + extra) == 0
         means.append(pd.read_csv(out / "summary.csv")["mean"].to_numpy())
-    assert np.abs(means[1] - means[0]).max() > 0.1  # the file's weights were used
+    assert np.abs(means[1] - means[0]).max() > 0.05  # the file's weights were used
+    import svo_infer as svo
+
+    api = svo.estimate(svo.windows(svo.resample(svo.read_tracks(path), hz=5), vehicle_id=1, stride=20),
+                       likelihood=svo.LikelihoodSpec(reward=svo.RewardModel.load(reward), actions="longitudinal"),
+                       sampler="grid", progress=False, warn=False)
+    np.testing.assert_allclose(means[1], api.mean, atol=1e-8)  # exactly the API's with the file's reward
     bad = tmp_path / "bad.json"
     for text, match in (("{not json", "not a JSON file"), ('{"format": "x"}', "not an svo-infer reward file"),
                         ('{"format": "svo-infer-reward/1", "gamma": 0.9}', "missing key 'weights'"),

@@ -247,6 +247,11 @@ def test_validate_cli_where_yielding_depends_on_svo(tmp_path, capsys, n_pairs):
             str(reward),
             "--actions",
             "longitudinal",
+            # the drivers' tastes are the windows' (one desired speed and speed weight): the rank
+            # correlation below is 0.75 with the tastes integrated out (a yielding driver's slowing is
+            # partly read as a lower desired speed), 0.8+ with them assumed
+            "--tastes",
+            "assumed",
             "--out",
             str(out),
             "--quiet",

@@ -127,7 +127,9 @@ def test_sign_unidentified_without_follower():
     lo, hi = float(prior.low), float(prior.high)
     lik = spec.build(lone, lo, hi)
     a = torch.linspace(0.05, 1.5, 30, dtype=torch.float64)[:, None].expand(-1, 3)
-    np.testing.assert_allclose(lik.log_prob(a).numpy(), lik.log_prob(-a).numpy(), rtol=0, atol=1e-12)  # direct
+    # direct; symmetric up to what the merger-gap feature's smooth lane and approach gates leak onto a
+    # same-lane car that does not move laterally (up to 3e-6 nats; to 1e-12 before that feature)
+    np.testing.assert_allclose(lik.log_prob(a).numpy(), lik.log_prob(-a).numpy(), rtol=0, atol=1e-5)
     assert sign_unidentified(lik).all()
     assert not sign_unidentified(spec.build(full, lo, hi)).any()
     post = estimate(lone, likelihood=spec, progress=False, warn=False)

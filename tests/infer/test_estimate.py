@@ -189,7 +189,7 @@ def _nuts_vs_grid_body(n):
     w, _ = informative_windows(n, seed=2)
     # the model the windows were drawn from (whole windows, β = 1): a test of the sampler; NUTS on the
     # default (α, β) model is tested in tests/statistical/test_rationality.py
-    spec = LikelihoodSpec(reward=INFORMATIVE, laplace="demo", rationality=None, scoring="window")
+    spec = LikelihoodSpec(reward=INFORMATIVE, laplace="demo", rationality=None, scoring="window", nuisance=None)
     grid = estimate(w, likelihood=spec, sampler="grid", progress=False)
     t = time.time()
     # 4 × 400 draws: with 4 × 200, R-hat itself varied up to 1.06 on a window whose draws matched the

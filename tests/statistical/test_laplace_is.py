@@ -37,8 +37,8 @@ def test_optimum_log_z_against_importance_sampling_on_highd_response_reward(runs
     assert w.flat_actions().shape[1] >= 28
     alphas = np.linspace(-math.pi / 2, math.pi, 7 if runslow else 4)
     # log P of the whole plan with β = 1: log Z is what is compared
-    opt = LikelihoodSpec(reward=rm, laplace="optimum", scoring="window", rationality=None).build(w)
-    demo = LikelihoodSpec(reward=rm, laplace="demo", scoring="window", rationality=None).build(w)
+    opt = LikelihoodSpec(reward=rm, laplace="optimum", scoring="window", rationality=None, nuisance=None).build(w)
+    demo = LikelihoodSpec(reward=rm, laplace="demo", scoring="window", rationality=None, nuisance=None).build(w)
     assert not opt.restricted.any() and not demo.restricted.any()  # the law exists on the whole support
     at = torch.as_tensor(alphas)[:, None].expand(-1, len(w))
     ll_opt, ll_demo = opt.log_prob(at).numpy(), demo.log_prob(at).numpy()

@@ -48,7 +48,8 @@ def test_recovery_on_simulated_drivers():
         alpha = truth.groupby("vehicle_id")["alpha"].first()
         wins = svo.windows(tracks, vehicle_id=list(alpha.index), stride=14, desired_speed=30.0)
         # window-level drivers with β = 1: the window likelihood is their own model
-        spec = svo.LikelihoodSpec(reward=REWARD, actions="longitudinal", scoring="window", rationality=None)
+        spec = svo.LikelihoodSpec(reward=REWARD, actions="longitudinal", scoring="window", rationality=None,
+                                  nuisance=None)  # the drivers' own tastes are the windows' (desired speed 30)
         post = svo.estimate(wins, likelihood=spec, progress=False)
         table = post.summary()
         table["truth"] = table["vehicle_id"].map(alpha)

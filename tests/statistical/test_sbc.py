@@ -76,7 +76,7 @@ def test_recovery(runslow, informative_reward):
         t_all, m_all, cov = [], [], []
         for k, a in enumerate(truths):
             w = laplace_windows(base, a, reward=reward, seed=100 + k)
-            spec = LikelihoodSpec(reward=reward, scoring="window", rationality=None)  # the windows' own model
+            spec = LikelihoodSpec(reward=reward, scoring="window", rationality=None, nuisance=None)  # the windows' own model
             post = estimate(w, likelihood=spec, sampler="grid", progress=False, seed=k, warn=False)
             h = post.hdi(0.9)
             t_all += [a] * n

@@ -150,7 +150,8 @@ def test_maximum_likelihood_option_reproduces_the_release_before_the_prior():
     (the pipeline agrees with itself to ~1e-14 from run to run)."""
     merge_tracks = svo.resample(svo.read_tracks(svo.sample_data_path("merge/ngsim_merge.txt")), hz=5)
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
-    spec = svo.LikelihoodSpec(reward=reward, actions="longitudinal", scoring="first-action")
+    # that release assumed the drivers' tastes (desired speed, progress weight): so does this check
+    spec = svo.LikelihoodSpec(reward=reward, actions="longitudinal", scoring="first-action", nuisance=None)
     t = svo.track(merge_tracks, [2, 1], update=HMM(grid_size=96, rho_prior=None), likelihood=spec,
                   progress=False).table
     assert t.attrs["rho"] == pytest.approx(0.09035116115543491, rel=1e-9)
@@ -159,6 +160,7 @@ def test_maximum_likelihood_option_reproduces_the_release_before_the_prior():
     assert float(t["hdi_high"].iloc[30]) == pytest.approx(0.9590124942537263, rel=1e-9)
     assert float(t["filt_mean"].iloc[40]) == pytest.approx(0.029331556019424547, rel=1e-7)
     tracks, ids, spec2 = _no_switch_merge()
+    spec2 = spec2.replace(nuisance=None)
     t2 = svo.track(tracks, ids, likelihood=spec2, update=HMM(grid_size=96, rho_prior=None), progress=False).table
     assert t2.attrs["loglik_total"] == pytest.approx(17.00451009916861, rel=1e-9)
     assert float(t2["mean"].iloc[10]) == pytest.approx(2.0840781302867324, rel=1e-9)

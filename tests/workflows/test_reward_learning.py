@@ -224,7 +224,7 @@ def test_population_recovers_mu_sigma(informative_reward):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        spec = LikelihoodSpec(reward=reward, scoring="window", rationality=None)  # the model the windows were drawn from
+        spec = LikelihoodSpec(reward=reward, scoring="window", rationality=None, nuisance=None)  # the model the windows were drawn from
         fit = fit_population(w, likelihood=spec, sampler=NUTS(num_warmup=200, num_samples=300, num_chains=4), seed=0)
     finally:
         torch.set_num_threads(threads)
