@@ -61,7 +61,9 @@ class PotentialMergerGap(MergerGap):
     G_MIN = 0.25
 
     def lateral(self, dy, vy_k):
-        gate = (lambda g: self.G_MIN + (1 - self.G_MIN) * g)
+        def gate(g):
+            return self.G_MIN + (1 - self.G_MIN) * g
+
         gp = gate(torch.sigmoid((vy_k - self.V0) / self.VS))
         gm = gate(torch.sigmoid((-vy_k - self.V0) / self.VS))
         wp = _lane_weight(dy - self.LANE_OFFSET, self.LANE_SIGMA)

@@ -90,7 +90,14 @@ def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
         mean, V = nu.posterior(alpha)  # (CS, N, m), (CS, N, m, m) per unit β
         beta = out.variables.get("beta")
         b = 1.0 if beta is None else torch.as_tensor(beta.reshape(C * S, N))[..., None, None]
-        L = torch.linalg.cholesky(V / b)
+        C = V / b
+        C = 0.5 * (C + C.transpose(-1, -2))
+        L, info = torch.linalg.cholesky_ex(C)
+        bad = info != 0
+        if bool(bad.any()):  # nearly singular where a is huge (next to a support edge): a PSD square root
+            lam, Q = torch.linalg.eigh(C[bad])
+            L = L.clone()
+            L[bad] = Q * lam.clamp(min=0.0).sqrt()[..., None, :]
         z = torch.as_tensor(np.random.default_rng([int(seed), 20_261_222]).standard_normal(mean.shape))
         draw = (mean + (L @ z[..., None])[..., 0]).numpy()
         for j, name in enumerate(nu.names):

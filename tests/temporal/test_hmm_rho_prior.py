@@ -100,7 +100,7 @@ def test_integrate_rho_equals_a_dense_quadrature():
     assert res["loglik_total"] == pytest.approx(float(logsumexp(logp)), abs=1e-3)
     assert np.allclose(res["loglik"].numpy(), logsumexp(lw[:, None] + ll, 0), atol=1e-3)
     keep = w > 1e-12
-    sm = sum(wk * forward_backward(le, HMMKernel(grid, float(r))).smoothed for wk, r in zip(w[keep], rho[keep]))
+    sm = sum(wk * forward_backward(le, HMMKernel(grid, float(r))).smoothed for wk, r in zip(w[keep], rho[keep], strict=True))
     assert float((res["smoothed"] - sm).abs().max()) < 1e-5
     for b, t in ((0, 0), (1, 7), (2, 29)):
         cum = np.array([forward_backward(le[b : b + 1, : t + 1], HMMKernel(grid, float(r)), smooth=False)
@@ -108,7 +108,7 @@ def test_integrate_rho_equals_a_dense_quadrature():
         lf = lw + ll.sum(-1) - ll[:, b] + cum
         wf = np.exp(lf - logsumexp(lf))
         ref = sum(wk * forward_backward(le[b : b + 1, : t + 1], HMMKernel(grid, float(r)), smooth=False)
-                  .filtered[0, t] for wk, r in zip(wf[wf > 1e-12], rho[wf > 1e-12]))
+                  .filtered[0, t] for wk, r in zip(wf[wf > 1e-12], rho[wf > 1e-12], strict=True))
         assert float((res["filtered"][b, t] - ref).abs().max()) < 1e-5, (b, t)
     assert not res["at_bound"]
 

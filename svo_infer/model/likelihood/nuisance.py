@@ -130,12 +130,24 @@ def memo_key(alpha: torch.Tensor, *extra):
 
 
 def _unpack(values: torch.Tensor, m: int):
-    """a (..., m, m), b (..., m) from packed statistics (..., E)."""
+    """a (..., m, m), b (..., m) from packed statistics (..., E). ``a = J₁ᵀPJ₁`` is positive
+    semi-definite; an interpolant can overshoot below that (near a support edge), so a matrix with a
+    negative eigenvalue is projected onto the PSD cone (its negative eigenvalues set to 0)."""
     iu = torch.triu_indices(m, m)
     n_a = iu.shape[1]
     a = values.new_zeros(*values.shape[:-1], m, m)
     a[..., iu[0], iu[1]] = values[..., :n_a]
     a[..., iu[1], iu[0]] = values[..., :n_a]
+    diag = torch.diagonal(a, dim1=-2, dim2=-1)
+    bad = (diag < 0).any(-1)
+    if m == 2:
+        bad = bad | (a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] ** 2 < 0)
+    elif m > 2:
+        bad = bad | (torch.linalg.eigvalsh(a)[..., 0] < 0)
+    if bool(bad.any()):
+        lam, V = torch.linalg.eigh(a[bad])
+        a = a.clone()
+        a[bad] = (V * lam.clamp(min=0.0)[..., None, :]) @ V.transpose(-1, -2)
     return a, values[..., n_a:]
 
 
