@@ -90,12 +90,12 @@ def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
         mean, V = nu.posterior(alpha)  # (CS, N, m), (CS, N, m, m) per unit β
         beta = out.variables.get("beta")
         b = 1.0 if beta is None else torch.as_tensor(beta.reshape(C * S, N))[..., None, None]
-        C = V / b
-        C = 0.5 * (C + C.transpose(-1, -2))
-        L, info = torch.linalg.cholesky_ex(C)
+        cov = V / b
+        cov = 0.5 * (cov + cov.transpose(-1, -2))
+        L, info = torch.linalg.cholesky_ex(cov)
         bad = info != 0
         if bool(bad.any()):  # nearly singular where a is huge (next to a support edge): a PSD square root
-            lam, Q = torch.linalg.eigh(C[bad])
+            lam, Q = torch.linalg.eigh(cov[bad])
             L = L.clone()
             L[bad] = Q * lam.clamp(min=0.0).sqrt()[..., None, :]
         z = torch.as_tensor(np.random.default_rng([int(seed), 20_261_222]).standard_normal(mean.shape))

@@ -141,3 +141,24 @@ def test_spec_validation():
     assert svo.LikelihoodSpec.paper().nuisance is None
     assert svo.LikelihoodSpec(nuisance=None).replace(actions="longitudinal").nuisance is None
     assert svo.LikelihoodSpec().replace(indefinite="floor").nuisance is None
+
+
+def test_nuisance_draws_where_the_statistics_are_extreme(synthetic_windows):
+    """Next to a support edge a = J₁ᵀPJ₁ is huge and (a + Σ⁻¹)⁻¹ nearly singular, and an interpolant
+    can overshoot a below 0: the draws of ν stay finite, and a is projected onto the PSD cone."""
+    from svo_infer.infer.samplers import SamplerOutput, _with_beta
+    from svo_infer.model.likelihood.nuisance import _unpack
+
+    w = synthetic_windows(n=2, seed=5)
+    lik = svo.LikelihoodSpec(rationality=None, actions="longitudinal").build(w)
+    nu = lik.parts().nuisance
+    for st in nu.stats[:3]:  # the packed a (upper triangle of 2 × 2)
+        st.coeffs *= 1e12
+        st.dcoeffs *= 1e12
+    nu._memo.clear()
+    out = _with_beta(SamplerOutput(np.zeros((1, 5, 2)), {}, {}), lik, seed=0)
+    for name in nu.names:
+        assert np.isfinite(out.variables[name]).all()
+    a, _ = _unpack(torch.tensor([[-1.0, 0.0, 2.0, 0.3, 0.1]], dtype=torch.float64), 2)
+    assert float(torch.linalg.eigvalsh(a).min()) >= 0.0
+    assert torch.allclose(a, torch.tensor([[[0.0, 0.0], [0.0, 2.0]]], dtype=torch.float64))
