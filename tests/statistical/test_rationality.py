@@ -249,3 +249,40 @@ def test_sbc_of_the_joint_alpha_beta_posterior(runslow):
         p = scipy.stats.chisquare(counts).pvalue
         print(f"SBC joint {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01
+
+
+def test_sbc_of_alpha_beta_and_the_desired_speed(runslow):
+    """Simulation-based calibration with the desired speed integrated out: α ~ TN prior, β ~ Gamma(2, 2),
+    δv ~ N(0, σ²/β) (the conjugate prior of ``NuisancePrior``); one window each from the Laplace
+    Gaussian of β R_α at the desired speed v̂ + δv, estimated with v̂ assumed and δv integrated out
+    (window scoring, the law the windows were drawn from). The ranks of α, β and the desired speed
+    among exact posterior draws are uniform (χ² p > 0.01)."""
+    from dataclasses import replace
+
+    import scipy.stats
+
+    from svo_infer.model.likelihood import NuisancePrior
+
+    R, L, sigma = (600 if runslow else 200), 99, 3.0
+    g = torch.Generator().manual_seed(17)
+    alpha = svo.default_prior().icdf(torch.rand(R, generator=g, dtype=torch.float64))
+    u = torch.rand(R, generator=g, dtype=torch.float64).numpy()
+    beta = torch.as_tensor(scipy.stats.gamma.ppf(u, 2.0, scale=0.5))
+    dv = sigma * torch.randn(R, generator=g, dtype=torch.float64) / beta.sqrt()
+    rw = RewardModel.response()
+    base = synthetic_windows(R, seed=18)
+    drawn = laplace_windows(replace(base, desired_speed=base.desired_speed + dv), alpha, reward=rw, seed=19,
+                            beta=beta)
+    w = replace(drawn, desired_speed=base.desired_speed)  # the estimator assumes v̂
+    spec = LikelihoodSpec(reward=rw, laplace="optimum", rationality=RAT, scoring="window", censor=None,
+                          nuisance=NuisancePrior(desired_speed=sigma, progress=None))
+    post = svo.estimate(w, likelihood=spec, sampler=svo.Grid(num_chains=1, num_samples=L), seed=1, progress=False,
+                        warn=False)
+    truths = (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta),
+              ("desired_speed", post.variables["desired_speed"], base.desired_speed + dv))
+    for name, draws, truth in truths:
+        ranks = (draws.reshape(-1, R) < truth.numpy()[None]).sum(0)
+        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
+        p = scipy.stats.chisquare(counts).pvalue
+        print(f"SBC with the desired speed integrated, {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
+        assert p > 0.01
