@@ -71,7 +71,9 @@ def test_track_uses_reward_file(merge_sample, tmp_path):
     """--reward changes the estimate (the sample's drivers use the default weights × 5)."""
     path, reward = merge_sample
     outs = {}
-    for name, extra in (("default", []), ("sample", ["--reward", reward])):
+    runs = (("default", []), ("sample", ["--reward", reward]),
+            ("default-assumed", ["--tastes", "assumed"]), ("sample-assumed", ["--reward", reward, "--tastes", "assumed"]))
+    for name, extra in runs:
         out = tmp_path / name
         rc = main(["track", path, "--vehicles", "1", "--update", "forget", "--method", "grid", "--actions",
                    "longitudinal", "--scoring", "window", "--out", str(out), "--quiet"] + extra)
@@ -86,8 +88,9 @@ def test_track_uses_reward_file(merge_sample, tmp_path):
                                                   scoring="window")).table
     np.testing.assert_allclose(outs["sample"]["mean"], api["mean"], atol=1e-10)
     np.testing.assert_allclose(outs["sample"]["sd"], api["sd"], atol=1e-10)
-    # and it is not the default's (with the tastes integrated out and β inferred, the file's 5× weights no
-    # longer make the first windows far sharper, as they did with the tastes assumed)
+    # 5× weights: the first windows (the target yielding, α = 3π/4) are far sharper — with the tastes
+    # assumed (integrated out, the file's weights move the means, and the API equality above holds)
+    assert (outs["sample-assumed"]["sd"].iloc[:10] < 0.5 * outs["default-assumed"]["sd"].iloc[:10]).all()
     assert np.abs(outs["sample"]["mean"] - outs["default"]["mean"]).max() > 0.05
 
 
@@ -119,12 +122,13 @@ def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
 def test_estimate_uses_reward_file_and_rejects_bad_ones(merge_sample, tmp_path, capsys):
     path, reward = merge_sample
     means = []
-    for extra in ([], ["--reward", reward]):
-        out = tmp_path / f"est{len(extra)}"
+    for k, extra in enumerate(([], ["--reward", reward], ["--tastes", "assumed"], ["--reward", reward, "--tastes", "assumed"])):
+        out = tmp_path / f"est{k}"
         assert main(["estimate", path, "--vehicle", "1", "--method", "grid", "--stride", "20",
                      "--actions", "longitudinal", "--out", str(out), "--quiet"] + extra) == 0
         means.append(pd.read_csv(out / "summary.csv")["mean"].to_numpy())
-    assert np.abs(means[1] - means[0]).max() > 0.05  # the file's weights were used
+    assert np.abs(means[3] - means[2]).max() > 0.1  # the file's weights were used (tastes assumed)
+    assert np.abs(means[1] - means[0]).max() > 0.05  # and with the tastes integrated
     import svo_infer as svo
 
     api = svo.estimate(svo.windows(svo.resample(svo.read_tracks(path), hz=5), vehicle_id=1, stride=20),

@@ -35,23 +35,11 @@ import numpy as np
 import torch
 
 import svo_infer as svo
-from svo_infer.analysis.statistics import auc
+from svo_infer.analysis.statistics import auc, bootstrap_auc
 from svo_infer.analysis.validity import validate_merges
 from svo_infer.model.reward import FEATURE_SETS, MergerGap, RewardModel
 from svo_infer.model.reward.neighbour_features import _lane_weight
 from svo_infer.sim.merges import merge_pairs
-
-
-def bootstrap_auc_interval(score, label, n_boot, rng, level=0.90):
-    """Stratified bootstrap interval of :func:`auc` (positives and negatives resampled within
-    their class, as :func:`~svo_infer.analysis.statistics.bootstrap_auc`) at ``level``."""
-    score, y = np.asarray(score, float), np.asarray(label, bool)
-    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
-    vals = np.array([auc(score[i], y[i]) for i in
-                     (np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
-                      for _ in range(n_boot))])
-    q = (1 - level) / 2
-    return float(np.quantile(vals, q)), float(np.quantile(vals, 1 - q))
 
 
 class PotentialMergerGap(MergerGap):
@@ -111,7 +99,7 @@ def main(argv=None):
                                   n_boot=200, repeats=2, seed=a.seed)
             ev = rep.events[rep.events["left_out_pre"] == ""]
             alpha, y = ev["alpha_pre"].to_numpy(), ev["yielded"].astype(bool).to_numpy()
-            lo, hi = bootstrap_auc_interval(alpha, y, a.n_boot, np.random.default_rng(a.seed))
+            lo, hi = bootstrap_auc(alpha, y, a.n_boot, np.random.default_rng(a.seed), level=0.90)
             r = dict(which=which, actions=actions, pairs=a.pairs, seed=a.seed, features=list(rm.feature_names),
                      n=int(len(ev)), n_yield=int(y.sum()), n_not=int((~y).sum()),
                      auc=float(auc(alpha, y)), auc_low90=lo, auc_high90=hi,

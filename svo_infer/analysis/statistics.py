@@ -159,17 +159,27 @@ def cross_validate(
     return out
 
 
-def bootstrap_auc(score, label, n_boot: int, rng: np.random.Generator) -> tuple[float, float]:
-    """Stratified bootstrap 95 % interval ``(low, high)`` of :func:`auc`: ``n_boot`` resamples,
-    each drawing the positives and the negatives with replacement within their class."""
-    score = np.asarray(score, np.float64)
+def _stratified_bootstrap(stat, label, n_boot: int, rng: np.random.Generator,
+                          level: float = 0.95) -> tuple[float, float]:
+    """Central ``level`` interval ``(low, high)`` of ``stat(i)`` over ``n_boot`` resamples ``i`` of
+    the indices, each drawing the positives and the negatives of ``label`` with replacement within
+    their class."""
     y = np.asarray(label, bool)
     pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
     vals = np.empty(n_boot)
     for b in range(n_boot):
-        i = np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
-        vals[b] = auc(score[i], y[i])
-    return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
+        vals[b] = stat(np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))])
+    tail = (1 - level) / 2
+    return float(np.quantile(vals, tail)), float(np.quantile(vals, 1 - tail))
+
+
+def bootstrap_auc(score, label, n_boot: int, rng: np.random.Generator, level: float = 0.95) -> tuple[float, float]:
+    """Stratified bootstrap interval ``(low, high)`` of :func:`auc` (central ``level``, default 95 %):
+    ``n_boot`` resamples, each drawing the positives and the negatives with replacement within
+    their class."""
+    score = np.asarray(score, np.float64)
+    y = np.asarray(label, bool)
+    return _stratified_bootstrap(lambda i: auc(score[i], y[i]), y, n_boot, rng, level)
 
 
 def bootstrap_mean(values, label, n_boot: int, rng: np.random.Generator) -> tuple[float, float]:
@@ -177,13 +187,7 @@ def bootstrap_mean(values, label, n_boot: int, rng: np.random.Generator) -> tupl
     ``n_boot`` resamples, each drawing the events of each ``label`` class with replacement
     within their class (as :func:`bootstrap_auc`)."""
     v = np.asarray(values, np.float64)
-    y = np.asarray(label, bool)
-    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
-    vals = np.empty(n_boot)
-    for b in range(n_boot):
-        i = np.r_[rng.choice(pos, len(pos)), rng.choice(neg, len(neg))]
-        vals[b] = v[i].mean()
-    return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
+    return _stratified_bootstrap(lambda i: v[i].mean(), label, n_boot, rng)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

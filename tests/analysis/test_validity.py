@@ -277,6 +277,15 @@ def test_validate_cli_where_yielding_depends_on_svo(tmp_path, capsys, n_pairs):
         assert not r["no_information"] and r["share_informative"] > 0.5
     assert (out / "validity.png").stat().st_size > 20_000
     assert set(pd.read_csv(out / "vehicles.csv")["group"]) == {"merging", "non_merging"}
+    # the same targets on the default model (tastes integrated): reported as missed, not dropped
+    out2 = tmp_path / "out-default"
+    assert main(["validate", str(csv), "--map", str(osm), "--reward", str(reward), "--actions", "longitudinal",
+                 "--out", str(out2), "--quiet"]) == 0
+    capsys.readouterr()
+    rho = _roles(pd.read_csv(out2 / "events.csv"), pairs)[["alpha", "alpha_pre"]].corr("spearman").iloc[0, 1]
+    low = min(json.loads((out2 / "validity.json").read_text())["metrics"][k]["auc_svo_low"] for k in ("pre", "early"))
+    if not (rho > 0.8 and low > 0.5):
+        pytest.xfail(f"default model (tastes integrated): rank correlation {rho:.2f}, lowest AUC bound {low:.2f}")
 
 
 @pytest.mark.slow

@@ -29,6 +29,7 @@ from svo_infer.model.likelihood import (
     RationalityPrior,
 )
 from svo_infer.model.priors import default_prior
+from svo_infer.model.reward import FEATURE_SETS, RewardModel
 
 
 def _model_draws(R, spec, seed=3, beta=1.0):
@@ -127,9 +128,11 @@ def test_sign_unidentified_without_follower():
     lo, hi = float(prior.low), float(prior.high)
     lik = spec.build(lone, lo, hi)
     a = torch.linspace(0.05, 1.5, 30, dtype=torch.float64)[:, None].expand(-1, 3)
-    # direct; symmetric up to what the merger-gap feature's smooth lane and approach gates leak onto a
-    # same-lane car that does not move laterally (up to 3e-6 nats; to 1e-12 before that feature)
-    np.testing.assert_allclose(lik.log_prob(a).numpy(), lik.log_prob(-a).numpy(), rtol=0, atol=1e-5)
+    # direct: exactly symmetric where R_g is exactly 0 — the default reward's merger-gap feature leaks up to
+    # 3e-6 nats onto a same-lane car through its smooth gates, so the exact check uses the response reward
+    # without it (the flag below is on the default reward)
+    exact = spec.replace(reward=RewardModel(features=FEATURE_SETS["response-v1"])).build(lone, lo, hi)
+    np.testing.assert_allclose(exact.log_prob(a).numpy(), exact.log_prob(-a).numpy(), rtol=0, atol=1e-12)
     assert sign_unidentified(lik).all()
     assert not sign_unidentified(spec.build(full, lo, hi)).any()
     post = estimate(lone, likelihood=spec, progress=False, warn=False)

@@ -66,6 +66,11 @@ def test_stop_and_go_queue_excludes_prosocial_on_24_s_tracks():
     msg = last[["vehicle_id", "mean", "sd", "hdi_low", "hdi_high"]].round(2).to_string()
     assert ((last["hdi_low"] <= 0) & (0 <= last["hdi_high"])).all(), msg
     assert (last["hdi_high"] < math.pi / 4).all(), msg
+    default = _pooled(wins, svo.LikelihoodSpec.social(actions="longitudinal"))  # the tastes integrated
+    ok = ((default["hdi_low"] <= 0) & (0 <= default["hdi_high"]) & (default["hdi_high"] < math.pi / 4)).all()
+    if not ok:  # the target, on the default model: reported as missed, not dropped
+        pytest.xfail("default model (tastes integrated): " + default[["vehicle_id", "mean", "hdi_low", "hdi_high"]]
+                     .round(2).to_string())
 
 
 def test_the_papers_configuration_reads_the_same_queue_as_altruists(stop_and_go):

@@ -226,6 +226,8 @@ def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
     assert len(tab) == 60
     assert out["assumed"][0] >= 0.85
     assert out["window"][0] < 0.85
+    if out["default"][0] < 0.85:  # the target, on the default model: reported as missed, not dropped
+        pytest.xfail(f"default model (tastes integrated): coverage {out['default'][0]:.2f} < 0.85")
 
 
 @pytest.mark.slow

@@ -39,7 +39,7 @@ import torch
 
 from svo_infer.model.likelihood.interpolant import ChebyshevLogLik
 
-__all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms"]
+__all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms", "integrate_stats"]
 
 #: The nuisance parameters, in the order of the ν axis.
 NUISANCE_NAMES = ("desired_speed", "progress")
@@ -151,6 +151,17 @@ def _unpack(values: torch.Tensor, m: int):
     return a, values[..., n_a:]
 
 
+def integrate_stats(q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor, variances: torch.Tensor):
+    """Q', L' (..., N) from Q, L (..., N), the packed statistics (..., N, E) and diag(Σ) (m,):
+    ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|``."""
+    m = len(variances)
+    a, b = _unpack(stats, m)
+    sig = variances.to(q.dtype)
+    sol = torch.linalg.solve(a + torch.diag_embed(1.0 / sig).expand_as(a), b[..., None])[..., 0]
+    logdet = torch.logdet(torch.eye(m, dtype=q.dtype) + sig[:, None] * a)
+    return q + 0.5 * (b * sol).sum(-1), ld - logdet
+
+
 @dataclass
 class NuisanceParts:
     """Interpolants in α of the nuisance statistics of N windows (see the module docstring).
@@ -194,18 +205,7 @@ class NuisanceParts:
 
     def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor):
         """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad]."""
-        return self.apply_values(q, ld, self._stats(alpha))
-
-    def apply_values(self, q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor):
-        """Q', L' (..., N) from Q, L (..., N) and the packed statistics (..., N, E)."""
-        a, b = _unpack(stats, self.m)
-        sig = self.variances.to(q.dtype)
-        eye = torch.eye(self.m, dtype=q.dtype)
-        Mx = a + torch.diag_embed(1.0 / sig).expand_as(a)  # a + Σ⁻¹
-        sol = torch.linalg.solve(Mx, b[..., None])[..., 0]
-        gain = 0.5 * (b * sol).sum(-1)
-        logdet = torch.logdet(eye + sig[:, None] * a)
-        return q + gain, ld - logdet
+        return integrate_stats(q, ld, self._stats(alpha), self.variances)
 
     def posterior(self, alpha: torch.Tensor):
         """Mean (..., N, m) (absolute: offset + E[ν | α]) and per-unit-β covariance

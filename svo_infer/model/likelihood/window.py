@@ -43,6 +43,7 @@ from svo_infer.model.likelihood.nuisance import (
     NuisanceParts,
     NuisancePrior,
     fit_stats,
+    integrate_stats,
     nuisance_terms,
 )
 from svo_infer.model.likelihood.spec import (
@@ -216,24 +217,23 @@ class LaplaceLikelihood(WindowLikelihood):
                 else torch.ones(len(self.windows), dtype=torch.float64) for nm in self.nuisance.names]
         return torch.stack(cols, -1)
 
-    def _apply_stats(self, q, ld, alpha, stats):
+    def _integrated(self, q, ld, stats):
         """Q', L' from node values q, ld (P, n) and statistics (P, n, E)."""
-        nu = NuisanceParts([], self.nuisance.variances, self.nuisance.names, q.new_zeros(q.shape[1], 1))
-        return nu.apply_values(q, ld, stats)
+        return integrate_stats(q, ld, stats, self.nuisance.variances)
 
-    def _fit_error(self, fq, fl, q, ld, st) -> torch.Tensor:
+    def _fit_error(self, fq, fl, q, ld, st=None, fs=None) -> torch.Tensor:
         """(n,) estimated interpolation error [nats] of the fits fq, fl of node values q, ld (P, n);
-        with nuisance statistics st (P, n, E), plus their fits' errors carried into Q' + ½L' (each
-        statistic moved by its own estimated error, all up and all down, at every node)."""
+        with nuisance statistics st (P, n, E) and their fits fs, plus the fits' errors carried into
+        Q' + ½L' (each statistic moved by its own estimated error, all up and all down, at every node)."""
         err = fq.error + 0.5 * fl.error
         if st is None:
             return err
-        es = torch.stack([f.error for f in fit_stats(st, self.low, self.high)], -1)  # (n, E)
-        q0, l0 = self._apply_stats(q, ld, None, st)
+        es = torch.stack([f.error for f in fs], -1)  # (n, E)
+        q0, l0 = self._integrated(q, ld, st)
         base = q0 + 0.5 * l0
         moved = []
         for sign in (1.0, -1.0):
-            q1, l1 = self._apply_stats(q, ld, None, st + sign * es)
+            q1, l1 = self._integrated(q, ld, st + sign * es)
             moved.append(((q1 + 0.5 * l1) - base).abs().amax(0))
         return err + torch.maximum(*moved)
 
@@ -243,7 +243,7 @@ class LaplaceLikelihood(WindowLikelihood):
         zeroed (they then add nothing along a track). Without nuisance, unchanged."""
         if st is None:
             return q, ld, st
-        q, ld = self._apply_stats(q, ld, None, st[:, cols])
+        q, ld = self._integrated(q, ld, st[:, cols])
         st = st.clone()
         st[:, cols] = 0.0
         return q, ld, st
@@ -256,7 +256,7 @@ class LaplaceLikelihood(WindowLikelihood):
         integrated (as :meth:`log_prob` uses them)."""
         q, ld, _, stats = self._eval(alpha, self.regularised)
         if nuisance and stats is not None:
-            q, ld = self._apply_stats(q, ld, alpha, stats)
+            q, ld = self._integrated(q, ld, stats)
         return q, ld
 
     def _eval(self, alpha: torch.Tensor, floor: torch.Tensor | None = None):
@@ -577,7 +577,7 @@ class LaplaceLikelihood(WindowLikelihood):
             fs = None if st is None else fit_stats(st, self.low, self.high)
             self.degree_used = torch.full((len(self.windows),), self.degree, dtype=torch.long)
             deg = self.degree
-            todo = torch.nonzero(self._fit_error(fq, fl, q, ld, st) > INTERP_TOL)[:, 0]
+            todo = torch.nonzero(self._fit_error(fq, fl, q, ld, st, fs) > INTERP_TOL)[:, 0]
             qn, ldn = q_raw[:, todo], ld_raw[:, todo]  # raw node values of the windows still being refined
             sn = None if st_raw is None else st_raw[:, todo]
             while len(todo) and 2 * deg <= MAX_DEGREE:
@@ -617,13 +617,15 @@ class LaplaceLikelihood(WindowLikelihood):
                 gl = ChebyshevLogLik.fit(ld2.T.contiguous(), self.low, self.high)
                 fq, fl = (_pad(f, deg) for f in (fq, fl))
                 pairs = [(fq, gq), (fl, gl)]
+                gs = None
                 if fs is not None:
                     fs = [_pad(f, deg) for f in fs]
-                    pairs += list(zip(fs, fit_stats(st2, self.low, self.high), strict=True))
+                    gs = fit_stats(st2, self.low, self.high)
+                    pairs += list(zip(fs, gs, strict=True))
                 for f, g in pairs:
                     f.coeffs[todo], f.dcoeffs[todo], f.error[todo] = g.coeffs, g.dcoeffs, g.error
                 self.degree_used[todo] = deg
-                keep = self._fit_error(gq, gl, q2, ld2, st2) > INTERP_TOL
+                keep = self._fit_error(gq, gl, q2, ld2, st2, gs) > INTERP_TOL
                 todo, qn, ldn = todo[keep], qn[:, keep], ldn[:, keep]
                 sn = None if sn is None else sn[:, keep]
             if support is not None:

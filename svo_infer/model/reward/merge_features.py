@@ -17,6 +17,8 @@ import torch
 from svo_infer.model.reward.features import RG, VX, Feature, X, Y
 from svo_infer.model.reward.neighbour_features import (
     _behind_gate,
+    _braking_response,
+    _braking_terms,
     _lane_sum,
     _lane_weight,
     _softplus,
@@ -116,17 +118,10 @@ class MergerGap(Feature):
         vx = v.vx[..., None]
         p = vx * self.T + vx * (vx - vk) / c2
         ss = self.S0 + _softplus(p)  # s* [m]
-        q = (ss / s) ** 2
-        kappa = self.A_MAX / self.B_MAX
-        C = (self.B_MAX / self.A_RESP) ** 2
-        t = torch.tanh(kappa * q)
-        H = C * t**2
+        H, h1, h2 = _braking_response(s, ss, self.A_MAX, self.B_MAX, self.A_RESP)
         value = -(m * lane[0] * a * H).sum(-1)
         if not derivatives:
             return value, None, None
-        sech2 = 1 - t**2
-        h1 = 2 * C * kappa * t * sech2  # dH/dq
-        h2 = 2 * C * kappa**2 * sech2 * (1 - 3 * t**2)  # d²H/dq²
         sz = torch.sigmoid(z)
         free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
         s1, s2 = -free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
@@ -134,13 +129,5 @@ class MergerGap(Feature):
         pv = self.T + (2 * vx - vk) / c2  # dp/dvx [s]
         ss1 = sp * pv
         ss2 = sp * (1 - sp) * pv**2 + sp * (2 / c2)
-        qx = -2 * ss**2 * s1 / s**3
-        qxx = 6 * ss**2 * s1**2 / s**4 - 2 * ss**2 * s2 / s**3
-        qv = 2 * ss * ss1 / s**2
-        qvv = 2 * (ss1**2 + ss * ss2) / s**2
-        qxv = -4 * ss * ss1 * s1 / s**3
-        Hx, Hv = h1 * qx, h1 * qv
-        Hxx, Hxv, Hvv = h2 * qx**2 + h1 * qxx, h2 * qx * qv + h1 * qxv, h2 * qv**2 + h1 * qvv
-        P = (a * H, a1 * H + a * Hx, a * Hv, a2 * H + 2 * a1 * Hx + a * Hxx, a1 * Hv + a * Hxv,
-             a * Hvv)  # fmt: skip
+        P = _braking_terms((a, a1, a2), H, h1, h2, s, ss, s1, s2, ss1, ss2)
         return (value, *_lane_sum(m, lane, P))

@@ -162,6 +162,34 @@ def _lane_sum(m, lane, P):
     return grad, hess
 
 
+def _braking_response(s, ss, a_max: float, b_max: float, a_resp: float):
+    """The saturated IDM braking of a follower at gap ``s`` [m] with desired gap ``ss`` (s*) [m]:
+    ``H = (B_MAX tanh(A_MAX q / B_MAX) / A_RESP)²``, ``q = (s*/s)²`` (|a_int| / A_MAX), and
+    ``dH/dq``, ``d²H/dq²``; all (N, T, K)."""
+    q = (ss / s) ** 2
+    kappa = a_max / b_max
+    C = (b_max / a_resp) ** 2
+    t = torch.tanh(kappa * q)
+    sech2 = 1 - t**2
+    return C * t**2, 2 * C * kappa * t * sech2, 2 * C * kappa**2 * sech2 * (1 - 3 * t**2)
+
+
+def _braking_terms(gate, H, h1, h2, s, ss, s1, s2, ss1, ss2):
+    """``P = (γH, ∂x, ∂vx, ∂xx, ∂xvx, ∂vxvx)`` of a gated braking term ``γ(x) H(q(s(x), s*(vx)))``
+    for :func:`_lane_sum`: gate ``(γ, γ', γ'')`` in x, H and its q-derivatives from
+    :func:`_braking_response`, the gap's x-derivatives ``s1, s2`` and s*'s vx-derivatives
+    ``ss1, ss2``."""
+    g, g1, g2 = gate
+    qx = -2 * ss**2 * s1 / s**3
+    qxx = 6 * ss**2 * s1**2 / s**4 - 2 * ss**2 * s2 / s**3
+    qv = 2 * ss * ss1 / s**2
+    qvv = 2 * (ss1**2 + ss * ss2) / s**2
+    qxv = -4 * ss * ss1 * s1 / s**3
+    Hx, Hv = h1 * qx, h1 * qv
+    Hxx, Hxv, Hvv = h2 * qx**2 + h1 * qxx, h2 * qx * qv + h1 * qxv, h2 * qv**2 + h1 * qvv
+    return (g * H, g1 * H + g * Hx, g * Hv, g2 * H + 2 * g1 * Hx + g * Hxx, g1 * Hv + g * Hxv, g * Hvv)
+
+
 class GapAhead(Feature):
     r"""``-Σ_k ω(Δy) (1 - β(Δx)) exp(-gap / (TAU_E vx⁺ + S0_E))``: the driver's own headway.
 
@@ -262,31 +290,16 @@ class FollowerBraking(Feature):
         k1 = -vk / (2 * math.sqrt(self.A_MAX * self.B))  # dp/dvx [s]
         p = vk * self.T + vk * (vk - v.vx[..., None]) / (2 * math.sqrt(self.A_MAX * self.B))
         ss = self.S0 + _softplus(p)  # s* [m]
-        q = (ss / s) ** 2  # |a_int| / A_MAX
-        kappa = self.A_MAX / self.B_MAX
-        C = (self.B_MAX / self.A_RESP) ** 2
-        t = torch.tanh(kappa * q)
-        H = C * t**2  # (a_k / A_RESP)²
+        H, h1, h2 = _braking_response(s, ss, self.A_MAX, self.B_MAX, self.A_RESP)  # H = (a_k / A_RESP)²
         value = -(m * lane[0] * b * H).sum(-1)
         if not derivatives:
             return value, None, None
-        sech2 = 1 - t**2
-        h1 = 2 * C * kappa * t * sech2  # dH/dq
-        h2 = 2 * C * kappa**2 * sech2 * (1 - 3 * t**2)  # d²H/dq²
         sz = torch.sigmoid(z)
         free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
         s1, s2 = free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
         sp = torch.sigmoid(p)
         ss1, ss2 = sp * k1, sp * (1 - sp) * k1**2  # ds*/dvx, d²s*/dvx²
-        qx = -2 * ss**2 * s1 / s**3
-        qxx = 6 * ss**2 * s1**2 / s**4 - 2 * ss**2 * s2 / s**3
-        qv = 2 * ss * ss1 / s**2
-        qvv = 2 * (ss1**2 + ss * ss2) / s**2
-        qxv = -4 * ss * ss1 * s1 / s**3
-        Hx, Hv = h1 * qx, h1 * qv
-        Hxx, Hxv, Hvv = h2 * qx**2 + h1 * qxx, h2 * qx * qv + h1 * qxv, h2 * qv**2 + h1 * qvv
-        P = (b * H, b1 * H + b * Hx, b * Hv, b2 * H + 2 * b1 * Hx + b * Hxx, b1 * Hv + b * Hxv,
-             b * Hvv)  # fmt: skip
+        P = _braking_terms((b, b1, b2), H, h1, h2, s, ss, s1, s2, ss1, ss2)
         return (value, *_lane_sum(m, lane, P))
 
 
