@@ -38,7 +38,6 @@ import svo_infer as svo
 from svo_infer.analysis.statistics import auc, bootstrap_auc
 from svo_infer.analysis.validity import validate_merges
 from svo_infer.model.reward import FEATURE_SETS, MergerGap, RewardModel
-from svo_infer.model.reward.neighbour_features import _lane_weight
 from svo_infer.sim.merges import merge_pairs
 
 
@@ -48,15 +47,8 @@ class PotentialMergerGap(MergerGap):
 
     G_MIN = 0.25
 
-    def lateral(self, dy, vy_k):
-        def gate(g):
-            return self.G_MIN + (1 - self.G_MIN) * g
-
-        gp = gate(torch.sigmoid((vy_k - self.V0) / self.VS))
-        gm = gate(torch.sigmoid((-vy_k - self.V0) / self.VS))
-        wp = _lane_weight(dy - self.LANE_OFFSET, self.LANE_SIGMA)
-        wm = _lane_weight(dy + self.LANE_OFFSET, self.LANE_SIGMA)
-        return tuple(gp * a + gm * b for a, b in zip(wp, wm, strict=True))
+    def gates(self, vy_k):
+        return tuple(self.G_MIN + (1 - self.G_MIN) * g for g in super().gates(vy_k))
 
 
 def rewards():

@@ -54,6 +54,7 @@ from svo_infer.infer.pyro_model import (
     svo_rational_model,
 )
 from svo_infer.model.distributions import TruncatedNormal
+from svo_infer.model.likelihood.nuisance import psd_cholesky
 
 __all__ = ["Sampler", "Grid", "HMC", "PaperHMC", "NUTS", "SAMPLERS", "as_sampler", "make_sampler", "SamplerOutput"]
 
@@ -91,13 +92,7 @@ def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
         beta = out.variables.get("beta")
         b = 1.0 if beta is None else torch.as_tensor(beta.reshape(C * S, N))[..., None, None]
         cov = V / b
-        cov = 0.5 * (cov + cov.transpose(-1, -2))
-        L, info = torch.linalg.cholesky_ex(cov)
-        bad = info != 0
-        if bool(bad.any()):  # nearly singular where a is huge (next to a support edge): a PSD square root
-            lam, Q = torch.linalg.eigh(cov[bad])
-            L = L.clone()
-            L[bad] = Q * lam.clamp(min=0.0).sqrt()[..., None, :]
+        L = psd_cholesky(0.5 * (cov + cov.transpose(-1, -2)))  # (nearly singular next to a support edge)
         z = torch.as_tensor(np.random.default_rng([int(seed), 20_261_222]).standard_normal(mean.shape))
         draw = (mean + (L @ z[..., None])[..., 0]).numpy()
         for j, name in enumerate(nu.names):

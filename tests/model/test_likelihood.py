@@ -174,10 +174,10 @@ def test_log_z_against_importance_sampling(features):
 def test_chebyshev_interpolant_matches_exact(features):
     w = synthetic_windows(4, seed=4)
     reward = RewardModel.paper() if features == "paper" else RewardModel.response()
-    # the optimum's node values carry Newton's stopping noise: a last step < 1e-9 m/s² (_NEWTON_TOL)
-    # leaves −H(u*) exact to O(1e-9 · ∂³R): below 1e-8 nats on the paper's reward, ≈ 1e-7 on the
-    # response reward's smooth gates (a case added with that reward; 10⁴ below INTERP_TOL)
-    tol = {"paper": 1e-8, "response": 1e-6}[features]
+    # the optimum's node values carry Newton's stopping noise: a last step < 1e-6 m/s² (_NEWTON_TOL)
+    # leaves −H(u*) exact to O(1e-6 · ∂³R): 1.2e-8 nats measured on the paper's reward (1e-9 m/s²
+    # gave < 1e-8), below 1e-6 on the response reward's smooth gates (10³ below INTERP_TOL)
+    tol = {"paper": 1e-7, "response": 1e-6}[features]
     for laplace in ("demo", "optimum"):
         L = LaplaceLikelihood(w, reward=reward, laplace=laplace, degree=48, **WINDOW)
         interp = L.interpolant()

@@ -102,11 +102,11 @@ def test_derivatives_match_autograd_on_random_contexts(seed):
 
 def test_derivatives_match_autograd_with_gates_at_their_edges():
     """The ahead-or-beside gate at both ends of its ramp (Δx = 0, 2ℓ, ± 1e-3) and on it, the
-    floor of the gap (Δx = -ℓ), the approach gate at V0 ± VS; the lateral weight at its peak
+    floor of the gap (Δx = -ℓ), the approach gate at both ends of its ramp (V0 ± VH) and on it; the lateral weight at its peak
     and between."""
     dxs = [-L - 8.0, -L - 1e-3, -L, -L + 1e-3, -0.5 * L, -1e-3, 0.0, 1e-3, 0.5 * L, L,
            2 * L - 1e-3, 2 * L, 2 * L + 1e-3, 3 * L]  # fmt: skip
-    vys = [MG.V0 - MG.VS, MG.V0, MG.V0 + MG.VS, 1.5]
+    vys = [MG.V0 - MG.VH, MG.V0 - 0.5 * MG.VH, MG.V0, MG.V0 + MG.VH, 1.5]
     dys = [MG.LANE_OFFSET, 0.5 * MG.LANE_OFFSET, MG.LANE_OFFSET + MG.LANE_SIGMA]
     grid = torch.tensor(
         [(x, yy, vy) for x in dxs for yy in dys for vy in vys], dtype=torch.float64
@@ -139,7 +139,7 @@ def test_value_is_the_saturated_idm_braking_of_the_ego_behind_the_merger():
     vy_k = torch.full_like(dx, 1.0)  # toward the ego (it is on the ego's −y side)
     value = MG.evaluate(LocalVariable(*_local(len(gaps), 1, 22.0).unbind(-1)),
                         _context(dx, dy, vx_k, vy_k), derivatives=False)[0]  # fmt: skip
-    lat = 1 / (1 + math.exp(-(1.0 - MG.V0) / MG.VS))
+    lat = 1.0  # the approach gate is 1 above V0 + VH
     want = [_hand(float(gp), 22.0, 18.0, lateral=lat) for gp in gaps]
     # softplus smoothing of the gap and of s* is below 1e-6 relative at these gaps
     np.testing.assert_allclose(value[:, 0].numpy(), want, rtol=1e-6)
@@ -232,3 +232,30 @@ def test_response_registry_and_legacy_set(tmp_path):
     j = RewardModel.response().feature_names.index("merger_gap")
     vals = RewardModel.response().values(w, w.flat_actions())[:, j]
     torch.testing.assert_close(r_new - r_old, torch.sin(a) * 0.25 * vals)
+
+
+def test_rows_without_an_approaching_neighbour_are_skipped_exactly():
+    """Rows (windows or (α, window) elements) whose neighbours all keep their lane (approach gate
+    exactly 0) are left out of the evaluation: the result equals the dense evaluation of every
+    row, and those rows are exactly 0."""
+    g = torch.Generator().manual_seed(3)
+    N, T, K = 12, 4, 3
+    dx = -L - 10 * torch.rand(N, T, K, generator=g, dtype=torch.float64)
+    dy = MG.LANE_OFFSET + 0.5 * torch.randn(N, T, K, generator=g, dtype=torch.float64)
+    vx_k = torch.full_like(dx, 18.0)
+    vy_k = 0.15 * (2 * torch.rand(N, T, K, generator=g, dtype=torch.float64) - 1)  # keeping their lane (< V0 - VH)
+    moving = torch.tensor([1, 4, 5, 9])
+    vy_k[moving, 1:] = 0.8  # these rows' neighbours move toward the ego
+    ctx = _context(dx, dy, vx_k, vy_k)
+    v = LocalVariable(*_local(N, T, 22.0, g, scale=1.0).unbind(-1))
+    value, grad, hess = MG.evaluate(v, ctx)
+    dense = MG._evaluate(v, ctx, *MG.gates(ctx.neighbours[..., 3]), True)
+    torch.testing.assert_close(value, dense[0], rtol=0, atol=0)
+    for a in dense[1]:
+        torch.testing.assert_close(grad[a], dense[1][a].expand(N, T), rtol=0, atol=0)
+    for ab in dense[2]:
+        torch.testing.assert_close(hess[ab], dense[2][ab].expand(N, T), rtol=0, atol=0)
+    still = torch.ones(N, dtype=torch.bool)
+    still[moving] = False
+    assert value[still].abs().max() == 0 and (value[moving][:, 1:] < 0).all()
+    assert MG.evaluate(v, ctx, derivatives=False)[0].equal(value)

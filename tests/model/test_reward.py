@@ -51,6 +51,10 @@ def _rich_windows(n=4, seed=0):
     w.neighbour_mask = mask
     w.neighbours = w.neighbours.clone()
     w.neighbours[:, 1, :, 0] = w.states[:, :, 0] - 9.0  # a close follower: headway active
+    # a merger: ahead in the lane to the ego's +y side, moving toward it (merger gap active)
+    w.neighbours[:, 2, :, 0] = w.states[:, :, 0] + 10.0
+    w.neighbours[:, 2, :, 1] = w.states[:, :, 1] + 3.0
+    w.neighbours[:, 2, :, 3] = -0.8
     return w
 
 

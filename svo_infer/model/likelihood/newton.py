@@ -8,7 +8,7 @@ from svo_infer.model.likelihood.linalg import _chol_solve, _floored_step
 from svo_infer.model.reward import RewardDerivatives, RewardModel
 
 _OPT_BLOCK = 2048  # (α, window) elements per block of the optimum expansion's Newton solve
-_NEWTON_TOL = 1e-9  # [m/s²] Newton stops once every entry of its step is below this
+_NEWTON_TOL = 1e-6  # [m/s²] Newton stops once every entry of its step is below this
 
 
 class _OptimumSolver:
@@ -24,7 +24,9 @@ class _OptimumSolver:
     where −H is not positive definite) with backtracking on R (the largest of 1, ½, …, 2⁻⁸ that
     does not lower it); an element stops when every entry of its step is below
     :data:`_NEWTON_TOL` — that step is taken, and −H and its Cholesky factor are those of the
-    point it starts from (an O(1e-9) difference) — or after ``steps`` iterations.
+    point it starts from (an O(1e-6) relative difference: node values move by < 1e-6 nats, 10³
+    below the interpolation tolerance; 1e-9 took 25 % more evaluations for 1e-7 nats) —
+    or after ``steps`` iterations.
     """
 
     def __init__(self, windows, reward: RewardModel, derivs: RewardDerivatives, theta, entries, groups,

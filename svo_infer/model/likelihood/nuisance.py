@@ -39,7 +39,8 @@ import torch
 
 from svo_infer.model.likelihood.interpolant import ChebyshevLogLik
 
-__all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms", "integrate_stats"]
+__all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms", "integrate_stats",
+           "psd_cholesky"]
 
 #: The nuisance parameters, in the order of the ν axis.
 NUISANCE_NAMES = ("desired_speed", "progress")
@@ -129,21 +130,39 @@ def memo_key(alpha: torch.Tensor, *extra):
     return (alpha.data_ptr(), tuple(alpha.shape), tuple(alpha.stride()), float(alpha.sum()), *extra)
 
 
+def _project2(a: torch.Tensor) -> torch.Tensor:
+    """2 × 2 symmetric matrices (..., 2, 2) projected onto the PSD cone in closed form (a
+    negative eigenvalue set to 0): with eigenvalues λ₋ < 0 ≤ λ₊, ``λ₊ (a − λ₋ I) / (λ₊ − λ₋)``;
+    both negative: 0. Matrices that are PSD already are returned unchanged."""
+    p, r, s = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
+    half = 0.5 * (p + s)
+    rad = torch.sqrt((0.5 * (p - s)) ** 2 + r**2)
+    lo, hi = half - rad, half + rad
+    neg = lo < 0
+    if not bool(neg.any()):
+        return a
+    w = torch.where(neg & (hi > 0), hi / (hi - lo).clamp_min(torch.finfo(a.dtype).tiny), torch.zeros_like(hi))
+    eye = torch.eye(2, dtype=a.dtype)
+    proj = w[..., None, None] * (a - lo[..., None, None] * eye)
+    return torch.where(neg[..., None, None], proj, a)
+
+
 def _unpack(values: torch.Tensor, m: int):
     """a (..., m, m), b (..., m) from packed statistics (..., E). ``a = J₁ᵀPJ₁`` is positive
-    semi-definite; an interpolant can overshoot below that (near a support edge), so a matrix with a
-    negative eigenvalue is projected onto the PSD cone (its negative eigenvalues set to 0)."""
+    semi-definite (of rank 1 when one first-action entry is scored, so its determinant is 0 up to
+    rounding); an interpolant can overshoot below that (near a support edge), so a matrix with a
+    negative eigenvalue is projected onto the PSD cone (its negative eigenvalues set to 0; closed
+    form for m ≤ 2)."""
     iu = torch.triu_indices(m, m)
     n_a = iu.shape[1]
     a = values.new_zeros(*values.shape[:-1], m, m)
     a[..., iu[0], iu[1]] = values[..., :n_a]
     a[..., iu[1], iu[0]] = values[..., :n_a]
-    diag = torch.diagonal(a, dim1=-2, dim2=-1)
-    bad = (diag < 0).any(-1)
+    if m == 1:
+        return a.clamp_min(0.0), values[..., n_a:]
     if m == 2:
-        bad = bad | (a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] ** 2 < 0)
-    elif m > 2:
-        bad = bad | (torch.linalg.eigvalsh(a)[..., 0] < 0)
+        return _project2(a), values[..., n_a:]
+    bad = (torch.linalg.eigvalsh(a)[..., 0] < 0)
     if bool(bad.any()):
         lam, V = torch.linalg.eigh(a[bad])
         a = a.clone()
@@ -151,14 +170,56 @@ def _unpack(values: torch.Tensor, m: int):
     return a, values[..., n_a:]
 
 
+def _inverse(M: torch.Tensor) -> torch.Tensor:
+    """The inverse of symmetric positive definite matrices (..., m, m): closed form for m ≤ 2."""
+    m = M.shape[-1]
+    if m == 1:
+        return 1.0 / M
+    if m == 2:
+        p, r, s = M[..., 0, 0], M[..., 0, 1], M[..., 1, 1]
+        det = p * s - r * r
+        return torch.stack([torch.stack([s, -r], -1), torch.stack([-r, p], -1)], -2) / det[..., None, None]
+    return torch.linalg.inv(M)
+
+
+def psd_cholesky(C: torch.Tensor) -> torch.Tensor:
+    """A square root L (L Lᵀ = C) of symmetric PSD matrices (..., m, m): the Cholesky factor
+    (closed form for m ≤ 2, clamped at 0 where C is singular up to rounding); for m > 2 an
+    eigendecomposition where Cholesky fails (nearly singular C next to a support edge)."""
+    m = C.shape[-1]
+    if m == 1:
+        return C.clamp_min(0.0).sqrt()
+    if m == 2:
+        l00 = C[..., 0, 0].clamp_min(0.0).sqrt()
+        l10 = torch.where(l00 > 0, C[..., 0, 1] / torch.where(l00 > 0, l00, torch.ones_like(l00)),
+                          torch.zeros_like(l00))
+        l11 = (C[..., 1, 1] - l10**2).clamp_min(0.0).sqrt()
+        zero = torch.zeros_like(l00)
+        return torch.stack([torch.stack([l00, zero], -1), torch.stack([l10, l11], -1)], -2)
+    L, info = torch.linalg.cholesky_ex(C)
+    bad = info != 0
+    if bool(bad.any()):
+        lam, Q = torch.linalg.eigh(C[bad])
+        L = L.clone()
+        L[bad] = Q * lam.clamp(min=0.0).sqrt()[..., None, :]
+    return L
+
+
 def integrate_stats(q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor, variances: torch.Tensor):
     """Q', L' (..., N) from Q, L (..., N), the packed statistics (..., N, E) and diag(Σ) (m,):
-    ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|``."""
+    ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|`` (closed form
+    for m ≤ 2)."""
     m = len(variances)
     a, b = _unpack(stats, m)
     sig = variances.to(q.dtype)
-    sol = torch.linalg.solve(a + torch.diag_embed(1.0 / sig).expand_as(a), b[..., None])[..., 0]
-    logdet = torch.logdet(torch.eye(m, dtype=q.dtype) + sig[:, None] * a)
+    M = a + torch.diag_embed(1.0 / sig).expand_as(a)
+    sol = (_inverse(M) @ b[..., None])[..., 0]
+    if m == 1:
+        logdet = torch.log1p(sig[0] * a[..., 0, 0])
+    elif m == 2:  # |I + Σa| = (1 + σ₀a₀₀)(1 + σ₁a₁₁) − σ₀σ₁a₀₁² (exactly 1 where a = 0)
+        logdet = torch.log((1 + sig[0] * a[..., 0, 0]) * (1 + sig[1] * a[..., 1, 1]) - sig[0] * sig[1] * a[..., 0, 1] ** 2)
+    else:
+        logdet = torch.logdet(torch.eye(m, dtype=q.dtype) + sig[:, None] * a)
     return q + 0.5 * (b * sol).sum(-1), ld - logdet
 
 
@@ -211,7 +272,7 @@ class NuisanceParts:
         """Mean (..., N, m) (absolute: offset + E[ν | α]) and per-unit-β covariance
         (..., N, m, m) of ν | α, β, u (divide the covariance by β)."""
         a, b = _unpack(self._stats(alpha), self.m)
-        V = torch.linalg.inv(a + torch.diag_embed(1.0 / self.variances.to(a.dtype)).expand_as(a))
+        V = _inverse(a + torch.diag_embed(1.0 / self.variances.to(a.dtype)).expand_as(a))
         return self.offset + (V @ b[..., None])[..., 0], V
 
 

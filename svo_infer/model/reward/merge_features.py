@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from svo_infer.model.reward.features import RG, VX, Feature, X, Y
+from svo_infer.model.reward.features import RG, VX, Feature, LocalVariable, X, Y
 from svo_infer.model.reward.neighbour_features import (
     _behind_gate,
     _braking_response,
@@ -40,17 +40,21 @@ class MergerGap(Feature):
 
         Λ_k(Δy) = g^+_k \, ω(Δy - W) + g^-_k \, ω(Δy + W), \qquad
         ω(u) = e^{-u^2 / 2σ^2}, \qquad
-        g^\pm_k = \operatorname{sigmoid}\big((\pm v_{y,k} - V0) / VS\big)
+        g^\pm_k = S\big((\pm v_{y,k} - V0 + VH) / 2VH\big), \qquad
+        S(x) = 6x^5 - 15x^4 + 10x^3 \text{ on } [0, 1]
 
     (``Δy`` the ego's planned y minus k's observed y [m], ``W = LANE_OFFSET``, ``σ =
     LANE_SIGMA``; ``g⁺`` gates a neighbour on the ego's −y side, ``Δy > 0``, whose
     observed lateral velocity ``v_y,k`` [m/s] at that frame points toward the ego, ``g⁻`` one
     on the other side: the gate is on the observed lateral velocity, not on the offset's
-    change over the window, and depends on the data only, so its steepness adds nothing to
-    the curvature in the ego's variables; it is steep so that a car beside the ego in the next
-    lane that keeps its lane, whose cut-in term is saturated at 16, leaks less than 1e-3 per
-    step: with ``V0 = 0.3``, ``VS = 0.05`` the leak was 0.18 per window (median) on the
-    bundled HighD windows, which have no lateral motion). The penalty is the IDM braking
+    change over the window, and depends on the data only, so its shape adds nothing to
+    the curvature in the ego's variables. It is exactly 0 below ``V0 − VH`` = 0.2 m/s toward
+    the ego and exactly 1 above ``V0 + VH`` = 0.6 m/s (a C² smoothstep), so that a car beside
+    the ego in the next lane that keeps its lane, whose cut-in term is saturated at 16, leaks
+    nothing (a logistic gate with ``V0 = 0.3``, ``VS = 0.05`` leaked 0.18 per window, median, on
+    the bundled HighD windows, which have no lateral motion), and so that rows (windows, or
+    (α, window) elements) with no neighbour moving toward the ego are skipped: on highway
+    recordings, where lane changes are rare, the feature then costs almost nothing). The penalty is the IDM braking
     the ego would need as k's new follower if k cut in at the ego's planned state (MOBIL's
     safety criterion for k; the gate is shifted so that it is flat where the gap is at its
     floor, beside the ego: unshifted, its slope there would make the ego dropping back beside
@@ -88,7 +92,7 @@ class MergerGap(Feature):
     LANE_OFFSET = 3.6  # [m] lateral offset of the adjacent lane's centre (lanes 3.5-3.7 m wide)
     LANE_SIGMA = 1.5  # [m] lateral width of the adjacent-lane weight
     V0 = 0.4  # [m/s] lateral speed toward the ego at which the approach gate is 1/2
-    VS = 0.04  # [m/s] scale of the approach gate: 4.5e-5 at v_y = 0, 0.92 at 0.5 m/s
+    VH = 0.2  # [m/s] half-width of the approach gate's ramp: 0 below V0 - VH, 1 above V0 + VH (0.90 at 0.5)
     A_MAX = 1.0  # [m/s^2] IDM maximum acceleration of the ego as a follower
     B = 1.5  # [m/s^2] IDM comfortable deceleration
     T = 1.5  # [s] IDM desired time headway
@@ -97,18 +101,48 @@ class MergerGap(Feature):
     A_RESP = 2.0  # [m/s^2] standardisation scale of the braking
     S_FLOOR = 1e-3  # [m] floor of the gap s
 
-    def lateral(self, dy: torch.Tensor, vy_k: torch.Tensor):
-        """``(Λ, Λ', Λ'')`` (N, T, K): the adjacent-lane approach weight and its derivatives in Δy."""
-        gp = torch.sigmoid((vy_k - self.V0) / self.VS)
-        gm = torch.sigmoid((-vy_k - self.V0) / self.VS)
+    def gates(self, vy_k: torch.Tensor):
+        """``(g⁺, g⁻)`` (N, T, K): the approach gates on k's observed lateral velocity [m/s] (data only)."""
+        def smoothstep(v):
+            x = ((v - self.V0 + self.VH) / (2 * self.VH)).clamp(0.0, 1.0)
+            return x**3 * (x * (6 * x - 15) + 10)
+
+        return smoothstep(vy_k), smoothstep(-vy_k)
+
+    def lateral(self, dy: torch.Tensor, gp: torch.Tensor, gm: torch.Tensor):
+        """``(Λ, Λ', Λ'')`` (N, T, K): the adjacent-lane approach weight and its derivatives in Δy,
+        given the approach gates of :meth:`gates`."""
         wp = _lane_weight(dy - self.LANE_OFFSET, self.LANE_SIGMA)
         wm = _lane_weight(dy + self.LANE_OFFSET, self.LANE_SIGMA)
         return tuple(gp * a + gm * b for a, b in zip(wp, wm, strict=True))
 
     def evaluate(self, v, ctx, derivatives=True):
+        gp, gm = self.gates(ctx.neighbours[..., 3])
+        active = (((gp + gm) * ctx.mask) > 0).flatten(1).any(1)  # (N,) rows with a neighbour moving toward the ego
+        if bool(active.all()):
+            return self._evaluate(v, ctx, gp, gm, derivatives)
+        # the other rows are exactly 0 (value and derivatives): evaluate the active rows only
+        N, T = ctx.mask.shape[:2]
+        zero = ctx.mask.new_zeros(N, T)
+        idx = torch.nonzero(active)[:, 0]
+        if len(idx) == 0:
+            return (zero, {}, {}) if derivatives else (zero, None, None)
+        sub = LocalVariable(*(c[idx] if c.dim() and c.shape[0] == N else c for c in v))
+        out = self._evaluate(sub, ctx.take(idx), gp[idx], gm[idx], derivatives)
+
+        def full(val):
+            res = zero.clone()
+            res[idx] = val.expand(len(idx), T)
+            return res
+
+        if not derivatives:
+            return full(out[0]), None, None
+        return full(out[0]), {a: full(g) for a, g in out[1].items()}, {ab: full(h) for ab, h in out[2].items()}
+
+    def _evaluate(self, v, ctx, gp, gm, derivatives):
         m = ctx.mask
         dx, dy = ctx.offsets(v)
-        lane = self.lateral(dy, ctx.neighbours[..., 3])
+        lane = self.lateral(dy, gp, gm)
         g, g1, g2 = _behind_gate(dx - ctx.half_length, ctx.half_length)
         a, a1, a2 = 1 - g, -g1, -g2  # the ahead-or-beside gate and its derivatives in x
         z = -dx - ctx.half_length
