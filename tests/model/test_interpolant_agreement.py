@@ -69,3 +69,33 @@ def test_vectorised_diagnostics_equal_arviz(shape):
            "mcse_mean": az.mcse(post, method="mean")["alpha"].values}
     for k, v in ref.items():
         np.testing.assert_allclose(ours[k], v, rtol=1e-10, atol=1e-12, equal_nan=True, err_msg=k)
+
+
+def test_clenshaw_on_windows_of_mixed_degree_equals_the_cosine_sum():
+    """Tables padded to the largest degree are evaluated with each window's own recurrence
+    length (windows ordered by degree): the value, its analytic derivative and its autograd
+    derivative equal the direct sums Σ c_k cos(k arccos x)."""
+    from svo_infer.model.likelihood.interpolant import ChebyshevLogLik
+
+    g = torch.Generator().manual_seed(0)
+    N, M1 = 300, 65
+    degree = torch.randint(4, 40, (N,), generator=g)
+    degree[:5] = M1 - 1  # a few at the table's full degree
+    keep = torch.arange(M1)[None, :] <= degree[:, None]
+    values = torch.randn(N, M1, generator=g, dtype=torch.float64)
+    fit = ChebyshevLogLik.fit(values, -1.5, 3.1)
+    f = ChebyshevLogLik(fit.coeffs * keep, fit.dcoeffs * keep, -1.5, 3.1, fit.error)
+    alpha = -1.5 + 4.6 * torch.rand(40, N, generator=g, dtype=torch.float64)
+    x, half = f._x(alpha)
+    T = torch.cos(torch.acos(x)[..., None] * torch.arange(M1, dtype=torch.float64))
+    want, dwant = (T * f.coeffs).sum(-1), (T * f.dcoeffs).sum(-1) / half
+    ll, dll = f(alpha)
+    torch.testing.assert_close(ll, want, rtol=0, atol=1e-11)
+    torch.testing.assert_close(dll, dwant, rtol=0, atol=1e-9)
+    a = alpha.clone().requires_grad_(True)
+    plain = f(a, with_grad=False)
+    torch.testing.assert_close(plain.detach(), ll, rtol=0, atol=0)
+    plain.sum().backward()
+    h = 1e-6
+    fd = (f(alpha + h, with_grad=False) - f(alpha - h, with_grad=False)) / (2 * h)
+    assert ((a.grad - fd).abs() / (1 + fd.abs())).max() < 1e-6

@@ -13,33 +13,57 @@ _DIRECT_MAX = 2048  # evaluation points up to which the direct cosine table is f
 
 
 @torch.jit.script
-def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor):
-    """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N)."""
-    b1 = torch.zeros_like(x)
-    b2 = torch.zeros_like(x)
-    d1 = torch.zeros_like(x)
-    d2 = torch.zeros_like(x)
+def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor, active: list[int]):
+    """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N).
+
+    ``active[k]``: step k of the recurrence runs on the first ``active[k]`` windows only (the
+    windows ordered by degree, highest first: those of degree ≥ k; the others' recurrence is
+    exactly 0 there, so the result is the same to the bit)."""
+    shape = list(x.shape[:-1])
+    b1 = x.new_zeros(shape + [0])
+    b2, d1, d2 = b1, b1, b1
     two_x = 2.0 * x
     for k in range(c.shape[0] - 1, 0, -1):
-        b0 = two_x * b1 - b2 + c[k]
+        n = active[k]
+        if n == 0:
+            continue
+        if b1.shape[-1] < n:  # windows of degree k join, their recurrence at 0 so far
+            pad = x.new_zeros(shape + [n - b1.shape[-1]])
+            b1, b2, d1, d2 = (torch.cat([t, pad], -1) for t in (b1, b2, d1, d2))
+        tx = two_x[..., :n]
+        b0 = tx * b1 - b2 + c[k, :n]
         b2 = b1
         b1 = b0
-        e0 = two_x * d1 - d2 + dc[k]
+        e0 = tx * d1 - d2 + dc[k, :n]
         d2 = d1
         d1 = e0
+    if b1.shape[-1] < x.shape[-1]:
+        pad = x.new_zeros(shape + [x.shape[-1] - b1.shape[-1]])
+        b1, b2, d1, d2 = (torch.cat([t, pad], -1) for t in (b1, b2, d1, d2))
     return x * b1 - b2 + c[0], x * d1 - d2 + dc[0]
 
 
 @torch.jit.script
-def _clenshaw1(x: torch.Tensor, c: torch.Tensor):
-    """Σ_k c_k T_k(x) for a coefficient table (M+1, N), x (..., N); differentiable in x."""
-    b1 = torch.zeros_like(x)
-    b2 = torch.zeros_like(x)
+def _clenshaw1(x: torch.Tensor, c: torch.Tensor, active: list[int]):
+    """Σ_k c_k T_k(x) for a coefficient table (M+1, N), x (..., N), ``active`` as in
+    :func:`_clenshaw2`; differentiable in x."""
+    shape = list(x.shape[:-1])
+    b1 = x.new_zeros(shape + [0])
+    b2 = b1
     two_x = 2.0 * x
     for k in range(c.shape[0] - 1, 0, -1):
-        b0 = two_x * b1 - b2 + c[k]
+        n = active[k]
+        if n == 0:
+            continue
+        if b1.shape[-1] < n:
+            pad = x.new_zeros(shape + [n - b1.shape[-1]])
+            b1, b2 = torch.cat([b1, pad], -1), torch.cat([b2, pad], -1)
+        b0 = two_x[..., :n] * b1 - b2 + c[k, :n]
         b2 = b1
         b1 = b0
+    if b1.shape[-1] < x.shape[-1]:
+        pad = x.new_zeros(shape + [x.shape[-1] - b1.shape[-1]])
+        b1, b2 = torch.cat([b1, pad], -1), torch.cat([b2, pad], -1)
     return x * b1 - b2 + c[0]
 
 
@@ -139,7 +163,11 @@ class ChebyshevLogLik:
         """
         x, half = self._x(alpha)
         if not with_grad:
-            return self._mask(alpha, _clenshaw1(x, self.coeffs.T.contiguous()))
+            order, active = self._degree_order(x)
+            if order is None:
+                return self._mask(alpha, _clenshaw1(x, self.coeffs.T.contiguous(), active))
+            ll = _clenshaw1(x.index_select(-1, order), self.coeffs[order].T.contiguous(), active)
+            return self._mask(alpha, ll.index_select(-1, torch.argsort(order)))
         if x.numel() <= _DIRECT_MAX and not x.requires_grad:
             # small batches (a few windows × chains, e.g. the steps of a sequential update): one
             # T_k(x) = cos(k arccos x) table instead of M sequential Clenshaw steps (12× fewer
@@ -147,8 +175,31 @@ class ChebyshevLogLik:
             k = torch.arange(self.coeffs.shape[1], dtype=x.dtype)
             T = torch.cos(torch.acos(x)[..., None] * k)
             return self._mask(alpha, (T * self.coeffs).sum(-1), (T * self.dcoeffs).sum(-1) / half)
-        ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous())
+        order, active = self._degree_order(x)
+        if order is None:
+            ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous(), active)
+        else:
+            ll, dll = _clenshaw2(x.index_select(-1, order), self.coeffs[order].T.contiguous(),
+                                 self.dcoeffs[order].T.contiguous(), active)
+            inv = torch.argsort(order)
+            ll, dll = ll.index_select(-1, inv), dll.index_select(-1, inv)
         return self._mask(alpha, ll, dll / half)
+
+    def _degree_order(self, x: torch.Tensor):
+        """For Clenshaw: the windows ordered by their own degree (the last nonzero coefficient;
+        tables are padded to the largest), highest first, or None where they need no reordering,
+        and ``active`` (M+1,): how many windows have degree ≥ k. Windows padded far beyond their
+        degree then cost only their own steps; small batches (≤ _DIRECT_MAX points) skip it."""
+        N, M1 = self.coeffs.shape
+        if x.numel() <= _DIRECT_MAX or N <= 1:
+            return None, [N] * M1
+        nz = self.coeffs != 0
+        deg = torch.where(nz.any(1), M1 - 1 - nz.flip(1).int().argmax(1), 0)
+        count = torch.bincount(deg, minlength=M1).flip(0).cumsum(0).flip(0)  # (M1,) windows of degree ≥ k
+        active = count.tolist()
+        if active[int(deg.max())] == N:  # all of the largest degree
+            return None, active
+        return torch.argsort(deg, descending=True, stable=True), active
 
 
 def _pad(f: ChebyshevLogLik, degree: int) -> ChebyshevLogLik:

@@ -205,22 +205,28 @@ def psd_cholesky(C: torch.Tensor) -> torch.Tensor:
     return L
 
 
+def _precision(a: torch.Tensor, variances: torch.Tensor) -> torch.Tensor:
+    """``a + Σ⁻¹`` (..., m, m): the per-unit-β posterior precision of ν."""
+    return a + torch.diag_embed(1.0 / variances.to(a.dtype)).expand_as(a)
+
+
+def _log_det_i_sigma_a(a: torch.Tensor, variances: torch.Tensor) -> torch.Tensor:
+    """``log|I + Σa|`` (...,) (closed form for m ≤ 2: exactly 0 where a = 0)."""
+    m = a.shape[-1]
+    sig = variances.to(a.dtype)
+    if m == 1:
+        return torch.log1p(sig[0] * a[..., 0, 0])
+    if m == 2:  # (1 + σ₀a₀₀)(1 + σ₁a₁₁) − σ₀σ₁a₀₁²
+        return torch.log((1 + sig[0] * a[..., 0, 0]) * (1 + sig[1] * a[..., 1, 1]) - sig[0] * sig[1] * a[..., 0, 1] ** 2)
+    return torch.logdet(torch.eye(m, dtype=a.dtype) + sig[:, None] * a)
+
+
 def integrate_stats(q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor, variances: torch.Tensor):
     """Q', L' (..., N) from Q, L (..., N), the packed statistics (..., N, E) and diag(Σ) (m,):
-    ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|`` (closed form
-    for m ≤ 2)."""
-    m = len(variances)
-    a, b = _unpack(stats, m)
-    sig = variances.to(q.dtype)
-    M = a + torch.diag_embed(1.0 / sig).expand_as(a)
-    sol = (_inverse(M) @ b[..., None])[..., 0]
-    if m == 1:
-        logdet = torch.log1p(sig[0] * a[..., 0, 0])
-    elif m == 2:  # |I + Σa| = (1 + σ₀a₀₀)(1 + σ₁a₁₁) − σ₀σ₁a₀₁² (exactly 1 where a = 0)
-        logdet = torch.log((1 + sig[0] * a[..., 0, 0]) * (1 + sig[1] * a[..., 1, 1]) - sig[0] * sig[1] * a[..., 0, 1] ** 2)
-    else:
-        logdet = torch.logdet(torch.eye(m, dtype=q.dtype) + sig[:, None] * a)
-    return q + 0.5 * (b * sol).sum(-1), ld - logdet
+    ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|``."""
+    a, b = _unpack(stats, len(variances))
+    sol = (_inverse(_precision(a, variances)) @ b[..., None])[..., 0]
+    return q + 0.5 * (b * sol).sum(-1), ld - _log_det_i_sigma_a(a, variances)
 
 
 @dataclass
@@ -253,11 +259,17 @@ class NuisanceParts:
         """``comp`` maps an interpolant to its prefix sums; ``offset_rows`` (R,) the window of each row."""
         return NuisanceParts([comp(s) for s in self.stats], self.variances, self.names, self.offset[offset_rows])
 
-    def _stats(self, alpha: torch.Tensor) -> torch.Tensor:
+    def _at(self, alpha: torch.Tensor):
+        """At alpha (..., N): ``a`` (..., N, m, m), ``V = (a + Σ⁻¹)⁻¹``, ``Vb`` (..., N, m) and
+        ``log|I + Σa|`` (..., N), kept for the last few angle sets (the draws of a posterior are
+        used for β | α, ν | α and the checks)."""
         key = memo_key(alpha)
         if key is not None and key in self._memo:
             return self._memo[key]
-        out = torch.stack([s.with_support(None)(alpha, with_grad=False) for s in self.stats], -1)
+        stats = torch.stack([s.with_support(None)(alpha, with_grad=False) for s in self.stats], -1)
+        a, b = _unpack(stats, self.m)
+        V = _inverse(_precision(a, self.variances))
+        out = (b, V, (V @ b[..., None])[..., 0], _log_det_i_sigma_a(a, self.variances))
         if key is not None:
             while len(self._memo) >= _MEMO_SIZE:
                 self._memo.pop(next(iter(self._memo)))
@@ -266,14 +278,14 @@ class NuisanceParts:
 
     def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor):
         """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad]."""
-        return integrate_stats(q, ld, self._stats(alpha), self.variances)
+        b, _, Vb, logdet = self._at(alpha)
+        return q + 0.5 * (b * Vb).sum(-1), ld - logdet
 
     def posterior(self, alpha: torch.Tensor):
         """Mean (..., N, m) (absolute: offset + E[ν | α]) and per-unit-β covariance
         (..., N, m, m) of ν | α, β, u (divide the covariance by β)."""
-        a, b = _unpack(self._stats(alpha), self.m)
-        V = _inverse(a + torch.diag_embed(1.0 / self.variances.to(a.dtype)).expand_as(a))
-        return self.offset + (V @ b[..., None])[..., 0], V
+        _, V, Vb, _ = self._at(alpha)
+        return self.offset + Vb, V
 
 
 def fit_stats(values: torch.Tensor, low: float, high: float) -> list:

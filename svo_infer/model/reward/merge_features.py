@@ -153,9 +153,8 @@ class MergerGap(Feature):
         p = vx * self.T + vx * (vx - vk) / c2
         ss = self.S0 + _softplus(p)  # s* [m]
         H, h1, h2 = _braking_response(s, ss, self.A_MAX, self.B_MAX, self.A_RESP)
-        value = -(m * lane[0] * a * H).sum(-1)
         if not derivatives:
-            return value, None, None
+            return -(m * lane[0] * a * H).sum(-1), None, None
         sz = torch.sigmoid(z)
         free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
         s1, s2 = -free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
@@ -164,4 +163,4 @@ class MergerGap(Feature):
         ss1 = sp * pv
         ss2 = sp * (1 - sp) * pv**2 + sp * (2 / c2)
         P = _braking_terms((a, a1, a2), H, h1, h2, s, ss, s1, s2, ss1, ss2)
-        return (value, *_lane_sum(m, lane, P))
+        return _lane_sum(m, lane, P)

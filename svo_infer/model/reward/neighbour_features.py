@@ -142,24 +142,92 @@ def _behind_gate(dx: torch.Tensor, half_length: torch.Tensor):
     return g, g1, g2
 
 
-def _lane_sum(m, lane, P):
-    """``φ = -Σ_k m_k ω(Δy) P(Δx, vx)`` with its derivatives in (x, y, vx).
+_COMPACT_BELOW = 0.6  # a gated term is evaluated on its active entries only below this fraction of them
 
-    ``lane = (ω, ω_y, ω_yy)``; ``P = (P, P_x, P_v, P_xx, P_xv, P_vv)``, each (N, T, K).
+
+class _Pairs:
+    """The (row, step, neighbour) entries (N, T, K) where a gated term can be nonzero.
+
+    A term whose gate has compact support (:func:`_behind_gate` and its complement are exactly 0,
+    with their derivatives, on one side; absent neighbours have mask 0) is exactly 0 elsewhere:
+    where fewer than :data:`_COMPACT_BELOW` of the entries are active, :meth:`take` gathers the
+    inputs at the active entries (1-D) and :meth:`sum` adds the terms back per (row, step);
+    otherwise both are the dense identity and ``sum(-1)`` (the same numbers up to the order of
+    the additions)."""
+
+    def __init__(self, active: torch.Tensor):
+        self.shape = active.shape
+        n = int(active.sum())
+        self.idx = None
+        if n < _COMPACT_BELOW * active.numel():
+            self.idx = torch.nonzero(active.reshape(-1))[:, 0]  # into (N·T·K)
+            N, T, K = self.shape
+            self.row = self.idx // K  # into (N·T): the (row, step)
+            self.nk = (self.idx // (T * K)) * K + self.idx % K  # into (N·1·K)
+
+    def take(self, *arrays):
+        """The arrays (each (N, T, K), (N, T, 1) or (N, 1, K)) at the active entries."""
+        if self.idx is None:
+            return arrays
+        N, T, K = self.shape
+        flat = {(N, T, K): self.idx, (N, T, 1): self.row, (N, 1, K): self.nk}
+        out = []
+        for a in arrays:
+            if tuple(a.shape) in flat:
+                out.append(a.reshape(-1).index_select(0, flat[tuple(a.shape)]))
+            else:
+                out.append(a.expand(N, T, K).reshape(-1).index_select(0, self.idx))
+        return tuple(out)
+
+    def sum(self, *terms):
+        """Σ_k of each term: (N, T) each."""
+        return self.sum_products(tuple((t,) for t in terms))
+
+    def sum_products(self, factors):
+        """Σ_k of each product of ``factors`` (a tuple of tuples of arrays): (N, T) each; the
+        compact products are written into one table and added per (row, step) at once."""
+        if self.idx is None:
+            out = []
+            for f in factors:
+                t = f[0]
+                for g in f[1:]:
+                    t = t * g
+                out.append(t.sum(-1))
+            return tuple(out)
+        N, T, _ = self.shape
+        buf = torch.empty(len(factors), len(self.idx), dtype=factors[0][0].dtype)
+        for j, f in enumerate(factors):
+            if len(f) == 1:
+                buf[j] = f[0]
+            elif len(f) == 2:
+                torch.mul(f[0], f[1], out=buf[j])
+            else:
+                torch.mul(f[0], f[1], out=buf[j])
+                for g in f[2:]:
+                    buf[j].mul_(g)
+        out = buf.new_zeros(len(factors), N * T).index_add_(1, self.row, buf)
+        return out.reshape(len(factors), N, T).unbind(0)
+
+
+def _lane_sum(m, lane, P, pairs: _Pairs | None = None):
+    """``φ = -Σ_k m_k ω(Δy) P(Δx, vx)`` with its derivatives in (x, y, vx): (value, grad, hess).
+
+    ``lane = (ω, ω_y, ω_yy)``; ``P = (P, P_x, P_v, P_xx, P_xv, P_vv)``, each (N, T, K), or at
+    the active entries of ``pairs``.
     """
     w, w1, w2 = lane
     p, px, pv, pxx, pxv, pvv = P
     mw, mw1 = m * w, m * w1
-    grad = {X: -(mw * px).sum(-1), Y: -(mw1 * p).sum(-1), VX: -(mw * pv).sum(-1)}
-    hess = {
-        (X, X): -(mw * pxx).sum(-1),
-        (Y, Y): -(m * w2 * p).sum(-1),
-        (VX, VX): -(mw * pvv).sum(-1),
-        (X, Y): -(mw1 * px).sum(-1),
-        (X, VX): -(mw * pxv).sum(-1),
-        (Y, VX): -(mw1 * pv).sum(-1),
-    }
-    return grad, hess
+    factors = ((mw, p), (mw, px), (mw1, p), (mw, pv), (mw, pxx), (m, w2, p), (mw, pvv), (mw1, px), (mw, pxv),
+               (mw1, pv))
+    if pairs is None:
+        sums = [-(f[0] * f[1] if len(f) == 2 else f[0] * f[1] * f[2]).sum(-1) for f in factors]
+    else:
+        sums = [-t for t in pairs.sum_products(factors)]
+    value, gx, gy, gv, hxx, hyy, hvv, hxy, hxv, hyv = sums
+    grad = {X: gx, Y: gy, VX: gv}
+    hess = {(X, X): hxx, (Y, Y): hyy, (VX, VX): hvv, (X, Y): hxy, (X, VX): hxv, (Y, VX): hyv}
+    return value, grad, hess
 
 
 def _braking_response(s, ss, a_max: float, b_max: float, a_resp: float):
@@ -210,22 +278,24 @@ class GapAhead(Feature):
     S0_E = 2.0  # [m] the ego's standstill gap
 
     def evaluate(self, v, ctx, derivatives=True):
-        m = ctx.mask
-        dx, dy = ctx.offsets(v)
+        dx = v.x[..., None] - ctx.neighbours[..., 0]
+        gate = _behind_gate(dx, ctx.half_length)
+        pairs = _Pairs((ctx.mask > 0) & (gate[0] < 1))  # (the ahead gate 1 - β is exactly 0 where β = 1)
+        m, dx, dy, hl, vx = pairs.take(ctx.mask, dx, v.y[..., None] - ctx.neighbours[..., 1], ctx.half_length,
+                                       v.vx[..., None])
+        g, g1, g2 = pairs.take(*gate)
         lane = _lane_weight(dy, self.LANE_SIGMA)
-        g, g1, g2 = _behind_gate(dx, ctx.half_length)
         b, b1, b2 = 1 - g, -g1, -g2  # the ahead gate and its derivatives in x
-        z = -dx - ctx.half_length
+        z = -dx - hl
         gap = _softplus(z)
-        vp = _softplus(v.vx)[..., None]
-        c = self.TAU_E * vp + self.S0_E  # (N, T, 1) [m]
+        vp = _softplus(vx)
+        c = self.TAU_E * vp + self.S0_E  # [m]
         e = torch.exp(-gap / c)
-        value = -(m * lane[0] * b * e).sum(-1)
         if not derivatives:
-            return value, None, None
+            return -pairs.sum(m * lane[0] * b * e)[0], None, None
         sz = torch.sigmoid(z)
         q1, q2 = -sz, sz * (1 - sz)  # d gap / dx, d² gap / dx²
-        sv = torch.sigmoid(v.vx)[..., None]
+        sv = torch.sigmoid(vx)
         c1, c2 = self.TAU_E * sv, self.TAU_E * sv * (1 - sv)  # dc/dvx, d²c/dvx²
         # e = exp(-r), r = gap / c
         rx, rv = q1 / c, -gap * c1 / c**2
@@ -235,7 +305,7 @@ class GapAhead(Feature):
         exx, exv, evv = e * (rx**2 - rxx), e * (rx * rv - rxv), e * (rv**2 - rvv)
         P = (b * e, b1 * e + b * ex, b * ev, b2 * e + 2 * b1 * ex + b * exx, b1 * ev + b * exv,
              b * evv)  # fmt: skip
-        return (value, *_lane_sum(m, lane, P))
+        return _lane_sum(m, lane, P, pairs)
 
 
 class FollowerBraking(Feature):
@@ -280,27 +350,29 @@ class FollowerBraking(Feature):
     S_FLOOR = 1e-3  # [m] floor of the gap s (the response is saturated there to machine precision)
 
     def evaluate(self, v, ctx, derivatives=True):
-        m = ctx.mask
-        dx, dy = ctx.offsets(v)
+        dx = v.x[..., None] - ctx.neighbours[..., 0]
+        gate = _behind_gate(dx, ctx.half_length)
+        pairs = _Pairs((ctx.mask > 0) & (gate[0] > 0))  # (β and its derivatives are exactly 0 where β = 0)
+        m, dx, dy, hl, vkx, vx = pairs.take(ctx.mask, dx, v.y[..., None] - ctx.neighbours[..., 1], ctx.half_length,
+                                            ctx.neighbours[..., 2], v.vx[..., None])
+        b, b1, b2 = pairs.take(*gate)
         lane = _lane_weight(dy, self.LANE_SIGMA)
-        b, b1, b2 = _behind_gate(dx, ctx.half_length)
-        z = dx - ctx.half_length
-        s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
-        vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
+        z = dx - hl
+        s = _softplus(z).clamp_min(self.S_FLOOR)  # [m]
+        vk = _softplus(vkx)  # [m/s]
         k1 = -vk / (2 * math.sqrt(self.A_MAX * self.B))  # dp/dvx [s]
-        p = vk * self.T + vk * (vk - v.vx[..., None]) / (2 * math.sqrt(self.A_MAX * self.B))
+        p = vk * self.T + vk * (vk - vx) / (2 * math.sqrt(self.A_MAX * self.B))
         ss = self.S0 + _softplus(p)  # s* [m]
         H, h1, h2 = _braking_response(s, ss, self.A_MAX, self.B_MAX, self.A_RESP)  # H = (a_k / A_RESP)²
-        value = -(m * lane[0] * b * H).sum(-1)
         if not derivatives:
-            return value, None, None
+            return -pairs.sum(m * lane[0] * b * H)[0], None, None
         sz = torch.sigmoid(z)
         free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
         s1, s2 = free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
         sp = torch.sigmoid(p)
         ss1, ss2 = sp * k1, sp * (1 - sp) * k1**2  # ds*/dvx, d²s*/dvx²
         P = _braking_terms((b, b1, b2), H, h1, h2, s, ss, s1, s2, ss1, ss2)
-        return (value, *_lane_sum(m, lane, P))
+        return _lane_sum(m, lane, P, pairs)
 
 
 class Clearance(Proximity):

@@ -465,7 +465,7 @@ class RewardModel:
             if cols is None:
                 H += Hp @ K
             else:
-                H[:, cols] += Hp @ K
+                H.index_add_(1, cols, Hp @ K)  # (no gather of H[:, cols] first)
         return value, g, H.reshape(B, d, d)
 
     def values(self, windows, u: torch.Tensor, step_weights=None) -> torch.Tensor:
