@@ -3,7 +3,9 @@
 Windows: the bundled HighD sample (``svo_infer/sample_data/highd``; 24 vehicles, 30 s), cut at
 stride 1 into 3,288 windows of 15 frames with up to 8 neighbour slots (4.5 present on average);
 N of them (default 1,000), evenly spaced over the sample, are used. One process, one torch thread (the machine is shared),
-each case timed after a warm-up call on 8 windows (TorchScript compilation, lazy imports).
+each case timed after warm-up calls on 8 windows (TorchScript compilation, lazy imports) of both
+the first release's model and the default; the grid cases report the fastest of ``--repeat`` runs
+(default 3: the machine is shared and single runs vary by ±20 %), HMC one run.
 
 Cases (each: windows → ``estimate`` with a fresh likelihood, so the likelihood build is included):
 the first release's default — the paper's model (``LikelihoodSpec.paper()``: paper reward, demo
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import math
 import os
 import time
 import warnings
@@ -36,6 +39,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=1000)
     p.add_argument("--quick", action="store_true", help="N = 200, HMC 2 chains × 100 + 100")
+    p.add_argument("--repeat", type=int, default=3, help="grid cases: the fastest of this many runs")
     args = p.parse_args(argv)
 
     import numpy as np
@@ -60,9 +64,12 @@ def main(argv=None):
           f"{default.laplace!r}\n")
 
     def run(spec, sampler):
-        t = time.perf_counter()
-        post = svo.estimate(wins, likelihood=spec, sampler=sampler, progress=False, warn=False)
-        return time.perf_counter() - t, post
+        best, post = math.inf, None
+        for _ in range(1 if isinstance(sampler, HMC) else args.repeat):  # the fastest of a few: the machine is shared
+            t = time.perf_counter()
+            post = svo.estimate(wins, likelihood=spec, sampler=sampler, progress=False, warn=False)
+            best = min(best, time.perf_counter() - t)
+        return best, post
 
     hmc_name = f"HMC ({hmc.num_chains} × {hmc.num_warmup} + {hmc.num_samples})"
     cases = [  # the first row is the baseline: the first release's default, the paper's model on the 1-D grid,
@@ -79,9 +86,9 @@ def main(argv=None):
         (f"{hmc_name}, `paper()`", LikelihoodSpec.paper(indefinite="restrict"), hmc),
         (f"{hmc_name}, default (α, β)", LikelihoodSpec(), hmc),
     ]
-    for sampler in (Grid(), hmc.replace(num_warmup=5, num_samples=5)):  # warm-up (compilation, imports)
-        svo.estimate(wins[:8], likelihood=LikelihoodSpec(), sampler=sampler, progress=False,
-                     warn=False).summary()
+    for spec in (LikelihoodSpec(), LikelihoodSpec.paper(degree=32)):  # warm-up (compilation, imports)
+        for sampler in (Grid(), hmc.replace(num_warmup=5, num_samples=5)):
+            svo.estimate(wins[:8], likelihood=spec, sampler=sampler, progress=False, warn=False).summary()
     rows = []
     base = None
     for name, spec, sampler in cases:

@@ -94,7 +94,7 @@ def _with_beta(out: SamplerOutput, loglik, seed: int) -> SamplerOutput:
         cov = V / b
         L = psd_cholesky(0.5 * (cov + cov.transpose(-1, -2)))  # (nearly singular next to a support edge)
         z = torch.as_tensor(np.random.default_rng([int(seed), 20_261_222]).standard_normal(mean.shape))
-        draw = (mean + (L @ z[..., None])[..., 0]).numpy()
+        draw = (mean + (L * z[..., None, :]).sum(-1)).numpy()
         for j, name in enumerate(nu.names):
             out.variables[name] = draw[..., j].reshape(C, S, N)
     return out

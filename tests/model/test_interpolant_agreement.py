@@ -99,3 +99,27 @@ def test_clenshaw_on_windows_of_mixed_degree_equals_the_cosine_sum():
     h = 1e-6
     fd = (f(alpha + h, with_grad=False) - f(alpha - h, with_grad=False)) / (2 * h)
     assert ((a.grad - fd).abs() / (1 + fd.abs())).max() < 1e-6
+
+
+def test_many_interpolants_at_once_equal_their_own_evaluations():
+    """:func:`evaluate_many` (one T_k(x) table per block, all coefficient tables contracted at
+    once) equals each interpolant's Clenshaw evaluation, windows of mixed degree and tables of
+    different lengths included."""
+    from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, evaluate_many
+
+    g = torch.Generator().manual_seed(1)
+    N = 70
+    tables = []
+    for M1 in (17, 33, 65):
+        degree = torch.randint(3, M1, (N,), generator=g)
+        keep = torch.arange(M1)[None, :] <= degree[:, None]
+        fit = ChebyshevLogLik.fit(torch.randn(N, M1, generator=g, dtype=torch.float64), -1.5, 3.1)
+        tables.append(ChebyshevLogLik(fit.coeffs * keep, fit.dcoeffs * keep, -1.5, 3.1, fit.error))
+    alpha = -1.5 + 4.6 * torch.rand(3, 40, N, generator=g, dtype=torch.float64)
+    alpha[0, 0] = -1.5  # the ends of the interval
+    alpha[0, 1] = 3.1
+    got = evaluate_many(tables, alpha)
+    assert got.shape == (3, 40, N, 3)
+    for j, f in enumerate(tables):
+        want = f(alpha, with_grad=False)
+        torch.testing.assert_close(got[..., j], want, rtol=0, atol=1e-12 * (1 + float(want.abs().max())))

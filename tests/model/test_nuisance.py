@@ -147,7 +147,7 @@ def test_nuisance_draws_where_the_statistics_are_extreme(synthetic_windows):
     """Next to a support edge a = J₁ᵀPJ₁ is huge and (a + Σ⁻¹)⁻¹ nearly singular, and an interpolant
     can overshoot a below 0: the draws of ν stay finite, and a is projected onto the PSD cone."""
     from svo_infer.infer.samplers import SamplerOutput, _with_beta
-    from svo_infer.model.likelihood.nuisance import _unpack
+    from svo_infer.model.likelihood.nuisance import _conditional, _unpack
 
     w = synthetic_windows(n=2, seed=5)
     lik = svo.LikelihoodSpec(rationality=None, actions="longitudinal").build(w)
@@ -162,3 +162,22 @@ def test_nuisance_draws_where_the_statistics_are_extreme(synthetic_windows):
     a, _ = _unpack(torch.tensor([[-1.0, 0.0, 2.0, 0.3, 0.1]], dtype=torch.float64), 2)
     assert float(torch.linalg.eigvalsh(a).min()) >= 0.0
     assert torch.allclose(a, torch.tensor([[[0.0, 0.0], [0.0, 2.0]]], dtype=torch.float64))
+    # the closed-form 2 × 2 algebra (projection, inverse, log-determinant) against linalg, on
+    # PSD, rank-1-up-to-rounding and indefinite statistics
+    g = torch.Generator().manual_seed(2)
+    J = torch.randn(400, 2, 2, generator=g, dtype=torch.float64)
+    A = J @ J.transpose(-1, -2)
+    A[100:200] = J[100:200, :, :1] @ J[100:200, :, :1].transpose(-1, -2) - 1e-12 * torch.eye(2, dtype=torch.float64)
+    A[200:] = A[200:] - 2.0 * torch.eye(2, dtype=torch.float64)  # indefinite or negative definite
+    bvec = torch.randn(400, 2, generator=g, dtype=torch.float64)
+    stats = torch.cat([A[:, 0, 0:1], A[:, 0, 1:2], A[:, 1, 1:2], bvec], -1)
+    var = torch.tensor([9.0, 0.25], dtype=torch.float64)
+    b, V, Vb, logdet = _conditional(stats, var)
+    lam, Q = torch.linalg.eigh(A)
+    Ap = (Q * lam.clamp(min=0.0)[..., None, :]) @ Q.transpose(-1, -2)
+    Vr = torch.linalg.inv(Ap + torch.diag(1.0 / var))
+    torch.testing.assert_close(V, Vr, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(Vb, (Vr @ bvec[..., None])[..., 0], rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(logdet, torch.logdet(torch.eye(2, dtype=torch.float64) + var[:, None] * Ap),
+                               rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(b, bvec, rtol=0, atol=0)

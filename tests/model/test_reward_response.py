@@ -295,3 +295,28 @@ def test_response_json_round_trip(tmp_path):
     p.write_text(json.dumps({**d, "features": "nonesuch"}))
     with pytest.raises(ValueError, match="reward.json: unknown feature set"):
         RewardModel.load(p)
+
+
+def test_the_shared_behind_gate_follows_the_point_it_is_evaluated_at():
+    """Followers' braking and the gap ahead share Δx and the behind gate at one point (a one-entry
+    memo): evaluating them at a new point, or at the same tensor changed in place, gives the values
+    of a fresh evaluation."""
+    from svo_infer.model.reward.features import LocalVariable
+    from svo_infer.model.reward.neighbour_features import _BEHIND_MEMO, FollowerBraking, GapAhead
+
+    w = synthetic_windows(3, seed=2)
+    rm = RewardModel.response()
+    ctx = rm.context(w)
+    c, M = rm.local_map(w)
+    T = M.shape[0]
+    y = c + (w.flat_actions() @ M.reshape(T * 8, -1).T).reshape(len(w), T, 8)
+    fb, ga = FollowerBraking(), GapAhead()
+    v = LocalVariable(*y.unbind(-1))
+    first = [f.evaluate(v, ctx)[0] for f in (fb, ga)]
+    y[..., 0] -= 4.0  # the same tensors (views of y), moved 4 m back in place
+    moved = [f.evaluate(v, ctx)[0] for f in (fb, ga)]
+    _BEHIND_MEMO[0] = None
+    fresh = [f.evaluate(LocalVariable(*y.clone().unbind(-1)), ctx)[0] for f in (fb, ga)]
+    for a, b, c0 in zip(moved, fresh, first, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+        assert not torch.equal(a, c0)

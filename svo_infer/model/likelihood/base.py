@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from svo_infer.model.likelihood.constants import _LOG2PI, INTERP_TOL, MAX_DEGREE
-from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, _pad
+from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, _pad, evaluate_many
 from svo_infer.model.likelihood.nuisance import _MEMO_SIZE, NuisanceParts, memo_key
 from svo_infer.model.likelihood.spec import RationalityPrior
 from svo_infer.model.likelihood.support import (
@@ -72,11 +72,12 @@ class LikelihoodParts:
 
     def _terms(self, alpha: torch.Tensor):
         """Q, L (or Q', L') at alpha, ignoring the support."""
-        q = self.data.with_support(None)(alpha, with_grad=False)
-        ld = self.logdet.with_support(None)(alpha, with_grad=False)
+        tables = [self.data, self.logdet] + ([] if self.nuisance is None else self.nuisance.stats)
+        vals = evaluate_many(tables, alpha)  # (..., N, 2 + E)
+        q, ld = vals[..., 0], vals[..., 1]
         if self.nuisance is None:
             return q, ld
-        return self.nuisance.apply(q, ld, alpha)
+        return self.nuisance.apply(q, ld, alpha, stats=vals[..., 2:])
 
     def composite(self, sequences, lam: float) -> LikelihoodParts:
         def comp(c: ChebyshevLogLik) -> ChebyshevLogLik:

@@ -202,6 +202,47 @@ class ChebyshevLogLik:
         return torch.argsort(deg, descending=True, stable=True), active
 
 
+_TABLE_CHUNK = 1 << 21  # T_k(x) entries per block of :func:`evaluate_many` (16 MB in float64)
+
+
+def evaluate_many(interps: list, alpha: torch.Tensor) -> torch.Tensor:
+    """The values (..., N, J) of J interpolants of the same N windows and interval (supports
+    ignored) at alpha (..., N) [rad]: one table ``T_k(x)`` per block of windows by the three-term
+    recurrence, contracted with all J coefficient tables at once (batched matrix products), in
+    place of J Clenshaw recurrences — for the many points of a posterior's draws. Agrees with
+    each interpolant's own evaluation to rounding (~1e-15 relative); small batches (≤
+    :data:`_DIRECT_MAX` points) evaluate each interpolant."""
+    first = interps[0]
+    if alpha.numel() <= _DIRECT_MAX or alpha.dim() < 1:
+        return torch.stack([f.with_support(None)(alpha, with_grad=False) for f in interps], -1)
+    x, _ = first._x(alpha)
+    N = x.shape[-1]
+    lead = x.shape[:-1]
+    xs = x.reshape(-1, N).T.contiguous()  # (N, P)
+    P = xs.shape[1]
+    M1 = max(f.coeffs.shape[1] for f in interps)
+    C = torch.zeros(N, M1, len(interps), dtype=x.dtype)
+    for j, f in enumerate(interps):
+        C[:, : f.coeffs.shape[1], j] = f.coeffs
+    nz = (C != 0).any(-1)  # (N, M1)
+    deg = torch.where(nz.any(1), M1 - 1 - nz.flip(1).int().argmax(1), 0)
+    order = torch.argsort(deg, descending=True, stable=True)  # blocks of similar degree
+    out = torch.empty(N, P, len(interps), dtype=x.dtype)
+    per = max(1, _TABLE_CHUNK // max(1, P * M1))
+    for s0 in range(0, N, per):
+        idx = order[s0:s0 + per]
+        K = int(deg[idx].max()) + 1
+        xb = xs[idx]  # (n, P)
+        T = torch.empty(len(idx), P, K, dtype=x.dtype)
+        T[..., 0] = 1.0
+        if K > 1:
+            T[..., 1] = xb
+        for k in range(2, K):
+            torch.sub(2 * xb * T[..., k - 1], T[..., k - 2], out=T[..., k])
+        out[idx] = torch.bmm(T, C[idx, :K])
+    return out.transpose(0, 1).reshape(*lead, N, len(interps))
+
+
 def _pad(f: ChebyshevLogLik, degree: int) -> ChebyshevLogLik:
     """The same interpolants as a coefficient table of ``degree`` (zeros above their own)."""
     extra = degree + 1 - f.coeffs.shape[1]

@@ -68,7 +68,8 @@ class _OptimumSolver:
 
         Returns a dict of per-element tensors: ``u`` (B, d) the optimum; ``q`` (B,) =
         R(u_demo) − R(u*) ≤ 0; ``A`` (B, k, k) = −H(u*) on the k scored entries; ``L`` (B, k, k)
-        its Cholesky factor (identity where it is not positive definite); ``pd`` (B,) −H(u*)
+        its Cholesky factor (identity where it is not positive definite; ``chol_ok`` (B,) where
+        the factorisation succeeded); ``pd`` (B,) −H(u*)
         positive definite, Newton converged and the quadratic part of −H positive definite (R_α
         bounded above, so that the law exists); ``converged`` (B,).
         """
@@ -176,4 +177,4 @@ class _OptimumSolver:
         else:
             q_pd = torch.linalg.cholesky_ex(Aq[:, e][:, :, e] if not full else Aq)[1] == 0
         return {"u": u_out, "q": rnl_demo - r_out, "A": A_out, "L": L_out, "pd": pd & converged & q_pd,
-                "converged": converged, "bounded": q_pd}
+                "converged": converged, "bounded": q_pd, "chol_ok": pd}

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from svo_infer.model.likelihood.interpolant import ChebyshevLogLik
+from svo_infer.model.likelihood.interpolant import ChebyshevLogLik, evaluate_many
 
 __all__ = ["NuisancePrior", "NuisanceParts", "NUISANCE_NAMES", "nuisance_terms", "integrate_stats",
            "psd_cholesky"]
@@ -86,17 +86,22 @@ class NuisancePrior:
         return {n: None if getattr(self, n) is None else float(getattr(self, n)) for n in NUISANCE_NAMES}
 
 
-def nuisance_terms(A: torch.Tensor, G: torch.Tensor, resid: torch.Tensor, first: int | None) -> torch.Tensor:
+def nuisance_terms(A: torch.Tensor, G: torch.Tensor, resid: torch.Tensor, first: int | None,
+                   chol: tuple | None = None) -> torch.Tensor:
     """The per-element nuisance statistics ``[a (upper triangle, row-major), b]`` (B, E).
 
     A : (B, k, k) −H on the scored entries (positive definite where used; a floored solve elsewhere)
     G : (B, k, m) ∂g/∂ν on the scored entries
     resid : (B, k) observed − mode on the scored entries
     first : the number of first-action entries scored, or None (window scoring: P = A)
+    chol : optional ``(L, ok)``, A's Cholesky factor (B, k, k) and where it succeeded (B,), if known
     """
     m = G.shape[-1]
-    L, info = torch.linalg.cholesky_ex(A)
-    bad = info != 0
+    if chol is None:
+        L, info = torch.linalg.cholesky_ex(A)
+        bad = info != 0
+    else:
+        L, bad = chol[0], ~chol[1]
     if bad.any():  # not a law there: any finite value (masked or clipped by the caller)
         eye = torch.eye(A.shape[-1], dtype=A.dtype)
         L = L.clone()
@@ -130,29 +135,12 @@ def memo_key(alpha: torch.Tensor, *extra):
     return (alpha.data_ptr(), tuple(alpha.shape), tuple(alpha.stride()), float(alpha.sum()), *extra)
 
 
-def _project2(a: torch.Tensor) -> torch.Tensor:
-    """2 × 2 symmetric matrices (..., 2, 2) projected onto the PSD cone in closed form (a
-    negative eigenvalue set to 0): with eigenvalues λ₋ < 0 ≤ λ₊, ``λ₊ (a − λ₋ I) / (λ₊ − λ₋)``;
-    both negative: 0. Matrices that are PSD already are returned unchanged."""
-    p, r, s = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
-    half = 0.5 * (p + s)
-    rad = torch.sqrt((0.5 * (p - s)) ** 2 + r**2)
-    lo, hi = half - rad, half + rad
-    neg = lo < 0
-    if not bool(neg.any()):
-        return a
-    w = torch.where(neg & (hi > 0), hi / (hi - lo).clamp_min(torch.finfo(a.dtype).tiny), torch.zeros_like(hi))
-    eye = torch.eye(2, dtype=a.dtype)
-    proj = w[..., None, None] * (a - lo[..., None, None] * eye)
-    return torch.where(neg[..., None, None], proj, a)
-
-
 def _unpack(values: torch.Tensor, m: int):
     """a (..., m, m), b (..., m) from packed statistics (..., E). ``a = J₁ᵀPJ₁`` is positive
     semi-definite (of rank 1 when one first-action entry is scored, so its determinant is 0 up to
     rounding); an interpolant can overshoot below that (near a support edge), so a matrix with a
-    negative eigenvalue is projected onto the PSD cone (its negative eigenvalues set to 0; closed
-    form for m ≤ 2)."""
+    negative eigenvalue is projected onto the PSD cone (its negative eigenvalues set to 0; for
+    m = 2 :func:`_conditional` does the same in closed form)."""
     iu = torch.triu_indices(m, m)
     n_a = iu.shape[1]
     a = values.new_zeros(*values.shape[:-1], m, m)
@@ -160,8 +148,6 @@ def _unpack(values: torch.Tensor, m: int):
     a[..., iu[1], iu[0]] = values[..., :n_a]
     if m == 1:
         return a.clamp_min(0.0), values[..., n_a:]
-    if m == 2:
-        return _project2(a), values[..., n_a:]
     bad = (torch.linalg.eigvalsh(a)[..., 0] < 0)
     if bool(bad.any()):
         lam, V = torch.linalg.eigh(a[bad])
@@ -221,12 +207,39 @@ def _log_det_i_sigma_a(a: torch.Tensor, variances: torch.Tensor) -> torch.Tensor
     return torch.logdet(torch.eye(m, dtype=a.dtype) + sig[:, None] * a)
 
 
+def _conditional(stats: torch.Tensor, variances: torch.Tensor):
+    """From packed statistics (..., E): ``b`` (..., m), ``V = (a + Σ⁻¹)⁻¹`` (..., m, m) (ν's
+    per-unit-β posterior covariance), ``Vb`` (..., m) and ``log|I + Σa|`` (...,), with ``a``
+    projected onto the PSD cone (:func:`_unpack`). For m = 2 (both tastes) elementwise in
+    closed form, the 2 × 2 algebra written out (no batched small-matrix kernels)."""
+    m = len(variances)
+    sig = variances.to(stats.dtype)
+    if m != 2:
+        a, b = _unpack(stats, m)
+        V = _inverse(_precision(a, variances))
+        return b, V, (V @ b[..., None])[..., 0], _log_det_i_sigma_a(a, variances)
+    p, r, q, b0, b1 = stats.unbind(-1)  # a = [[p, r], [r, q]] (upper triangle, row-major), b
+    half, rad = 0.5 * (p + q), torch.sqrt((0.5 * (p - q)) ** 2 + r**2)
+    lo, hi = half - rad, half + rad
+    neg = lo < 0  # project: λ₊ (a − λ₋ I) / (λ₊ − λ₋), or 0 if both eigenvalues are negative
+    w = torch.where(hi > 0, hi / (hi - lo).clamp_min(torch.finfo(stats.dtype).tiny), torch.zeros_like(hi))
+    p = torch.where(neg, w * (p - lo), p)
+    q = torch.where(neg, w * (q - lo), q)
+    r = torch.where(neg, w * r, r)
+    m00, m11 = p + 1.0 / sig[0], q + 1.0 / sig[1]
+    det = m00 * m11 - r * r
+    v00, v01, v11 = m11 / det, -r / det, m00 / det
+    V = torch.stack([torch.stack([v00, v01], -1), torch.stack([v01, v11], -1)], -2)
+    Vb = torch.stack([v00 * b0 + v01 * b1, v01 * b0 + v11 * b1], -1)
+    logdet = torch.log((1 + sig[0] * p) * (1 + sig[1] * q) - sig[0] * sig[1] * r * r)
+    return torch.stack([b0, b1], -1), V, Vb, logdet
+
+
 def integrate_stats(q: torch.Tensor, ld: torch.Tensor, stats: torch.Tensor, variances: torch.Tensor):
     """Q', L' (..., N) from Q, L (..., N), the packed statistics (..., N, E) and diag(Σ) (m,):
     ``Q' = Q + ½ bᵀ(a + Σ⁻¹)⁻¹b``, ``L' = L − log|I + Σa|``."""
-    a, b = _unpack(stats, len(variances))
-    sol = (_inverse(_precision(a, variances)) @ b[..., None])[..., 0]
-    return q + 0.5 * (b * sol).sum(-1), ld - _log_det_i_sigma_a(a, variances)
+    b, _, Vb, logdet = _conditional(stats, variances)
+    return q + 0.5 * (b * Vb).sum(-1), ld - logdet
 
 
 @dataclass
@@ -259,26 +272,26 @@ class NuisanceParts:
         """``comp`` maps an interpolant to its prefix sums; ``offset_rows`` (R,) the window of each row."""
         return NuisanceParts([comp(s) for s in self.stats], self.variances, self.names, self.offset[offset_rows])
 
-    def _at(self, alpha: torch.Tensor):
-        """At alpha (..., N): ``a`` (..., N, m, m), ``V = (a + Σ⁻¹)⁻¹``, ``Vb`` (..., N, m) and
+    def _at(self, alpha: torch.Tensor, stats: torch.Tensor | None = None):
+        """At alpha (..., N): ``b`` (..., N, m), ``V = (a + Σ⁻¹)⁻¹``, ``Vb`` (..., N, m) and
         ``log|I + Σa|`` (..., N), kept for the last few angle sets (the draws of a posterior are
-        used for β | α, ν | α and the checks)."""
+        used for β | α, ν | α and the checks); ``stats`` (..., N, E): the statistics' values at
+        alpha where the caller has them."""
         key = memo_key(alpha)
         if key is not None and key in self._memo:
             return self._memo[key]
-        stats = torch.stack([s.with_support(None)(alpha, with_grad=False) for s in self.stats], -1)
-        a, b = _unpack(stats, self.m)
-        V = _inverse(_precision(a, self.variances))
-        out = (b, V, (V @ b[..., None])[..., 0], _log_det_i_sigma_a(a, self.variances))
+        if stats is None:
+            stats = evaluate_many(self.stats, alpha)
+        out = _conditional(stats, self.variances)
         if key is not None:
             while len(self._memo) >= _MEMO_SIZE:
                 self._memo.pop(next(iter(self._memo)))
             self._memo[key] = out
         return out
 
-    def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor):
-        """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad]."""
-        b, _, Vb, logdet = self._at(alpha)
+    def apply(self, q: torch.Tensor, ld: torch.Tensor, alpha: torch.Tensor, stats: torch.Tensor | None = None):
+        """Q', L' (..., N) from Q, L (..., N) at alpha (..., N) [rad] (``stats``: see :meth:`_at`)."""
+        b, _, Vb, logdet = self._at(alpha, stats)
         return q + 0.5 * (b * Vb).sum(-1), ld - logdet
 
     def posterior(self, alpha: torch.Tensor):

@@ -294,13 +294,17 @@ class LaplaceLikelihood(WindowLikelihood):
         z = torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0]
         return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
-    def _first_action_restricted(self, A, g, resid, floor):
+    def _first_action_restricted(self, A, g, resid, floor, chol=None):
         """First-action parts with ``indefinite="restrict"``: Cholesky where −H is positive
         definite (exact; the marginal covariance from the factor), the floor elsewhere and on
-        ``floor`` windows. ``g`` (…, d): the plan's mean is u + A⁻¹g (demo); or ``resid`` given."""
+        ``floor`` windows. ``g`` (…, d): the plan's mean is u + A⁻¹g (demo); or ``resid`` given;
+        ``chol``: optional ``(L, ok)``, A's Cholesky factor and where it succeeded, if known."""
         k = self.dof
-        L, info = torch.linalg.cholesky_ex(A)
-        pd = info == 0
+        if chol is None:
+            L, info = torch.linalg.cholesky_ex(A)
+            pd = info == 0
+        else:
+            L, pd = chol
         use = pd if floor is None else pd & ~floor.expand(pd.shape)
         if resid is None:
             resid = torch.zeros_like(g)
@@ -390,7 +394,7 @@ class LaplaceLikelihood(WindowLikelihood):
                     _, ld, _ = _quad_logdet(A, A.new_zeros(A.shape[:-1]), fl)
                     q = res["q"]
             elif self.scoring == "first-action":
-                q, ld, _ = self._first_action_restricted(A, None, resid, fl)
+                q, ld, _ = self._first_action_restricted(A, None, resid, fl, chol=(L, res["chol_ok"]))
             else:
                 q = res["q"]
                 use = pd if fl is None else pd & ~fl
@@ -401,7 +405,7 @@ class LaplaceLikelihood(WindowLikelihood):
             q_all[win], ld_all[win], ok_all[win] = q.reshape(-1, P), ld.reshape(-1, P), pd.reshape(-1, P)
             if E:
                 G = self._nuisance_G(at[win].reshape(-1), n, res["u"])
-                st_all[win] = nuisance_terms(A, G, resid, self._first()).reshape(-1, P, E)
+                st_all[win] = nuisance_terms(A, G, resid, self._first(), chol=(L, res["chol_ok"])).reshape(-1, P, E)
         return q_all.T, ld_all.T, ok_all.T, (None if st_all is None else st_all.transpose(0, 1))
 
     def _pd_at(self, alpha: torch.Tensor, win: torch.Tensor) -> torch.Tensor:

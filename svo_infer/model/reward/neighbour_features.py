@@ -142,6 +142,25 @@ def _behind_gate(dx: torch.Tensor, half_length: torch.Tensor):
     return g, g1, g2
 
 
+_BEHIND_MEMO: list = [None]  # the last (v.x, neighbours, half lengths) and their Δx, behind gate
+
+
+def _behind_at(v, ctx):
+    """``Δx`` (N, T, K) [m] and the behind gate ``(β, β', β'')`` of :func:`_behind_gate` at the
+    planned x: :class:`FollowerBraking` and :class:`GapAhead` evaluated at the same point share
+    them (a one-entry memo on the identity and version of the tensors, held until the next point;
+    not used when x carries a gradient)."""
+    key = (v.x, ctx.neighbours, ctx.half_length)
+    versions = tuple(t._version for t in key)  # (in-place changes since)
+    memo = _BEHIND_MEMO[0]
+    if memo is not None and all(a is b for a, b in zip(memo[0], key, strict=True)) and memo[1] == versions:
+        return memo[2], memo[3]
+    dx = v.x[..., None] - ctx.neighbours[..., 0]
+    gate = _behind_gate(dx, ctx.half_length)
+    _BEHIND_MEMO[0] = None if v.x.requires_grad else (key, versions, dx, gate)
+    return dx, gate
+
+
 _COMPACT_BELOW = 0.6  # a gated term is evaluated on its active entries only below this fraction of them
 
 
@@ -278,8 +297,7 @@ class GapAhead(Feature):
     S0_E = 2.0  # [m] the ego's standstill gap
 
     def evaluate(self, v, ctx, derivatives=True):
-        dx = v.x[..., None] - ctx.neighbours[..., 0]
-        gate = _behind_gate(dx, ctx.half_length)
+        dx, gate = _behind_at(v, ctx)
         pairs = _Pairs((ctx.mask > 0) & (gate[0] < 1))  # (the ahead gate 1 - β is exactly 0 where β = 1)
         m, dx, dy, hl, vx = pairs.take(ctx.mask, dx, v.y[..., None] - ctx.neighbours[..., 1], ctx.half_length,
                                        v.vx[..., None])
@@ -350,8 +368,7 @@ class FollowerBraking(Feature):
     S_FLOOR = 1e-3  # [m] floor of the gap s (the response is saturated there to machine precision)
 
     def evaluate(self, v, ctx, derivatives=True):
-        dx = v.x[..., None] - ctx.neighbours[..., 0]
-        gate = _behind_gate(dx, ctx.half_length)
+        dx, gate = _behind_at(v, ctx)
         pairs = _Pairs((ctx.mask > 0) & (gate[0] > 0))  # (β and its derivatives are exactly 0 where β = 0)
         m, dx, dy, hl, vkx, vx = pairs.take(ctx.mask, dx, v.y[..., None] - ctx.neighbours[..., 1], ctx.half_length,
                                             ctx.neighbours[..., 2], v.vx[..., None])

@@ -359,9 +359,10 @@ class RewardModel:
             d = M.shape[-1]
             hessian = u.new_empty(N, len(self.features), d, d)
             if quad:
-                # Quadratic features' Hessians do not depend on the data: map them once.
+                # Quadratic features' Hessians do not depend on the data: map (and symmetrise) them once.
                 hq = hy[0, :, quad] * disc[0, :, None, None, None]  # (T, Fq, 8, 8)
-                hessian[:, quad] = torch.einsum("tyd,tfye->fde", M, torch.matmul(hq, M[:, None]))
+                hq = torch.einsum("tyd,tfye->fde", M, torch.matmul(hq, M[:, None]))
+                hessian[:, quad] = 0.5 * (hq + hq.transpose(-1, -2))
             if nonlin:
                 # the other features only involve the local components they declare
                 comps = sorted(set().union(*(self.features[j].components for j in nonlin)))
@@ -371,18 +372,18 @@ class RewardModel:
                     * disc[:, :, None, None, None]
                 )
                 Mc = M[:, cidx]
-                hessian[:, nonlin] = torch.einsum(
-                    "tyd,ntfye->nfde", Mc, torch.matmul(hn, Mc[None, :, None])
-                )
+                hn = torch.einsum("tyd,ntfye->nfde", Mc, torch.matmul(hn, Mc[None, :, None]))
+                hessian[:, nonlin] = 0.5 * (hn + hn.transpose(-1, -2))
         else:
             hM = torch.matmul(
                 hy * disc[:, :, None, None, None], M[None, :, None]
             )  # (N, T, F, 8, d)
             hessian = torch.einsum("tyd,ntfye->nfde", M, hM)
+            hessian = 0.5 * (hessian + hessian.transpose(-1, -2))
         return RewardDerivatives(
             value=value,
             grad=grad,
-            hess=0.5 * (hessian + hessian.transpose(-1, -2)),
+            hess=hessian,  # symmetric
             u=u,
             features=self.features,
         )
