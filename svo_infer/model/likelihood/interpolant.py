@@ -13,12 +13,41 @@ _DIRECT_MAX = 2048  # evaluation points up to which the direct cosine table is f
 
 
 @torch.jit.script
-def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor, active: list[int]):
-    """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N).
+def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor):
+    """Σ_k c_k T_k(x) and Σ_k dc_k T_k(x) for coefficient tables (M+1, N), x (..., N)."""
+    b1 = torch.zeros_like(x)
+    b2 = torch.zeros_like(x)
+    d1 = torch.zeros_like(x)
+    d2 = torch.zeros_like(x)
+    two_x = 2.0 * x
+    for k in range(c.shape[0] - 1, 0, -1):
+        b0 = two_x * b1 - b2 + c[k]
+        b2 = b1
+        b1 = b0
+        e0 = two_x * d1 - d2 + dc[k]
+        d2 = d1
+        d1 = e0
+    return x * b1 - b2 + c[0], x * d1 - d2 + dc[0]
 
-    ``active[k]``: step k of the recurrence runs on the first ``active[k]`` windows only (the
-    windows ordered by degree, highest first: those of degree ≥ k; the others' recurrence is
-    exactly 0 there, so the result is the same to the bit)."""
+
+@torch.jit.script
+def _clenshaw1(x: torch.Tensor, c: torch.Tensor):
+    """Σ_k c_k T_k(x) for a coefficient table (M+1, N), x (..., N); differentiable in x."""
+    b1 = torch.zeros_like(x)
+    b2 = torch.zeros_like(x)
+    two_x = 2.0 * x
+    for k in range(c.shape[0] - 1, 0, -1):
+        b0 = two_x * b1 - b2 + c[k]
+        b2 = b1
+        b1 = b0
+    return x * b1 - b2 + c[0]
+
+
+@torch.jit.script
+def _clenshaw2_ordered(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor, active: list[int]):
+    """:func:`_clenshaw2` for windows ordered by degree, highest first: step k runs on the first
+    ``active[k]`` windows only (those of degree ≥ k; the others' recurrence is exactly 0 there,
+    so the result is the same to the bit)."""
     shape = list(x.shape[:-1])
     b1 = x.new_zeros(shape + [0])
     b2, d1, d2 = b1, b1, b1
@@ -44,9 +73,8 @@ def _clenshaw2(x: torch.Tensor, c: torch.Tensor, dc: torch.Tensor, active: list[
 
 
 @torch.jit.script
-def _clenshaw1(x: torch.Tensor, c: torch.Tensor, active: list[int]):
-    """Σ_k c_k T_k(x) for a coefficient table (M+1, N), x (..., N), ``active`` as in
-    :func:`_clenshaw2`; differentiable in x."""
+def _clenshaw1_ordered(x: torch.Tensor, c: torch.Tensor, active: list[int]):
+    """:func:`_clenshaw1` for windows ordered by degree (see :func:`_clenshaw2_ordered`)."""
     shape = list(x.shape[:-1])
     b1 = x.new_zeros(shape + [0])
     b2 = b1
@@ -163,10 +191,10 @@ class ChebyshevLogLik:
         """
         x, half = self._x(alpha)
         if not with_grad:
-            order, active = self._degree_order(x)
+            order, active, top = self._degree_order(x)
             if order is None:
-                return self._mask(alpha, _clenshaw1(x, self.coeffs.T.contiguous(), active))
-            ll = _clenshaw1(x.index_select(-1, order), self.coeffs[order].T.contiguous(), active)
+                return self._mask(alpha, _clenshaw1(x, self.coeffs[:, :top].T.contiguous()))
+            ll = _clenshaw1_ordered(x.index_select(-1, order), self.coeffs[order].T.contiguous(), active)
             return self._mask(alpha, ll.index_select(-1, torch.argsort(order)))
         if x.numel() <= _DIRECT_MAX and not x.requires_grad:
             # small batches (a few windows × chains, e.g. the steps of a sequential update): one
@@ -175,31 +203,39 @@ class ChebyshevLogLik:
             k = torch.arange(self.coeffs.shape[1], dtype=x.dtype)
             T = torch.cos(torch.acos(x)[..., None] * k)
             return self._mask(alpha, (T * self.coeffs).sum(-1), (T * self.dcoeffs).sum(-1) / half)
-        order, active = self._degree_order(x)
+        order, active, top = self._degree_order(x)
         if order is None:
-            ll, dll = _clenshaw2(x, self.coeffs.T.contiguous(), self.dcoeffs.T.contiguous(), active)
+            ll, dll = _clenshaw2(x, self.coeffs[:, :top].T.contiguous(), self.dcoeffs[:, :top].T.contiguous())
         else:
-            ll, dll = _clenshaw2(x.index_select(-1, order), self.coeffs[order].T.contiguous(),
-                                 self.dcoeffs[order].T.contiguous(), active)
+            ll, dll = _clenshaw2_ordered(x.index_select(-1, order), self.coeffs[order].T.contiguous(),
+                                         self.dcoeffs[order].T.contiguous(), active)
             inv = torch.argsort(order)
             ll, dll = ll.index_select(-1, inv), dll.index_select(-1, inv)
         return self._mask(alpha, ll, dll / half)
 
     def _degree_order(self, x: torch.Tensor):
         """For Clenshaw: the windows ordered by their own degree (the last nonzero coefficient;
-        tables are padded to the largest), highest first, or None where they need no reordering,
-        and ``active`` (M+1,): how many windows have degree ≥ k. Windows padded far beyond their
-        degree then cost only their own steps; small batches (≤ _DIRECT_MAX points) skip it."""
+        tables are padded to the largest), highest first — or None where that would not pay (small
+        batches, ≤ _DIRECT_MAX points, or windows whose degrees are mostly the table's largest) —
+        ``active`` (M+1,): how many windows have degree ≥ k, and ``top``: the largest degree + 1
+        (columns beyond are all zero). Windows padded far beyond their degree then cost only their
+        own steps. Computed once per coefficient table (kept while the table is unchanged)."""
         N, M1 = self.coeffs.shape
+        key = (self.coeffs.data_ptr(), self.coeffs._version, N, M1)
+        memo = getattr(self, "_order_memo", None)
+        if memo is None or memo[0] != key:
+            nz = self.coeffs != 0
+            deg = torch.where(nz.any(1), M1 - 1 - nz.flip(1).int().argmax(1), 0)
+            count = torch.bincount(deg, minlength=M1).flip(0).cumsum(0).flip(0)  # (M1,) windows of degree ≥ k
+            active = count.tolist()
+            top = int(deg.max()) + 1 if N else 1
+            work = sum(active[1:top])  # recurrence steps × windows, ordered vs padded to the top
+            order = torch.argsort(deg, descending=True, stable=True) if work < 0.75 * N * (top - 1) else None
+            memo = (key, order, active, top)
+            self._order_memo = memo
         if x.numel() <= _DIRECT_MAX or N <= 1:
-            return None, [N] * M1
-        nz = self.coeffs != 0
-        deg = torch.where(nz.any(1), M1 - 1 - nz.flip(1).int().argmax(1), 0)
-        count = torch.bincount(deg, minlength=M1).flip(0).cumsum(0).flip(0)  # (M1,) windows of degree ≥ k
-        active = count.tolist()
-        if active[int(deg.max())] == N:  # all of the largest degree
-            return None, active
-        return torch.argsort(deg, descending=True, stable=True), active
+            return None, memo[2], M1
+        return memo[1], memo[2], memo[3]
 
 
 _TABLE_CHUNK = 1 << 21  # T_k(x) entries per block of :func:`evaluate_many` (16 MB in float64)
