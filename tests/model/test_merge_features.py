@@ -234,13 +234,17 @@ def test_response_registry_and_legacy_set(tmp_path):
     torch.testing.assert_close(r_new - r_old, torch.sin(a) * 0.25 * vals)
 
 
-def test_rows_without_an_approaching_neighbour_are_skipped_exactly():
-    """Rows (windows or (α, window) elements) whose neighbours all keep their lane (approach gate
-    exactly 0) are left out of the evaluation: the result equals the dense evaluation of every
-    row, and those rows are exactly 0."""
+def test_entries_without_an_approaching_neighbour_are_skipped_exactly(monkeypatch):
+    """The (row, step, neighbour) entries whose neighbour keeps its lane (approach gate exactly 0)
+    or is wholly behind are left out of the evaluation: the result equals the dense evaluation
+    of every entry (to rounding: the order of the additions), rows without an approaching
+    neighbour are exactly 0, and a batch without any costs only the gate."""
+    import svo_infer.model.reward.neighbour_features as nf
+
     g = torch.Generator().manual_seed(3)
     N, T, K = 12, 4, 3
     dx = -L - 10 * torch.rand(N, T, K, generator=g, dtype=torch.float64)
+    dx[:, :, 2] = 3 * L  # wholly behind
     dy = MG.LANE_OFFSET + 0.5 * torch.randn(N, T, K, generator=g, dtype=torch.float64)
     vx_k = torch.full_like(dx, 18.0)
     vy_k = 0.15 * (2 * torch.rand(N, T, K, generator=g, dtype=torch.float64) - 1)  # keeping their lane (< V0 - VH)
@@ -249,13 +253,18 @@ def test_rows_without_an_approaching_neighbour_are_skipped_exactly():
     ctx = _context(dx, dy, vx_k, vy_k)
     v = LocalVariable(*_local(N, T, 22.0, g, scale=1.0).unbind(-1))
     value, grad, hess = MG.evaluate(v, ctx)
-    dense = MG._evaluate(v, ctx, *MG.gates(ctx.neighbours[..., 3]), True)
-    torch.testing.assert_close(value, dense[0], rtol=0, atol=0)
+    monkeypatch.setattr(nf, "_COMPACT_BELOW", 0.0)  # dense: every entry evaluated
+    dense = MG.evaluate(v, ctx)
+    monkeypatch.undo()
+    torch.testing.assert_close(value, dense[0], rtol=1e-14, atol=1e-14)
     for a in dense[1]:
-        torch.testing.assert_close(grad[a], dense[1][a].expand(N, T), rtol=0, atol=0)
+        torch.testing.assert_close(grad[a], dense[1][a].expand(N, T), rtol=1e-14, atol=1e-14)
     for ab in dense[2]:
-        torch.testing.assert_close(hess[ab], dense[2][ab].expand(N, T), rtol=0, atol=0)
+        torch.testing.assert_close(hess[ab], dense[2][ab].expand(N, T), rtol=1e-14, atol=1e-14)
     still = torch.ones(N, dtype=torch.bool)
     still[moving] = False
     assert value[still].abs().max() == 0 and (value[moving][:, 1:] < 0).all()
     assert MG.evaluate(v, ctx, derivatives=False)[0].equal(value)
+    calm = _context(dx, dy, vx_k, vy_k.clamp(-0.15, 0.15))
+    out = MG.evaluate(v, calm)
+    assert out[0].abs().max() == 0 and out[1] == {} and out[2] == {}

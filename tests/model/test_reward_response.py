@@ -320,3 +320,25 @@ def test_the_shared_behind_gate_follows_the_point_it_is_evaluated_at():
     for a, b, c0 in zip(moved, fresh, first, strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
         assert not torch.equal(a, c0)
+
+
+def test_gated_features_on_their_active_entries_equal_the_dense_evaluation(monkeypatch):
+    """Followers' braking, the gap ahead and the merger gap are evaluated on the (row, step,
+    neighbour) entries their compact gates leave active: on the bundled HighD windows (and with a
+    merger moving in) the derivatives equal the dense evaluation of every entry to rounding."""
+    import svo_infer.model.reward.neighbour_features as nf
+
+    wins = svo.windows(svo.resample(svo.read_tracks(svo.sample_data_path("highd/01_tracks.csv")), hz=5), stride=40)
+    wins.neighbours = wins.neighbours.clone()
+    wins.neighbours[::3, 0, :, 3] = 0.7  # some neighbours moving laterally
+    rm = RewardModel.response()
+    u = wins.flat_actions() + 0.3
+    fast = rm.derivatives(wins, u)
+    monkeypatch.setattr(nf, "_COMPACT_BELOW", 0.0)
+    dense = rm.derivatives(wins, u)
+    for name in ("value", "grad", "hess"):
+        a, b = getattr(fast, name), getattr(dense, name)
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12 * float(b.abs().max()))
+    names = rm.feature_names
+    for f in ("follower_braking", "gap_ahead", "merger_gap"):
+        assert fast.grad[:, names.index(f)].abs().max() > 1e-3  # each exercised

@@ -14,9 +14,10 @@ import math
 
 import torch
 
-from svo_infer.model.reward.features import RG, VX, Feature, LocalVariable, X, Y
+from svo_infer.model.reward.features import RG, VX, Feature, X, Y
 from svo_infer.model.reward.neighbour_features import (
     _behind_gate,
+    _Pairs,
     _braking_response,
     _braking_terms,
     _lane_sum,
@@ -52,9 +53,10 @@ class MergerGap(Feature):
     the ego and exactly 1 above ``V0 + VH`` = 0.6 m/s (a C² smoothstep), so that a car beside
     the ego in the next lane that keeps its lane, whose cut-in term is saturated at 16, leaks
     nothing (a logistic gate with ``V0 = 0.3``, ``VS = 0.05`` leaked 0.18 per window, median, on
-    the bundled HighD windows, which have no lateral motion), and so that rows (windows, or
-    (α, window) elements) with no neighbour moving toward the ego are skipped: on highway
-    recordings, where lane changes are rare, the feature then costs almost nothing). The penalty is the IDM braking
+    the bundled HighD windows, which have no lateral motion), and so that the feature is evaluated
+    only on the (row, step, neighbour) entries with a neighbour moving toward the ego that is not
+    wholly behind it (exactly 0 elsewhere): on highway recordings, where lane changes are rare, it
+    then costs little). The penalty is the IDM braking
     the ego would need as k's new follower if k cut in at the ego's planned state (MOBIL's
     safety criterion for k; the gate is shifted so that it is flat where the gap is at its
     floor, beside the ego: unshifted, its slope there would make the ego dropping back beside
@@ -118,43 +120,30 @@ class MergerGap(Feature):
 
     def evaluate(self, v, ctx, derivatives=True):
         gp, gm = self.gates(ctx.neighbours[..., 3])
-        active = (((gp + gm) * ctx.mask) > 0).flatten(1).any(1)  # (N,) rows with a neighbour moving toward the ego
-        if bool(active.all()):
-            return self._evaluate(v, ctx, gp, gm, derivatives)
-        # the other rows are exactly 0 (value and derivatives): evaluate the active rows only
-        N, T = ctx.mask.shape[:2]
-        zero = ctx.mask.new_zeros(N, T)
-        idx = torch.nonzero(active)[:, 0]
-        if len(idx) == 0:
+        approach = ((gp + gm) * ctx.mask) > 0  # (N, T, K) a neighbour moving toward the ego (data only)
+        if not bool(approach.any()):  # exactly 0, value and derivatives
+            zero = ctx.mask.new_zeros(ctx.mask.shape[:2])
             return (zero, {}, {}) if derivatives else (zero, None, None)
-        sub = LocalVariable(*(c[idx] if c.dim() and c.shape[0] == N else c for c in v))
-        out = self._evaluate(sub, ctx.take(idx), gp[idx], gm[idx], derivatives)
-
-        def full(val):
-            res = zero.clone()
-            res[idx] = val.expand(len(idx), T)
-            return res
-
-        if not derivatives:
-            return full(out[0]), None, None
-        return full(out[0]), {a: full(g) for a, g in out[1].items()}, {ab: full(h) for ab, h in out[2].items()}
-
-    def _evaluate(self, v, ctx, gp, gm, derivatives):
-        m = ctx.mask
-        dx, dy = ctx.offsets(v)
+        dx = v.x[..., None] - ctx.neighbours[..., 0]
+        gate = _behind_gate(dx - ctx.half_length, ctx.half_length)
+        # the terms are exactly 0 where the approach gate is, or where the neighbour is wholly behind
+        # (the ahead-or-beside gate 1 − β and its derivatives are 0 where β = 1)
+        pairs = _Pairs(approach & (gate[0] < 1))
+        m, dx, dy, hl, vkx, vx, gp, gm = pairs.take(
+            ctx.mask, dx, v.y[..., None] - ctx.neighbours[..., 1], ctx.half_length, ctx.neighbours[..., 2],
+            v.vx[..., None], gp, gm)
+        g, g1, g2 = pairs.take(*gate)
         lane = self.lateral(dy, gp, gm)
-        g, g1, g2 = _behind_gate(dx - ctx.half_length, ctx.half_length)
         a, a1, a2 = 1 - g, -g1, -g2  # the ahead-or-beside gate and its derivatives in x
-        z = -dx - ctx.half_length
-        s = _softplus(z).clamp_min(self.S_FLOOR)  # (N, T, K) [m]
-        vk = _softplus(ctx.neighbours[..., 2])  # (N, T, K) [m/s]
+        z = -dx - hl
+        s = _softplus(z).clamp_min(self.S_FLOOR)  # [m]
+        vk = _softplus(vkx)  # [m/s]
         c2 = 2 * math.sqrt(self.A_MAX * self.B)  # [m/s^2]
-        vx = v.vx[..., None]
         p = vx * self.T + vx * (vx - vk) / c2
         ss = self.S0 + _softplus(p)  # s* [m]
         H, h1, h2 = _braking_response(s, ss, self.A_MAX, self.B_MAX, self.A_RESP)
         if not derivatives:
-            return -(m * lane[0] * a * H).sum(-1), None, None
+            return -pairs.sum(m * lane[0] * a * H)[0], None, None
         sz = torch.sigmoid(z)
         free = (_softplus(z) > self.S_FLOOR).to(s.dtype)
         s1, s2 = -free * sz, free * sz * (1 - sz)  # ds/dx, d²s/dx²
@@ -163,4 +152,4 @@ class MergerGap(Feature):
         ss1 = sp * pv
         ss2 = sp * (1 - sp) * pv**2 + sp * (2 / c2)
         P = _braking_terms((a, a1, a2), H, h1, h2, s, ss, s1, s2, ss1, ss2)
-        return _lane_sum(m, lane, P)
+        return _lane_sum(m, lane, P, pairs)
