@@ -16,7 +16,9 @@ the exact α-marginal with β drawn from its Gamma conditional), with window sco
 demonstration; HMC (``HMC()``, 4 chains × 200 + 200) on both models. Then: the default reward's
 precompute per window (``RewardModel.derivatives``), ``Posterior.summary()`` per window, and end
 to end (windows → estimate → summary → CSV table) per window with the default likelihood.
-Prints a markdown table.
+Where ``../shared/data/commonroad_us101`` exists (real NGSIM US-101 recordings as CommonRoad
+scenarios), the first release's default, the default and the default with the tastes assumed
+also on N windows of its longest scenario. Prints markdown tables.
 
     python benchmarks/bench_throughput.py [--n 1000] [--quick]
 """
@@ -33,6 +35,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "svo_infer" / "sample_data" / "highd" / "01_tracks.csv"
+US101 = ROOT.parent / "shared" / "data" / "commonroad_us101"  # real recordings, where the checkout has them
 
 
 def main(argv=None):
@@ -63,11 +66,12 @@ def main(argv=None):
           f"other jobs (load average {os.getloadavg()[0]:.1f}); default expansion: laplace="
           f"{default.laplace!r}\n")
 
-    def run(spec, sampler):
+    def run(spec, sampler, on=None):
+        on = wins if on is None else on
         best, post = math.inf, None
         for _ in range(1 if isinstance(sampler, HMC) else args.repeat):  # the fastest of a few: the machine is shared
             t = time.perf_counter()
-            post = svo.estimate(wins, likelihood=spec, sampler=sampler, progress=False, warn=False)
+            post = svo.estimate(on, likelihood=spec, sampler=sampler, progress=False, warn=False)
             best = min(best, time.perf_counter() - t)
         return best, post
 
@@ -98,6 +102,23 @@ def main(argv=None):
         print(f"| {name} | {dt:.2f} | {n / dt:.0f} | {dt / base:.2f} |" if len(rows) > 1 else
               f"| case | wall [s] | windows/s | time / first row |\n|---|---|---|---|\n"
               f"| {name} | {dt:.2f} | {n / dt:.0f} | 1.00 |", flush=True)
+
+    us101 = sorted(US101.glob("*.xml")) if US101.is_dir() else []
+    if us101:  # real recordings (NGSIM US-101 as CommonRoad scenarios): noisy lateral speeds, 6 neighbours present
+        rec = max((svo.windows(svo.resample(svo.read_commonroad(f), hz=5), stride=1) for f in us101), key=len)
+        m = min(n, len(rec))
+        rec_wins = rec[np.linspace(0, len(rec) - 1, m).round().astype(np.int64)]
+        rec_present = float(rec_wins.neighbour_mask.any(-1).sum(1).double().mean())
+        print(f"\nNGSIM US-101 (CommonRoad, {US101.name}): N = {m} windows of the longest scenario "
+              f"({rec_wins.neighbours.shape[1]} neighbour slots, {rec_present:.1f} present on average)\n\n"
+              f"| case | wall [s] | windows/s | time / first row |\n|---|---|---|---|")
+        rbase = None
+        for name, spec in (("1-D grid, first release's default (`paper()`, degree 32)", LikelihoodSpec.paper(degree=32)),
+                           ("(α, β) grid, **default**", LikelihoodSpec()),
+                           ("(α, β) grid, default with the tastes assumed", LikelihoodSpec(nuisance=None))):
+            dt, _ = run(spec, Grid(), rec_wins)
+            rbase = dt if rbase is None else rbase
+            print(f"| {name} | {dt:.2f} | {m / dt:.0f} | {dt / rbase:.2f} |", flush=True)
 
     t = time.perf_counter()
     default.reward.derivatives(wins)
