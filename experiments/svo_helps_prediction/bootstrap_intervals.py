@@ -85,4 +85,5 @@ lab = [
     "ES gain vs fixed45 %",
 ]
 for name, v, b in zip(lab, pt, bs.T, strict=False):
-    print("%-26s %.3f  90%% CI (scene bootstrap) %.3f .. %.3f" % (name, v, *np.percentile(b, [5, 95])))
+    lo, hi = np.percentile(b, [5, 95])
+    print(f"{name:<26s} {v:.3f}  90% CI (scene bootstrap) {lo:.3f} .. {hi:.3f}")

@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 import svo_infer as svo
 from svo_infer.analysis.statistics import auc, bootstrap_auc

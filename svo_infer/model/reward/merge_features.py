@@ -17,11 +17,11 @@ import torch
 from svo_infer.model.reward.features import RG, VX, Feature, X, Y
 from svo_infer.model.reward.neighbour_features import (
     _behind_gate,
-    _Pairs,
     _braking_response,
     _braking_terms,
     _lane_sum,
     _lane_weight,
+    _Pairs,
     _softplus,
 )
 
