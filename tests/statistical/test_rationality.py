@@ -288,3 +288,61 @@ def test_sbc_of_alpha_beta_and_the_desired_speed(runslow):
         p = scipy.stats.chisquare(counts).pvalue
         print(f"SBC with the desired speed integrated, {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01
+
+
+def test_sbc_of_alpha_beta_and_the_taste_for_progress(runslow):
+    """Simulation-based calibration with the taste for progress integrated out — the nuisance
+    whose integral is first order (the change of the speed term's curvature is left out): α ~ TN
+    prior, β ~ Gamma(2, 2), δκ ~ N(0, σ_κ²/β); one window each from the Laplace Gaussian of β R_α
+    with the speed weight θ_s (1 + δκ), estimated with κ = 1 assumed and δκ integrated (window
+    scoring). σ_κ = 0.25, not the default 0.5: under the Gaussian prior κ = 1 + δκ can be ≤ 0,
+    where the speed term rewards leaving the desired speed (and the law may not exist); draws
+    with κ < 0.25 are redrawn (counted below). The ranks of α, β and κ among exact posterior
+    draws are uniform (χ² p > 0.01)."""
+    from dataclasses import replace
+
+    import scipy.stats
+    from _windows import _optimum_actions, with_actions
+
+    from svo_infer.model.likelihood import NuisancePrior
+
+    R, L, sk = (600 if runslow else 200), 99, 0.25
+    g = torch.Generator().manual_seed(23)
+    prior = svo.default_prior()
+    rw = RewardModel.response()
+    base = synthetic_windows(R, seed=24)
+    alpha, beta, kappa, us = [], [], [], []
+    redrawn = 0
+    for i in range(R):
+        while True:
+            a = prior.icdf(torch.rand(1, generator=g, dtype=torch.float64))
+            b = float(scipy.stats.gamma.ppf(float(torch.rand(1, generator=g)), 2.0, scale=0.5))
+            k = 1.0 + sk * float(torch.randn(1, generator=g, dtype=torch.float64)) / math.sqrt(b)
+            if k >= 0.25:
+                rk = RewardModel(weights={**rw.weights, "speed": rw.weights["speed"] * k}, gamma=rw.gamma,
+                                 features=rw.features)
+                u_star, A, _ = _optimum_actions(rk, base[i:i + 1], a)
+                Lc, info = torch.linalg.cholesky_ex(A)
+                if int(info[0]) == 0:
+                    break
+            redrawn += 1
+        z = torch.randn(A.shape[-1], 1, generator=g, dtype=torch.float64)
+        us.append(u_star[0] + torch.linalg.solve_triangular(Lc[0].T, z, upper=True)[:, 0] / math.sqrt(b))
+        alpha.append(float(a))
+        beta.append(b)
+        kappa.append(k)
+    w = with_actions(base, torch.stack(us))
+    spec = LikelihoodSpec(reward=rw, laplace="optimum", rationality=RAT, scoring="window", censor=None,
+                          nuisance=NuisancePrior(desired_speed=None, progress=sk))
+    post = svo.estimate(replace(w), likelihood=spec, sampler=svo.Grid(num_chains=1, num_samples=L), seed=1,
+                        progress=False, warn=False)
+    truths = (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta),
+              ("progress", post.variables["progress"], kappa))
+    print(f"SBC with the taste for progress integrated: {redrawn} of {R + redrawn} prior draws redrawn (κ < 0.25 "
+          f"or no law)")
+    for name, draws, truth in truths:
+        ranks = (draws.reshape(-1, R) < np.asarray(truth)[None]).sum(0)
+        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
+        p = scipy.stats.chisquare(counts).pvalue
+        print(f"SBC with the taste for progress integrated, {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
+        assert p > 0.01
