@@ -44,31 +44,41 @@ def synthetic_windows(n=8, H=15, K=3, seed=0, dt=0.2) -> Windows:
     )
 
 
-def _optimum_actions(reward, windows, alpha, steps=50, step_weights=None):
-    """u*(α) per window by damped Newton on ``reward.reward`` from the demonstration
-    (``step_weights``: optional (N, T) per-step weights w_t of the reward).
+def _optimum_actions(reward, windows, alpha, steps=50, step_weights=None, theta=None):
+    """u*(α) per window by damped Newton on ``R_α`` from the demonstration
+    (``step_weights``: optional (N, T) per-step weights w_t of the reward; ``theta``: optional
+    feature weights, (F,) or one row per window (N, F), instead of the reward's).
 
     Returns (u_star (N, d), A (N, d, d)) with A = −H(u*) = −∇²R_α(u*) (symmetrised).
     """
-    from svo_infer.model.reward import trig_combine
+    from svo_infer.model.reward import group_matrix, trig_combine
 
-    theta = reward.weight_vector()
-    alpha = torch.as_tensor(alpha, dtype=torch.float64)
+    theta = reward.weight_vector() if theta is None else torch.as_tensor(theta, dtype=torch.float64)
+    alpha = torch.as_tensor(alpha, dtype=torch.float64).expand(len(windows))
+    G = group_matrix(torch.ones(len(reward.features), dtype=torch.float64), reward.features) * theta[..., None, :]
+    G = G.expand(len(windows), *G.shape[-2:])  # (N, 3, F): feature sums → group sums, per window
+    coef = torch.stack([torch.ones_like(alpha), torch.cos(alpha), torch.sin(alpha)], -1)  # (N, 3)
     u = windows.flat_actions().clone()
 
     def neg_hess_grad(u):
-        _, g, h = reward.derivatives(windows, u, step_weights=step_weights).groups(theta)
+        D = reward.derivatives(windows, u, step_weights=step_weights)
+        g = torch.einsum("ngf,nfd->ngd", G, D.grad)
+        h = torch.einsum("ngf,nfde->ngde", G, D.hess)
         return -trig_combine(h, alpha[None])[0], trig_combine(g, alpha[None])[0]
+
+    def reward_at(u):  # R_α(u) (N,)
+        groups = torch.einsum("ngf,nf->ng", G, reward.values(windows, u, step_weights))
+        return (coef * groups).sum(-1)
 
     for _ in range(steps):
         A, g = neg_hess_grad(u)
         lam, V = torch.linalg.eigh(A)
         step = V @ ((V.transpose(-1, -2) @ g[..., None])[..., 0] / lam.clamp(min=1e-3))[..., None]
         step = step[..., 0]
-        r0 = reward.reward(windows, u, alpha, step_weights)
+        r0 = reward_at(u)
         t = torch.ones(len(windows), dtype=torch.float64)
         for _ls in range(30):
-            ok = reward.reward(windows, u + t[:, None] * step, alpha, step_weights) >= r0 - 1e-12
+            ok = reward_at(u + t[:, None] * step) >= r0 - 1e-12
             if ok.all():
                 break
             t = torch.where(ok, t, 0.5 * t)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from _sbc import rank_uniformity
 from _windows import laplace_windows, synthetic_windows
 
 import svo_infer as svo
@@ -235,7 +236,6 @@ def test_sbc_of_the_joint_alpha_beta_posterior(runslow):
     """Simulation-based calibration on data drawn from the model: α ~ TN prior, β ~ Gamma(2, 2),
     one window each from the Laplace Gaussian of β R_α; ranks of α and of β among exact joint
     posterior draws (α by quadrature of its β-marginal, β | α Gamma) are uniform (χ² p > 0.01)."""
-    import scipy.stats
 
     R, L = (600 if runslow else 200), 99
     g = torch.Generator().manual_seed(7)
@@ -246,9 +246,7 @@ def test_sbc_of_the_joint_alpha_beta_posterior(runslow):
     post = svo.estimate(w, likelihood=LikelihoodSpec(laplace="optimum", rationality=RAT),
                         sampler=svo.Grid(num_chains=1, num_samples=L), seed=1, progress=False, warn=False)
     for name, draws, truth in (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta)):
-        ranks = (draws.reshape(-1, R) < truth.numpy()[None]).sum(0)
-        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
-        p = scipy.stats.chisquare(counts).pvalue
+        p, counts = rank_uniformity(draws, truth)
         print(f"SBC joint {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01
 
@@ -283,9 +281,7 @@ def test_sbc_of_alpha_beta_and_the_desired_speed(runslow):
     truths = (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta),
               ("desired_speed", post.variables["desired_speed"], base.desired_speed + dv))
     for name, draws, truth in truths:
-        ranks = (draws.reshape(-1, R) < truth.numpy()[None]).sum(0)
-        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
-        p = scipy.stats.chisquare(counts).pvalue
+        p, counts = rank_uniformity(draws, truth)
         print(f"SBC with the desired speed integrated, {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01
 
@@ -299,8 +295,6 @@ def test_sbc_of_alpha_beta_and_the_taste_for_progress(runslow):
     where the speed term rewards leaving the desired speed (and the law may not exist); draws
     with κ < 0.25 are redrawn (counted below). The ranks of α, β and κ among exact posterior
     draws are uniform (χ² p > 0.01)."""
-    from dataclasses import replace
-
     import scipy.stats
     from _windows import _optimum_actions, with_actions
 
@@ -308,41 +302,37 @@ def test_sbc_of_alpha_beta_and_the_taste_for_progress(runslow):
 
     R, L, sk = (600 if runslow else 200), 99, 0.25
     g = torch.Generator().manual_seed(23)
-    prior = svo.default_prior()
     rw = RewardModel.response()
     base = synthetic_windows(R, seed=24)
-    alpha, beta, kappa, us = [], [], [], []
-    redrawn = 0
-    for i in range(R):
-        while True:
-            a = prior.icdf(torch.rand(1, generator=g, dtype=torch.float64))
-            b = float(scipy.stats.gamma.ppf(float(torch.rand(1, generator=g)), 2.0, scale=0.5))
-            k = 1.0 + sk * float(torch.randn(1, generator=g, dtype=torch.float64)) / math.sqrt(b)
-            if k >= 0.25:
-                rk = RewardModel(weights={**rw.weights, "speed": rw.weights["speed"] * k}, gamma=rw.gamma,
-                                 features=rw.features)
-                u_star, A, _ = _optimum_actions(rk, base[i:i + 1], a)
-                Lc, info = torch.linalg.cholesky_ex(A)
-                if int(info[0]) == 0:
-                    break
-            redrawn += 1
-        z = torch.randn(A.shape[-1], 1, generator=g, dtype=torch.float64)
-        us.append(u_star[0] + torch.linalg.solve_triangular(Lc[0].T, z, upper=True)[:, 0] / math.sqrt(b))
-        alpha.append(float(a))
-        beta.append(b)
-        kappa.append(k)
-    w = with_actions(base, torch.stack(us))
+    speed = rw.feature_names.index("speed")
+    alpha = svo.default_prior().icdf(torch.rand(R, generator=g, dtype=torch.float64))
+    beta, kappa = torch.empty(R, dtype=torch.float64), torch.empty(R, dtype=torch.float64)
+    todo, redrawn, first = torch.arange(R), 0, True
+    while len(todo):  # (β, κ) from the prior, redrawn where κ < 0.25 or the law does not exist
+        n = len(todo)
+        b = torch.as_tensor(scipy.stats.gamma.ppf(torch.rand(n, generator=g, dtype=torch.float64).numpy(), 2.0,
+                                                  scale=0.5))
+        k = 1.0 + sk * torch.randn(n, generator=g, dtype=torch.float64) / b.sqrt()
+        beta[todo], kappa[todo] = b, k
+        redrawn += 0 if first else n
+        first = False
+        theta = rw.weight_vector().expand(R, -1).clone()
+        theta[:, speed] *= kappa
+        u_star, A, _ = _optimum_actions(rw, base, alpha, theta=theta)
+        Lc, info = torch.linalg.cholesky_ex(A)
+        todo = torch.nonzero((kappa < 0.25) | (info != 0))[:, 0]
+    z = torch.randn(R, A.shape[-1], 1, generator=g, dtype=torch.float64)
+    us = u_star + torch.linalg.solve_triangular(Lc.transpose(-1, -2), z, upper=True)[..., 0] / beta.sqrt()[:, None]
+    w = with_actions(base, us)
     spec = LikelihoodSpec(reward=rw, laplace="optimum", rationality=RAT, scoring="window", censor=None,
                           nuisance=NuisancePrior(desired_speed=None, progress=sk))
-    post = svo.estimate(replace(w), likelihood=spec, sampler=svo.Grid(num_chains=1, num_samples=L), seed=1,
+    post = svo.estimate(w, likelihood=spec, sampler=svo.Grid(num_chains=1, num_samples=L), seed=1,
                         progress=False, warn=False)
     truths = (("alpha", post.draws, alpha), ("beta", post.variables["beta"], beta),
               ("progress", post.variables["progress"], kappa))
-    print(f"SBC with the taste for progress integrated: {redrawn} of {R + redrawn} prior draws redrawn (κ < 0.25 "
-          f"or no law)")
+    print(f"SBC with the taste for progress integrated: {redrawn} of {R + redrawn} prior draws of (β, κ) redrawn "
+          f"(κ < 0.25 or no law)")
     for name, draws, truth in truths:
-        ranks = (draws.reshape(-1, R) < np.asarray(truth)[None]).sum(0)
-        counts = np.histogram(ranks, bins=10, range=(0, L + 1))[0]
-        p = scipy.stats.chisquare(counts).pvalue
+        p, counts = rank_uniformity(draws, truth)
         print(f"SBC with the taste for progress integrated, {name}: R={R}, chi2 p={p:.3f}, counts={counts.tolist()}")
         assert p > 0.01

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.stats
 import torch
+from _sbc import rank_uniformity
 from _windows import laplace_windows, synthetic_windows
 
 from svo_infer.infer.estimate import estimate
@@ -40,11 +41,7 @@ def _sbc(method, R, laplace, reward, seed, L=99, **kw):
         post = estimate(w, likelihood=LikelihoodSpec(reward=reward, laplace=laplace), sampler=HMC(**kw),
                         progress=False, seed=seed, warn=False)
         draws = post.draws[:, ::8].reshape(-1, R)  # thin 4 x 200 -> 100 nearly independent draws
-    ranks = (draws < alpha.numpy()[None]).sum(0)
-    n_bins = 10
-    counts = np.histogram(ranks, bins=n_bins, range=(0, draws.shape[0] + 1))[0]
-    p = scipy.stats.chisquare(counts).pvalue
-    return p, counts
+    return rank_uniformity(draws, alpha)
 
 
 @pytest.mark.slow

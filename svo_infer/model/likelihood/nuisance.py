@@ -157,15 +157,8 @@ def _unpack(values: torch.Tensor, m: int):
 
 
 def _inverse(M: torch.Tensor) -> torch.Tensor:
-    """The inverse of symmetric positive definite matrices (..., m, m): closed form for m ≤ 2."""
-    m = M.shape[-1]
-    if m == 1:
-        return 1.0 / M
-    if m == 2:
-        p, r, s = M[..., 0, 0], M[..., 0, 1], M[..., 1, 1]
-        det = p * s - r * r
-        return torch.stack([torch.stack([s, -r], -1), torch.stack([-r, p], -1)], -2) / det[..., None, None]
-    return torch.linalg.inv(M)
+    """The inverse of symmetric positive definite matrices (..., m, m) (m = 2: :func:`_conditional`)."""
+    return 1.0 / M if M.shape[-1] == 1 else torch.linalg.inv(M)
 
 
 def psd_cholesky(C: torch.Tensor) -> torch.Tensor:
@@ -197,13 +190,11 @@ def _precision(a: torch.Tensor, variances: torch.Tensor) -> torch.Tensor:
 
 
 def _log_det_i_sigma_a(a: torch.Tensor, variances: torch.Tensor) -> torch.Tensor:
-    """``log|I + Σa|`` (...,) (closed form for m ≤ 2: exactly 0 where a = 0)."""
+    """``log|I + Σa|`` (...,) (exactly 0 where a = 0 for m = 1; m = 2: :func:`_conditional`)."""
     m = a.shape[-1]
     sig = variances.to(a.dtype)
     if m == 1:
         return torch.log1p(sig[0] * a[..., 0, 0])
-    if m == 2:  # (1 + σ₀a₀₀)(1 + σ₁a₁₁) − σ₀σ₁a₀₁²
-        return torch.log((1 + sig[0] * a[..., 0, 0]) * (1 + sig[1] * a[..., 1, 1]) - sig[0] * sig[1] * a[..., 0, 1] ** 2)
     return torch.logdet(torch.eye(m, dtype=a.dtype) + sig[:, None] * a)
 
 
@@ -211,7 +202,8 @@ def _conditional(stats: torch.Tensor, variances: torch.Tensor):
     """From packed statistics (..., E): ``b`` (..., m), ``V = (a + Σ⁻¹)⁻¹`` (..., m, m) (ν's
     per-unit-β posterior covariance), ``Vb`` (..., m) and ``log|I + Σa|`` (...,), with ``a``
     projected onto the PSD cone (:func:`_unpack`). For m = 2 (both tastes) elementwise in
-    closed form, the 2 × 2 algebra written out (no batched small-matrix kernels)."""
+    closed form, the 2 × 2 algebra written out (no batched small-matrix kernels; ``|I + Σa| =
+    (1 + σ₀a₀₀)(1 + σ₁a₁₁) − σ₀σ₁a₀₁²``, exactly 1 where a = 0)."""
     m = len(variances)
     sig = variances.to(stats.dtype)
     if m != 2:

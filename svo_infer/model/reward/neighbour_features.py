@@ -228,7 +228,7 @@ class _Pairs:
         return out.reshape(len(factors), N, T).unbind(0)
 
 
-def _lane_sum(m, lane, P, pairs: _Pairs | None = None):
+def _lane_sum(m, lane, P, pairs: _Pairs):
     """``φ = -Σ_k m_k ω(Δy) P(Δx, vx)`` with its derivatives in (x, y, vx): (value, grad, hess).
 
     ``lane = (ω, ω_y, ω_yy)``; ``P = (P, P_x, P_v, P_xx, P_xv, P_vv)``, each (N, T, K), or at
@@ -239,10 +239,7 @@ def _lane_sum(m, lane, P, pairs: _Pairs | None = None):
     mw, mw1 = m * w, m * w1
     factors = ((mw, p), (mw, px), (mw1, p), (mw, pv), (mw, pxx), (m, w2, p), (mw, pvv), (mw1, px), (mw, pxv),
                (mw1, pv))
-    if pairs is None:
-        sums = [-(f[0] * f[1] if len(f) == 2 else f[0] * f[1] * f[2]).sum(-1) for f in factors]
-    else:
-        sums = [-t for t in pairs.sum_products(factors)]
+    sums = [-t for t in pairs.sum_products(factors)]
     value, gx, gy, gv, hxx, hyy, hvv, hxy, hxv, hyv = sums
     grad = {X: gx, Y: gy, VX: gv}
     hess = {(X, X): hxx, (Y, Y): hyy, (VX, VX): hvv, (X, Y): hxy, (X, VX): hxv, (Y, VX): hyv}
