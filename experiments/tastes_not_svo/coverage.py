@@ -54,6 +54,11 @@ SPAN = 24.0  # [s] of window starts per driver
 WINDOW = 15  # frames per window (H)
 HDI = 0.9
 SD_CONFIDENT = 0.3  # [rad] a posterior narrower than this is "confident"
+#: --prior -> the prior on each driver's α: the default TN(0, π/4) on [−π/2, π], or (a diagnostic)
+#: one flat on the same support (σ = 100 rad: a density ratio ≤ 1.0001 across it), which shows
+#: what the likelihood alone says where the default prior decides
+PRIORS = {"default": lambda: None,
+          "flat": lambda: svo.TruncatedNormal(0.0, 100.0, -math.pi / 2, math.pi)}
 #: --desired-speed -> svo.windows' argument ("truth": the simulated drivers' own, a diagnostic)
 DESIRED_SPEEDS = {"recording": None, "free-flow": "free-flow", "truth": "truth"}
 
@@ -77,7 +82,7 @@ def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = T
 
 
 def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
-                     neighbour_motion: str = "observed") -> list[dict]:
+                     neighbour_motion: str = "observed", prior=None) -> list[dict]:
     """The pooled (last-window) posterior of every MaxEnt driver of a scene, from its windows
     after :data:`WARMUP`; one dict per driver."""
     seen = tracks[tracks["t"] >= WARMUP - 1e-9].reset_index(drop=True)
@@ -93,7 +98,7 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
             warnings.simplefilter("always")
             res = svo.track(seen, int(vid), update="exact", likelihood=spec,
                             desired_speed=own if own is not None else DESIRED_SPEEDS[desired_speed],
-                            neighbour_motion=neighbour_motion, progress=False)
+                            neighbour_motion=neighbour_motion, prior=prior, progress=False)
         last = res.table.iloc[-1]
         a = float(first.loc[vid, "alpha"])
         covered = float(last["hdi_low"]) <= a <= float(last["hdi_high"])
@@ -167,6 +172,8 @@ def main(argv=None) -> int:
     p.add_argument("--neighbour-motion", default="observed", choices=("observed", "constant-velocity"),
                    help="how the windows' neighbours move (svo.windows): as recorded, or as predicted at "
                         "the window's start (what the simulated drivers plan with)")
+    p.add_argument("--prior", default="default", choices=sorted(PRIORS),
+                   help="the prior on α: the default TN(0, π/4), or 'flat' on the same support (a diagnostic)")
     p.add_argument("--drivers-per-alpha", type=int, default=4, help="per α and noise level (4)")
     p.add_argument("--seed", type=int, default=0, help="scene k (noise level k) uses seed + k")
     p.add_argument("--quick", action="store_true", help="1 driver per α, noise 1, 12 s (a smoke run)")
@@ -179,6 +186,7 @@ def main(argv=None) -> int:
     name = (a.model + ("" if a.desired_speed == "free-flow" else f"-{a.desired_speed}-speed")
             + ("-no-tastes" if a.no_tastes else "") + ("-no-safety" if a.no_safety else "")
             + ("-cv" if a.neighbour_motion == "constant-velocity" else "")
+            + ("" if a.prior == "default" else f"-{a.prior}-prior")
             + ("-quick" if a.quick else ""))
     spec = MODELS[a.model]()
     t0 = time.perf_counter()
@@ -188,7 +196,8 @@ def main(argv=None) -> int:
         bar.set_postfix_str(f"simulating noise {noise:g}")
         tracks, truth = scene(noise, per_alpha, a.seed + k, span, tastes=not a.no_tastes, safety=not a.no_safety)
         bar.set_postfix_str(f"estimating noise {noise:g}")
-        part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar, a.neighbour_motion)
+        part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar, a.neighbour_motion,
+                                PRIORS[a.prior]())
         for r in part:
             r["safety_interventions"] = int(tracks.attrs["safety_interventions"])
         rows += part
@@ -203,7 +212,7 @@ def main(argv=None) -> int:
             + ("homogeneous drivers (the control): desired speeds lane flow + N(0, 1.5²) m/s, no progress "
                "scale. " if a.no_tastes else f"desired speeds lane flow + N(0, {DESIRED_SPEED_SD:g}²) m/s, "
                f"progress scale U{PROGRESS_SCALE}. ")
-            + "90 % HDI; "
+            + f"prior on α: `{a.prior}`; 90 % HDI; "
             f"confidently wrong = the band excludes the truth and sd < {SD_CONFIDENT} rad. "
             f"Run time {seconds:.0f} s.\n")
     text = f"{head}\n## Per cell (α × noise)\n\n{_markdown(cells)}\n\n## Overall\n\n{_markdown(over)}\n"

@@ -292,8 +292,10 @@ def windows(
         driver plans with predictions, not with the future.
 
     ``states`` are ``x, y, vx, vy``; ``actions, residual =
-    svo_infer.data.dynamics.recover_actions(states)``; ``initial_accel`` is ``ax, ay`` at the
-    first frame; ``ego_size`` the mean length/width over the window.
+    svo_infer.data.dynamics.recover_actions(states)``; ``initial_accel`` is the acceleration
+    over the frame interval before the first frame (:func:`_accel_before`; the recorded ``ax,
+    ay`` at the first frame where there is no frame before, counted in
+    ``report["initial_accel_recorded"]``); ``ego_size`` the mean length/width over the window.
     """
     _check_rate(tracks)
     if length < 2:
@@ -340,10 +342,11 @@ def windows(
     vehs = ix.veh[idx[:, 0]]
     ego_size = df[["length", "width"]].to_numpy(np.float64)[idx].mean(1)
     ds = _desired(df, ix, desired_speed, rc, vehs, report)
+    initial_accel = _accel_before(ix, rc, idx, report)
     return Windows(
         states=states,
         actions=actions,
-        initial_accel=torch.as_tensor(df[["ax", "ay"]].to_numpy(np.float64)[idx[:, 0]]),
+        initial_accel=torch.as_tensor(initial_accel),
         neighbours=torch.as_tensor(nb),
         neighbour_mask=torch.as_tensor(mask),
         neighbour_size=torch.as_tensor(nsize),
@@ -358,6 +361,28 @@ def windows(
         dt=0.2,
         report=report,
     )
+
+
+def _accel_before(ix, rc, idx, report) -> np.ndarray:
+    """(W, 2) the acceleration applied over the frame interval before each window's first frame
+    [m/s²] (the jerk term's previous action): ``(v_k − v_{k−1}) / dt`` from the vehicle's
+    states at the frame before the window and its first, the double integrator's action over
+    that interval. Not the recorded ``ax, ay`` at the first frame: in a simulator's tables that
+    is the action applied from that frame on — the window's own first action — and in recorded
+    data a centred derivative that half holds it, so the scored action would leak into its own
+    prediction. Where the frame before is not in the same contiguous segment (a track's first
+    window), the recorded ``ax, ay`` at the first frame; counted in
+    ``report["initial_accel_recorded"]``."""
+    df = ix.df
+    first = idx[:, 0]
+    prev = ix.lookup(rc, ix.veh[first], ix.k[first] - 1)
+    ok = prev >= 0
+    ok[ok] = ix.seg[prev[ok]] == ix.seg[first[ok]]
+    v = df[["vx", "vy"]].to_numpy(np.float64)
+    out = df[["ax", "ay"]].to_numpy(np.float64)[first]
+    out[ok] = (v[first[ok]] - v[prev[ok]]) / 0.2
+    report["initial_accel_recorded"] = int((~ok).sum())
+    return out
 
 
 def clips(

@@ -172,3 +172,25 @@ def test_container_npz_keeps_object_strings_and_refuses_other_files(tr5, tmp_pat
     w.recording = np.array([object()] * len(w), dtype=object)
     with pytest.raises(TypeError, match="non-string objects"):
         w.save(tmp_path / "bad.npz")
+
+
+def test_initial_accel_is_the_action_before_the_window_not_its_own():
+    """The jerk term's previous acceleration: in a simulator's table ``ax`` at frame k is the
+    action applied from k on — the window's own first action — so it must not be read as the
+    one before. Every window with a frame before it in its segment gets (v_k − v_{k−1})/dt,
+    which for the simulator's double integrator is the previous window's first action; a
+    segment's first window keeps the recorded value and is counted; a gap starts a segment."""
+    from svo_infer.sim import highway
+
+    tracks, _ = highway(n_lanes=2, length_s=10.0, n_vehicles=6, n_controlled=2, seed=3, hz=5.0)
+    vid = int(tracks.attrs["controlled"][0])
+    w = D.windows(tracks, vehicle_id=vid)
+    assert w.report["initial_accel_recorded"] == 1
+    own = tracks[tracks.vehicle_id == vid].set_index("frame")
+    np.testing.assert_allclose(w.initial_accel[0].numpy(), own.loc[w.start_frame[0], ["ax", "ay"]].to_numpy())
+    torch.testing.assert_close(w.initial_accel[1:, 0], w.actions[:-1, 0, 0], rtol=0, atol=1e-9)
+    assert float((w.initial_accel[1:, 0] - w.actions[1:, 0, 0]).abs().max()) > 0.05  # not its own action
+    gap = tracks[~((tracks.vehicle_id == vid) & (tracks.frame == 20))].reset_index(drop=True)
+    gap.attrs = tracks.attrs
+    wg = D.windows(gap, vehicle_id=vid)
+    assert wg.report["initial_accel_recorded"] == 2  # the track's start and the frame after the gap

@@ -147,23 +147,27 @@ def test_prior_keeps_rho_away_from_zero_on_a_track_without_a_switch():
 def test_maximum_likelihood_option_reproduces_the_release_before_the_prior():
     """HMM(rho_prior=None) is the maximum-likelihood ρ of the previous release: the numbers that
     release printed on the bundled merge (vehicles 2 and 1, grid 96) and on the no-switch merge
-    (the pipeline agrees with itself to ~1e-14 from run to run)."""
+    (the pipeline agrees with itself to ~1e-14 from run to run). Re-pinned on 2026-12-22, when the
+    windows' previous acceleration became the action before the window instead of the window's
+    own first action (docs/model.md, "Windows and actions"): that release printed ρ = 0.09035,
+    log L = 48.160, mean[5] = −0.3795, filt_mean[40] = 0.02933 and, on the no-switch merge,
+    log L = 17.005, mean[10] = 2.0841; the same rule on the corrected windows gives the numbers below."""
     merge_tracks = svo.resample(svo.read_tracks(svo.sample_data_path("merge/ngsim_merge.txt")), hz=5)
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
     # that release assumed the drivers' tastes (desired speed, progress weight): so does this check
     spec = svo.LikelihoodSpec(reward=reward, actions="longitudinal", scoring="first-action", nuisance=None)
     t = svo.track(merge_tracks, [2, 1], update=HMM(grid_size=96, rho_prior=None), likelihood=spec,
                   progress=False).table
-    assert t.attrs["rho"] == pytest.approx(0.09035116115543491, rel=1e-9)
-    assert t.attrs["loglik_total"] == pytest.approx(48.16026790441753, rel=1e-9)
-    assert float(t["mean"].iloc[5]) == pytest.approx(-0.37945845413569024, rel=1e-9)
+    assert t.attrs["rho"] == pytest.approx(0.09064747983825977, rel=1e-9)
+    assert t.attrs["loglik_total"] == pytest.approx(48.39059234229083, rel=1e-9)
+    assert float(t["mean"].iloc[5]) == pytest.approx(-0.37558140954044567, rel=1e-9)
     assert float(t["hdi_high"].iloc[30]) == pytest.approx(0.9590124942537263, rel=1e-9)
-    assert float(t["filt_mean"].iloc[40]) == pytest.approx(0.029331556019424547, rel=1e-7)
+    assert float(t["filt_mean"].iloc[40]) == pytest.approx(0.029375898479265125, rel=1e-7)
     tracks, ids, spec2 = _no_switch_merge()
     spec2 = spec2.replace(nuisance=None)
     t2 = svo.track(tracks, ids, likelihood=spec2, update=HMM(grid_size=96, rho_prior=None), progress=False).table
-    assert t2.attrs["loglik_total"] == pytest.approx(17.00451009916861, rel=1e-9)
-    assert float(t2["mean"].iloc[10]) == pytest.approx(2.0840781302867324, rel=1e-9)
+    assert t2.attrs["loglik_total"] == pytest.approx(17.76544080733786, rel=1e-9)
+    assert float(t2["mean"].iloc[10]) == pytest.approx(2.085677845969802, rel=1e-9)
     # and the prior changes them: ρ's posterior median is not the ML ρ
     t3 = svo.track(merge_tracks, [2, 1], update=HMM(grid_size=96), likelihood=spec, progress=False).table
     assert t3.attrs["rho_low"] < t3.attrs["rho"] < t3.attrs["rho_high"]
