@@ -67,6 +67,10 @@ def main(argv=None):
     ap.add_argument("--which", nargs="+", default=["before", "after"])
     ap.add_argument("--n-boot", type=int, default=2000)
     ap.add_argument("--cache", default="/tmp/merge_auc_sim_{pairs}_{seed}.pkl")
+    ap.add_argument("--scoring", nargs="+", default=["first-action"], choices=["first-action", "window"],
+                    help="the likelihood's scoring: first-action (the default model: a receding-horizon "
+                         "driver's law) and/or window (the law of a driver who executes whole plans, as "
+                         "merge_pairs' drivers do: commit = 14)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -81,27 +85,27 @@ def main(argv=None):
         print(f"simulated {a.pairs} pairs in {time.time() - t0:.0f} s; "
               f"{int(pairs['yielded'].sum())} yielded")
     results = []
-    for actions in a.actions:
-        for which in a.which:
-            rm = rewards()[which]
-            spec = svo.LikelihoodSpec(reward=rm, actions=actions)
-            t0 = time.time()
-            rep = validate_merges(tracks, likelihood=spec, progress=False, compare=False,
-                                  n_boot=200, repeats=2, seed=a.seed)
-            ev = rep.events[rep.events["left_out_pre"] == ""]
-            alpha, y = ev["alpha_pre"].to_numpy(), ev["yielded"].astype(bool).to_numpy()
-            lo, hi = bootstrap_auc(alpha, y, a.n_boot, np.random.default_rng(a.seed), level=0.90)
-            r = dict(which=which, actions=actions, pairs=a.pairs, seed=a.seed, features=list(rm.feature_names),
-                     n=int(len(ev)), n_yield=int(y.sum()), n_not=int((~y).sum()),
-                     auc=float(auc(alpha, y)), auc_low90=lo, auc_high90=hi,
-                     mean_alpha_yield=float(alpha[y].mean()),
-                     mean_alpha_not=float(alpha[~y].mean()),
-                     left_out=rep.metrics["pre"]["left_out"], seconds=round(time.time() - t0))
-            truth = pairs.set_index("lag_id")["alpha"]
-            r["auc_true_alpha"] = float(auc(truth.loc[ev["lag_id"]].to_numpy(), y))
-            r["corr_true_alpha"] = float(np.corrcoef(alpha, truth.loc[ev["lag_id"]])[0, 1])
-            print(json.dumps(r))
-            results.append(r)
+    for scoring, actions, which in ((s, ac, w) for s in a.scoring for ac in a.actions for w in a.which):
+        rm = rewards()[which]
+        spec = svo.LikelihoodSpec(reward=rm, actions=actions, scoring=scoring)
+        t0 = time.time()
+        rep = validate_merges(tracks, likelihood=spec, progress=False, compare=False,
+                              n_boot=200, repeats=2, seed=a.seed)
+        ev = rep.events[rep.events["left_out_pre"] == ""]
+        alpha, y = ev["alpha_pre"].to_numpy(), ev["yielded"].astype(bool).to_numpy()
+        lo, hi = bootstrap_auc(alpha, y, a.n_boot, np.random.default_rng(a.seed), level=0.90)
+        r = dict(which=which, actions=actions, scoring=scoring, pairs=a.pairs, seed=a.seed,
+                 features=list(rm.feature_names),
+                 n=int(len(ev)), n_yield=int(y.sum()), n_not=int((~y).sum()),
+                 auc=float(auc(alpha, y)), auc_low90=lo, auc_high90=hi,
+                 mean_alpha_yield=float(alpha[y].mean()),
+                 mean_alpha_not=float(alpha[~y].mean()),
+                 left_out=rep.metrics["pre"]["left_out"], seconds=round(time.time() - t0))
+        truth = pairs.set_index("lag_id")["alpha"]
+        r["auc_true_alpha"] = float(auc(truth.loc[ev["lag_id"]].to_numpy(), y))
+        r["corr_true_alpha"] = float(np.corrcoef(alpha, truth.loc[ev["lag_id"]])[0, 1])
+        print(json.dumps(r))
+        results.append(r)
     if a.out:
         Path(a.out).write_text(json.dumps(results, indent=1))
 

@@ -210,8 +210,9 @@ def test_first_action_scoring_is_calibrated_on_receding_horizon_drivers(capsys):
     drivers_reward = RewardModel.from_dict(tracks.attrs["reward"])
     # "assumed": the default model with the tastes assumed — the drivers' desired speed is the windows'
     # (30 m/s) and their speed weight the reward's. With the tastes integrated out (the default) the
-    # bands are narrower (β no longer absorbs the misfit) and the coverage is 0.77 (Spearman 0.42
-    # against 0.36): printed, the miss is recorded in docs/model.md ("tastes")
+    # bands are narrower (β no longer absorbs the misfit) and the coverage is 0.83 (Spearman 0.41
+    # against 0.36; 0.77 before the windows' previous acceleration was corrected): printed, the miss
+    # is recorded in docs/model.md ("tastes")
     specs = {"window": LikelihoodSpec.paper(reward=drivers_reward, actions="longitudinal"),
              "assumed": LikelihoodSpec(reward=drivers_reward, actions="longitudinal", nuisance=None),
              "default": LikelihoodSpec(reward=drivers_reward, actions="longitudinal")}
