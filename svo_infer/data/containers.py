@@ -260,7 +260,8 @@ class Windows(_Batched):
         Action sequence ``ax, ay`` [m/s^2] of the double integrator recovered from the
         states (:func:`svo_infer.data.dynamics.recover_actions`); ``u`` has d = 2 (H - 1) entries.
     initial_accel : (N, 2) float64
-        Acceleration [m/s^2] at the first frame (the action before the window), for jerk.
+        The action before the window [m/s^2] (over the frame interval that ends at the first
+        frame; see :func:`svo_infer.data.windows.windows`), for the jerk term.
     neighbours : (N, K, H, 4) float64
         States of up to K neighbouring vehicles over the window, held at their observed values;
         zero where absent.
