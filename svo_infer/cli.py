@@ -287,7 +287,9 @@ def _cmd_batch(args):
     div = int((table["divergences"] > 0).sum())
     rhat = int((table["r_hat"] > 1.01).sum())
     print(f"diagnostics: {div} window(s) with divergences, {rhat} with R-hat > 1.01"
-          + (" (grid: exact quadrature, no MCMC)" if args.sampler in (None, "grid") else ""))
+          + (" (grid: independent draws from the exact posterior, no MCMC; R-hat above 1.01 is chance)"
+             if args.sampler in (None, "grid") else ""))
+    _print_checks(table)
     return 0
 
 

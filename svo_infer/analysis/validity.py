@@ -306,6 +306,10 @@ class ValidityReport:
         ax1.set_xticks(
             range(4), ["pre\nyield", "pre\nmerge behind", "early\nyield", "early\nmerge behind"]
         )
+        ax1.set_xlim(-0.5, 3.5)
+        if not ax1.collections:  # no scored lag vehicle
+            ax1.text(1.5, 0.5, "no merge event with a scored lag vehicle", ha="center", va="center",
+                     fontsize=8, color="0.35", transform=ax1.get_xaxis_transform())
         ax1.set_ylabel("lag vehicle's SVO α [rad] (pooled posterior mean)")
         ax1.axhline(0.0, color="0.7", lw=0.8)
         ax1.axhline(math.pi / 4, color="0.7", lw=0.8, ls="--")
@@ -316,7 +320,11 @@ class ValidityReport:
         ax2.set_xlabel("false positive rate")
         ax2.set_ylabel("true positive rate (yielded)")
         ax2.set_title("ROC: predicting that F yields")
-        ax2.legend(fontsize=7, loc="lower right")
+        if self._roc:
+            ax2.legend(fontsize=7, loc="lower right")
+        else:  # fewer than 2 events of each outcome: no curve, say so on the panel
+            ax2.text(0.5, 0.5, "no ROC: too few scored events\n(needs ≥ 2 of each outcome)",
+                     ha="center", va="center", fontsize=8, color="0.35", transform=ax2.transAxes)
         veh = self.vehicles
         if len(veh):
             bins = np.linspace(-math.pi / 2, math.pi, 28)
@@ -331,7 +339,11 @@ class ValidityReport:
                         density=True,
                         label=f"{grp.replace('_', '-')} (n={len(v)}, mean {v.mean():.2f})",
                     )
+        if ax3.get_legend_handles_labels()[0]:
             ax3.legend(fontsize=7)
+        else:  # no vehicle with a posterior
+            ax3.text(0.5, 0.5, "no vehicle estimated", ha="center", va="center", fontsize=8, color="0.35",
+                     transform=ax3.transAxes)
         ax3.set_xlabel("SVO α [rad] (pooled posterior mean)")
         ax3.set_ylabel("density")
         ax3.set_title("merging vs non-merging vehicles")

@@ -412,3 +412,24 @@ def test_validate_merges_keywords_as_estimate_and_track():
     assert mine == names == order(svo.estimate)[0] == order(svo.track)[0]
     assert defaults["sampler"] == order(svo.estimate)[1]["sampler"] == "grid"
     assert defaults["progress"] is True and defaults["seed"] == 0
+
+
+def test_report_without_merge_events_draws_empty_panels_that_say_so(tmp_path):
+    """A recording with no merge event (the NGSIM US-101 scenario USA_US101-1 has two lane-keeping
+    cars): the report's figure is written without matplotlib warnings (an empty legend warned
+    before) and each empty panel says why it is empty."""
+    import warnings
+
+    tracks = svo.read_tracks(svo.sample_data_path("highd/01_tracks.csv"))
+    keep = tracks["vehicle_id"].isin(tracks["vehicle_id"].unique()[:2]) & (tracks["t"] < tracks["t"].min() + 4)
+    sub = tracks[keep].reset_index(drop=True)
+    sub.attrs = dict(tracks.attrs)
+    rep = svo.validate_merges(sub, compare=False, progress=False)
+    assert len(rep.events) == 0 and rep.metrics["pre"]["n"] == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = rep.plot(tmp_path / "validity.png")
+    assert (tmp_path / "validity.png").stat().st_size > 0
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert any("no merge event" in t for t in texts) and any("no ROC" in t for t in texts)
+    assert any("no vehicle estimated" in t for t in texts)

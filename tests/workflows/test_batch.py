@@ -195,3 +195,6 @@ def test_cli_batch_on_highd_sample(tmp_path, capsys):
     for name in ("competitive", "individualistic", "prosocial", "altruistic", "martyr-like"):
         assert name in text
     assert "-22.5°" in text and "112.5°" in text and "R-hat > 1.01" in text
+    # the posterior predictive check and the sign flag are counted, as by estimate and track
+    assert f"of {int(table['pit'].notna().sum())} windows flagged" in text, text
+    assert "sign of α not identified" in text and f"{int(table['sign_unidentified'].sum())} of {len(table)}" in text
