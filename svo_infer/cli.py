@@ -145,6 +145,15 @@ def _print_checks(table):
                       ("pit_track_mixed", "track so far, β of the replicate from its prior")):
         if col in table:
             print(ppc_line(table[col], what))
+    if "misfit_serial" in table:  # one value per vehicle (track tables)
+        from svo_infer.infer.checks import serial_line
+
+        per = table.drop_duplicates(["recording", "vehicle_id"]) if "recording" in table else table
+        print(serial_line(per["misfit_serial"], per["serial_r1"]))
+        if "serial_temper" in table:
+            lam = per["serial_temper"].to_numpy()
+            print(f"serial='adjust': each track's likelihood tempered by λ = (1 − r)/(1 + r), from {lam.min():.2f} "
+                  f"to {lam.max():.2f}")
     if "sign_unidentified" in table:
         print(f"sign of α not identified (likelihood symmetric in α → −α; see abs_mean, abs_hdi_*): "
               f"{int(table['sign_unidentified'].sum())} of {len(table)} windows")
@@ -188,7 +197,7 @@ def _cmd_track(args):
     ids = [int(v) for v in args.vehicles.split(",") if v.strip()]
     result = track(tracks, ids, length=args.length, stride=args.stride, update=_update_rule(args),
                    likelihood=_likelihood(args), sampler=None if args.update == "hmm" else _sampler(args),
-                   seed=args.seed, progress=not args.quiet)
+                   seed=args.seed, progress=not args.quiet, serial=args.serial)
     table = result.table
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -466,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--overlap", choices=["share", "count"], default=None,
                     help="forget/exact/moment: share: overlapping windows count every action once (default); "
                          "count: the paper's product")
+    tr.add_argument("--serial", choices=["check", "adjust"], default="check",
+                    help="first-action scoring: check each track's residuals for serial dependence (default), "
+                         "or also temper each track's likelihood by it (AR(1) effective sample size) and refit")
     tr.add_argument("--truth", default=None, help="truth.csv (vehicle_id, t, alpha) to draw, if known")
     tr.add_argument("--out", required=True)
     tr.add_argument("--map", default=None, help="lanelet2 .osm map of an INTERACTION vehicle_tracks_NNN.csv")

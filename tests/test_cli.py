@@ -109,9 +109,19 @@ def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
     assert f"posterior predictive: {k} of {int(tab['pit'].notna().sum())} windows flagged (PIT outside [0.01, 0.99])" \
         in printed
     assert "sign of α not identified" in printed
+    per = tab.drop_duplicates("vehicle_id")
+    assert (f"serial dependence (lag-1 autocorrelation of the first-action residuals): "
+            f"{int(per['misfit_serial'].sum())} of 2 tracks flagged") in printed
     assert (tab["update"] == "hmm").all() and (tab["overlap"] == "first-action").all()
     assert {"filt_mean", "hdi_set", "modes", "t_action"} <= set(tab.columns)
     assert (out / "svo_heatmap.png").stat().st_size > 10_000 and (out / "svo_track.png").exists()
+    adj = tmp_path / "adjust"
+    assert main(["track", path, "--vehicles", "1", "--actions", "longitudinal", "--reward", reward, "--update",
+                 "exact", "--serial", "adjust", "--out", str(adj)]) == 0
+    printed = capsys.readouterr().out
+    t_adj = pd.read_csv(adj / "svo_track.csv")
+    lam = float(t_adj["serial_temper"].iloc[0])
+    assert lam < 1 and f"tempered by λ = (1 − r)/(1 + r), from {lam:.2f} to {lam:.2f}" in printed
     for bad, match in ((["--rho", "often"], "--rho"), (["--rho", "0.1", "--tau", "learn"], "--tau learn"),
                        (["--update", "forget", "--rho", "0.1"], "--rho applies")):
         with pytest.raises(SystemExit, match=match):

@@ -82,7 +82,7 @@ def scene(noise: float, per_alpha: int, seed: int, span: float, tastes: bool = T
 
 
 def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
-                     neighbour_motion: str = "observed", prior=None) -> list[dict]:
+                     neighbour_motion: str = "observed", prior=None, serial: str = "check") -> list[dict]:
     """The pooled (last-window) posterior of every MaxEnt driver of a scene, from its windows
     after :data:`WARMUP`; one dict per driver."""
     seen = tracks[tracks["t"] >= WARMUP - 1e-9].reset_index(drop=True)
@@ -98,7 +98,7 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
             warnings.simplefilter("always")
             res = svo.track(seen, int(vid), update="exact", likelihood=spec,
                             desired_speed=own if own is not None else DESIRED_SPEEDS[desired_speed],
-                            neighbour_motion=neighbour_motion, prior=prior, progress=False)
+                            neighbour_motion=neighbour_motion, prior=prior, progress=False, serial=serial)
         last = res.table.iloc[-1]
         a = float(first.loc[vid, "alpha"])
         covered = float(last["hdi_low"]) <= a <= float(last["hdi_high"])
@@ -113,6 +113,8 @@ def estimate_drivers(tracks, truth, spec, desired_speed: str, noise: float, bar,
             n_windows=len(res.table), mean=float(last["mean"]), sd=float(last["sd"]),
             hdi_low=float(last["hdi_low"]), hdi_high=float(last["hdi_high"]), covered=covered,
             confidently_wrong=(not covered) and float(last["sd"]) < SD_CONFIDENT,
+            serial_r1=float(last.get("serial_r1", math.nan)), misfit_serial=bool(last.get("misfit_serial", False)),
+            serial_temper=float(last.get("serial_temper", 1.0)),
             warnings=len(caught),
         ))
         bar.update(1)
@@ -128,6 +130,7 @@ def _summary(g: pd.DataFrame) -> dict:
         "mean of means [°]": math.degrees(g["mean"].mean()),
         "RMSE [°]": math.degrees(float(np.sqrt((err ** 2).mean()))),
         "v_des bias [m/s]": float((g["desired_speed_used"] - g["desired_speed"]).mean()),
+        "serial flagged": g["misfit_serial"].mean() if "misfit_serial" in g else float("nan"),
     }
 
 
@@ -145,7 +148,8 @@ def tables(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         over.append({"drivers": label, "n": s["n"], "coverage": s["coverage"],
                      "confidently wrong": s["confidently wrong"], "Spearman": rho,
                      "RMSE [°]": s["RMSE [°]"], "v_des bias [m/s]": s["v_des bias [m/s]"],
-                     "own free-flow speed": (g["free_flow_source"] == "own").mean()})
+                     "own free-flow speed": (g["free_flow_source"] == "own").mean(),
+                     "serial flagged": s["serial flagged"]})
     return cells, pd.DataFrame(over)
 
 
@@ -178,6 +182,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="scene k (noise level k) uses seed + k")
     p.add_argument("--quick", action="store_true", help="1 driver per α, noise 1, 12 s (a smoke run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--serial", default="check", choices=("check", "adjust"),
+                   help="track(serial=...): check the residuals' serial dependence (default) or also temper by it")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     a = p.parse_args(argv)
     per_alpha, noises, span = (1, (1.0,), 12.0) if a.quick else (a.drivers_per_alpha, NOISES, SPAN)
@@ -187,6 +193,7 @@ def main(argv=None) -> int:
             + ("-no-tastes" if a.no_tastes else "") + ("-no-safety" if a.no_safety else "")
             + ("-cv" if a.neighbour_motion == "constant-velocity" else "")
             + ("" if a.prior == "default" else f"-{a.prior}-prior")
+            + ("" if a.serial == "check" else f"-serial-{a.serial}")
             + ("-quick" if a.quick else ""))
     spec = MODELS[a.model]()
     t0 = time.perf_counter()
@@ -197,7 +204,7 @@ def main(argv=None) -> int:
         tracks, truth = scene(noise, per_alpha, a.seed + k, span, tastes=not a.no_tastes, safety=not a.no_safety)
         bar.set_postfix_str(f"estimating noise {noise:g}")
         part = estimate_drivers(tracks, truth, spec, a.desired_speed, noise, bar, a.neighbour_motion,
-                                PRIORS[a.prior]())
+                                PRIORS[a.prior](), a.serial)
         for r in part:
             r["safety_interventions"] = int(tracks.attrs["safety_interventions"])
         rows += part
@@ -212,7 +219,7 @@ def main(argv=None) -> int:
             + ("homogeneous drivers (the control): desired speeds lane flow + N(0, 1.5²) m/s, no progress "
                "scale. " if a.no_tastes else f"desired speeds lane flow + N(0, {DESIRED_SPEED_SD:g}²) m/s, "
                f"progress scale U{PROGRESS_SCALE}. ")
-            + f"prior on α: `{a.prior}`; 90 % HDI; "
+            + f"prior on α: `{a.prior}`; serial: `{a.serial}`; 90 % HDI; "
             f"confidently wrong = the band excludes the truth and sd < {SD_CONFIDENT} rad. "
             f"Run time {seconds:.0f} s.\n")
     text = f"{head}\n## Per cell (α × noise)\n\n{_markdown(cells)}\n\n## Overall\n\n{_markdown(over)}\n"

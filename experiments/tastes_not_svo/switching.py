@@ -14,7 +14,8 @@ t_action)``) over the track's steps, its coverage of the α of the plan in force
 (``alpha_plan`` of the truth table), ρ against the true switch rate (one switch over the
 track's T − 1 transitions, 1/(T − 1) per step) and, for ``prior``, ρ's 90 % interval.
 
-    python experiments/tastes_not_svo/switching.py [--quick] [--drivers merge|receding] [--out FILE]
+    python experiments/tastes_not_svo/switching.py [--quick] [--drivers merge|receding|model]
+        [--serial check|adjust] [--out FILE]
 
 ``--quick``: seed 11 only. Writes a markdown table to ``--out`` (default: print only).
 """
@@ -40,9 +41,13 @@ SWITCH_TIMES = (4.0, 6.0, 8.0)
 RULES = {"ml": svo.HMM(rho_prior=None), "prior": svo.HMM()}
 
 
-def one(seed: int, ts: float, drivers: str) -> list[dict]:
+DRIVERS = {"merge": {}, "receding": {"commit": 1, "safety_params": None},
+           "model": {"commit": 1, "safety_params": False, "hz": 5.0}}
+
+
+def one(seed: int, ts: float, drivers: str, serial: str = "check") -> list[dict]:
     sched = ((0.0, 3 * math.pi / 4), (ts, math.pi / 8))
-    kw = {} if drivers == "merge" else {"commit": 1, "safety_params": None}
+    kw = DRIVERS[drivers]
     tr, truth = merge(seed=seed, target_alpha=sched, **kw)
     tracks = resample(tr, hz=5)
     spec = svo.LikelihoodSpec(reward=merge_reward(), actions="longitudinal", scoring="first-action")
@@ -50,7 +55,7 @@ def one(seed: int, ts: float, drivers: str) -> list[dict]:
     out = []
     for name, rule in RULES.items():
         t0 = time.perf_counter()
-        res = svo.track(tracks, [MERGE_TARGET], likelihood=spec, update=rule, progress=False)
+        res = svo.track(tracks, [MERGE_TARGET], likelihood=spec, update=rule, progress=False, serial=serial)
         sec = time.perf_counter() - t0
         t = res.table
         ta = t["t_action"].to_numpy()
@@ -64,7 +69,9 @@ def one(seed: int, ts: float, drivers: str) -> list[dict]:
         out.append(dict(seed=seed, ts=ts, rule=name, steps=n, cov=float(((lo <= a_true) & (a_true <= hi)).mean()),
                         cov_plan=float(((lo <= a_plan) & (a_plan <= hi)).mean()), rho=float(a["rho"]),
                         rho_low=a.get("rho_low", math.nan), rho_high=a.get("rho_high", math.nan),
-                        rho_true=1.0 / (n - 1), at_bound=a["rho_at_bound"], seconds=sec))
+                        rho_true=1.0 / (n - 1), at_bound=a["rho_at_bound"], seconds=sec,
+                        serial_r1=float(t["serial_r1"].iloc[0]), misfit_serial=bool(t["misfit_serial"].iloc[0]),
+                        serial_temper=float(t["serial_temper"].iloc[0]) if "serial_temper" in t else 1.0))
     return out
 
 
@@ -84,6 +91,10 @@ def table(rows: list[dict]) -> str:
     for name in ("ml", "prior"):
         rs = [r for r in rows if r["rule"] == name]
         ratio = np.array([r["rho"] / r["rho_true"] for r in rs])
+        sr = np.array([r["serial_r1"] for r in rs])
+        lines.append(f"\n**{name}**: serial dependence r {sr.min():.2f}…{sr.max():.2f}, flagged "
+                     f"{sum(r['misfit_serial'] for r in rs)}/{len(rs)}, λ {min(r['serial_temper'] for r in rs):.2f}…"
+                     f"{max(r['serial_temper'] for r in rs):.2f}.")
         lines.append(f"\n**{name}**: mean coverage of α {np.mean([r['cov'] for r in rs]):.3f}, of the plan's α "
                      f"{np.mean([r['cov_plan'] for r in rs]):.3f}; ρ/ρ_true from {ratio.min():.2f} to "
                      f"{ratio.max():.2f} ({int(((ratio >= 1 / 3) & (ratio <= 3)).sum())}/{len(rs)} within ×3); "
@@ -94,8 +105,11 @@ def table(rows: list[dict]) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="seed 11 only")
-    ap.add_argument("--drivers", choices=("merge", "receding"), default="merge",
-                    help="merge: sim.merge's own defaults; receding: commit=1 and the safety layer")
+    ap.add_argument("--drivers", choices=sorted(DRIVERS), default="merge",
+                    help="merge: sim.merge's own defaults; receding: commit=1 with the safety layer; model: "
+                         "commit=1 planning at 5 Hz (the estimator's step), no safety layer: the model's own law")
+    ap.add_argument("--serial", choices=("check", "adjust"), default="check",
+                    help="track(serial=...): check the residuals' serial dependence, or also temper by it")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -103,13 +117,15 @@ def main(argv=None):
     rows = []
     for seed in seeds:
         for ts in SWITCH_TIMES:
-            rows += one(seed, ts, args.drivers)
+            rows += one(seed, ts, args.drivers, args.serial)
             print(*(f"{r['seed']} ts={r['ts']:g} {r['rule']}: cov {r['cov']:.2f} (plan {r['cov_plan']:.2f}) "
                     f"rho {r['rho']:.3g} true {r['rho_true']:.3g} ({r['seconds']:.1f} s)" for r in rows[-2:]),
                   sep="\n", flush=True)
     sig = inspect.signature(merge).parameters
-    drv = (f"sim.merge defaults: commit={sig['commit'].default}, safety_params={sig['safety_params'].default}"
-           if args.drivers == "merge" else "commit=1, safety_params=None (receding horizon, safety layer)")
+    drv = {"merge": f"sim.merge defaults: commit={sig['commit'].default}, safety_params={sig['safety_params'].default}",
+           "receding": "commit=1, safety_params=None (receding horizon at the simulator's 10 Hz, safety layer)",
+           "model": "commit=1, safety_params=False, hz=5 (receding horizon at the estimator's 5 Hz: the model's law)",
+           }[args.drivers] + f"; serial={args.serial}"
     text = f"Drivers: {drv}. Total {time.perf_counter() - t0:.0f} s.\n\n" + table(rows)
     print(text)
     if args.out is not None:

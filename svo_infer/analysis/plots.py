@@ -136,6 +136,7 @@ def plot_svo_trace(
     vehicles = _vehicle_list(table, vehicles, "SVO table")
     colours = colours or _colours(vehicles)
     fig, ax = _new_axes(ax)
+    notes = []
     for v in vehicles:
         rows = table[table["vehicle_id"] == v].sort_values(tcol)
         t = rows[tcol].to_numpy(float)
@@ -154,6 +155,9 @@ def plot_svo_trace(
                 color=c, alpha=0.25, linewidth=0, label=f"vehicle {v} band",
             )
         ax.plot(t, rows["mean"].to_numpy(float), color=c, lw=1.8, label=f"vehicle {v}")
+        note = _serial_note(rows)
+        if note:
+            notes.append(f"vehicle {v}: {note}")
         _sign_band(ax, rows, t, c)
         if truth is not None:
             tr = truth[truth["vehicle_id"] == v].sort_values("t")
@@ -187,7 +191,21 @@ def plot_svo_trace(
               loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=min(len(keep), 4),
               frameon=False, borderaxespad=0.2)
     ax.grid(alpha=0.2)
+    if notes:  # the serial check of each flagged or tempered track, inside the axes (bottom right)
+        ax.text(0.995, 0.01, "\n".join(notes), transform=ax.transAxes, ha="right", va="bottom", fontsize=6.5,
+                color="0.2", bbox=dict(boxstyle="round,pad=0.25", fc="white", ec="0.7", alpha=0.85))
     return _save(fig, path)
+
+
+def _serial_note(rows: pd.DataFrame) -> str:
+    """A track's serial check (``track(serial=...)``) for the figure: flagged and not tempered —
+    its bands are too narrow; tempered — by which power; else empty."""
+    if "serial_temper" in rows and len(rows):
+        return f"likelihood tempered for serial dependence (λ = {float(rows['serial_temper'].iloc[0]):.2f})"
+    if "misfit_serial" in rows and len(rows) and bool(rows["misfit_serial"].iloc[0]):
+        return (f"residuals serially dependent (r = {float(rows['serial_r1'].iloc[0]):.2f}): band too narrow, "
+                f"see --serial adjust")
+    return ""
 
 
 def _sign_band(ax: Axes, rows: pd.DataFrame, t: np.ndarray, colour) -> None:

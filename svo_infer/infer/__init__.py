@@ -2,7 +2,7 @@
 quadrature (``grid``), the batched HMC kernel (``hmc``), the Pyro model that NUTS runs
 (``pyro_model``), the sampler configurations handed to :func:`estimate` (``samplers``: ``Grid``,
 ``HMC``, ``PaperHMC``, ``NUTS``), the :class:`Posterior` with its ArviZ diagnostics
-(``posterior``), posterior predictive checks and the sign check (``checks``) and the entry
+(``posterior``), posterior predictive checks, the serial-dependence check and the sign check (``checks``) and the entry
 point :func:`estimate` (``estimate``).
 
 May import: :mod:`svo_infer.data`, :mod:`svo_infer.model`.
@@ -15,6 +15,8 @@ from svo_infer.infer.checks import (
     folded_summary,
     misfit,
     pit_values,
+    serial_correlation,
+    serial_temper,
     sign_unidentified,
 )
 from svo_infer.infer.estimate import (
@@ -70,6 +72,8 @@ __all__ = [
     "chi2_cdf",
     "sign_unidentified",
     "folded_summary",
+    "serial_correlation",
+    "serial_temper",
     "PIT_LOW",
     "PIT_HIGH",
     "grid_posterior",

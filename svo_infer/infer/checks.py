@@ -30,6 +30,29 @@ first-action (one window per new action, independent given α) has the statistic
 overlapping whole-window scoring the windows share actions, the sum is not χ², and only the
 per-window PITs apply.
 
+Serial dependence along a track
+-------------------------------
+First-action scoring counts each step's new action as a fresh draw given the state: under the
+model the whitened residuals ``z_t`` of the recorded first actions
+(:meth:`~svo_infer.model.likelihood.LaplaceLikelihood.first_action_residuals`, at the row's
+posterior mean of α) are independent from step to step (a martingale difference: the next
+action is drawn afresh given the next state), and the track's likelihood is their product. A
+driver who executes a plan for several steps, or whose actions are smoothed by the recording
+(speeds from differenced positions), has residuals correlated in time, and the product
+overstates the information in the track. :func:`serial_correlation` measures it per track: the
+lag-1 autocorrelation ``r`` of the residuals, each axis centred on its track mean (a constant
+offset, e.g. a misread desired speed, is the PIT's business), pairs only between windows one
+stride apart, axes pooled; under independence ``r ≈ N(−1/n, (n − 2)²/(n²(n − 1)k))`` (n steps, k
+axes: Moran's moments of the serial correlation coefficient; tests/infer/test_checks.py checks the
+level on independent series). A track is flagged
+(``misfit_serial``) when the two-sided p-value is below :data:`SERIAL_LEVEL`. Where it is
+flagged the track's posterior is too narrow; :func:`serial_temper` gives the AR(1) effective
+sample-size factor ``λ = (1 − r) / (1 + r)`` (the variance of a sum of AR(1) terms is
+``(1 + r)/(1 − r)`` times the sum of their variances), the power with which
+``track(serial="adjust")`` tempers the track's likelihood — a magnitude adjustment of a
+composite likelihood (Varin, Reid & Firth 2011; Ribatet, Cooley & Davison 2012) under an AR(1)
+approximation, not a model of the dependence.
+
 Sign not identified
 -------------------
 ``R_α = R_0 + cos α R_i + sin α R_g``: where R_g carries no information on a window (no
@@ -59,11 +82,18 @@ __all__ = [
     "combined_pit",
     "window_checks",
     "ppc_line",
+    "SERIAL_LEVEL",
+    "serial_correlation",
+    "serial_temper",
+    "serial_line",
 ]
 
 PIT_LOW, PIT_HIGH = 0.01, 0.99  # a window whose PIT lies outside [PIT_LOW, PIT_HIGH] is flagged
 SIGN_TOL = 0.01  # [nats] max |log L(α) − log L(−α)| below which the sign of α is not identified
 SIGN_POINTS = 65  # evaluation points on [0, min(π/2, high, −low)]
+SERIAL_LEVEL = 0.01  # a track whose residuals' lag-1 autocorrelation has a two-sided p below this is flagged
+SERIAL_MIN_PAIRS = 10  # fewer lag-1 pairs than this: no serial check (NaN)
+TEMPER_MIN = 0.05  # the smallest power serial_temper gives (r ≥ 0.905)
 _F64 = torch.float64
 
 
@@ -208,3 +238,78 @@ def combined_pit(parts, alpha, groups, beta=None) -> np.ndarray:
         if d > 0:
             out[i] = float(chi2_cdf(t[:, g].sum(1), d).mean())
     return out
+
+
+def serial_correlation(z, sequences, frames=None) -> dict:
+    """Lag-1 autocorrelation of whitened first-action residuals along each sequence of windows.
+
+    Parameters
+    ----------
+    z : (N, k) residuals (NaN rows: censored or not scored; left out, with the pairs they touch).
+    sequences : list of index arrays into the N windows, each one track in time order.
+    frames : optional (N,) start frames; a pair counts only where consecutive windows of a
+        sequence are one stride apart (the sequence's smallest positive step), so a track with a
+        gap is not read across it.
+
+    Returns
+    -------
+    dict of (len(sequences),) arrays: ``serial_r1`` (r, the axes pooled, each centred on its
+    track mean), ``serial_pairs`` (lag-1 pairs), ``serial_z`` ((r + 1/n) / its sd), ``serial_p``
+    (two-sided), ``misfit_serial`` (p < :data:`SERIAL_LEVEL`); NaN (and not flagged) with fewer
+    than :data:`SERIAL_MIN_PAIRS` pairs.
+    """
+    from scipy.special import ndtr
+
+    z = np.asarray(z, np.float64)
+    z = z[:, None] if z.ndim == 1 else z
+    f = None if frames is None else np.asarray(frames, np.int64)
+    m = len(sequences)
+    out = {k: np.full(m, math.nan) for k in ("serial_r1", "serial_z", "serial_p")}
+    out["serial_pairs"] = np.zeros(m, np.int64)
+    for i, seq in enumerate(sequences):
+        seq = np.asarray(seq, np.int64)
+        ok = np.isfinite(z[seq]).all(1)
+        adj = ok[1:] & ok[:-1]
+        if f is not None and len(seq) > 1:
+            step = np.diff(f[seq])
+            pos = step[step > 0]
+            if len(pos):
+                adj &= step == pos.min()
+        npair = int(adj.sum())
+        out["serial_pairs"][i] = npair
+        if npair < SERIAL_MIN_PAIRS:
+            continue
+        zz = z[seq][ok]
+        c = np.zeros_like(z[seq])
+        c[ok] = zz - zz.mean(0)
+        num = (c[1:][adj] * c[:-1][adj]).sum()
+        den = (c[ok] ** 2).sum()
+        if den <= 0:
+            continue
+        r = num / den
+        k, n = z.shape[1], int(ok.sum())
+        var = (n - 2) ** 2 / (n * n * (n - 1)) * (n - 1) / npair / k  # Moran (1948), fewer pairs where rows drop
+        stat = (r + 1.0 / n) / math.sqrt(var)
+        out["serial_r1"][i], out["serial_z"][i] = r, stat
+        out["serial_p"][i] = 2.0 * float(ndtr(-abs(stat)))
+    with np.errstate(invalid="ignore"):
+        out["misfit_serial"] = out["serial_p"] < SERIAL_LEVEL
+    return out
+
+
+def serial_temper(r1) -> np.ndarray:
+    """The AR(1) effective sample-size factor ``λ = (1 − r)/(1 + r)`` for lag-1 autocorrelations
+    ``r1`` (…,), clipped to [:data:`TEMPER_MIN`, 1] (1 where r ≤ 0 or NaN: no adjustment)."""
+    r = np.nan_to_num(np.asarray(r1, np.float64), nan=0.0).clip(0.0, 1.0)
+    return ((1.0 - r) / (1.0 + r)).clip(TEMPER_MIN, 1.0)
+
+
+def serial_line(flags, r1) -> str:
+    """``serial dependence: k of n tracks flagged (…)`` for the CLI."""
+    f = np.asarray(flags, bool)
+    r = np.asarray(r1, np.float64)
+    ok = np.isfinite(r)
+    med = f"; median r = {np.median(r[ok]):.2f}" if ok.any() else ""
+    return (f"serial dependence (lag-1 autocorrelation of the first-action residuals): {int(f[ok].sum())} of "
+            f"{int(ok.sum())} tracks flagged (p < {SERIAL_LEVEL:g}{med}); where flagged the bands are too narrow "
+            f"(track(serial='adjust') / --serial adjust tempers them)")

@@ -80,7 +80,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from svo_infer.infer.checks import misfit, pit_values
+from svo_infer.infer.checks import misfit, pit_values, serial_correlation, serial_temper
 from svo_infer.infer.estimate import build_likelihood, estimate
 from svo_infer.infer.grid import grid_posterior
 from svo_infer.infer.posterior import ESS_MIN, RHAT_MAX, DiagnosticsWarning, Posterior
@@ -173,7 +173,7 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
           hdi_prob: float = 0.9,
           prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
           likelihood: LikelihoodSpec | None = None, sampler: Sampler | str | None = None,
-          seed: int = 0, progress: bool = True, **legacy) -> TrackResult:
+          seed: int = 0, progress: bool = True, serial: str | None = "check", **legacy) -> TrackResult:
     """Sequential SVO posterior along the tracks of ``vehicle_ids``.
 
     Parameters
@@ -200,6 +200,14 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
         (default ``"grid"``, exact); :class:`HMM` is exact on its own grid and takes none (a
         sampler other than ``"grid"`` given with it raises ValueError).
     seed, progress : as in :func:`~svo_infer.estimate`.
+    serial : first-action scoring only: ``"check"`` (default) adds the serial-dependence check of
+        each vehicle's residuals (:func:`~svo_infer.infer.checks.serial_correlation`, at α given the
+        whole track: the HMM's smoothed means, else the last row's mean: columns ``serial_r1,
+        serial_p, misfit_serial``, per vehicle on each of its rows); ``"adjust"`` also
+        tempers each vehicle's likelihood by its AR(1) effective sample-size factor
+        (:func:`~svo_infer.infer.checks.serial_temper`, column ``serial_temper``) and refits — the
+        bands then allow for the dependence the check measured; the check columns (PITs, serial)
+        stay those of the untempered fit; ``None``: neither.
     **legacy : the flat keywords of earlier releases (``forget, forget_mode, overlap, rho, tau,
         grid_size, mode_share``), deprecated: folded into the rule; one that does not apply to
         the rule raises ValueError.
@@ -212,7 +220,9 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
         ``mean_deg, sd_deg, hdi_low_deg, hdi_high_deg``, ``r_hat, ess_bulk, ess_tail,
         divergences``, ``prior_loc, prior_scale`` (the carried prior of recursive rules; the
         initial prior otherwise), ``prior_clamped``, ``update, forget, forget_mode, sampler``,
-        ``overlap, loglik_weight`` (the power of the window's likelihood);
+        ``overlap, loglik_weight`` (the power of the window's likelihood); the checks ``pit, misfit``
+        (and ``pit_track*``) and, with first-action scoring, ``serial_r1, serial_p, misfit_serial``
+        (and ``serial_temper`` with ``serial="adjust"``); ``table.attrs["serial"]`` says which;
         ``.posterior`` / ``.idata``: the posterior of every row.
     """
     from svo_infer.data import resample
@@ -233,14 +243,14 @@ def track(tracks: pd.DataFrame, vehicle_ids, *, length: int = 15, stride: int = 
                         desired_speed=desired_speed, neighbour_motion=neighbour_motion)
     return track_windows(wins, update=as_update(update, legacy, "track"), hdi_prob=hdi_prob,
                          prior=prior, reward=reward, likelihood=likelihood, sampler=sampler, seed=seed,
-                         progress=progress)
+                         progress=progress, serial=serial)
 
 
 def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: float = 0.9,
                   prior: TruncatedNormal | None = None, reward: RewardModel | None = None,
                   likelihood: LikelihoodSpec | WindowLikelihood | None = None,
                   sampler: Sampler | str | None = None, seed: int = 0, progress: bool = True,
-                  **legacy) -> TrackResult:
+                  serial: str | None = "check", **legacy) -> TrackResult:
     """:func:`track` on prebuilt :class:`~svo_infer.data.Windows` (grouped into sequences by
     recording and vehicle id, ordered by ``end_frame``); same parameters and result.
     ``likelihood`` may also be a prebuilt likelihood of exactly these windows.
@@ -263,6 +273,10 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     rule = as_update(update, legacy, "track")
     if not 0.0 < float(hdi_prob) < 1.0:
         raise ValueError(f"track: hdi_prob must lie in (0, 1), found {hdi_prob!r}")
+    if serial not in SERIAL_MODES:
+        raise ValueError(f"track: serial must be one of {SERIAL_MODES}, found {serial!r}")
+    if serial == "adjust":
+        return _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, seed, progress, t0)
     if not rule.uses_sampler and sampler not in (None, "grid"):
         raise ValueError(f"track: update={type(rule).__name__}() is exact on its own α grid and takes no "
                          f"sampler (found sampler={sampler!r}); its grid is HMM(grid_size=...)")
@@ -285,7 +299,7 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     p0 = as_prior(prior, scalar=True, where="track")
     low, high = float(p0.low), float(p0.high)
     if isinstance(rule, HMM):
-        return _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0)
+        return _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0, serial)
     lik = build_likelihood(wins, likelihood, reward, low, high, where="track")
     lik.interpolant()  # the expensive part: once for all windows
     seqs = _sequences(wins)
@@ -378,6 +392,7 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     censored = getattr(lik, "censored", None)
     if censored is not None and bool(censored.any()):
         table["censored"] = censored.numpy()[table["_row"].to_numpy()]
+    serial_info = _serial_columns(table, lik, wins, seqs) if serial == "check" else "not run (serial=None)"
     table["loglik_weight"] = (np.ones(len(wins)) if weights is None else weights.numpy())[table["_row"].to_numpy()]
     table["sd_deg"] = np.degrees(table["sd"])
     table = table.rename(columns={"method": "sampler"})
@@ -396,9 +411,80 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
     table = table[front + [c for c in table.columns if c not in front]]
     table.attrs["seconds"] = time.perf_counter() - t0
     table.attrs["hdi_prob"] = float(hdi_prob)
+    table.attrs["serial"] = serial_info
     if sampler.mcmc:
         _warn_diagnostics(table)
     return TrackResult(table=table, posterior=posterior)
+
+
+SERIAL_MODES = ("check", "adjust", None)
+_CHECK_COLUMNS = ("pit", "misfit", "pit_mixed", "misfit_mixed", "pit_track", "misfit_track", "pit_track_mixed",
+                  "misfit_track_mixed", "serial_r1", "serial_p", "misfit_serial", "censored")
+
+
+def _serial_columns(table, lik, wins, seqs, smoothed: bool = False) -> str:
+    """Columns ``serial_r1, serial_p, misfit_serial`` (each vehicle's whole track, on each of its
+    rows) from the whitened first-action residuals (:func:`~svo_infer.infer.checks.serial_correlation`)
+    at α given the whole track: each step's smoothed mean (``smoothed``, the HMM) or the mean of the
+    vehicle's last row (the other rules: a prefix's posterior drifts along the track, and residuals at
+    a drifting α would read as dependent), in place; ``table`` still carries ``_row`` (the window of
+    each row). Returns what was done, for ``table.attrs["serial"]``."""
+    if getattr(lik, "scoring", None) != "first-action" or not hasattr(lik, "first_action_residuals"):
+        return "not available: needs a first-action likelihood built from the windows (LikelihoodSpec)"
+    rows = table["_row"].to_numpy()
+    seq_of = np.empty(len(wins), np.int64)
+    for i, s in enumerate(seqs):
+        seq_of[s] = i
+    mean = np.full(len(wins), np.nan)
+    mean[rows] = table["mean"].to_numpy()
+    alpha = mean.copy()
+    if not smoothed:
+        for s in seqs:
+            alpha[s] = mean[s[-1]]
+    alpha = np.where(np.isfinite(alpha), alpha, 0.0)  # (every window has a row)
+    z = lik.first_action_residuals(alpha).numpy()
+    res = serial_correlation(z, seqs, np.asarray(wins.start_frame))
+    k = seq_of[rows]
+    table["serial_r1"], table["serial_p"] = res["serial_r1"][k], res["serial_p"][k]
+    table["misfit_serial"] = res["misfit_serial"][k]
+    return "check"
+
+
+def _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, seed, progress, t0) -> TrackResult:
+    """``track(serial="adjust")``: a checked fit, then each vehicle's likelihood raised to its
+    :func:`~svo_infer.infer.checks.serial_temper` power and refitted (one likelihood built)."""
+    p0 = as_prior(prior, scalar=True, where="track")
+    lik = build_likelihood(wins, likelihood, reward, float(p0.low), float(p0.high), where="track")
+    common = dict(update=rule, hdi_prob=hdi_prob, prior=p0, sampler=sampler, seed=seed, progress=progress)
+    first = track_windows(wins, likelihood=lik, serial="check", **common)
+    t1 = first.table
+    if "serial_r1" not in t1:
+        raise ValueError(f"track: serial='adjust' tempers by the serial check, which is {t1.attrs['serial']}")
+    lam_of = {key: float(serial_temper(r)) for key, r in
+              zip(zip(t1["recording"].astype(str), t1["vehicle_id"], strict=True), t1["serial_r1"], strict=True)}
+    power = torch.as_tensor([lam_of[(str(r), v)] for r, v in
+                             zip(np.asarray(wins.recording).astype(str), np.asarray(wins.vehicle_id), strict=True)],
+                            dtype=torch.float64)
+    second = track_windows(wins, likelihood=lik.scaled(power), serial=None, **common)
+    t2 = second.table
+    keys = ["recording", "vehicle_id", "end_frame"]
+    if not t1[keys].equals(t2[keys]):  # pragma: no cover - both passes order rows alike
+        raise RuntimeError("track: the tempered pass's rows differ from the checked pass's")
+    for c in _CHECK_COLUMNS:  # the checks are of the model as stated, not of its tempered power
+        if c in t1:
+            t2[c] = t1[c].to_numpy()
+        elif c in t2:
+            t2 = t2.drop(columns=c)
+    t2["serial_temper"] = [lam_of[(str(r), v)] for r, v in zip(t2["recording"].astype(str), t2["vehicle_id"],
+                                                               strict=True)]
+    t2.attrs.update({k: v for k, v in t1.attrs.items() if k not in t2.attrs})
+    t2.attrs["serial"] = "adjust"
+    t2.attrs["seconds"] = time.perf_counter() - t0
+    post = second.posterior
+    for c in ("pit", "misfit"):
+        if c in t1 and c in post.extra:
+            post.extra[c] = t1[c].to_numpy()
+    return TrackResult(table=t2, posterior=post, marginals=second.marginals)
 
 
 def _own_pit(table, lik, rows, post):
@@ -426,7 +512,7 @@ def _warn_likelihood(lik, wins):
                       f"restricted: {names}", stacklevel=3)
 
 
-def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0):
+def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0, serial="check"):
     """The ``update="hmm"`` branch of :func:`track_windows` (see :mod:`svo_infer.temporal.hmm`)."""
     from svo_infer.model.likelihood import as_spec
     from svo_infer.temporal.hmm.tracking import track_hmm
@@ -454,12 +540,15 @@ def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0):
     table["_o"] = [first[(str(r), v)] for r, v in zip(table["recording"], table["vehicle_id"], strict=True)]
     table = table.sort_values(["_o", "end_frame"], kind="stable").reset_index(drop=True)
     pos = table["_row"].to_numpy()
+    serial_info = (_serial_columns(table, lik, wins, seqs, smoothed=True) if serial == "check"
+                   else "not run (serial=None)")
     table = table.drop(columns=["_row", "_o"])
     for k in ("filtered", "smoothed"):
         marg[k] = marg[k][pos]
     for k in ("smoothed_modes", "smoothed_mode_masses", "filtered_modes", "filtered_mode_masses"):
         marg[k] = [marg[k][i] for i in pos]
     table.attrs.update(attrs)
+    table.attrs["serial"] = serial_info
     table.attrs["seconds"] = time.perf_counter() - t0
     table.attrs["hdi_prob"] = float(hdi_prob)
     return TrackResult(table=table, posterior=post[pos], marginals=marg)

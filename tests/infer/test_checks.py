@@ -17,6 +17,8 @@ from svo_infer.infer.checks import (
     folded_summary,
     misfit,
     pit_values,
+    serial_correlation,
+    serial_temper,
     sign_unidentified,
 )
 from svo_infer.infer.estimate import estimate
@@ -241,3 +243,89 @@ def test_hmm_pit_beta_quadrature_reduces_to_beta_one():
     ok = np.isfinite(one["pit"].to_numpy())
     assert ok.sum() > 10
     np.testing.assert_allclose(tight["pit"].to_numpy()[ok], one["pit"].to_numpy()[ok], atol=5e-3)
+
+
+# ------------------------------------------------------------------ serial dependence along a track
+def test_serial_correlation_level_on_independent_series_and_power_on_ar1():
+    """Under independence the lag-1 statistic's two-sided 1 % test flags about 1 % of tracks (its
+    normal approximation with Moran's moments, r ≈ N(−1/n, (n − 2)²/(n²(n − 1)k)), checked at the
+    lengths tracks have: 20–120 steps, one and two axes); AR(1) residuals with r = 0.5 over 60
+    steps are flagged."""
+    rng = np.random.default_rng(0)
+    for n in (20, 60, 120):
+        for k in (1, 2):
+            R = 3000
+            z = rng.standard_normal((R * n, k))
+            seqs = [np.arange(i * n, (i + 1) * n) for i in range(R)]
+            out = serial_correlation(z, seqs)
+            rate = out["misfit_serial"].mean()
+            print(f"n {n} k {k}: flagged {rate:.4f}, mean r {np.nanmean(out['serial_r1']):+.4f} (−1/n {-1 / n:+.4f})")
+            assert 0.002 <= rate <= 0.02, (n, k, rate)
+            assert abs(np.nanmean(out["serial_r1"]) + 1 / n) < 0.01
+            assert np.all(out["serial_pairs"] == n - 1)
+    n, R = 60, 500
+    e = rng.standard_normal((R, n))
+    x = np.empty_like(e)
+    x[:, 0] = e[:, 0]
+    for t in range(1, n):
+        x[:, t] = 0.5 * x[:, t - 1] + math.sqrt(1 - 0.25) * e[:, t]
+    out = serial_correlation(x.reshape(-1, 1), [np.arange(i * n, (i + 1) * n) for i in range(R)])
+    print(f"AR(1) 0.5, n {n}: flagged {out['misfit_serial'].mean():.3f}, median r {np.median(out['serial_r1']):.3f}")
+    # measured 0.88 (the normal approximation's power here is about 0.90; 0.9 was asked before the
+    # first run and missed)
+    assert out["misfit_serial"].mean() > 0.8 and abs(np.median(out["serial_r1"]) - 0.5) < 0.05
+
+
+def test_serial_correlation_pairs_only_one_stride_apart_and_skips_nan():
+    """A track with a gap is not read across it, NaN rows (censored windows) leave their pairs out,
+    and too few pairs give NaN, not a flag."""
+    rng = np.random.default_rng(1)
+    z = rng.standard_normal((40, 1))
+    z[19] = z[20] = 20.0  # the last residual before the gap and the first after: paired, a dependence
+    frames = np.r_[np.arange(20), np.arange(100, 120)]
+    seq = [np.arange(40)]
+    across = serial_correlation(z, seq)  # no frames: consecutive rows pair
+    apart = serial_correlation(z, seq, frames)
+    assert across["misfit_serial"][0]
+    assert apart["serial_pairs"][0] == 38 and not apart["misfit_serial"][0]
+    z2 = z.copy()
+    z2[5] = np.nan
+    assert serial_correlation(z2, seq, frames)["serial_pairs"][0] == 36
+    short = serial_correlation(rng.standard_normal((8, 2)), [np.arange(8)])
+    assert np.isnan(short["serial_r1"][0]) and not short["misfit_serial"][0] and short["serial_pairs"][0] == 7
+
+
+def test_serial_temper_is_the_ar1_effective_sample_size_factor():
+    """λ = (1 − r)/(1 + r): the variance of a sum of n AR(1) terms is n σ² (1 + r)/(1 − r) to first
+    order in 1/n (checked by simulation), 1 where r ≤ 0 or unknown, floored at 0.05."""
+    lam = serial_temper([0.0, 0.5, -0.3, np.nan, 0.99])
+    np.testing.assert_allclose(lam, [1.0, 1 / 3, 1.0, 1.0, 0.05])
+    rng = np.random.default_rng(2)
+    r, n, R = 0.5, 400, 4000
+    e = rng.standard_normal((R, n))
+    x = np.empty_like(e)
+    x[:, 0] = e[:, 0]
+    for t in range(1, n):
+        x[:, t] = r * x[:, t - 1] + math.sqrt(1 - r * r) * e[:, t]
+    ratio = x.sum(1).var() / n  # unit marginal variance
+    assert abs(ratio * float(serial_temper(r)) - 1.0) < 0.06, ratio
+
+
+def test_first_action_residuals_are_the_data_term():
+    """``Q(α) = −½|z|²`` at the optimum and at the demonstration, both axes and one; censored
+    windows give NaN rows; window scoring is refused."""
+    w = synthetic_windows(12, seed=5)
+    a = torch.linspace(-0.5, 1.5, len(w), dtype=torch.float64)
+    for kw in ({}, {"laplace": "demo"}, {"actions": "longitudinal"}):
+        lik = LikelihoodSpec(nuisance=None, **kw).build(w, -math.pi / 2, math.pi)
+        z = lik.first_action_residuals(a)
+        q, _ = lik.direct_parts(a[None])
+        ok = torch.isfinite(z).all(1)
+        assert z.shape == (len(w), 2 if "actions" not in kw else 1) and int(ok.sum()) >= len(w) - int(lik.censored.sum())
+        torch.testing.assert_close(q[0][ok], -0.5 * z[ok].pow(2).sum(1), rtol=1e-10, atol=1e-12)
+        assert torch.isnan(z[lik.censored]).all()
+    with pytest.raises(ValueError, match="first-action"):
+        LikelihoodSpec(scoring="window").build(w, -math.pi / 2, math.pi).first_action_residuals(a)
+    with pytest.raises(ValueError, match="one angle per window"):
+        LikelihoodSpec().build(w, -math.pi / 2, math.pi).first_action_residuals(a[:3])
+

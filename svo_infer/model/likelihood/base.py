@@ -236,7 +236,10 @@ class WindowLikelihood:
         }
 
     def _derived(self, parts: LikelihoodParts, regularised) -> InterpolatedLikelihood:
-        return InterpolatedLikelihood(parts, self.laplace, self.degree, regularised, self.rationality)
+        out = InterpolatedLikelihood(parts, self.laplace, self.degree, regularised, self.rationality)
+        if getattr(self, "scoring", None) is not None:  # a subset, power or composite scores as its source
+            out.scoring = self.scoring
+        return out
 
     def subset(self, idx) -> InterpolatedLikelihood:
         """The likelihoods of windows ``idx``."""

@@ -294,11 +294,12 @@ class LaplaceLikelihood(WindowLikelihood):
         z = torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0]
         return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
-    def _first_action_restricted(self, A, g, resid, floor, chol=None):
+    def _first_action_restricted(self, A, g, resid, floor, chol=None, whitened=False):
         """First-action parts with ``indefinite="restrict"``: Cholesky where −H is positive
         definite (exact; the marginal covariance from the factor), the floor elsewhere and on
         ``floor`` windows. ``g`` (…, d): the plan's mean is u + A⁻¹g (demo); or ``resid`` given;
-        ``chol``: optional ``(L, ok)``, A's Cholesky factor and where it succeeded, if known."""
+        ``chol``: optional ``(L, ok)``, A's Cholesky factor and where it succeeded, if known;
+        ``whitened``: return the whitened residual ``z`` (…, k) (``Q = −½|z|²``) and pd instead."""
         k = self.dof
         if chol is None:
             L, info = torch.linalg.cholesky_ex(A)
@@ -321,7 +322,42 @@ class LaplaceLikelihood(WindowLikelihood):
             S[~use] = ((V / eigenvalue_floor(lam)[..., None, :]) @ V.transpose(-1, -2))[..., :k, :k]
         Ls = torch.linalg.cholesky(S)
         z = torch.linalg.solve_triangular(Ls, resid[..., :k, None], upper=False)[..., 0]
+        if whitened:
+            return z, pd
         return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(Ls, dim1=-2, dim2=-1)).sum(-1), pd
+
+    def first_action_residuals(self, alpha) -> torch.Tensor:
+        """Whitened residuals ``z`` (N, k) of each window's recorded first action at alpha (N,) [rad]:
+        ``z = S^{-1/2} (a − μ(α))`` with μ the plan's first action and S its marginal covariance
+        [(−H)⁻¹]_first at the expansion point (``Q(α) = −½|z|²``; k = 2 for both axes, longitudinal
+        first, or 1), the tastes at their assumed values. Under the model, given α and β, ``√β z`` is
+        N(0, I) and, along a track scored first action by first action, independent from step to step
+        (each action is drawn afresh given the state). NaN rows on censored windows and where −H is
+        not positive definite. Needs ``scoring="first-action"``."""
+        if self.scoring != "first-action":
+            raise ValueError(f"first_action_residuals: needs scoring='first-action', found {self.scoring!r}")
+        a = torch.as_tensor(np.asarray(alpha, dtype=np.float64)).reshape(-1)
+        N = len(self.windows)
+        if len(a) != N:
+            raise ValueError(f"first_action_residuals: alpha must have one angle per window ({N}), found {len(a)}")
+        z = torch.full((N, self.dof), math.nan, dtype=torch.float64)
+        if self.laplace == "optimum":
+            solver = self._solver()
+            for j in range(0, N, _OPT_BLOCK):
+                win = torch.arange(j, min(N, j + _OPT_BLOCK))
+                res = solver.solve(a[win][:, None].contiguous(), win)
+                resid = (solver.u_demo[win] - res["u"])[:, self._entries]
+                zz, pd = self._first_action_restricted(res["A"], None, resid, None, chol=(res["L"], res["chol_ok"]),
+                                                       whitened=True)
+                z[win] = torch.where((pd & res["converged"])[:, None], zz, torch.full_like(zz, math.nan))
+        else:
+            _, grad, hess = self.groups
+            g = trig_combine(grad, a[None])[0]
+            A = -trig_combine(hess, a[None])[0]
+            zz, pd = self._first_action_restricted(A, g, None, None, whitened=True)
+            z = torch.where(pd[:, None], zz, z)
+        z[self.censored] = math.nan
+        return z
 
     def log_prob(self, alpha: torch.Tensor) -> torch.Tensor:
         """Direct (non-interpolated) ``log P`` at alpha (P, N) or (N,) [rad]; −inf outside the

@@ -1,0 +1,86 @@
+"""The serial-dependence check of tracks scored first action by first action
+(``track(serial=...)``, :func:`svo_infer.infer.checks.serial_correlation`): quiet on drivers of the
+model's own law, loud on drivers who commit to their plans, and the ``"adjust"`` option that tempers
+a track by it.
+
+Drivers: the simulator's merge (:func:`svo_infer.sim.merge`), the target tracked at 5 Hz with
+the first-action likelihood of :func:`~svo_infer.sim.merge_reward` (longitudinal actions). The
+model's own law: planning at 5 Hz (the estimator's step), re-planning every step, no safety layer
+(``hz=5, commit=1, safety_params=False``). Committed: the simulator's defaults (10 Hz, each plan
+executed for 14 steps); α = 3π/4 throughout. Seeds fixed in advance; figures printed (pytest -s).
+With the HMM on switching merges, seeds 11–13 × switch times {4, 6, 8} s
+(experiments/tastes_not_svo/README.md): r −0.12…0.06, 0 of 9 flagged (the model's law); 0.53…0.76,
+9 of 9 (committed). A constant-α rule (``update="exact"``) on a driver who switches is flagged too:
+its residuals at one α shift with the switch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import svo_infer as svo
+from svo_infer.data import resample
+from svo_infer.sim import MERGE_TARGET, merge, merge_reward
+
+pytestmark = pytest.mark.statistical
+
+SPEC = svo.LikelihoodSpec(reward=merge_reward(), actions="longitudinal", scoring="first-action")
+ALPHA = ((0.0, 3 * math.pi / 4),)  # constant: the law of every update rule (a switch is only the HMM's)
+
+
+@pytest.fixture(scope="module")
+def model_law():
+    tr, _ = merge(seed=11, target_alpha=ALPHA, hz=5.0, commit=1, safety_params=False)
+    return resample(tr, hz=5)
+
+
+@pytest.fixture(scope="module")
+def committed():
+    tr, _ = merge(seed=11, target_alpha=ALPHA)
+    return resample(tr, hz=5)
+
+
+@pytest.mark.parametrize("update", ["hmm", "exact"])
+def test_quiet_on_the_models_own_drivers_and_loud_on_committed_ones(model_law, committed, update):
+    t_model = svo.track(model_law, [MERGE_TARGET], likelihood=SPEC, update=update, progress=False).table
+    t_plan = svo.track(committed, [MERGE_TARGET], likelihood=SPEC, update=update, progress=False).table
+    for t in (t_model, t_plan):
+        assert t.attrs["serial"] == "check"
+        assert t["serial_r1"].nunique() == 1  # one value per vehicle, on each of its rows
+    rm, rp = float(t_model["serial_r1"].iloc[0]), float(t_plan["serial_r1"].iloc[0])
+    print(f"{update}: model's law r {rm:+.3f} (p {t_model['serial_p'].iloc[0]:.2g}); "
+          f"committed r {rp:+.3f} (p {t_plan['serial_p'].iloc[0]:.2g})")
+    assert not t_model["misfit_serial"].iloc[0] and abs(rm) < 0.3
+    assert t_plan["misfit_serial"].iloc[0] and rp > 0.3
+
+
+def test_adjust_tempers_by_the_check_and_keeps_the_checks_of_the_model(committed):
+    common = dict(likelihood=SPEC, update="exact", progress=False)
+    checked = svo.track(committed, [MERGE_TARGET], **common).table
+    adjusted = svo.track(committed, [MERGE_TARGET], serial="adjust", **common).table
+    lam = float(adjusted["serial_temper"].iloc[0])
+    r = float(checked["serial_r1"].iloc[0])
+    assert lam == pytest.approx((1 - r) / (1 + r)) and lam < 0.5
+    assert adjusted.attrs["serial"] == "adjust"
+    # tempered by λ the pooled posterior is wider (a Gaussian's sd would grow by 1/√λ)
+    ratio = float(adjusted["sd"].iloc[-1] / checked["sd"].iloc[-1])
+    print(f"λ {lam:.3f}: final sd {checked['sd'].iloc[-1]:.3f} → {adjusted['sd'].iloc[-1]:.3f} (×{ratio:.2f}, "
+          f"1/√λ = {1 / math.sqrt(lam):.2f})")
+    assert ratio > 1.2
+    for c in ("pit", "misfit", "serial_r1", "misfit_serial"):  # the checks are of the untempered model
+        np.testing.assert_allclose(adjusted[c].to_numpy(float), checked[c].to_numpy(float), rtol=1e-9, atol=1e-12)
+    off = svo.track(committed, [MERGE_TARGET], serial=None, **common).table
+    assert "serial_r1" not in off and off.attrs["serial"].startswith("not run")
+    with pytest.raises(ValueError, match="serial must be one of"):
+        svo.track(committed, [MERGE_TARGET], serial="yes", **common)
+
+
+def test_window_scoring_says_the_check_is_not_available(committed):
+    t = svo.track(committed, [MERGE_TARGET], likelihood=SPEC.replace(scoring="window"), update="exact",
+                  progress=False).table
+    assert "serial_r1" not in t and t.attrs["serial"].startswith("not available")
+    with pytest.raises(ValueError, match="serial='adjust' tempers by the serial check"):
+        svo.track(committed, [MERGE_TARGET], likelihood=SPEC.replace(scoring="window"), update="exact",
+                  serial="adjust", progress=False)
