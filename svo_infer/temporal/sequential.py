@@ -453,6 +453,9 @@ def _serial_columns(table, lik, wins, seqs, smoothed: bool = False) -> str:
 def _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, seed, progress, t0) -> TrackResult:
     """``track(serial="adjust")``: a checked fit, then each vehicle's likelihood raised to its
     :func:`~svo_infer.infer.checks.serial_temper` power and refitted (one likelihood built)."""
+    if isinstance(rule, Paper):
+        raise ValueError("track: serial='adjust' tempers by the serial check of first-action scoring; "
+                         "update='paper' scores whole windows (the paper's likelihood)")
     p0 = as_prior(prior, scalar=True, where="track")
     lik = build_likelihood(wins, likelihood, reward, float(p0.low), float(p0.high), where="track")
     common = dict(update=rule, hdi_prob=hdi_prob, prior=p0, sampler=sampler, seed=seed, progress=progress)

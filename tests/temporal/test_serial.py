@@ -84,3 +84,5 @@ def test_window_scoring_says_the_check_is_not_available(committed):
     with pytest.raises(ValueError, match="serial='adjust' tempers by the serial check"):
         svo.track(committed, [MERGE_TARGET], likelihood=SPEC.replace(scoring="window"), update="exact",
                   serial="adjust", progress=False)
+    with pytest.raises(ValueError, match="update='paper' scores whole windows"):
+        svo.track(committed, [MERGE_TARGET], update="paper", serial="adjust", progress=False)
