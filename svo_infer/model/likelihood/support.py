@@ -88,3 +88,37 @@ def _composite_table(table: torch.Tensor, sequences, lam: float) -> torch.Tensor
             acc[k] = lam * acc[k - 1] + t[k]
         rows.append(acc)
     return torch.cat(rows)
+
+
+def scan_support(pd_at, idx: torch.Tensor, low: float, high: float, points: int, bisect: int) -> list:
+    """Support intervals [(lo, hi), ...] [rad] of rows ``idx`` on [low, high]: ``pd_at(alpha (M, G),
+    rows (M,)) -> (M, G) bool`` (where the law exists) on a ``points``-point scan, each change of
+    status bisected ``bisect`` times; the interval ends are the last points known to be inside."""
+    G = int(points)
+    grid = torch.linspace(low, high, G, dtype=torch.float64)
+    pd = pd_at(grid.expand(len(idx), G).contiguous(), idx)  # (M, G)
+    m, j = torch.nonzero(pd[:, 1:] != pd[:, :-1], as_tuple=True)  # a boundary in (grid[j], grid[j+1])
+    lo, hi = grid[j].clone(), grid[j + 1].clone()
+    left_pd = pd[m, j]
+    for _ in range(int(bisect)):
+        if len(m) == 0:
+            break
+        mid = 0.5 * (lo + hi)
+        ok = pd_at(mid[:, None], idx[m])[:, 0]
+        same = ok == left_pd
+        lo, hi = torch.where(same, mid, lo), torch.where(same, hi, mid)
+    edge = torch.where(left_pd, lo, hi)  # the last point known to be inside the support
+    bounds = {}
+    for mm, jj, e in zip(m.tolist(), j.tolist(), edge.tolist(), strict=True):
+        bounds[mm, jj] = e
+    out = []
+    for r in range(len(idx)):
+        ivs, start = [], None
+        for g in range(G):
+            if pd[r, g] and start is None:
+                start = low if g == 0 else bounds[r, g - 1]
+            if start is not None and (g == G - 1 or not pd[r, g + 1]):
+                ivs.append((float(start), float(high if g == G - 1 else bounds[r, g])))
+                start = None
+        out.append(ivs)
+    return out

@@ -54,7 +54,7 @@ from svo_infer.model.likelihood.spec import (
     RationalityPrior,
     Scoring,
 )
-from svo_infer.model.likelihood.support import _restricted_rows, _support_table
+from svo_infer.model.likelihood.support import _restricted_rows, _support_table, scan_support
 from svo_infer.model.reward import RewardDerivatives, RewardModel, trig_combine
 
 
@@ -327,18 +327,14 @@ class LaplaceLikelihood(WindowLikelihood):
         return -0.5 * z.pow(2).sum(-1), -2 * torch.log(torch.diagonal(Ls, dim1=-2, dim2=-1)).sum(-1), pd
 
     def first_action_residuals(self, alpha) -> torch.Tensor:
-        """Whitened residuals ``z`` (N, k) of each window's recorded first action at alpha (N,) [rad]:
-        ``z = S^{-1/2} (a − μ(α))`` with μ the plan's first action and S its marginal covariance
-        [(−H)⁻¹]_first at the expansion point (``Q(α) = −½|z|²``; k = 2 for both axes, longitudinal
-        first, or 1), the tastes at their assumed values. Under the model, given α and β, ``√β z`` is
-        N(0, I) and, along a track scored first action by first action, independent from step to step
-        (each action is drawn afresh given the state). NaN rows on censored windows and where −H is
-        not positive definite. Needs ``scoring="first-action"``."""
+        """Whitened residuals ``z = S^{-1/2}(a − μ(α))`` (N, k) of each window's first action at alpha
+        (N,) [rad] (μ the plan's first action, S its marginal covariance at the expansion point,
+        ``Q(α) = −½|z|²``, k = 2 or 1 axes; tastes assumed): given α, β, ``√β z`` ~ N(0, I), independent
+        along a track under the model. NaN on censored windows and where −H is not positive definite."""
         if self.scoring != "first-action":
             raise ValueError(f"first_action_residuals: needs scoring='first-action', found {self.scoring!r}")
         a = torch.as_tensor(np.asarray(alpha, dtype=np.float64)).reshape(-1)
-        N = len(self.windows)
-        if len(a) != N:
+        if len(a) != (N := len(self.windows)):
             raise ValueError(f"first_action_residuals: alpha must have one angle per window ({N}), found {len(a)}")
         z = torch.full((N, self.dof), math.nan, dtype=torch.float64)
         if self.laplace == "optimum":
@@ -347,14 +343,12 @@ class LaplaceLikelihood(WindowLikelihood):
                 win = torch.arange(j, min(N, j + _OPT_BLOCK))
                 res = solver.solve(a[win][:, None].contiguous(), win)
                 resid = (solver.u_demo[win] - res["u"])[:, self._entries]
-                zz, pd = self._first_action_restricted(res["A"], None, resid, None, chol=(res["L"], res["chol_ok"]),
-                                                       whitened=True)
+                zz, pd = self._first_action_restricted(res["A"], None, resid, None, (res["L"], res["chol_ok"]), True)
                 z[win] = torch.where((pd & res["converged"])[:, None], zz, torch.full_like(zz, math.nan))
         else:
             _, grad, hess = self.groups
-            g = trig_combine(grad, a[None])[0]
-            A = -trig_combine(hess, a[None])[0]
-            zz, pd = self._first_action_restricted(A, g, None, None, whitened=True)
+            zz, pd = self._first_action_restricted(-trig_combine(hess, a[None])[0], trig_combine(grad, a[None])[0],
+                                                   None, None, whitened=True)
             z = torch.where(pd[:, None], zz, z)
         z[self.censored] = math.nan
         return z
@@ -467,34 +461,8 @@ class LaplaceLikelihood(WindowLikelihood):
         the optimum :data:`_SUPPORT_SCAN_OPTIMUM` points (0.073 rad) and
         :data:`_SUPPORT_BISECT_OPTIMUM` bisection steps (to ~4e-9 rad)."""
         optimum = self.laplace == "optimum"
-        G = _SUPPORT_SCAN_OPTIMUM if optimum else _SUPPORT_SCAN
-        grid = torch.linspace(self.low, self.high, G, dtype=torch.float64)
-        pd = self._pd_at(grid.expand(len(idx), G).contiguous(), idx)  # (M, G)
-        m, j = torch.nonzero(pd[:, 1:] != pd[:, :-1], as_tuple=True)  # a boundary in (grid[j], grid[j+1])
-        lo, hi = grid[j].clone(), grid[j + 1].clone()
-        left_pd = pd[m, j]
-        for _ in range(_SUPPORT_BISECT_OPTIMUM if optimum else _SUPPORT_BISECT):
-            if len(m) == 0:
-                break
-            mid = 0.5 * (lo + hi)
-            ok = self._pd_at(mid[:, None], idx[m])[:, 0]
-            same = ok == left_pd
-            lo, hi = torch.where(same, mid, lo), torch.where(same, hi, mid)
-        edge = torch.where(left_pd, lo, hi)  # the last point known to be inside the support
-        bounds = {}
-        for mm, jj, e in zip(m.tolist(), j.tolist(), edge.tolist(), strict=True):
-            bounds[mm, jj] = e
-        out = []
-        for r in range(len(idx)):
-            ivs, start = [], None
-            for g in range(G):
-                if pd[r, g] and start is None:
-                    start = self.low if g == 0 else bounds[r, g - 1]
-                if start is not None and (g == G - 1 or not pd[r, g + 1]):
-                    ivs.append((float(start), float(self.high if g == G - 1 else bounds[r, g])))
-                    start = None
-            out.append(ivs)
-        return out
+        return scan_support(self._pd_at, idx, self.low, self.high, _SUPPORT_SCAN_OPTIMUM if optimum else _SUPPORT_SCAN,
+                            _SUPPORT_BISECT_OPTIMUM if optimum else _SUPPORT_BISECT)
 
     # ----------------------------------------------------------------- parts
     def _node_values(self, nodes: torch.Tensor):
