@@ -418,7 +418,7 @@ def track_windows(wins, *, update: UpdateRule | str | None = None, hdi_prob: flo
 
 
 SERIAL_MODES = ("check", "adjust", None)
-_CHECK_COLUMNS = ("pit", "misfit", "pit_mixed", "misfit_mixed", "pit_track", "misfit_track", "pit_track_mixed",
+_UNTEMPERED_COLUMNS = ("pit", "misfit", "pit_mixed", "misfit_mixed", "pit_track", "misfit_track", "pit_track_mixed",
                   "misfit_track_mixed", "serial_r1", "serial_p", "misfit_serial", "censored")
 
 
@@ -435,13 +435,10 @@ def _serial_columns(table, lik, wins, seqs, smoothed: bool = False) -> str:
     seq_of = np.empty(len(wins), np.int64)
     for i, s in enumerate(seqs):
         seq_of[s] = i
-    mean = np.full(len(wins), np.nan)
-    mean[rows] = table["mean"].to_numpy()
-    alpha = mean.copy()
-    if not smoothed:
-        for s in seqs:
-            alpha[s] = mean[s[-1]]
-    alpha = np.where(np.isfinite(alpha), alpha, 0.0)  # (every window has a row)
+    alpha = np.zeros(len(wins))  # (every window has a row)
+    alpha[rows] = table["mean"].to_numpy()
+    if not smoothed:  # each vehicle's last row, on all of its windows
+        alpha = alpha[np.array([s[-1] for s in seqs])][seq_of]
     z = lik.first_action_residuals(alpha).numpy()
     res = serial_correlation(z, seqs, np.asarray(wins.start_frame))
     k = seq_of[rows]
@@ -463,8 +460,8 @@ def _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, se
     t1 = first.table
     if "serial_r1" not in t1:
         raise ValueError(f"track: serial='adjust' tempers by the serial check, which is {t1.attrs['serial']}")
-    lam_of = {key: float(serial_temper(r)) for key, r in
-              zip(zip(t1["recording"].astype(str), t1["vehicle_id"], strict=True), t1["serial_r1"], strict=True)}
+    lam_rows = serial_temper(t1["serial_r1"].to_numpy())  # one value per vehicle, on each of its rows
+    lam_of = dict(zip(zip(t1["recording"].astype(str), t1["vehicle_id"], strict=True), lam_rows.tolist(), strict=True))
     power = torch.as_tensor([lam_of[(str(r), v)] for r, v in
                              zip(np.asarray(wins.recording).astype(str), np.asarray(wins.vehicle_id), strict=True)],
                             dtype=torch.float64)
@@ -473,13 +470,12 @@ def _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, se
     keys = ["recording", "vehicle_id", "end_frame"]
     if not t1[keys].equals(t2[keys]):  # pragma: no cover - both passes order rows alike
         raise RuntimeError("track: the tempered pass's rows differ from the checked pass's")
-    for c in _CHECK_COLUMNS:  # the checks are of the model as stated, not of its tempered power
+    for c in _UNTEMPERED_COLUMNS:  # the checks are of the model as stated, not of its tempered power
         if c in t1:
             t2[c] = t1[c].to_numpy()
         elif c in t2:
             t2 = t2.drop(columns=c)
-    t2["serial_temper"] = [lam_of[(str(r), v)] for r, v in zip(t2["recording"].astype(str), t2["vehicle_id"],
-                                                               strict=True)]
+    t2["serial_temper"] = lam_rows  # (the rows of both passes are in the same order)
     t2.attrs.update({k: v for k, v in t1.attrs.items() if k not in t2.attrs})
     t2.attrs["serial"] = "adjust"
     t2.attrs["seconds"] = time.perf_counter() - t0
