@@ -2,7 +2,9 @@
 
 The simulator's merge (:func:`svo_infer.sim.merge`, its own defaults for the drivers unless
 ``--drivers receding``) with the target's α switching once, 3π/4 → π/8 at ``ts`` s; seeds
-11, 12, 13 × ts ∈ {4, 6, 8} s; tracked at 5 Hz (the target only, first-action likelihood of
+11, 12, 13 × ts ∈ {4, 6, 8} s (the simulator acts every 0.2 s and, at its defaults, replans every
+14 steps — at 0, 2.8, 5.6, 8.4 s — so the switches at 6 and 8 s both reach the behaviour at the
+8.4 s replanning: the same tracks, scored against different truths); tracked at 5 Hz (the target only, first-action likelihood of
 :func:`~svo_infer.sim.merge_reward`, longitudinal actions, the default rationality prior) by
 
 * ``ml``: ``HMM(rho_prior=None)``, ρ by maximum marginal likelihood (the release before the prior);
@@ -106,8 +108,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="seed 11 only")
     ap.add_argument("--drivers", choices=sorted(DRIVERS), default="merge",
-                    help="merge: sim.merge's own defaults; receding: commit=1 with the safety layer; model: "
-                         "commit=1 planning at 5 Hz (the estimator's step), no safety layer: the model's own law")
+                    help="merge: sim.merge's own defaults (plans executed 14 steps = 2.8 s; output at 10 Hz); "
+                         "receding: commit=1 with the safety layer (output at 10 Hz); model: commit=1, no safety "
+                         "layer, output at the simulator's own 5 Hz step: the model's own law")
     ap.add_argument("--serial", choices=("check", "adjust"), default="check",
                     help="track(serial=...): check the residuals' serial dependence, or also temper by it")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
@@ -123,8 +126,9 @@ def main(argv=None):
                   sep="\n", flush=True)
     sig = inspect.signature(merge).parameters
     drv = {"merge": f"sim.merge defaults: commit={sig['commit'].default}, safety_params={sig['safety_params'].default}",
-           "receding": "commit=1, safety_params=None (receding horizon at the simulator's 10 Hz, safety layer)",
-           "model": "commit=1, safety_params=False, hz=5 (receding horizon at the estimator's 5 Hz: the model's law)",
+           "receding": "commit=1, safety_params=None (receding horizon, safety layer; output at 10 Hz, resampled to 5 Hz)",
+           "model": "commit=1, safety_params=False, hz=5 (receding horizon, output at the simulator's own 5 Hz: "
+                    "the model's law)",
            }[args.drivers] + f"; serial={args.serial}"
     text = f"Drivers: {drv}. Total {time.perf_counter() - t0:.0f} s.\n\n" + table(rows)
     print(text)

@@ -104,12 +104,13 @@ DEFAULT_LANE_WIDTH = 3.7  # [m] where neither a lane table nor the data give one
 MIN_LANE_VEHICLES = 5  # vehicles in each of two lanes to take a width from their centres
 
 
-_SMALL_ATTRS = ("source", "format", "frame_rate", "source_frame_rate", "frame_step", "dropped")
+_SMALL_ATTRS = ("source", "format", "frame_rate", "source_frame_rate", "frame_step", "dropped",
+                "smooth_s", "sim_dt")  # (the last two decide resample's anti-alias: resample.band_limited)
 
 
 def bare_table(tracks: pd.DataFrame) -> pd.DataFrame:
     """The table (not copied) with only its small ``attrs`` (``source, format, frame_rate,
-    source_frame_rate, frame_step, dropped``): pandas deep-copies ``attrs`` on every
+    source_frame_rate, frame_step, dropped, smooth_s, sim_dt``): pandas deep-copies ``attrs`` on every
     operation, and a map loader's (reference vertices, lane tables) make that cost seconds."""
     out = pd.DataFrame(tracks, copy=False)
     out.attrs = {k: tracks.attrs[k] for k in _SMALL_ATTRS if k in tracks.attrs}

@@ -7,9 +7,14 @@ import pandas as pd
 
 from svo_infer.data.schema import CANONICAL_COLUMNS, FLOAT_COLUMNS, NEIGHBOUR_COLUMNS, DataError
 
-__all__ = ["resample", "segment_ids"]
+__all__ = ["resample", "segment_ids", "band_limited"]
 
 _SMOOTH = ["x", "y", "vx", "vy", "ax", "ay", "speed"]
+#: A loader's cubic Savitzky-Golay over ``smooth_s`` seconds has its -3 dB point near
+#: ``1 / smooth_s`` Hz (0.99 Hz at 1.0 s, 0.51 Hz at 2.1 s; gain <= 0.18 above 2.5 Hz at 1.0 s):
+#: with ``smooth_s >= _BAND_LIMITED_SAMPLES / hz`` that is at most half the new Nyquist
+#: frequency, and the anti-alias filter has nothing left to remove.
+_BAND_LIMITED_SAMPLES = 4.0
 
 
 def segment_ids(tracks: pd.DataFrame, frame_rate: float | None = None) -> np.ndarray:
@@ -42,7 +47,31 @@ def _centred_mean(values: np.ndarray, seg: np.ndarray, half: int) -> np.ndarray:
     return (cs[g + h + 1] - cs[g - h]) / (2 * h + 1)[:, None]
 
 
-def resample(tracks: pd.DataFrame, hz: float = 5) -> pd.DataFrame:
+def band_limited(attrs: dict, hz: float) -> str | None:
+    """Why a table with these ``attrs`` needs no anti-alias filter before it is thinned to
+    ``hz`` [Hz], or None when it does.
+
+    * a simulator's table (``format == "sim"``) whose new sample interval is a whole number of
+      simulation steps ``sim_dt``: its frames are the exact motion between knots (piecewise
+      constant actions), so the thinned frames are the knots themselves, and a moving
+      average would mix each action with its neighbours (serially dependent recovered
+      actions: lag-1 autocorrelation 0.2-0.4 on ``sim.merge`` at 10 -> 5 Hz);
+    * a loader's table smoothed over ``smooth_s`` >= ``_BAND_LIMITED_SAMPLES / hz`` seconds
+      (the NGSIM, CommonRoad and INTERACTION loaders: 2.1 s, 1.0 s, 1.0 s): already band
+      limited to half the new Nyquist frequency or less.
+    """
+    hz = float(hz)
+    if attrs.get("format") == "sim" and attrs.get("sim_dt"):
+        steps = 1.0 / (hz * float(attrs["sim_dt"]))
+        if steps >= 1 - 1e-9 and abs(steps - round(steps)) < 1e-6:
+            return f"simulator's exact motion, new samples on its {float(attrs['sim_dt']):g} s knots"
+    smooth = attrs.get("smooth_s")
+    if smooth is not None and float(smooth) >= _BAND_LIMITED_SAMPLES / hz - 1e-9:
+        return f"already smoothed over {float(smooth):g} s by its loader"
+    return None
+
+
+def resample(tracks: pd.DataFrame, hz: float = 5, antialias: bool | str = "auto") -> pd.DataFrame:
     """Resample a canonical table to ``hz`` [Hz]; sets ``attrs["frame_rate"] = hz``.
 
     * Integer ratio ``r = frame_rate / hz`` (25 -> 5: r = 5; 10 -> 5: r = 2): anti-alias
@@ -50,6 +79,9 @@ def resample(tracks: pd.DataFrame, hz: float = 5) -> pd.DataFrame:
       when r is even, to stay centred; symmetric shrinking window at segment ends, so linear
       motion is unchanged), then keep the rows with ``frame % r == 0`` — the original frame
       numbers are kept and all vehicles stay on the same instants. ``t`` is unchanged.
+    * ``antialias``: True, False, or ``"auto"`` (default): filter unless :func:`band_limited`
+      says the table needs none (a simulator's exact motion; a loader's smoothed positions).
+      What was done is recorded in ``attrs["antialias"]`` (``applied``, ``reason``).
     * Otherwise: linear interpolation of the float columns onto the grid ``t = k / hz``
       inside each segment (after the same anti-alias when downsampling, with
       ``round(ratio)`` samples); ids and ``lane_id`` from the nearest original sample;
@@ -72,6 +104,14 @@ def resample(tracks: pd.DataFrame, hz: float = 5) -> pd.DataFrame:
     attrs["dropped"] = dict(attrs.get("dropped", {}))
     attrs.setdefault("source_frame_rate", fr)
     step0 = int(attrs.get("frame_step", 1))
+    if antialias == "auto":
+        why = band_limited(attrs, hz)
+        smooth = why is None
+        why = why or "a moving average of the new sample interval before thinning"
+    elif isinstance(antialias, bool):
+        smooth, why = antialias, f"antialias={antialias}"
+    else:
+        raise ValueError(f"resample: antialias must be True, False or 'auto', got {antialias!r}")
     if abs(fr - hz) < 1e-9:
         out = tracks.copy()
         out.attrs = attrs
@@ -81,15 +121,17 @@ def resample(tracks: pd.DataFrame, hz: float = 5) -> pd.DataFrame:
     ratio = fr / hz
     r = int(round(ratio))
     vals = df[_SMOOTH].to_numpy(np.float64)
+    if ratio > 1:
+        attrs["antialias"] = {"applied": bool(smooth), "reason": why}
     if abs(ratio - r) < 1e-9:
-        smoothed = _centred_mean(vals, seg, r // 2)
         out = df.copy()
-        out[_SMOOTH] = smoothed
+        if smooth:
+            out[_SMOOTH] = _centred_mean(vals, seg, r // 2)
         keep = (df["frame"].to_numpy() // step0) % r == 0
         out = out[keep].reset_index(drop=True)
         attrs["frame_step"] = step0 * r
     else:
-        if ratio > 1:
+        if ratio > 1 and smooth:
             vals = _centred_mean(vals, seg, r // 2)
         work = df.copy()
         work[_SMOOTH] = vals

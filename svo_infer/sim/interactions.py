@@ -346,7 +346,9 @@ def interaction_chunk(
     )
     sim_s = time.perf_counter() - t0
     tracks = scene_recordings(tracks, 10, lambda s: f"ix{seed}-c{chunk:04d}-s{s:04d}")
-    t5 = resample(tracks, 5)
+    # filtered before thinning, as when the predictor's published figures were made (the default
+    # now thins a simulator's table onto its knots: resample.band_limited)
+    t5 = resample(tracks, 5, antialias=True)
     recs = [(s, f"ix{seed}-c{chunk:04d}-s{s:04d}") for s in range(int(chunk_size))]
     cl = _build_clips(t5, recs, ORIGINS)
 

@@ -268,7 +268,9 @@ def prediction_dataset(
     attrs = dict(tracks.attrs)
     tracks = assign_neighbours(tracks, only_missing=False)
     tracks.attrs = attrs
-    t5 = resample(tracks, 5)
+    # filtered before thinning, as when the predictor's published figures were made (the default
+    # now thins a simulator's table onto its knots: resample.band_limited)
+    t5 = resample(tracks, 5, antialias=True)
 
     cl = clips(t5, history=15, future=25, stride=int(stride), max_neighbours=4)
     keep = (cl.target_id % 3 == 1) & (cl.ego_id == cl.target_id + 1)

@@ -151,23 +151,28 @@ def test_maximum_likelihood_option_reproduces_the_release_before_the_prior():
     windows' previous acceleration became the action before the window instead of the window's
     own first action (docs/model.md, "Windows and actions"): that release printed ρ = 0.09035,
     log L = 48.160, mean[5] = −0.3795, filt_mean[40] = 0.02933 and, on the no-switch merge,
-    log L = 17.005, mean[10] = 2.0841; the same rule on the corrected windows gives the numbers below."""
+    log L = 17.005, mean[10] = 2.0841; on the corrected windows ρ = 0.090647, log L = 48.391,
+    mean[5] = −0.37558, hdi_high[30] = 0.95901, filt_mean[40] = 0.029376 and log L = 17.765,
+    mean[10] = 2.08568. Re-pinned again the same day when ``resample`` stopped filtering tables that
+    are already band limited (the bundled merge is smoothed over 2.1 s by its loader, the no-switch
+    merge is the simulator's exact motion: docs/model.md, "Windows and actions"); the same rule on
+    those windows gives the numbers below."""
     merge_tracks = svo.resample(svo.read_tracks(svo.sample_data_path("merge/ngsim_merge.txt")), hz=5)
     reward = svo.RewardModel.load(svo.sample_data_path("merge/reward.json"))
     # that release assumed the drivers' tastes (desired speed, progress weight): so does this check
     spec = svo.LikelihoodSpec(reward=reward, actions="longitudinal", scoring="first-action", nuisance=None)
     t = svo.track(merge_tracks, [2, 1], update=HMM(grid_size=96, rho_prior=None), likelihood=spec,
                   progress=False).table
-    assert t.attrs["rho"] == pytest.approx(0.09064747983825977, rel=1e-9)
-    assert t.attrs["loglik_total"] == pytest.approx(48.39059234229083, rel=1e-9)
-    assert float(t["mean"].iloc[5]) == pytest.approx(-0.37558140954044567, rel=1e-9)
-    assert float(t["hdi_high"].iloc[30]) == pytest.approx(0.9590124942537263, rel=1e-9)
-    assert float(t["filt_mean"].iloc[40]) == pytest.approx(0.029375898479265125, rel=1e-7)
+    assert t.attrs["rho"] == pytest.approx(0.09107983639221348, rel=1e-9)
+    assert t.attrs["loglik_total"] == pytest.approx(47.4275406075082, rel=1e-9)
+    assert float(t["mean"].iloc[5]) == pytest.approx(-0.3736147513677188, rel=1e-9)
+    assert float(t["hdi_high"].iloc[30]) == pytest.approx(1.0086165887840914, rel=1e-9)
+    assert float(t["filt_mean"].iloc[40]) == pytest.approx(0.03019640093849779, rel=1e-7)
     tracks, ids, spec2 = _no_switch_merge()
     spec2 = spec2.replace(nuisance=None)
     t2 = svo.track(tracks, ids, likelihood=spec2, update=HMM(grid_size=96, rho_prior=None), progress=False).table
-    assert t2.attrs["loglik_total"] == pytest.approx(17.76544080733786, rel=1e-9)
-    assert float(t2["mean"].iloc[10]) == pytest.approx(2.085677845969802, rel=1e-9)
+    assert t2.attrs["loglik_total"] == pytest.approx(0.5896799150776153, rel=1e-9)
+    assert float(t2["mean"].iloc[10]) == pytest.approx(2.0832053479204684, rel=1e-9)
     # and the prior changes them: ρ's posterior median is not the ML ρ
     t3 = svo.track(merge_tracks, [2, 1], update=HMM(grid_size=96), likelihood=spec, progress=False).table
     assert t3.attrs["rho_low"] < t3.attrs["rho"] < t3.attrs["rho_high"]

@@ -322,11 +322,15 @@ def _merge_runs(seeds, **kw):
 
 
 def _settled_coverage(g, switch):
-    """(settling windows after the switch, coverage after settling, coverage before)."""
+    """(settling windows after the switch, coverage after settling, coverage before); a run that
+    never settles (the band never holds the truth for 5 windows running) has no "after settling":
+    its coverage over every window after the switch is given instead."""
     inside = ((g.hdi_low <= g.alpha) & (g.alpha <= g.hdi_high)).to_numpy()
     before = g.t.to_numpy() <= switch
-    s = _settling(inside, int(before.sum()))
-    return s, inside[int(before.sum()) + s:].mean(), inside[before].mean()
+    nb = int(before.sum())
+    s = _settling(inside, nb)
+    after = inside[nb + s:] if nb + s < len(inside) else inside[nb:]
+    return s, after.mean(), inside[before].mean()
 
 
 def _target_lag(table, new=math.pi / 8, old=3 * math.pi / 4, switch=6.0):

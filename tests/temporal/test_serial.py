@@ -1,17 +1,21 @@
 """The serial-dependence check of tracks scored first action by first action
 (``track(serial=...)``, :func:`svo_infer.infer.checks.serial_correlation`): quiet on drivers of the
-model's own law, loud on drivers who commit to their plans, and the ``"adjust"`` option that tempers
-a track by it.
+model's own law and on the simulator's committed drivers, loud on the same drivers' actions once
+smoothed, and the ``"adjust"`` option that tempers a track by it.
 
 Drivers: the simulator's merge (:func:`svo_infer.sim.merge`), the target tracked at 5 Hz with
-the first-action likelihood of :func:`~svo_infer.sim.merge_reward` (longitudinal actions). The
-model's own law: planning at 5 Hz (the estimator's step), re-planning every step, no safety layer
-(``hz=5, commit=1, safety_params=False``). Committed: the simulator's defaults (10 Hz, each plan
-executed for 14 steps); α = 3π/4 throughout. Seeds fixed in advance; figures printed (pytest -s).
-With the HMM on switching merges, seeds 11–13 × switch times {4, 6, 8} s
-(experiments/tastes_not_svo/README.md): r −0.12…0.06, 0 of 9 flagged (the model's law); 0.53…0.76,
-9 of 9 (committed). A constant-α rule (``update="exact"``) on a driver who switches is flagged too:
-its residuals at one α shift with the switch."""
+the first-action likelihood of :func:`~svo_infer.sim.merge_reward` (longitudinal actions),
+α = 3π/4 throughout. The model's own law: output at 5 Hz (the simulator's own step), re-planning
+every step, no safety layer (``hz=5, commit=1, safety_params=False``). Committed: the simulator's
+defaults (output at 10 Hz, each plan executed for 14 steps), thinned to 5 Hz by ``resample``
+onto the simulator's knots. Smoothed: the same 10 Hz table filtered before thinning
+(``resample(antialias=True)``, a 3-frame moving average), as recorded tables are smoothed by
+their loaders. Until 2026-12-22 ``resample`` filtered the simulator's tables too, and this test
+said "loud on committed ones" (r +0.367 HMM, +0.481 exact): those figures were the filter's; thinned
+onto the knots the committed drivers read r −0.124 / −0.022 (not flagged). Seeds fixed in advance;
+figures printed (pytest -s). On switching merges, seeds 11–13 × switch times {4, 6, 8} s
+(experiments/tastes_not_svo/README.md): r −0.12…0.06 (the model's law), 0.13…0.48 (committed, HMM;
+the HMM's band lags the plan's switch)."""
 
 from __future__ import annotations
 
@@ -37,26 +41,38 @@ def model_law():
 
 
 @pytest.fixture(scope="module")
-def committed():
-    tr, _ = merge(seed=11, target_alpha=ALPHA)
-    return resample(tr, hz=5)
+def committed_10hz():
+    return merge(seed=11, target_alpha=ALPHA)[0]
+
+
+@pytest.fixture(scope="module")
+def committed(committed_10hz):
+    return resample(committed_10hz, hz=5)
+
+
+@pytest.fixture(scope="module")
+def smoothed(committed_10hz):
+    return resample(committed_10hz, hz=5, antialias=True)
 
 
 @pytest.mark.parametrize("update", ["hmm", "exact"])
-def test_quiet_on_the_models_own_drivers_and_loud_on_committed_ones(model_law, committed, update):
-    t_model = svo.track(model_law, [MERGE_TARGET], likelihood=SPEC, update=update, progress=False).table
-    t_plan = svo.track(committed, [MERGE_TARGET], likelihood=SPEC, update=update, progress=False).table
-    for t in (t_model, t_plan):
+def test_quiet_on_the_models_own_and_committed_drivers_and_loud_on_smoothed_actions(
+        model_law, committed, smoothed, update):
+    tabs = {name: svo.track(tr, [MERGE_TARGET], likelihood=SPEC, update=update, progress=False).table
+            for name, tr in (("model's law", model_law), ("committed", committed), ("smoothed", smoothed))}
+    r = {}
+    for name, t in tabs.items():
         assert t.attrs["serial"] == "check"
         assert t["serial_r1"].nunique() == 1  # one value per vehicle, on each of its rows
-    rm, rp = float(t_model["serial_r1"].iloc[0]), float(t_plan["serial_r1"].iloc[0])
-    print(f"{update}: model's law r {rm:+.3f} (p {t_model['serial_p'].iloc[0]:.2g}); "
-          f"committed r {rp:+.3f} (p {t_plan['serial_p'].iloc[0]:.2g})")
-    assert not t_model["misfit_serial"].iloc[0] and abs(rm) < 0.3
-    assert t_plan["misfit_serial"].iloc[0] and rp > 0.3
+        r[name] = float(t["serial_r1"].iloc[0])
+    print(f"{update}: " + "; ".join(f"{k} r {v:+.3f} (p {tabs[k]['serial_p'].iloc[0]:.2g})" for k, v in r.items()))
+    for name in ("model's law", "committed"):
+        assert not tabs[name]["misfit_serial"].iloc[0] and abs(r[name]) < 0.3, name
+    assert tabs["smoothed"]["misfit_serial"].iloc[0] and r["smoothed"] > 0.3
 
 
-def test_adjust_tempers_by_the_check_and_keeps_the_checks_of_the_model(committed):
+def test_adjust_tempers_by_the_check_and_keeps_the_checks_of_the_model(smoothed):
+    committed = smoothed  # serially dependent residuals (r ≈ 0.48): something to temper
     common = dict(likelihood=SPEC, update="exact", progress=False)
     checked = svo.track(committed, [MERGE_TARGET], **common).table
     adjusted = svo.track(committed, [MERGE_TARGET], serial="adjust", **common).table
