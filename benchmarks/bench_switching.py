@@ -82,7 +82,7 @@ def evaluate(wins, sched, lik_kw, quick: bool):
     print(f"  prior alone: coverage of its central 90 % {((lo <= tru) & (tru <= hi)).mean():.2f}, log score "
           f"{np.mean(np.log(np.interp(tru, g, dens))):.2f}, RMSE {np.sqrt(((tru - (dens @ g) / dens.sum()) ** 2).mean()):.2f}",
           flush=True)
-    win = svo.LikelihoodSpec(actions="longitudinal", **lik_kw)
+    win = svo.LikelihoodSpec(actions="longitudinal", **{"scoring": "window", **lik_kw})  # (the default is first-action)
     fa = win.replace(scoring="first-action")
     rules = [
         ("forget+share (window)", dict(update="forget", likelihood=win)),
