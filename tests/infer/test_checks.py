@@ -46,6 +46,15 @@ def test_chi2_cdf_closed_form():
     for d in (1.0, 2.0, 5.0, 28.0):
         np.testing.assert_allclose(chi2_cdf(t, d).numpy(), scipy.stats.chi2.cdf(t.numpy(), d), rtol=1e-12, atol=1e-14)
     assert torch.isnan(chi2_cdf(torch.tensor(1.0), 0.0))
+    # every branch (dof 1 only: erf; 2 only: expm1; 1 and 2: both; any other: the incomplete gamma),
+    # with censored entries (dof 0: NaN) mixed in, on a dense grid into both tails
+    x = torch.cat([torch.linspace(0.0, 1e-3, 50), torch.linspace(0.0, 80.0, 4001)]).to(torch.float64)
+    for dofs in ((1.0, 0.0), (2.0, 0.0), (1.0, 2.0, 0.0), (1.0, 2.0, 3.0, 0.0)):
+        d = torch.tensor(dofs, dtype=torch.float64)[torch.arange(len(x)) % len(dofs)]
+        got = chi2_cdf(x, d).numpy()
+        dn = d.numpy()
+        want = np.where(dn > 0, scipy.stats.chi2.cdf(x.numpy(), np.where(dn > 0, dn, 1.0)), np.nan)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14, equal_nan=True)
 
 
 def test_pit_quadratic_case():

@@ -206,6 +206,31 @@ def test_beta_quadrature_matches_dense_integral():
     assert float((out["smoothed"] - sm).abs().max()) < 1e-4
 
 
+def test_beta_quadrature_emission_cache_changes_nothing():
+    """A ρ search shares one emission cache: every output equals the uncached call's, exactly,
+    for each kernel (the β-node emissions do not depend on it); stage 1's entry is reused."""
+    grid = alpha_grid(None, 7, -1.0, 1.0)
+    gen = torch.Generator().manual_seed(6)
+    B, T = 3, 10
+    Q = -torch.rand(B, T, 7, generator=gen, dtype=F64) * 3
+    L = torch.randn(B, T, 7, generator=gen, dtype=F64)
+    dof = torch.ones(B, T, dtype=F64)
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[2, 7:] = False
+    rat = svo.RationalityPrior(2.0, 2.0)
+    cache: dict = {}
+    for rho in (0.05, 0.2, 0.05, 0.6):
+        kernel = HMMKernel(grid, rho)
+        plain = beta_forward_backward(Q, L, dof, kernel, rat, mask, n_beta=24, pit=True)
+        cached = beta_forward_backward(Q, L, dof, kernel, rat, mask, n_beta=24, pit=True, cache=cache)
+        for key in ("filtered", "smoothed", "loglik", "cum_loglik", "beta_mean", "beta_sd", "pit"):
+            assert torch.equal(plain[key], cached[key]), (rho, key)
+    assert set(cache) == {"stage1", "stage2"}
+    first = cache["stage1"][1]
+    beta_forward_backward(Q, L, dof, HMMKernel(grid, 0.3), rat, mask, n_beta=24, cache=cache)
+    assert cache["stage1"][1] is first  # reused, not recomputed
+
+
 def test_summaries_hdi_set_and_modes():
     grid = alpha_grid(None, 201, -1.0, 1.0)
     a = grid.points

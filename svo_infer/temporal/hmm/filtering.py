@@ -161,6 +161,9 @@ def discrete_hmm_log_likelihood(
 
 
 # ---------------------------------------------------------------------------- β quadrature
+_EMISSION_CACHE_MAX = 40_000_000  # numbers (320 MB) of one cached emission tensor of beta_forward_backward
+
+
 def _parts_emission(Q, L, dof, beta):
     """log e (B, K, T, G) for β nodes (B, K): β Q + (dof/2) log β + ½ L − (dof/2) log 2π."""
     b = beta[:, :, None, None]
@@ -189,6 +192,7 @@ def beta_forward_backward(
     n_beta: int = 48,
     smooth: bool = True,
     pit: bool = False,
+    cache: dict | None = None,
 ) -> dict:
     """HMM over α_t with one β per track integrated out by quadrature in log β.
 
@@ -204,6 +208,10 @@ def beta_forward_backward(
     pit : also return ``pit`` (B, T), the posterior predictive PIT of each step's action under the
         smoothed joint law of (α_t, β): ``Σ_k w_k Σ_g p_k(α_t = g) F_χ²(d)(−2 β_k Q(g))``
         (:mod:`svo_infer.infer.checks`); needs ``smooth``.
+    cache : optional dict, shared by calls on the same ``Q, L, dof, mask`` that differ only in
+        ``kernel`` (a ρ search): the emissions at the β nodes do not depend on the kernel, so those
+        of stage 1 (fixed nodes) and of the last stage-2 node set are kept in it and reused (at
+        most :data:`_EMISSION_CACHE_MAX` numbers each).
 
     Returns
     -------
@@ -229,15 +237,23 @@ def beta_forward_backward(
     def log_prior_u(u):  # log density of u = log β under Gamma(a, r)
         return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
 
-    def run(u, do_smooth):
-        le = _parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G)
+    def run(u, do_smooth, key=None):
+        le = None
+        if cache is not None and key is not None:
+            hit = cache.get(key[0])
+            if hit is not None and torch.equal(hit[0], u):
+                le = hit[1]
+        if le is None:
+            le = _parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G)
+            if cache is not None and key is not None and le.numel() <= _EMISSION_CACHE_MAX:
+                cache[key[0]] = (u.clone(), le)
         return forward_backward(le, kernel, mk, nk, smooth=do_smooth)
 
     lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
     hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
     u1, lw1 = _beta_nodes(lo, hi, K)
     with torch.no_grad():
-        lp1 = run(u1, False).loglik.reshape(B, K) + log_prior_u(u1)
+        lp1 = run(u1, False, key=("stage1",)).loglik.reshape(B, K) + log_prior_u(u1)
     keep = lp1 > lp1.max(-1, keepdim=True).values - 30.0
     idx = torch.arange(K)
     first = torch.where(keep, idx, K).min(-1).values
@@ -245,7 +261,7 @@ def beta_forward_backward(
     lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
     hi2 = u1.gather(1, (last + 1).clamp(max=K - 1)[:, None])[:, 0]
     u, lw = _beta_nodes(lo2, hi2, K)
-    post = run(u, smooth)
+    post = run(u, smooth, key=("stage2",))
     ll = post.loglik.reshape(B, K)
     base = lw + log_prior_u(u)  # (B, K) prior quadrature weights in log β
     logw = base + ll
@@ -264,9 +280,12 @@ def beta_forward_backward(
     if pit and smooth:
         from svo_infer.infer.checks import chi2_cdf
 
-        f = chi2_cdf(-2.0 * beta[:, :, None, None] * Q.clamp(max=0.0)[:, None], dof[:, None, :, None])
-        sm = post.smoothed.reshape(B, K, T, G)
-        pit_bt = (w[..., None] * (sm * torch.nan_to_num(f, nan=0.0)).sum(-1)).sum(1)
+        # β nodes whose posterior weight is below 1e-15 on every track are left out of the sum
+        # (they change a PIT by less than K · 1e-15)
+        used = torch.nonzero((w > 1e-15).any(0))[:, 0]
+        f = chi2_cdf(-2.0 * beta[:, used, None, None] * Q.clamp(max=0.0)[:, None], dof[:, None, :, None])
+        sm = post.smoothed.reshape(B, K, T, G)[:, used]
+        pit_bt = (w[:, used, None] * (sm * torch.nan_to_num(f, nan=0.0)).sum(-1)).sum(1)
     bm = (w * beta).sum(-1)
     bsd = ((w * (beta - bm[:, None]) ** 2).sum(-1)).clamp(min=0).sqrt()
     return {

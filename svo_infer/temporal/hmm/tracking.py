@@ -124,6 +124,8 @@ def track_hmm(
         f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
         return (smoothed * f).sum(-1)
 
+    emission_cache: dict = {}  # β-node emissions: the same for every ρ (and τ) tried below
+
     def run(r, smooth, t=None, pit=False):
         k = HMMKernel(grid, r, tau_v if t is None else t)
         if rat is None:
@@ -134,7 +136,8 @@ def track_hmm(
             if pit and smooth:
                 out["pit"] = pit_beta_one(p.smoothed)
             return out
-        return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth, pit=pit)
+        return beta_forward_backward(Q, L, D, k, rat, mask, gaps, n_beta=n_beta, smooth=smooth, pit=pit,
+                                     cache=emission_cache)
 
     if rho_prior is not None and not isinstance(rho_prior, SwitchPrior):
         raise ValueError(f"track: rho_prior must be a SwitchPrior or None (maximum likelihood), found {rho_prior!r}")
