@@ -107,12 +107,8 @@ def chi2_cdf(t, dof) -> torch.Tensor:
     dof = torch.as_tensor(dof, dtype=_F64)
     t, dof = torch.broadcast_tensors(t, dof)
     x = 0.5 * t.clamp(min=0.0)
-    one, two, none = dof == 1, dof == 2, dof <= 0
-    if bool((one | none).all()):
-        out = torch.erf(torch.sqrt(x))
-    elif bool((two | none).all()):
-        out = -torch.expm1(-x)
-    elif bool((one | two | none).all()):
+    one = dof == 1
+    if bool((one | (dof == 2) | (dof <= 0)).all()):
         out = torch.where(one, torch.erf(torch.sqrt(x)), -torch.expm1(-x))
     else:
         out = torch.special.gammainc((0.5 * dof).clamp(min=1e-300), x)
@@ -301,7 +297,8 @@ def serial_correlation(z, sequences, frames=None) -> dict:
             continue
         r = num / den
         k, n = z.shape[1], int(ok.sum())
-        var = (n - 2) ** 2 / (n * n * (n - 1)) * (n - 1) / npair / k  # Moran (1948), fewer pairs where rows drop
+        # Moran (1948): (n − 2)²/(n²(n − 1)) per axis, scaled by (n − 1)/pairs where rows drop
+        var = (n - 2) ** 2 / (n * n * npair * k)
         stat = (r + 1.0 / n) / math.sqrt(var)
         out["serial_r1"][i], out["serial_z"][i] = r, stat
         out["serial_p"][i] = 2.0 * float(ndtr(-abs(stat)))

@@ -461,10 +461,12 @@ def _track_adjusted(wins, rule, hdi_prob, prior, reward, likelihood, sampler, se
     if "serial_r1" not in t1:
         raise ValueError(f"track: serial='adjust' tempers by the serial check, which is {t1.attrs['serial']}")
     lam_rows = serial_temper(t1["serial_r1"].to_numpy())  # one value per vehicle, on each of its rows
-    lam_of = dict(zip(zip(t1["recording"].astype(str), t1["vehicle_id"], strict=True), lam_rows.tolist(), strict=True))
-    power = torch.as_tensor([lam_of[(str(r), v)] for r, v in
-                             zip(np.asarray(wins.recording).astype(str), np.asarray(wins.vehicle_id), strict=True)],
-                            dtype=torch.float64)
+    lam_of = pd.Series(lam_rows, index=pd.MultiIndex.from_arrays([t1["recording"].astype(str), t1["vehicle_id"]]))
+    lam_of = lam_of[~lam_of.index.duplicated()]
+    at = pd.MultiIndex.from_arrays([np.asarray(wins.recording).astype(str), np.asarray(wins.vehicle_id)])
+    power = torch.as_tensor(lam_of.reindex(at).to_numpy(np.float64), dtype=torch.float64)
+    if bool(torch.isnan(power).any()):  # pragma: no cover - every window's vehicle has rows in the checked pass
+        raise RuntimeError("track: a window's vehicle has no row in the checked pass")
     second = track_windows(wins, likelihood=lik.scaled(power), serial=None, **common)
     t2 = second.table
     keys = ["recording", "vehicle_id", "end_frame"]

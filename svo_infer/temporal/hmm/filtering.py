@@ -237,23 +237,21 @@ def beta_forward_backward(
     def log_prior_u(u):  # log density of u = log β under Gamma(a, r)
         return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
 
-    def run(u, do_smooth, key=None):
-        le = None
-        if cache is not None and key is not None:
-            hit = cache.get(key[0])
-            if hit is not None and torch.equal(hit[0], u):
-                le = hit[1]
-        if le is None:
+    def run(u, do_smooth, key):
+        hit = None if cache is None else cache.get(key)
+        if hit is not None and torch.equal(hit[0], u):
+            le = hit[1]
+        else:
             le = _parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G)
-            if cache is not None and key is not None and le.numel() <= _EMISSION_CACHE_MAX:
-                cache[key[0]] = (u.clone(), le)
+            if cache is not None and le.numel() <= _EMISSION_CACHE_MAX:
+                cache[key] = (u.clone(), le)
         return forward_backward(le, kernel, mk, nk, smooth=do_smooth)
 
     lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
     hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
     u1, lw1 = _beta_nodes(lo, hi, K)
     with torch.no_grad():
-        lp1 = run(u1, False, key=("stage1",)).loglik.reshape(B, K) + log_prior_u(u1)
+        lp1 = run(u1, False, "stage1").loglik.reshape(B, K) + log_prior_u(u1)
     keep = lp1 > lp1.max(-1, keepdim=True).values - 30.0
     idx = torch.arange(K)
     first = torch.where(keep, idx, K).min(-1).values
@@ -261,7 +259,7 @@ def beta_forward_backward(
     lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
     hi2 = u1.gather(1, (last + 1).clamp(max=K - 1)[:, None])[:, 0]
     u, lw = _beta_nodes(lo2, hi2, K)
-    post = run(u, smooth, key=("stage2",))
+    post = run(u, smooth, "stage2")
     ll = post.loglik.reshape(B, K)
     base = lw + log_prior_u(u)  # (B, K) prior quadrature weights in log β
     logw = base + ll
