@@ -167,9 +167,11 @@ def _update_rule(args):
     if args.tau != "0":
         given["tau"] = args.tau
     wrong = sorted(k for k in given if args.update not in rules_taking(k))
+    if args.hmm_tastes != "auto" and args.update != "hmm":
+        wrong.append("hmm-tastes")
     if wrong:
-        raise SystemExit("svo-infer track: " + "; ".join(f"--{w} applies to --update {'/'.join(rules_taking(w))}"
-                                                         for w in wrong) + f", not to --update {args.update}")
+        raise SystemExit("svo-infer track: " + "; ".join(
+            f"--{w} applies to --update {'hmm' if w == 'hmm-tastes' else '/'.join(rules_taking(w))}" for w in wrong) + f", not to --update {args.update}")
     if args.update == "hmm":
         if args.sampler not in (None, "grid"):
             raise SystemExit(f"svo-infer track: --update hmm is exact on its own α grid; --sampler "
@@ -182,7 +184,10 @@ def _update_rule(args):
                              f"--rho {args.rho!r} --tau {args.tau!r}") from None
         if tau is None and rho is not None:
             raise SystemExit("svo-infer track: --tau learn needs --rho learned too (they are fitted jointly)")
-        return HMM(rho=rho, tau=tau)
+        try:
+            return HMM(rho=rho, tau=tau, tastes=args.hmm_tastes)
+        except ValueError as err:
+            raise SystemExit(f"svo-infer track: {err}") from None
     opts = {"overlap": args.overlap} if args.overlap is not None else {}
     if args.update == "forget":
         return Forget(lam=0.9 if args.forget is None else args.forget, **opts)
@@ -469,6 +474,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="hmm: switch probability per step (default: learned by marginal likelihood)")
     tr.add_argument("--tau", default="0",
                     help="hmm: random-walk scale [rad/step] (default 0; 'learn' fits it with ρ)")
+    tr.add_argument("--hmm-tastes", choices=["auto", "regime", "step"], default="auto",
+                    help="hmm: the driver's integrated tastes (desired speed, progress) shared within a regime "
+                         "between switches ('regime'; the default 'auto' with --tau 0) or per step ('step')")
     tr.add_argument("--stride", type=int, default=1)
     tr.add_argument("--forget", type=float, default=None,
                     help="forget: λ of the rule (default 0.9; memory 1/(1-λ) windows)")

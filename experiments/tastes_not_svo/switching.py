@@ -17,7 +17,7 @@ t_action)``) over the track's steps, its coverage of the α of the plan in force
 track's T − 1 transitions, 1/(T − 1) per step) and, for ``prior``, ρ's 90 % interval.
 
     python experiments/tastes_not_svo/switching.py [--quick] [--drivers merge|receding|model]
-        [--serial check|adjust] [--out FILE]
+        [--serial check|adjust] [--tastes step|regime] [--out FILE]
 
 ``--quick``: seed 11 only. Writes a markdown table to ``--out`` (default: print only).
 """
@@ -40,14 +40,19 @@ from svo_infer.sim import MERGE_TARGET, alpha_at, merge, merge_reward  # noqa: E
 
 SEEDS = (11, 12, 13)
 SWITCH_TIMES = (4.0, 6.0, 8.0)
-RULES = {"ml": svo.HMM(rho_prior=None), "prior": svo.HMM()}
+
+
+def rules(tastes: str = "step") -> dict:
+    """The two ρ rules with the HMM's ``tastes`` (``step``: the default; ``regime``: one taste
+    offset per regime, :mod:`svo_infer.temporal.hmm.regimes`)."""
+    return {"ml": svo.HMM(rho_prior=None, tastes=tastes), "prior": svo.HMM(tastes=tastes)}
 
 
 DRIVERS = {"merge": {}, "receding": {"commit": 1, "safety_params": None},
            "model": {"commit": 1, "safety_params": False, "hz": 5.0}}
 
 
-def one(seed: int, ts: float, drivers: str, serial: str = "check") -> list[dict]:
+def one(seed: int, ts: float, drivers: str, serial: str = "check", tastes: str = "step") -> list[dict]:
     sched = ((0.0, 3 * math.pi / 4), (ts, math.pi / 8))
     kw = DRIVERS[drivers]
     tr, truth = merge(seed=seed, target_alpha=sched, **kw)
@@ -55,7 +60,7 @@ def one(seed: int, ts: float, drivers: str, serial: str = "check") -> list[dict]
     spec = svo.LikelihoodSpec(reward=merge_reward(), actions="longitudinal", scoring="first-action")
     g = truth[truth["vehicle_id"] == MERGE_TARGET].sort_values("t")
     out = []
-    for name, rule in RULES.items():
+    for name, rule in rules(tastes).items():
         t0 = time.perf_counter()
         res = svo.track(tracks, [MERGE_TARGET], likelihood=spec, update=rule, progress=False, serial=serial)
         sec = time.perf_counter() - t0
@@ -113,6 +118,9 @@ def main(argv=None):
                          "layer, output at the simulator's own 5 Hz step: the model's own law")
     ap.add_argument("--serial", choices=("check", "adjust"), default="check",
                     help="track(serial=...): check the residuals' serial dependence, or also temper by it")
+    ap.add_argument("--tastes", choices=("step", "regime"), default="step",
+                    help="HMM(tastes=...): each step's taste offsets integrated separately (the default), or one "
+                         "offset per regime between switches")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -120,7 +128,7 @@ def main(argv=None):
     rows = []
     for seed in seeds:
         for ts in SWITCH_TIMES:
-            rows += one(seed, ts, args.drivers, args.serial)
+            rows += one(seed, ts, args.drivers, args.serial, args.tastes)
             print(*(f"{r['seed']} ts={r['ts']:g} {r['rule']}: cov {r['cov']:.2f} (plan {r['cov_plan']:.2f}) "
                     f"rho {r['rho']:.3g} true {r['rho_true']:.3g} ({r['seconds']:.1f} s)" for r in rows[-2:]),
                   sep="\n", flush=True)
@@ -129,7 +137,7 @@ def main(argv=None):
            "receding": "commit=1, safety_params=None (receding horizon, safety layer; output at 10 Hz, resampled to 5 Hz)",
            "model": "commit=1, safety_params=False, hz=5 (receding horizon, output at the simulator's own 5 Hz: "
                     "the model's law)",
-           }[args.drivers] + f"; serial={args.serial}"
+           }[args.drivers] + f"; serial={args.serial}; HMM tastes={args.tastes}"
     text = f"Drivers: {drv}. Total {time.perf_counter() - t0:.0f} s.\n\n" + table(rows)
     print(text)
     if args.out is not None:

@@ -529,7 +529,7 @@ def _track_hmm(wins, p0, likelihood, reward, hdi_prob, rule, seed, t0, serial="c
     seqs = _sequences(wins)
     table, marg, attrs, post = track_hmm(wins, lik, seqs, p0, rho=rule.rho, tau=rule.tau, hdi_prob=hdi_prob,
                                          grid_size=rule.grid_size, mode_share=rule.mode_share, seed=seed,
-                                         rho_prior=rule.rho_prior)
+                                         rho_prior=rule.rho_prior, tastes=rule.tastes_rule)
     table["update"] = "hmm"
     table["forget"] = 1.0
     table["forget_mode"] = ""

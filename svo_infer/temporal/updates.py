@@ -78,6 +78,14 @@ class HMM(UpdateRule):
         10–60 s, a Beta law on ρ once the step dt is known) under which ρ is integrated out
         (the table's ``rho`` is its posterior median, ``rho_low/rho_high`` its interval), or None
         for the maximum marginal likelihood ρ of earlier releases. Unused when ``rho`` is given.
+    tastes : with the driver's tastes integrated out (the likelihood's ``nuisance``): ``"regime"``
+        (needs ``tau = 0``) keeps one desired-speed and progress offset ν per regime — constant
+        between switches, redrawn with α at a switch — integrated in closed form over the regime
+        (:mod:`svo_infer.temporal.hmm.regimes`: exact change-point recursions, O(T²) per track);
+        ``"step"`` integrates each step's ν separately (the release before: offsets that average
+        out along a track, so the chain reads close to the tastes-assumed answer, often
+        confidently wrong); ``"auto"`` (default): ``"regime"`` with ``tau = 0``, else ``"step"``.
+        What each reads on simulated merges: docs/model.md, "Tastes in the HMM".
     """
 
     rho: float | None = None
@@ -85,9 +93,18 @@ class HMM(UpdateRule):
     grid_size: int = 192
     mode_share: float = 0.1
     rho_prior: SwitchPrior | None = SwitchPrior()
+    tastes: Literal["auto", "regime", "step"] = "auto"
 
     name: ClassVar[str] = "hmm"
     uses_sampler: ClassVar[bool] = False
+
+    @property
+    def tastes_rule(self) -> str:
+        """``"regime"`` or ``"step"``: what ``tastes`` resolves to."""
+        if self.tastes != "auto":
+            return self.tastes
+        return "regime" if self.tau is not None and float(self.tau) == 0 else "step"
+
 
     def __post_init__(self):
         if self.rho is not None and not (math.isfinite(float(self.rho)) and 0.0 <= float(self.rho) <= 1.0):
@@ -100,6 +117,12 @@ class HMM(UpdateRule):
             raise ValueError(f"HMM: grid_size must be an integer ≥ 8, found {self.grid_size!r}")
         if not 0.0 < float(self.mode_share) < 1.0:
             raise ValueError(f"HMM: mode_share must lie in (0, 1), found {self.mode_share!r}")
+        if self.tastes not in ("auto", "regime", "step"):
+            raise ValueError("HMM: tastes must be 'auto', 'regime' (one ν per regime) or 'step' (per step), "
+                             f"found {self.tastes!r}")
+        if self.tastes == "regime" and (self.tau is None or float(self.tau) > 0):
+            raise ValueError("HMM: tastes='regime' needs tau=0 (α and the tastes are constant between switches); "
+                             "with a random walk use tastes='step'")
         if self.rho_prior is not None and not isinstance(self.rho_prior, SwitchPrior):
             raise ValueError("HMM: rho_prior must be a SwitchPrior (e.g. SwitchPrior(every=(10, 60), mass=0.9), "
                              f"times in seconds) or None (maximum likelihood), found {self.rho_prior!r}")

@@ -208,7 +208,8 @@ def test_beta_quadrature_matches_dense_integral():
 
 def test_beta_quadrature_emission_cache_changes_nothing():
     """A ρ search shares one emission cache: every output equals the uncached call's, exactly,
-    for each kernel (the β-node emissions do not depend on it); stage 1's entry is reused."""
+    for each kernel (the β-node emissions and the PITs' χ² CDFs do not depend on it); stage 1's
+    entry is reused."""
     grid = alpha_grid(None, 7, -1.0, 1.0)
     gen = torch.Generator().manual_seed(6)
     B, T = 3, 10
@@ -225,7 +226,7 @@ def test_beta_quadrature_emission_cache_changes_nothing():
         cached = beta_forward_backward(Q, L, dof, kernel, rat, mask, n_beta=24, pit=True, cache=cache)
         for key in ("filtered", "smoothed", "loglik", "cum_loglik", "beta_mean", "beta_sd", "pit"):
             assert torch.equal(plain[key], cached[key]), (rho, key)
-    assert set(cache) == {"stage1", "stage2"}
+    assert set(cache) == {"stage1", "stage2", "pit"}
     first = cache["stage1"][1]
     beta_forward_backward(Q, L, dof, HMMKernel(grid, 0.3), rat, mask, n_beta=24, cache=cache)
     assert cache["stage1"][1] is first  # reused, not recomputed
@@ -334,8 +335,10 @@ def _first_change(truth, vid, col):
 
 
 def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
-    """The bundled merge (the target yields with α = 3π/4, then α = π/8 from t = 6 s): the
-    smoother reads the yielding phase above π/2 and finds its end. Its drivers execute each plan
+    """The HMM with each step's tastes integrated separately (``tastes="step"``; the default
+    ``"regime"`` is tested in test_hmm_regimes.py). The bundled merge (the target yields with
+    α = 3π/4, then α = π/8 from t = 6 s): the smoother reads the yielding phase above π/2 and
+    finds its end. Its drivers execute each plan
     for 14 steps (commit = 14), so the behaviour changes at the first plan drawn after the switch
     (``alpha_plan``, 8.4 s): the smoothed switch is within 1.5 s of that, and 2 s after the
     preference switch (the receding-horizon model's misspecification here, docs/model.md). With
@@ -345,8 +348,8 @@ def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
     from svo_infer.sim import merge
 
     truth = pd.read_csv(svo.sample_data_path("merge/truth.csv"))
-    res = svo.track(merge_tracks, [2, 1], likelihood=_spec(), progress=False)
-    assert (res.table["update"] == "hmm").all()  # the default
+    res = svo.track(merge_tracks, [2, 1], likelihood=_spec(), update=HMM(tastes="step"), progress=False)
+    assert (res.table["update"] == "hmm").all()
     ts, ta, p_high = _switch_time(res, 1)
     plan = _first_change(truth, 1, "alpha_plan")
     pref = _first_change(truth, 1, "alpha")
@@ -356,7 +359,7 @@ def test_merge_yielding_phase_and_switch_found_by_the_smoother(merge_tracks):
     assert (p_high[ta > plan + 1.0] < 0.1).all()
     # the simulator's defaults for drivers: receding horizon (commit=1) and the safety layer on
     tr, tru = merge(seed=1, commit=1, safety_params=None)
-    res1 = svo.track(resample(tr, hz=5), [1], likelihood=_spec(), progress=False)
+    res1 = svo.track(resample(tr, hz=5), [1], likelihood=_spec(), update=HMM(tastes="step"), progress=False)
     ts1, ta1, _ = _switch_time(res1, 1)
     switch = _first_change(tru, 1, "alpha")
     assert abs(ts1 - switch) <= 1.5, ts1

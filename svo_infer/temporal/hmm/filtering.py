@@ -11,7 +11,7 @@ import torch
 
 from svo_infer.temporal.hmm.kernel import HMMKernel
 
-__all__ = ["HMMPosterior", "forward_backward", "discrete_hmm_log_likelihood", "beta_forward_backward"]
+__all__ = ["HMMPosterior", "forward_backward", "scaled_emission", "discrete_hmm_log_likelihood", "beta_forward_backward"]
 
 _F64 = torch.float64
 _LOG2PI = math.log(2 * math.pi)
@@ -60,8 +60,18 @@ def _prep(log_emission, mask, gaps):
     return le, m, n
 
 
+def scaled_emission(log_emission, mask=None, gaps=None):
+    """The emissions as :func:`forward_backward` uses them: ``(e, mx, mask, gaps)`` with
+    ``e = exp(log_emission − mx)`` (B, T, G) in [0, 1], ``mx`` (B, T, 1) each step's maximum; a
+    caller that runs several kernels on the same emissions (a ρ search) computes it once."""
+    le, m, n = _prep(log_emission, mask, gaps)
+    mx = le.max(-1, keepdim=True).values
+    mx = torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
+    return torch.exp(le - mx), mx, m, n
+
+
 def forward_backward(
-    log_emission, kernel: HMMKernel, mask=None, gaps=None, smooth: bool = True
+    log_emission, kernel: HMMKernel, mask=None, gaps=None, smooth: bool = True, prepared=None
 ) -> HMMPosterior:
     """Exact filtering and smoothing of α_t on the grid, batched over tracks.
 
@@ -73,16 +83,15 @@ def forward_backward(
     mask : (B, T) bool, True on a track's steps (padding at the end; default all True).
     gaps : (B, T) int, steps between action t − 1 and action t (entry 0 unused; default 1).
     smooth : also run the backward pass.
+    prepared : :func:`scaled_emission` of these arguments, in place of them (log_emission,
+        mask and gaps are then ignored).
 
     Returns
     -------
     HMMPosterior
     """
-    le, m, n = _prep(log_emission, mask, gaps)
-    B, T, G = le.shape
-    mx = le.max(-1, keepdim=True).values
-    mx = torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
-    e = torch.exp(le - mx)  # (B, T, G) in [0, 1]
+    e, mx, m, n = scaled_emission(log_emission, mask, gaps) if prepared is None else prepared
+    B, T, G = e.shape
     pred = kernel.grid.prior.expand(B, G)
     filt, logc = [], []
     for t in range(T):
@@ -240,12 +249,12 @@ def beta_forward_backward(
     def run(u, do_smooth, key):
         hit = None if cache is None else cache.get(key)
         if hit is not None and torch.equal(hit[0], u):
-            le = hit[1]
+            prep = hit[1]
         else:
-            le = _parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G)
-            if cache is not None and le.numel() <= _EMISSION_CACHE_MAX:
-                cache[key] = (u.clone(), le)
-        return forward_backward(le, kernel, mk, nk, smooth=do_smooth)
+            prep = scaled_emission(_parts_emission(Q, L, dof, torch.exp(u)).reshape(B * K, T, G), mk, nk)
+            if cache is not None and prep[0].numel() <= _EMISSION_CACHE_MAX:
+                cache[key] = (u.clone(), prep)
+        return forward_backward(None, kernel, smooth=do_smooth, prepared=prep)
 
     lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
     hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
@@ -281,9 +290,22 @@ def beta_forward_backward(
         # β nodes whose posterior weight is below 1e-15 on every track are left out of the sum
         # (they change a PIT by less than K · 1e-15)
         used = torch.nonzero((w > 1e-15).any(0))[:, 0]
-        f = chi2_cdf(-2.0 * beta[:, used, None, None] * Q.clamp(max=0.0)[:, None], dof[:, None, :, None])
+
+        def cdf(nodes):  # F_χ²(d)(−2 β Q) at β nodes (B, k): the same for every ρ at the same nodes
+            return torch.nan_to_num(chi2_cdf(-2.0 * nodes[:, :, None, None] * Q.clamp(max=0.0)[:, None],
+                                             dof[:, None, :, None]), nan=0.0)
+
+        hit = None if cache is None else cache.get("pit")
+        if hit is not None and torch.equal(hit[0], u):
+            f = hit[1][:, used]
+        elif cache is not None and B * K * T * G <= _EMISSION_CACHE_MAX:
+            f_all = cdf(beta)
+            cache["pit"] = (u.clone(), f_all)
+            f = f_all[:, used]
+        else:
+            f = cdf(beta[:, used])
         sm = post.smoothed.reshape(B, K, T, G)[:, used]
-        pit_bt = (w[:, used, None] * (sm * torch.nan_to_num(f, nan=0.0)).sum(-1)).sum(1)
+        pit_bt = (w[:, used, None] * (sm * f).sum(-1)).sum(1)
     bm = (w * beta).sum(-1)
     bsd = ((w * (beta - bm[:, None]) ** 2).sum(-1)).clamp(min=0).sqrt()
     return {

@@ -14,6 +14,7 @@ from svo_infer.temporal.hmm.filtering import beta_forward_backward, forward_back
 from svo_infer.temporal.hmm.fitting import fit_rho, fit_rho_tau
 from svo_infer.temporal.hmm.kernel import HMMKernel, alpha_grid
 from svo_infer.temporal.hmm.prior import SwitchPrior, integrate_rho
+from svo_infer.temporal.hmm.regimes import RegimeEngine, raw_grid_terms, segment_terms
 from svo_infer.temporal.hmm.summaries import summarise_marginals
 
 __all__ = ["track_hmm"]
@@ -53,6 +54,7 @@ def track_hmm(
     n_draws: int = 1000,
     seed: int = 0,
     rho_prior: SwitchPrior | None = None,
+    tastes: str = "step",
 ):
     """The ``update="hmm"`` rule of :func:`~svo_infer.temporal.sequential.track_windows`.
 
@@ -77,6 +79,10 @@ def track_hmm(
     rho_bounds : search interval of ρ.
     n_draws : iid draws per row from the smoothed marginal (the result's ``posterior``).
     seed : for those draws.
+    tastes : with integrated tastes (the likelihood's ``nuisance``), ``"step"``: each step's ν
+        integrated separately (the emission Q', L' of the window), or ``"regime"``: one ν per
+        regime (between switches), redrawn with α at a switch and integrated in closed form over
+        the regime (:mod:`svo_infer.temporal.hmm.regimes`; needs ``tau = 0``).
 
     Returns
     -------
@@ -93,13 +99,21 @@ def track_hmm(
             "likelihood of that step's new action): use LikelihoodSpec(scoring='first-action'); "
             f"found scoring={getattr(lik, 'scoring', None)!r}"
         )
+    if tastes not in ("regime", "step"):
+        raise ValueError(f"track: HMM tastes must be 'regime' (one ν per regime) or 'step', found {tastes!r}")
     grid = alpha_grid(prior, grid_size)
     G = len(grid)
     N = len(wins)
     parts = lik.parts()
     a = grid.points[:, None].expand(G, N)
+    shared = tastes == "regime" and parts.nuisance is not None
+    if shared and (tau is None or tau > 0):
+        raise ValueError("track: HMM(tastes='regime') needs tau=0 (regimes are constant between switches); "
+                         "use tastes='step' with a random walk")
     with torch.no_grad():
-        q, ld = (t.T for t in parts.terms(a))  # (N, G)
+        q, ld = (t.T for t in parts.terms(a))  # (N, G): the step's ν integrated (emissions, PITs)
+        if shared:
+            q_raw, ld_raw, st = raw_grid_terms(parts, a)  # (N, G), (N, G), (N, G, E)
     dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
     B, T = len(seqs), max(len(s) for s in seqs)
     idx = torch.zeros(B, T, dtype=torch.long)
@@ -119,6 +133,12 @@ def track_hmm(
         raise ValueError(f"track: tau must be ≥ 0 [rad/step] or None (learned), found {tau!r}")
     Q, L, D = q[idx], ld[idx], dof[idx]
     rat = getattr(lik, "rationality", None)
+    engine = None
+    if shared:
+        segs = [segment_terms(q_raw[sq], ld_raw[sq], st[sq], dof[sq], parts.nuisance.variances)
+                for sq in (torch.as_tensor(np.array(s, np.int64)) for s in seqs)]
+        pilot = 0.01 if rho is None else float(rho)
+        engine = RegimeEngine(segs, grid.log_prior, gaps, T, rat, n_beta=min(int(n_beta), 24), pilot_rho=pilot)
 
     def pit_beta_one(smoothed):  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
         f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
@@ -127,10 +147,11 @@ def track_hmm(
     emission_cache: dict = {}  # β-node emissions: the same for every ρ (and τ) tried below
 
     def run(r, smooth, t=None, pit=False):
+        if engine is not None:  # regimes: segment weights, turned into marginals once (engine.finish)
+            return engine(r, smooth)
         k = HMMKernel(grid, r, tau_v if t is None else t)
         if rat is None:
-            le = Q + 0.5 * L - 0.5 * D[..., None] * _LOG2PI
-            p = forward_backward(le, k, mask, gaps, smooth=smooth)
+            p = forward_backward(Q + 0.5 * L - 0.5 * D[..., None] * _LOG2PI, k, mask, gaps, smooth=smooth)
             out = {"filtered": p.filtered, "smoothed": p.smoothed, "loglik": p.loglik,
                    "cum_loglik": p.log_norm.cumsum(-1)}
             if pit and smooth:
@@ -170,7 +191,9 @@ def track_hmm(
             # β = 1: the PIT is linear in the smoothed marginal, taken once from the mixture
             integ = integrate_rho(lambda r, sm, pt: run(r, sm, pit=pt and rat is not None), log_prior,
                                   rho_bounds, prob=hdi_prob)
-            if rat is None:
+            if engine is not None:
+                integ.update(engine.finish(integ, Q, D))
+            elif rat is None:
                 integ["pit"] = pit_beta_one(integ["smoothed"])
         res = integ
         rho_v = integ["rho"]
@@ -178,6 +201,8 @@ def track_hmm(
     else:
         with torch.no_grad():
             res = run(rho_v, True, pit=True)
+            if engine is not None:
+                res = engine.finish(res, Q, D)
     rows = idx[mask]  # window index of each (track, step)
     filt = res["filtered"][mask].numpy()
     smooth = res["smoothed"][mask].numpy()
@@ -235,6 +260,7 @@ def track_hmm(
         "filtered_mode_masses": fs["mode_masses"],
     }
     attrs = {
+        "tastes": None if parts.nuisance is None else tastes,
         "rho": rho_v,
         "tau": tau_v,
         "rho_learned": rho is None,
