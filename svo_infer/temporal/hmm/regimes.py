@@ -68,21 +68,26 @@ def segment_terms(Q, L, stats, dof, variances):
     """
     T, G = Q.shape
     bad = ~torch.isfinite(Q) | ~torch.isfinite(L)
-    def seg(x):  # [s, e] = Σ_{s ≤ i ≤ e} x_i
-        c = torch.cat([torch.zeros(1, *x.shape[1:], dtype=_F64), torch.cumsum(x, 0)], 0)
-        return c[1:][None] - c[:-1][:, None]
 
-    Qs = seg(torch.where(bad, torch.zeros_like(Q), Q))
-    Ls = seg(torch.where(bad, torch.zeros_like(L), L))
-    nbad = seg(bad.to(_F64))
-    Ss = seg(stats)  # (T, T, G, E)
-    b, _, Vb, logdet = _conditional(Ss, variances)
-    Qp = Qs + 0.5 * (b * Vb).sum(-1)
-    Lp = Ls - logdet
-    ok = (torch.triu(torch.ones(T, T, dtype=torch.bool)))[..., None] & (nbad < 0.5)
-    Qp = torch.where(ok, Qp, torch.full_like(Qp, _NEG))
-    Lp = torch.where(ok, Lp, torch.zeros_like(Lp))
-    D = seg(dof.to(_F64)[:, None])[..., 0]
+    def prefix(x):  # c[j] = Σ_{i < j} x_i, (T + 1, ...)
+        return torch.cat([torch.zeros(1, *x.shape[1:], dtype=_F64), torch.cumsum(x, 0)], 0)
+
+    cq = prefix(torch.where(bad, torch.zeros_like(Q), Q))
+    cl = prefix(torch.where(bad, torch.zeros_like(L), L))
+    cb = prefix(bad.to(_F64))
+    cs = prefix(stats)
+    cd = prefix(dof.to(_F64))
+    Qp = torch.full((T, T, G), _NEG, dtype=_F64)
+    Lp = torch.zeros(T, T, G, dtype=_F64)
+    rows = max(1, _CHUNK // max(T * G * max(stats.shape[-1], 1), 1))
+    for r0 in range(0, T, rows):  # segments starting at s = r0 … r0 + rows − 1: [s, e] = c[e + 1] − c[s]
+        sl = slice(r0, min(r0 + rows, T))
+        b, _, Vb, logdet = _conditional(cs[1:][None] - cs[sl][:, None], variances)
+        q = cq[1:][None] - cq[sl][:, None] + 0.5 * (b * Vb).sum(-1)
+        ok = (torch.arange(T)[None, :] >= torch.arange(T)[sl, None])[..., None] & (cb[1:][None] - cb[sl][:, None] < 0.5)
+        Qp[sl] = torch.where(ok, q, torch.full_like(q, _NEG))
+        Lp[sl] = torch.where(ok, cl[1:][None] - cl[sl][:, None] - logdet, torch.zeros_like(q))
+    D = cd[1:][None] - cd[:-1][:, None]
     return Qp, Lp, D
 
 
