@@ -171,7 +171,8 @@ def _update_rule(args):
         wrong.append("hmm-tastes")
     if wrong:
         raise SystemExit("svo-infer track: " + "; ".join(
-            f"--{w} applies to --update {'hmm' if w == 'hmm-tastes' else '/'.join(rules_taking(w))}" for w in wrong) + f", not to --update {args.update}")
+            f"--{w} applies to --update {'hmm' if w == 'hmm-tastes' else '/'.join(rules_taking(w))}" for w in wrong)
+            + f", not to --update {args.update}")
     if args.update == "hmm":
         if args.sampler not in (None, "grid"):
             raise SystemExit(f"svo-infer track: --update hmm is exact on its own α grid; --sampler "

@@ -123,7 +123,9 @@ def test_track_hmm_default_writes_heat_map(merge_sample, tmp_path, capsys):
     lam = float(t_adj["serial_temper"].iloc[0])
     assert lam < 1 and f"tempered by λ = (1 − r)/(1 + r), from {lam:.2f} to {lam:.2f}" in printed
     for bad, match in ((["--rho", "often"], "--rho"), (["--rho", "0.1", "--tau", "learn"], "--tau learn"),
-                       (["--update", "forget", "--rho", "0.1"], "--rho applies")):
+                       (["--update", "forget", "--rho", "0.1"], "--rho applies"),
+                       (["--update", "forget", "--hmm-tastes", "step"], "--hmm-tastes applies to --update hmm"),
+                       (["--tau", "0.05", "--hmm-tastes", "regime"], "needs tau=0")):
         with pytest.raises(SystemExit, match=match):
             main(["track", path, "--vehicles", "1", "--actions", "longitudinal", "--out", str(out), "--quiet"]
                  + bad)

@@ -190,6 +190,36 @@ def _beta_nodes(lo, hi, K):
     return u, torch.log(h * w)
 
 
+def beta_prior_nodes(rationality, B: int, K: int):
+    """Stage 1 of the β quadrature: the log density of u = log β under ``rationality``'s
+    Gamma(a, r) (a callable), and (B, K) log-β nodes uniform between the prior's 1e-6 and
+    1 − 1e-6 quantiles."""
+    from scipy.stats import gamma as gamma_law
+
+    a, r = float(rationality.shape), float(rationality.rate)
+
+    def log_prior_u(u):
+        return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
+
+    lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
+    hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
+    u1, _ = _beta_nodes(lo, hi, K)
+    return log_prior_u, u1
+
+
+def beta_stage2_nodes(u1, lp1, K: int, window: float = 30.0):
+    """Stage 2: (B, K) log-β nodes and log trapezoid weights on the region where the stage-1 log
+    posterior ``lp1`` (B, K) at nodes ``u1`` is within ``window`` nats of its maximum (one more
+    node on each side)."""
+    keep = lp1 > lp1.max(-1, keepdim=True).values - window
+    idx = torch.arange(u1.shape[1])
+    first = torch.where(keep, idx, u1.shape[1]).min(-1).values
+    last = torch.where(keep, idx, -1).max(-1).values
+    lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
+    hi2 = u1.gather(1, (last + 1).clamp(max=u1.shape[1] - 1)[:, None])[:, 0]
+    return _beta_nodes(lo2, hi2, K)
+
+
 def beta_forward_backward(
     Q,
     L,
@@ -228,12 +258,9 @@ def beta_forward_backward(
     ``log p(a_{0..t})`` [nats], ``beta_mean, beta_sd`` (B,) posterior moments of β given the whole
     track, ``beta_nodes`` (B, K), ``beta_weights`` (B, K) posterior weights.
     """
-    from scipy.stats import gamma as gamma_law
-
     Q, L = torch.as_tensor(Q, dtype=_F64), torch.as_tensor(L, dtype=_F64)
     dof = torch.as_tensor(dof, dtype=_F64)
     B, T, G = Q.shape
-    a, r = float(rationality.shape), float(rationality.rate)
     K = int(n_beta)
     m = (
         torch.ones(B, T, dtype=torch.bool)
@@ -242,9 +269,6 @@ def beta_forward_backward(
     )
     mk = m[:, None].expand(B, K, T).reshape(B * K, T)
     nk = None if gaps is None else torch.as_tensor(gaps)[:, None].expand(B, K, T).reshape(B * K, T)
-
-    def log_prior_u(u):  # log density of u = log β under Gamma(a, r)
-        return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
 
     def run(u, do_smooth, key):
         hit = None if cache is None else cache.get(key)
@@ -256,18 +280,10 @@ def beta_forward_backward(
                 cache[key] = (u.clone(), prep)
         return forward_backward(None, kernel, smooth=do_smooth, prepared=prep)
 
-    lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
-    hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
-    u1, lw1 = _beta_nodes(lo, hi, K)
+    log_prior_u, u1 = beta_prior_nodes(rationality, B, K)
     with torch.no_grad():
         lp1 = run(u1, False, "stage1").loglik.reshape(B, K) + log_prior_u(u1)
-    keep = lp1 > lp1.max(-1, keepdim=True).values - 30.0
-    idx = torch.arange(K)
-    first = torch.where(keep, idx, K).min(-1).values
-    last = torch.where(keep, idx, -1).max(-1).values
-    lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
-    hi2 = u1.gather(1, (last + 1).clamp(max=K - 1)[:, None])[:, 0]
-    u, lw = _beta_nodes(lo2, hi2, K)
+    u, lw = beta_stage2_nodes(u1, lp1, K)
     post = run(u, smooth, "stage2")
     ll = post.loglik.reshape(B, K)
     base = lw + log_prior_u(u)  # (B, K) prior quadrature weights in log β

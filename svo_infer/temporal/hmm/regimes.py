@@ -186,9 +186,7 @@ class RegimeEngine:
     """
 
     def __init__(self, segs, log_pi, gaps, T: int, rationality, n_beta: int = 24, pilot_rho: float = 0.01):
-        from scipy.stats import gamma as gamma_law
-
-        from svo_infer.temporal.hmm.filtering import _beta_nodes
+        from svo_infer.temporal.hmm.filtering import beta_prior_nodes, beta_stage2_nodes
 
         self.segs, self.log_pi, self.gaps, self.T = segs, log_pi, gaps, int(T)
         B = len(segs)
@@ -197,25 +195,11 @@ class RegimeEngine:
             self.base = torch.zeros(B, 1, dtype=_F64)
             self.evidence = [segment_evidence(*sg, log_pi, torch.ones(1, dtype=_F64)) for sg in segs]
             return
-        a, r = float(rationality.shape), float(rationality.rate)
-        K = int(n_beta)
-
-        def log_prior_u(u):
-            return a * math.log(r) - math.lgamma(a) + a * u - r * torch.exp(u)
-
-        lo = torch.full((B,), math.log(gamma_law.ppf(1e-6, a, scale=1 / r)), dtype=_F64)
-        hi = torch.full((B,), math.log(gamma_law.ppf(1 - 1e-6, a, scale=1 / r)), dtype=_F64)
-        u1, _ = _beta_nodes(lo, hi, K)
+        log_prior_u, u1 = beta_prior_nodes(rationality, B, int(n_beta))
         lp1 = torch.stack([regime_posterior(segment_evidence(*sg, log_pi, torch.exp(u1[b])), pilot_rho,
                                             gaps[b, : sg[0].shape[0]], smooth=False)["loglik"]
                            for b, sg in enumerate(segs)]) + log_prior_u(u1)
-        keep = lp1 > lp1.max(-1, keepdim=True).values - 30.0
-        idx = torch.arange(K)
-        first = torch.where(keep, idx, K).min(-1).values
-        last = torch.where(keep, idx, -1).max(-1).values
-        lo2 = u1.gather(1, (first - 1).clamp(min=0)[:, None])[:, 0]
-        hi2 = u1.gather(1, (last + 1).clamp(max=K - 1)[:, None])[:, 0]
-        self.u, lw = _beta_nodes(lo2, hi2, K)
+        self.u, lw = beta_stage2_nodes(u1, lp1, int(n_beta))
         self.base = lw + log_prior_u(self.u)  # (B, K) prior quadrature weights in log β
         self.evidence = [segment_evidence(*sg, log_pi, torch.exp(self.u[b])) for b, sg in enumerate(segs)]
 
