@@ -38,6 +38,12 @@ region within 30 nats of the maximum of each track's β posterior). Per β node 
 gives the log marginal likelihood and the filtered/smoothed marginals; they are combined with
 the posterior weights over β (for filtering at step t, the weights given the actions up to t).
 Exact up to the β quadrature.
+
+The driver's tastes. With the tastes integrated out (the likelihood's ``nuisance``) the default
+(τ = 0) keeps one desired-speed and progress offset per regime, redrawn with α at a switch, and
+solves the chain by exact change-point recursions over segments
+(:mod:`svo_infer.temporal.hmm.regimes`, ``HMM(tastes="regime")``); ``tastes="step"`` integrates
+each step's offsets in its emission.
 """
 
 from svo_infer.temporal.hmm.filtering import (
