@@ -88,10 +88,11 @@ def evaluate(wins, sched, lik_kw, quick: bool):
         ("forget+share (window)", dict(update="forget", likelihood=win)),
         ("forget (first-action)", dict(update="forget", likelihood=fa)),
         ("hmm (first-action, learned rho)", dict(update="hmm", likelihood=fa)),
+        ("hmm (first-action, learned rho, tastes per step)", dict(update=svo.HMM(tastes="step"), likelihood=fa)),
         ("hmm (first-action, learned rho, capped steps censored)",
          dict(update="hmm", likelihood=fa.replace(censor=svo.ConstraintRule()))),
         ("hmm (first-action, learned rho, tau)", dict(update=svo.HMM(tau=None), likelihood=fa)),
-    ][: 3 if quick else None]
+    ][: 4 if quick else None]
     for name, kw in rules:
         t0 = time.time()
         res = svo.track_windows(wins, progress=False, **kw)
