@@ -230,3 +230,52 @@ def test_without_switches_regimes_read_what_the_pooled_exact_rule_reads():
     print(f"regime HMM {hmm['mean'].iloc[0]:.3f} ± {hmm['sd'].iloc[0]:.3f}; exact {last['mean']:.3f} ± {last['sd']:.3f}")
     assert np.allclose(hmm["mean"], hmm["mean"].iloc[0], atol=1e-9)  # one regime: every step alike
     assert abs(hmm["mean"].iloc[0] - last["mean"]) < 0.03 and abs(hmm["sd"].iloc[0] - last["sd"]) < 0.03
+    # the driver's offsets beside α: the exact rule's (from its draws) and the chain's (closed form)
+    for name in ("desired_speed", "progress"):
+        print(f"{name}: regime {hmm[name + '_mean'].iloc[0]:.3f} ± {hmm[name + '_sd'].iloc[0]:.3f}; "
+              f"exact {last[name + '_mean']:.3f} ± {last[name + '_sd']:.3f}")
+        assert abs(hmm[name + "_mean"].iloc[0] - last[name + "_mean"]) < 0.1 * last[name + "_sd"] + 1e-3
+        assert abs(hmm[name + "_sd"].iloc[0] / last[name + "_sd"] - 1) < 0.1
+
+
+def test_segment_tastes_equal_enumeration():
+    """The offsets' smoothed mean and sd at each step = brute force over every segmentation, α
+    grid point and β node (ν | segment, α, β ~ N(V b, V/β))."""
+    from svo_infer.model.likelihood.nuisance import _conditional
+    from svo_infer.temporal.hmm.regimes import segment_tastes
+
+    T, G = 5, 4
+    Q, L, stats, dof = _random_track(T, G, seed=9)
+    var = torch.tensor([2.0**2, 0.5**2], dtype=F64)
+    log_pi = torch.log(torch.full((G,), 1 / G, dtype=F64))
+    gaps = torch.ones(T, dtype=torch.long)
+    Qp, Lp, D = segment_terms(Q, L, stats, dof, var)
+    beta = torch.tensor([0.6, 1.7], dtype=F64)
+    lw_beta = torch.tensor([0.3, -0.2], dtype=F64)  # arbitrary prior weights of the two nodes
+    m = segment_evidence(Qp, Lp, D, log_pi, beta)
+    r = regime_posterior(m, 0.2, gaps)
+    wk = torch.softmax(lw_beta + r["loglik"], 0)
+    mean, sd = segment_tastes(stats, Qp, Lp, log_pi, beta, wk[:, None, None] * r["segments"], var)
+    # brute force
+    c = torch.cat([torch.zeros(1, G, stats.shape[-1], dtype=F64), torch.cumsum(stats, 0)], 0)
+    m1 = torch.zeros(T, 2, dtype=F64)
+    m2 = torch.zeros(T, 2, dtype=F64)
+    tot = 0.0
+    for k in range(2):
+        for cuts in itertools.product([0, 1], repeat=T - 1):
+            starts = [0] + [i + 1 for i, cc in enumerate(cuts) if cc]
+            ends = [s - 1 for s in starts[1:]] + [T - 1]
+            lp = float(lw_beta[k]) + sum(math.log(0.2) if i in starts else math.log(0.8) for i in range(1, T))
+            lp += sum(float(m[k, s, e]) for s, e in zip(starts, ends, strict=True))
+            w = math.exp(lp)
+            tot += w
+            for s, e in zip(starts, ends, strict=True):
+                _, V, Vb, _ = _conditional(c[e + 1] - c[s], var)  # (G, 2[, 2])
+                pa = torch.softmax(log_pi + beta[k] * Qp[s, e] + 0.5 * Lp[s, e], -1)  # (G,)
+                mu = (pa[:, None] * Vb).sum(0)
+                ex2 = (pa[:, None] * (Vb**2 + torch.diagonal(V, dim1=-2, dim2=-1) / beta[k])).sum(0)
+                m1[s : e + 1] += w * mu
+                m2[s : e + 1] += w * ex2
+    ref_mean = m1 / tot
+    ref_sd = (m2 / tot - ref_mean**2).sqrt()
+    assert torch.allclose(mean, ref_mean, atol=1e-10) and torch.allclose(sd, ref_sd, atol=1e-10)

@@ -37,7 +37,8 @@ import torch
 from svo_infer.model.likelihood.interpolant import evaluate_many
 from svo_infer.model.likelihood.nuisance import _conditional
 
-__all__ = ["raw_grid_terms", "segment_terms", "segment_evidence", "regime_posterior", "RegimeEngine"]
+__all__ = ["raw_grid_terms", "segment_terms", "segment_evidence", "regime_posterior", "segment_marginals",
+           "segment_tastes", "RegimeEngine"]
 
 _F64 = torch.float64
 _LOG2PI = math.log(2 * math.pi)
@@ -172,11 +173,53 @@ def segment_marginals(Qp, Lp, log_pi, beta, segments, ending):
     return smoothed, filtered
 
 
+def segment_tastes(stats, Qp, Lp, log_pi, beta, segments, variances):
+    """The taste offsets' smoothed posterior mean and sd at each step, (T, m) each: ν given a
+    segment, α and β is ``N(V b, V/β)`` (``V = (a + Σ⁻¹)⁻¹``, b, a the segment's summed statistics),
+    mixed over the segments containing t, α and the β nodes with the weights of
+    :func:`segment_marginals` (``segments`` (K, T, T) already carries the β weights).
+
+    stats : (T, G, E) the track's packed taste statistics; Qp, Lp : :func:`segment_terms`;
+    beta : (K,) β nodes; variances : (m,) diag(Σ)."""
+    T, G, _ = stats.shape
+    m = len(variances)
+    cs = torch.cat([torch.zeros(1, G, stats.shape[-1], dtype=_F64), torch.cumsum(stats, 0)], 0)
+    first = torch.zeros(T, m, dtype=_F64)
+    second = torch.zeros(T, m, dtype=_F64)
+    mass = torch.zeros(T, dtype=_F64)
+    rows = max(1, _CHUNK // max(T * G * max(stats.shape[-1], 1) * len(beta), 1))
+    cover = torch.triu(torch.ones(T, T, dtype=_F64))  # [s, t] = 1 where s ≤ t
+    for r0 in range(0, T, rows):
+        sl = slice(r0, min(r0 + rows, T))
+        _, V, Vb, _ = _conditional(cs[1:][None] - cs[sl][:, None], variances)  # (r, T, G, m[, m])
+        valid = (torch.arange(T)[None, :] >= torch.arange(T)[sl, None])[..., None, None]  # e ≥ s
+        Vb = torch.where(valid, Vb, torch.zeros_like(Vb))
+        vdiag = torch.where(valid, torch.diagonal(V, dim1=-2, dim2=-1), torch.zeros_like(Vb))
+        la = log_pi + beta[:, None, None, None] * Qp[sl][None] + 0.5 * Lp[sl][None]  # (K, r, T, G)
+        w = segments[:, sl, :, None] * torch.nan_to_num(torch.softmax(la, -1), nan=0.0)  # (K, r, e, G)
+        y1 = torch.einsum("kreg,regi->krei", w, Vb).sum(0)  # (r, e, m)
+        y2 = (torch.einsum("kreg,regi->krei", w, Vb**2)
+              + torch.einsum("kreg,k,regi->krei", w, 1.0 / beta, vdiag)).sum(0)
+        y0 = w.sum((0, 3))  # (r, e)
+        for y, acc in ((y1, first), (y2, second), (y0[..., None], None)):
+            # Σ over segments [s, e] ∋ t: Σ_{s ≤ t} Σ_{e ≥ t} y[s, e]
+            suffix = torch.flip(torch.cumsum(torch.flip(y, [1]), 1), [1])  # [s, t] = Σ_{e ≥ t}
+            tot = (suffix * cover[sl][..., None]).sum(0)
+            if acc is None:
+                mass += tot[..., 0]
+            else:
+                acc += tot
+    mean = first / mass[:, None]
+    return mean, (second / mass[:, None] - mean**2).clamp(min=0).sqrt()
+
+
 class RegimeEngine:
     """Regimes for B tracks (padded to T steps) with β integrated outside on fixed nodes.
 
     segs : list of :func:`segment_terms` per track; log_pi : (G,) grid log prior masses;
-    gaps : (B, T); rationality : RationalityPrior or None (β = 1); n_beta : β nodes; pilot_rho :
+    gaps : (B, T); rationality : RationalityPrior or None (β = 1); n_beta : β nodes; stats,
+    variances : the tracks' packed taste statistics (list of (T_b, G, E)) and diag(Σ), for the
+    offsets' moments (``tastes_mean, tastes_sd`` of :meth:`finish`; optional); pilot_rho :
     the ρ at which each track's β nodes are placed (the two-stage rule of
     :func:`~svo_infer.temporal.hmm.filtering.beta_forward_backward`: stage 1 over the prior's
     1e-6 … 1 − 1e-6 quantiles, stage 2 on the region within 30 nats of its maximum). The nodes
@@ -185,10 +228,12 @@ class RegimeEngine:
     ρ into α marginals and PITs, once).
     """
 
-    def __init__(self, segs, log_pi, gaps, T: int, rationality, n_beta: int = 24, pilot_rho: float = 0.01):
+    def __init__(self, segs, log_pi, gaps, T: int, rationality, n_beta: int = 24, pilot_rho: float = 0.01,
+                 stats=None, variances=None):
         from svo_infer.temporal.hmm.filtering import beta_prior_nodes, beta_stage2_nodes
 
         self.segs, self.log_pi, self.gaps, self.T = segs, log_pi, gaps, int(T)
+        self.stats, self.variances = stats, variances  # per track (T_b, G, E), for the tastes' moments
         B = len(segs)
         if rationality is None:
             self.u = torch.zeros(B, 1, dtype=_F64)
@@ -241,7 +286,8 @@ class RegimeEngine:
         """Replace the stand-ins of ``res`` (:meth:`__call__`, or its mixture over ρ) by the α
         marginals (B, T, G) and add ``pit`` (B, T): each step's action under the smoothed law of
         (α_t, β), with that step's ν integrated under its prior (Q (B, T, G), dof (B, T): the
-        step's Q' and scored entries)."""
+        step's Q' and scored entries), and, with ``stats``, ``tastes_mean, tastes_sd`` (B, T, m)
+        the offsets' smoothed moments (:func:`segment_tastes`)."""
         from svo_infer.infer.checks import chi2_cdf
 
         B, K, T = len(self.segs), self.u.shape[1], self.T
@@ -251,6 +297,9 @@ class RegimeEngine:
         filtered = torch.zeros(B, T, G, dtype=_F64)
         smoothed[:] = filtered[:] = torch.exp(self.log_pi)  # padded steps
         pits = torch.zeros(B, T, dtype=_F64)
+        m = 0 if self.stats is None else len(self.variances)
+        nu_mean = torch.full((B, T, m), math.nan, dtype=_F64)
+        nu_sd = torch.full((B, T, m), math.nan, dtype=_F64)
         beta = torch.exp(self.u)
         for b, (Qp, Lp, _) in enumerate(self.segs):
             Tb = Qp.shape[0]
@@ -263,7 +312,12 @@ class RegimeEngine:
                 f = torch.nan_to_num(chi2_cdf(-2.0 * beta[b, used, None, None] * Q[b, :Tb].clamp(max=0.0)[None],
                                               dof[b, :Tb][None, :, None]), nan=0.0)
                 pits[b, :Tb] = (sm * f).sum((0, 2))
+            if m:
+                nu_mean[b, :Tb], nu_sd[b, :Tb] = segment_tastes(self.stats[b], Qp, Lp, self.log_pi, beta[b, used],
+                                                                seg_w[b, used][:, :Tb, :Tb], self.variances)
         out = dict(res)
+        if m:
+            out["tastes_mean"], out["tastes_sd"] = nu_mean, nu_sd
         out["smoothed"] = smoothed / smoothed.sum(-1, keepdim=True)
         out["filtered"] = filtered / filtered.sum(-1, keepdim=True)
         if pit:

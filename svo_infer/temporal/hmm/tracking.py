@@ -138,7 +138,9 @@ def track_hmm(
         segs = [segment_terms(q_raw[sq], ld_raw[sq], st[sq], dof[sq], parts.nuisance.variances)
                 for sq in (torch.as_tensor(np.array(s, np.int64)) for s in seqs)]
         pilot = 0.01 if rho is None else float(rho)
-        engine = RegimeEngine(segs, grid.log_prior, gaps, T, rat, n_beta=min(int(n_beta), 24), pilot_rho=pilot)
+        engine = RegimeEngine(segs, grid.log_prior, gaps, T, rat, n_beta=min(int(n_beta), 24), pilot_rho=pilot,
+                              stats=[st[torch.as_tensor(np.array(s, np.int64))] for s in seqs],
+                              variances=parts.nuisance.variances)
 
     def pit_beta_one(smoothed):  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
         f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
@@ -240,6 +242,11 @@ def track_hmm(
     if rat is not None:
         tab["beta_mean"] = res["beta_mean"].numpy()[track_of]
         tab["beta_sd"] = res["beta_sd"].numpy()[track_of]
+    if engine is not None:  # the regime's taste offsets beside α (absolute: the windows' assumed value + ν)
+        off = parts.nuisance.offset.numpy()
+        mu, sd = res["tastes_mean"][mask].numpy()[order], res["tastes_sd"][mask].numpy()[order]
+        for i, name in enumerate(parts.nuisance.names):
+            tab[f"{name}_mean"], tab[f"{name}_sd"] = off[:, i] + mu[:, i], sd[:, i]
     tab["rho"] = rho_v
     if integ is not None:
         tab["rho_low"], tab["rho_high"] = integ["rho_low"], integ["rho_high"]
