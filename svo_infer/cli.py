@@ -228,8 +228,12 @@ def _cmd_track(args):
         figures.append(out / "svo_heatmap.png")
     if not args.quiet:
         for vid, g in table.groupby("vehicle_id"):
+            tastes = ""
+            if "desired_speed_mean" in g:  # the driver's own desired speed, integrated out beside α
+                tastes = (f"; desired speed {g['desired_speed_mean'].iloc[0]:.1f} ± {g['desired_speed_sd'].iloc[0]:.1f} "
+                          f"→ {g['desired_speed_mean'].iloc[-1]:.1f} ± {g['desired_speed_sd'].iloc[-1]:.1f} m/s")
             print(f"vehicle {vid}: {len(g)} windows, mean α from {g['mean'].iloc[0]:.2f} to "
-                  f"{g['mean'].iloc[-1]:.2f} rad (range {g['mean'].min():.2f}–{g['mean'].max():.2f})")
+                  f"{g['mean'].iloc[-1]:.2f} rad (range {g['mean'].min():.2f}–{g['mean'].max():.2f}){tastes}")
         if args.update == "hmm":
             a = table.attrs
             learned = " (learned)" if a.get("rho_learned") else ""
