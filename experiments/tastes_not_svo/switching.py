@@ -12,7 +12,8 @@ The simulator's merge (:func:`svo_infer.sim.merge`, its own defaults for the dri
   switches, 90 %).
 
 Per run: the 90 % HDI's coverage of the true α(t) (the preference, ``alpha_at(schedule,
-t_action)``) over the track's steps, its coverage of the α of the plan in force
+t_action)``) over the track's steps — by its hull [hdi_low, hdi_high] and by the HDI set, and the
+share of steps "confidently wrong" (the set excludes the truth with sd < 0.3 rad) —, its coverage of the α of the plan in force
 (``alpha_plan`` of the truth table), ρ against the true switch rate (one switch over the
 track's T − 1 transitions, 1/(T − 1) per step) and, for ``prior``, ρ's 90 % interval.
 
@@ -37,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import svo_infer as svo  # noqa: E402
 from svo_infer.data import resample  # noqa: E402
 from svo_infer.sim import MERGE_TARGET, alpha_at, merge, merge_reward  # noqa: E402
+from svo_infer.temporal.hmm import parse_hdi_set  # noqa: E402
 
 SEEDS = (11, 12, 13)
 SWITCH_TIMES = (4.0, 6.0, 8.0)
@@ -71,9 +73,14 @@ def one(seed: int, ts: float, drivers: str, serial: str = "check", tastes: str =
         k = np.searchsorted(g["t"].to_numpy(), ta - 1e-9)  # the plan in force (piecewise constant)
         a_plan = g["alpha_plan"].to_numpy()[np.clip(k, 0, len(g) - 1)]
         lo, hi = t["hdi_low"].to_numpy(), t["hdi_high"].to_numpy()
+        # the HDI *set* (a union of intervals where the marginal is multimodal) and "confidently wrong":
+        # the set excludes the truth with sd < 0.3 rad
+        in_set = np.array([any(a <= x <= b for a, b in parse_hdi_set(h)) for h, x in zip(t["hdi_set"], a_true,
+                                                                                          strict=True)])
         n = len(t)
         a = t.attrs
         out.append(dict(seed=seed, ts=ts, rule=name, steps=n, cov=float(((lo <= a_true) & (a_true <= hi)).mean()),
+                        cov_set=float(in_set.mean()), wrong=float((~in_set & (t["sd"].to_numpy() < 0.3)).mean()),
                         cov_plan=float(((lo <= a_plan) & (a_plan <= hi)).mean()), rho=float(a["rho"]),
                         rho_low=a.get("rho_low", math.nan), rho_high=a.get("rho_high", math.nan),
                         rho_true=1.0 / (n - 1), at_bound=a["rho_at_bound"], seconds=sec,
@@ -102,7 +109,9 @@ def table(rows: list[dict]) -> str:
         lines.append(f"\n**{name}**: serial dependence r {sr.min():.2f}…{sr.max():.2f}, flagged "
                      f"{sum(r['misfit_serial'] for r in rs)}/{len(rs)}, λ {min(r['serial_temper'] for r in rs):.2f}…"
                      f"{max(r['serial_temper'] for r in rs):.2f}.")
-        lines.append(f"\n**{name}**: mean coverage of α {np.mean([r['cov'] for r in rs]):.3f}, of the plan's α "
+        lines.append(f"\n**{name}**: mean coverage of α {np.mean([r['cov'] for r in rs]):.3f} (by the HDI set "
+                     f"{np.mean([r['cov_set'] for r in rs]):.3f}; confidently wrong on "
+                     f"{np.mean([r['wrong'] for r in rs]):.3f} of the steps), of the plan's α "
                      f"{np.mean([r['cov_plan'] for r in rs]):.3f}; ρ/ρ_true from {ratio.min():.2f} to "
                      f"{ratio.max():.2f} ({int(((ratio >= 1 / 3) & (ratio <= 3)).sum())}/{len(rs)} within ×3); "
                      f"{np.mean([r['seconds'] for r in rs]):.1f} s per track call.")
