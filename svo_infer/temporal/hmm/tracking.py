@@ -10,6 +10,7 @@ import torch
 
 from svo_infer.infer.checks import chi2_cdf, folded_summary, misfit, sign_unidentified
 from svo_infer.model.distributions import TruncatedNormal
+from svo_infer.model.likelihood.nuisance import integrate_stats
 from svo_infer.temporal.hmm.filtering import beta_forward_backward, forward_backward
 from svo_infer.temporal.hmm.fitting import fit_rho, fit_rho_tau
 from svo_infer.temporal.hmm.kernel import HMMKernel, alpha_grid
@@ -111,9 +112,11 @@ def track_hmm(
         raise ValueError("track: HMM(tastes='regime') needs tau=0 (regimes are constant between switches); "
                          "use tastes='step' with a random walk")
     with torch.no_grad():
-        q, ld = (t.T for t in parts.terms(a))  # (N, G): the step's ν integrated (emissions, PITs)
-        if shared:
+        if shared:  # the interpolants evaluated once: raw parts for the regimes, each step's ν integrated for the PITs
             q_raw, ld_raw, st = raw_grid_terms(parts, a)  # (N, G), (N, G), (N, G, E)
+            q, ld = integrate_stats(q_raw, ld_raw, st, parts.nuisance.variances)
+        else:
+            q, ld = (t.T for t in parts.terms(a))  # (N, G): the step's ν integrated (emissions, PITs)
     dof = torch.as_tensor(parts.dof, dtype=_F64).expand(N)
     B, T = len(seqs), max(len(s) for s in seqs)
     idx = torch.zeros(B, T, dtype=torch.long)
@@ -135,12 +138,11 @@ def track_hmm(
     rat = getattr(lik, "rationality", None)
     engine = None
     if shared:
-        segs = [segment_terms(q_raw[sq], ld_raw[sq], st[sq], dof[sq], parts.nuisance.variances)
-                for sq in (torch.as_tensor(np.array(s, np.int64)) for s in seqs)]
+        rows_of = [idx[b, : len(s)] for b, s in enumerate(seqs)]  # each track's window indices
+        segs = [segment_terms(q_raw[r], ld_raw[r], st[r], dof[r], parts.nuisance.variances) for r in rows_of]
         pilot = 0.01 if rho is None else float(rho)
         engine = RegimeEngine(segs, grid.log_prior, gaps, T, rat, n_beta=min(int(n_beta), 24), pilot_rho=pilot,
-                              stats=[st[torch.as_tensor(np.array(s, np.int64))] for s in seqs],
-                              variances=parts.nuisance.variances)
+                              stats=[st[r] for r in rows_of], variances=parts.nuisance.variances)
 
     def pit_beta_one(smoothed):  # β = 1: Σ_g p(α_t = g) F_χ²(d)(−2 Q(g))
         f = torch.nan_to_num(chi2_cdf(-2.0 * Q.clamp(max=0.0), D[..., None]), nan=0.0)
